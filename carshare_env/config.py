@@ -1,0 +1,439 @@
+"""Typed, frozen configuration of a carshare-env scenario.
+
+A scenario is a YAML mapping (shipped ones live in ``carshare_env/scenarios``) that is
+deep-merged with user overrides and validated into :class:`CarShareConfig`. Every field has a
+unit (in its description) and a range; unknown keys and out-of-range values raise
+:class:`ConfigError` with the field's full dotted path.
+
+    >>> cfg = load_config("paper_campus", {"routing": {"beta": 0.05}})
+    >>> cfg.routing.beta
+    0.05
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.resources
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal, Union
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+NodeId = Union[int, str]
+EdgeRef = tuple[NodeId, NodeId]
+
+
+class ConfigError(ValueError):
+    """A scenario or override is malformed. The message names the offending field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+# --------------------------------------------------------------------------- network
+
+
+class GridConfig(_Strict):
+    rows: int = Field(5, ge=2, le=1000, description="[-] rows of intersections")
+    cols: int = Field(5, ge=2, le=1000, description="[-] columns of intersections")
+    block_m: float = Field(100.0, gt=0.0, le=10_000.0, description="[m] block (edge) length")
+    lanes: int = Field(1, ge=1, le=8, description="[-] lanes per direction")
+    speed_mps: float = Field(13.9, gt=0.0, le=70.0, description="[m/s] free speed")
+    two_way: bool = Field(True, description="two-way streets; false gives alternating one-way streets")
+
+
+class PlanarConfig(_Strict):
+    n_nodes: int = Field(60, ge=4, le=200_000, description="[-] intersections")
+    area_m: float = Field(1500.0, gt=0.0, le=1e6, description="[m] side of the square city")
+    max_degree: int = Field(
+        4, ge=4, le=8, description="[-] max streets per intersection (4+: thinning keeps the map connected)"
+    )
+    lanes: int = Field(1, ge=1, le=8, description="[-] lanes per direction")
+    speed_mps: float = Field(13.9, gt=0.0, le=70.0, description="[m/s] free speed")
+    map_seed: int = Field(0, ge=0, description="[-] seed of the map itself (not of the episode)")
+
+
+class NetworkConfig(_Strict):
+    source: Literal["campus", "grid", "planar", "graphml"] = Field(
+        "campus", description="which road network to build"
+    )
+    grid: GridConfig = GridConfig()
+    planar: PlanarConfig = PlanarConfig()
+    graphml_path: str | None = Field(None, description="GraphML file in OSMnx conventions (source: graphml)")
+    k_max_vpm: float = Field(
+        0.15, gt=0.0, le=1.0, description="[veh/m per lane] jam density k_max (0.15 = 6.7 m per car)"
+    )
+    default_lanes: int = Field(1, ge=1, le=8, description="[-] lanes where a loaded edge has none")
+    default_speed_mps: float = Field(
+        13.9, gt=0.0, le=70.0, description="[m/s] free speed where a loaded edge has none"
+    )
+    disconnected: Literal["largest_scc", "error"] = Field(
+        "largest_scc", description="a graph that is not strongly connected is reduced (with a warning) or rejected"
+    )
+    max_out_degree: int = Field(
+        6, ge=1, le=64, description="[-] exits a node may have (the env's action slots, max_slots)"
+    )
+
+
+# --------------------------------------------------------------------------- traffic
+
+
+class TurnWeights(_Strict):
+    straight: float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of going straight (|turn| < 45 deg)")
+    left: float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of a left turn")
+    right: float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of a right turn")
+
+
+class VolumeStep(_Strict):
+    time_s: float = Field(ge=0.0, le=1e7, description="[s] from this time on ...")
+    n_vehicles: int = Field(ge=0, le=10_000_000, description="[-] ... this many background vehicles")
+
+
+class IncidentConfig(_Strict):
+    name: str = Field("incident", description="label in logs")
+    edges: tuple[EdgeRef, ...] = Field(min_length=1, description="edges as [from_node, to_node]")
+    start_s: float = Field(ge=0.0, le=1e7, description="[s] incident begins")
+    end_s: float = Field(ge=0.0, le=1e7, description="[s] incident clears")
+    speed_factor: float = Field(1.0, gt=0.0, le=1.0, description="[-] multiplies free speed")
+    capacity_factor: float = Field(1.0, gt=0.0, le=1.0, description="[-] multiplies lanes (jam capacity)")
+    jam_fraction: float = Field(
+        0.0, ge=0.0, lt=1.0,
+        description="[-] share of each edge's capacity held by stopped vehicles (a queue sensors see)",
+    )
+
+    @model_validator(mode="after")
+    def _order(self) -> IncidentConfig:
+        if self.end_s <= self.start_s:
+            raise ValueError(f"end_s ({self.end_s}) must be after start_s ({self.start_s})")
+        return self
+
+
+class PhaseConfig(_Strict):
+    name: str = Field(min_length=1, description="phase name, e.g. normal / congestion / post_congestion")
+    start_s: float = Field(ge=0.0, le=1e7, description="[s] phase begins")
+
+
+class TrafficConfig(_Strict):
+    dt_s: float = Field(1.0, gt=0.0, le=10.0, description="[s] simulation tick")
+    v_min_mps: float = Field(0.5, gt=0.0, le=10.0, description="[m/s] Greenshields speed floor v_min")
+    n_vehicles: int = Field(40, ge=0, le=10_000_000, description="[-] background vehicles at t = 0")
+    volume: tuple[VolumeStep, ...] = Field((), description="changes of background volume over time")
+    incidents: tuple[IncidentConfig, ...] = Field((), description="speed / capacity drops on named edges")
+    phases: tuple[PhaseConfig, ...] = Field(
+        (PhaseConfig(name="normal", start_s=0.0),), min_length=1, description="named traffic phases"
+    )
+    turn_weights: TurnWeights = TurnWeights()
+    max_wait_s: float = Field(60.0, gt=0.0, le=1e5, description="[s] stuck this long at a full exit: teleport")
+    warmup_s: float = Field(120.0, ge=0.0, le=1e5, description="[s] traffic runs before t = 0")
+
+    @model_validator(mode="after")
+    def _check(self) -> TrafficConfig:
+        starts = [p.start_s for p in self.phases]
+        if starts[0] != 0.0:
+            raise ValueError("phases: the first phase must start at 0")
+        if any(b <= a for a, b in zip(starts, starts[1:])):
+            raise ValueError(f"phases: start_s must increase strictly, got {starts}")
+        names = [p.name for p in self.phases]
+        if len(set(names)) != len(names):
+            raise ValueError(f"phases: names must be unique, got {names}")
+        times = [v.time_s for v in self.volume]
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise ValueError(f"volume: time_s must increase strictly, got {times}")
+        return self
+
+
+# --------------------------------------------------------------------------- sensing
+
+
+class RSUConfig(_Strict):
+    name: str = Field("rsu", description="label")
+    node: NodeId | None = Field(None, description="place at this node (or give x_m, y_m)")
+    x_m: float | None = Field(None, description="[m] position x")
+    y_m: float | None = Field(None, description="[m] position y")
+    range_m: float | None = Field(None, gt=0.0, le=1e5, description="[m] covers every edge within this range")
+    edges: tuple[EdgeRef, ...] | None = Field(None, description="or: an explicit list of covered edges")
+
+    @model_validator(mode="after")
+    def _check(self) -> RSUConfig:
+        has_pos = self.node is not None or (self.x_m is not None and self.y_m is not None)
+        if self.edges is None and not (has_pos and self.range_m is not None):
+            raise ValueError("an RSU needs either 'edges' or a position ('node' or 'x_m'+'y_m') and 'range_m'")
+        if self.node is not None and (self.x_m is not None or self.y_m is not None):
+            raise ValueError("give an RSU either 'node' or 'x_m'/'y_m', not both")
+        return self
+
+
+class SensingConfig(_Strict):
+    rsus: tuple[RSUConfig, ...] = Field((), description="roadside units")
+    cav_radius_m: float = Field(150.0, ge=0.0, le=1e5, description="[m] a CAV sees every edge within this radius")
+    miss_prob: float = Field(0.0, ge=0.0, lt=1.0, description="[-] probability that a detector misses a vehicle")
+    delay_s: float = Field(0.0, ge=0.0, le=1e4, description="[s] V2N latency before the twin gets data")
+    aoi_edges: Literal["all", "uncovered"] | tuple[EdgeRef, ...] = Field(
+        "all", description="edges of the spatial mean AoI: all, those no RSU covers, or a list"
+    )
+
+
+# --------------------------------------------------------------------------- fleet and demand
+
+
+class FleetConfig(_Strict):
+    n_cavs: int = Field(3, ge=1, le=100_000, description="[-] connected autonomous vehicles (agents)")
+    start_nodes: tuple[NodeId, ...] | None = Field(
+        None, description="start node per CAV (default: drawn from the pickup nodes)"
+    )
+    dwell_s: float = Field(10.0, ge=0.0, le=3600.0, description="[s] boarding time at a pickup")
+
+
+class TripConfig(_Strict):
+    cav: int = Field(ge=0, description="index of the CAV")
+    pickup: NodeId
+    dropoff: NodeId
+    start_s: float = Field(0.0, ge=0.0, le=1e7, description="[s] the CAV starts toward the pickup")
+    start_loaded: bool = Field(False, description="the CAV starts at the pickup, already loaded")
+
+
+class DemandConfig(_Strict):
+    mode: Literal["repeated", "scripted"] = Field(
+        "repeated", description="repeated: a new task when one ends (the paper); scripted: a trip list"
+    )
+    pickup_nodes: tuple[NodeId, ...] | None = Field(None, description="pickup node set (default: all nodes)")
+    pickup_weights: tuple[float, ...] | None = Field(None, description="[-] weights of pickup_nodes")
+    dropoff_nodes: tuple[NodeId, ...] | None = Field(None, description="drop-off node set (default: all nodes)")
+    dropoff_weights: tuple[float, ...] | None = Field(None, description="[-] weights of dropoff_nodes")
+    trips: tuple[TripConfig, ...] = Field((), description="scripted trips")
+
+    @model_validator(mode="after")
+    def _check(self) -> DemandConfig:
+        for kind in ("pickup", "dropoff"):
+            nodes, weights = getattr(self, f"{kind}_nodes"), getattr(self, f"{kind}_weights")
+            if weights is None:
+                continue
+            if nodes is None or len(nodes) != len(weights):
+                raise ValueError(f"{kind}_weights needs one weight per entry of {kind}_nodes")
+            if any(w < 0 for w in weights) or sum(weights) <= 0:
+                raise ValueError(f"{kind}_weights must be >= 0 with a positive sum, got {list(weights)}")
+        if self.mode == "scripted" and not self.trips:
+            raise ValueError("mode 'scripted' needs at least one entry in 'trips'")
+        return self
+
+
+class RoutingConfig(_Strict):
+    beta: float = Field(
+        0.02, ge=0.0, le=10.0, description="[1/s] AoI decay of eq. 2 for empty CAVs (0 = ignore AoI)"
+    )
+
+
+class CarShareConfig(_Strict):
+    name: str = Field("custom", description="scenario name")
+    horizon_s: float = Field(1500.0, gt=0.0, le=1e7, description="[s] simulated episode length")
+    network: NetworkConfig = NetworkConfig()
+    traffic: TrafficConfig = TrafficConfig()
+    sensing: SensingConfig = SensingConfig()
+    fleet: FleetConfig = FleetConfig()
+    demand: DemandConfig = DemandConfig()
+    routing: RoutingConfig = RoutingConfig()
+
+    @model_validator(mode="after")
+    def _check(self) -> CarShareConfig:
+        if self.fleet.start_nodes is not None and len(self.fleet.start_nodes) != self.fleet.n_cavs:
+            raise ValueError(
+                f"fleet.start_nodes has {len(self.fleet.start_nodes)} entries for {self.fleet.n_cavs} CAVs"
+            )
+        for i, trip in enumerate(self.demand.trips):
+            if trip.cav >= self.fleet.n_cavs:
+                raise ValueError(f"demand.trips[{i}].cav = {trip.cav}, but there are {self.fleet.n_cavs} CAVs")
+        return self
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _format_loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            # pydantic puts union members (e.g. 'int', 'str', 'tuple[...]') in the path
+            if part in ("int", "str", "float", "bool") or "[" in str(part) or part.startswith("literal"):
+                continue
+            out += ("." if out else "") + str(part)
+    return out or "<root>"
+
+
+def _wrap(err: ValidationError, prefix: str = "") -> ConfigError:
+    lines = []
+    for e in err.errors():
+        path = _format_loc(tuple(e["loc"]))
+        if prefix:
+            path = prefix if path == "<root>" else f"{prefix}.{path}"
+        if e["type"] == "extra_forbidden":
+            lines.append(f"unknown key '{path}'")
+        else:
+            got = e.get("input")
+            shown = repr(got)
+            if len(shown) > 60:
+                shown = shown[:57] + "..."
+            lines.append(f"field '{path}': {e['msg']} (got {shown})")
+    return ConfigError("invalid carshare-env config:\n  " + "\n  ".join(dict.fromkeys(lines)))
+
+
+def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    """Merge ``override`` into ``base`` recursively; mappings merge, everything else replaces."""
+    out = copy.deepcopy(dict(base))
+    for key, value in override.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def scenario_names() -> list[str]:
+    """Names of the scenarios shipped as package data."""
+    root = importlib.resources.files("carshare_env") / "scenarios"
+    return sorted(p.name[: -len(".yaml")] for p in root.iterdir() if p.name.endswith(".yaml"))
+
+
+def read_scenario(scenario: str | Path) -> dict[str, Any]:
+    """Read a scenario mapping: a shipped scenario name, or a path to a YAML file."""
+    text: str
+    path = Path(scenario)
+    if isinstance(scenario, Path) or str(scenario).endswith((".yaml", ".yml")) or path.exists():
+        if not path.is_file():
+            raise ConfigError(f"scenario file '{scenario}' does not exist")
+        text = path.read_text()
+    else:
+        resource = importlib.resources.files("carshare_env") / "scenarios" / f"{scenario}.yaml"
+        if not resource.is_file():
+            raise ConfigError(
+                f"unknown scenario '{scenario}'; shipped scenarios: {', '.join(scenario_names())}"
+                " (or give a path to a YAML file)"
+            )
+        text = resource.read_text()
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"scenario '{scenario}' is not valid YAML: {exc}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"scenario '{scenario}' must be a YAML mapping, got {type(data).__name__}")
+    return dict(data)
+
+
+def build_config(data: Any) -> CarShareConfig:
+    """Validate a plain mapping into a :class:`CarShareConfig` (raises :class:`ConfigError`)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"a config must be a mapping, got {type(data).__name__}")
+    bad = [k for k in data if not isinstance(k, str)]
+    if bad:
+        raise ConfigError(f"config keys must be strings, got {bad[0]!r}")
+    try:
+        return CarShareConfig.model_validate(dict(data))
+    except ValidationError as err:
+        raise _wrap(err) from None
+
+
+def _check_override_keys(override: Any, path: str = "") -> None:
+    if not isinstance(override, Mapping):
+        where = f"at '{path}'" if path else "at the top level"
+        raise ConfigError(f"overrides must be nested mappings {where}, got {type(override).__name__}")
+    for key in override:
+        if not isinstance(key, str):
+            raise ConfigError(f"override keys must be strings, got {key!r} at '{path or '<root>'}'")
+
+
+def load_config(
+    scenario: str | Path | Mapping[str, Any] | CarShareConfig | None = "paper_campus",
+    overrides: Mapping[str, Any] | None = None,
+) -> CarShareConfig:
+    """Load a scenario (name, YAML path, mapping or config) and deep-merge ``overrides``."""
+    if isinstance(scenario, CarShareConfig):
+        base = scenario.model_dump(mode="python")
+    elif isinstance(scenario, Mapping):
+        base = dict(scenario)
+    elif scenario is None:
+        base = {}
+    else:
+        base = read_scenario(scenario)
+        base.setdefault("name", Path(str(scenario)).stem)
+    if overrides:
+        _check_override_keys(overrides)
+        base = deep_merge(base, overrides)
+    return build_config(base)
+
+
+def parse_set(assignments: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """Turn ``["routing.beta=0.05", "fleet.n_cavs=5"]`` into a nested override mapping.
+
+    Values are parsed as YAML scalars/flow collections (``0.05``, ``true``, ``[a, b]``),
+    never evaluated as code.
+    """
+    out: dict[str, Any] = {}
+    for item in assignments:
+        if "=" not in item:
+            raise ConfigError(f"--set expects dotted.key=value, got '{item}'")
+        key, raw = item.split("=", 1)
+        parts = key.strip().split(".")
+        if not all(parts):
+            raise ConfigError(f"--set has an empty key part in '{item}'")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            raise ConfigError(f"--set value of '{key}' is not a YAML value: {raw!r}") from None
+        node = out
+        for part in parts[:-1]:
+            nxt = node.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"--set '{key}' conflicts with an earlier --set of '{part}'")
+            node = nxt
+        node[parts[-1]] = value
+    return out
+
+
+def config_fields(model: type[BaseModel] = CarShareConfig, prefix: str = "") -> list[tuple[str, str, str, str]]:
+    """Rows (dotted path, default, range, description) of every config field, for docs."""
+    rows: list[tuple[str, str, str, str]] = []
+    for name, field in model.model_fields.items():
+        path = f"{prefix}{name}"
+        ann = field.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            rows.extend(config_fields(ann, path + "."))
+            continue
+        item = _item_model(ann)
+        bounds = []
+        for meta in field.metadata:
+            for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
+                val = getattr(meta, attr, None)
+                if val is not None:
+                    bounds.append(f"{sym} {val:g}" if isinstance(val, (int, float)) else f"{sym} {val}")
+        default = "required" if field.is_required() else repr(field.default)
+        if isinstance(field.default, tuple) and field.default and isinstance(field.default[0], BaseModel):
+            default = "[" + ", ".join(str(v.model_dump()) for v in field.default) + "]"
+        rows.append((path, default, ", ".join(bounds), field.description or ""))
+        if item is not None:
+            rows.extend(config_fields(item, path + "[]."))
+    return rows
+
+
+def _item_model(annotation: Any) -> type[BaseModel] | None:
+    """The model inside ``tuple[Model, ...]`` (optionally ``| None``), else None."""
+    for arg in typing.get_args(annotation) or ():
+        if isinstance(arg, type) and issubclass(arg, BaseModel):
+            return arg
+        found = _item_model(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def config_table_markdown() -> str:
+    lines = ["| field | default | range | meaning [unit] |", "|---|---|---|---|"]
+    for path, default, bounds, desc in config_fields():
+        lines.append(f"| `{path}` | `{default}` | {bounds} | {desc} |")
+    return "\n".join(lines)

@@ -1,0 +1,60 @@
+"""Shortest paths on per-edge weights with ``scipy.sparse.csgraph``.
+
+One reverse Dijkstra per distinct target gives every node's cost *to* that target; the next
+hop of a vehicle at node ``u`` is then the legal exit ``e = (u, w)`` minimising
+``weight[e] + cost(w → target)``. Many vehicles re-plan in one call.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse.csgraph import dijkstra
+
+from carshare_env.core.network import RoadNetwork
+from carshare_env.core.traffic import exit_table
+
+
+class Router:
+    def __init__(self, net: RoadNetwork) -> None:
+        self.net = net
+        csr, perm = net.reverse_csr()
+        self._csr = csr.copy()
+        self._perm = perm
+        self.exits = exit_table(net)  # (N, S)
+
+    def costs_to(self, targets: np.ndarray, weights: np.ndarray, limit: float = np.inf) -> np.ndarray:
+        """(len(targets), N): cost [s] from every node to each target under ``weights`` (E,)."""
+        self._csr.data[:] = weights[self._perm]
+        return np.atleast_2d(dijkstra(self._csr, directed=True, indices=np.asarray(targets), limit=limit))
+
+    def legal_exits(self, nodes: np.ndarray, in_edges: np.ndarray) -> np.ndarray:
+        """(m, S) exits of each node (slot order, -1 padded) without the U-turn back along
+        ``in_edges``, unless it is the only exit (a dead end)."""
+        ex = self.exits[nodes]
+        valid = ex >= 0
+        uturn = valid & (ex == self.net.reverse_edge[in_edges][:, None])
+        only = valid.sum(1, keepdims=True) == 1
+        return np.where(valid & (~uturn | only), ex, -1)
+
+    def slot_costs(
+        self, nodes: np.ndarray, in_edges: np.ndarray, targets: np.ndarray, weights: np.ndarray,
+        dist: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Cost-to-target via each legal exit slot: (m, S) costs (inf where illegal) and exits."""
+        targets = np.asarray(targets)
+        uniq, row = np.unique(targets, return_inverse=True)
+        if dist is None:
+            dist = self.costs_to(uniq, weights)
+        else:
+            row = np.searchsorted(uniq, targets)
+        ex = self.legal_exits(nodes, in_edges)
+        safe = np.where(ex >= 0, ex, 0)
+        cost = weights[safe] + dist[row[:, None], self.net.edge_dst[safe]]
+        cost = np.where(ex >= 0, cost, np.inf)
+        return cost, ex
+
+    def next_hops(self, nodes, in_edges, targets, weights) -> np.ndarray:
+        """(m,) the exit on a shortest path to each target (ties: lowest slot)."""
+        cost, ex = self.slot_costs(np.asarray(nodes), np.asarray(in_edges), targets, weights)
+        pick = np.argmin(cost, axis=1)
+        return ex[np.arange(len(pick)), pick]

@@ -1,0 +1,370 @@
+"""The simulator: the one place that knows the order of a tick.
+
+A tick of ``dt`` seconds:
+
+1. the traffic schedule (volume, incidents) is applied for the current time;
+2. every vehicle moves (:class:`~carshare_env.core.traffic.Traffic`); CAVs enter the edges
+   they were given;
+3. the clock advances; RSUs and CAVs sense, and the twin updates (:class:`DigitalTwin`);
+4. CAVs that reached a node handle their task (pickup → dwell, drop-off → next task), and
+   each CAV that needs a next edge gets one: forced when there is a single legal exit,
+   from the autopilot when its phase is not controlled from outside, or it is left
+   *pending* for an external controller (the RL env);
+5. metrics are recorded.
+
+The autopilot is the paper's analytic routing: empty CAVs take the next hop of the shortest
+path under the AoI-weighted travel time (β = ``routing.beta``), loaded CAVs under β = 0.
+
+Randomness: ``reset(seed)`` splits one ``SeedSequence`` into independent generators for
+traffic, demand, sensing and the fleet's start, so two policies run on the same seed see the
+same background traffic draws.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from carshare_env.config import CarShareConfig, ConfigError, load_config
+from carshare_env.core.demand import ScriptedTrips, make_task_source
+from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP, Fleet, TaskLog
+from carshare_env.core.network import RoadNetwork, build_network
+from carshare_env.core.routing import Router
+from carshare_env.core.traffic import Traffic
+from carshare_env.core.twin import DigitalTwin
+
+SUBSYSTEMS = ("traffic", "demand", "sensing", "fleet")
+
+
+@dataclass
+class Metrics:
+    """Per-tick records, preallocated (cheap to read: slice ``[: n]``)."""
+
+    time_s: np.ndarray
+    phase: np.ndarray
+    mean_aoi_s: np.ndarray
+    twin_error: np.ndarray
+    tasks_completed: np.ndarray
+    n: int = 0
+
+    @classmethod
+    def empty(cls, n: int) -> Metrics:
+        return cls(np.zeros(n), np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros(n, np.int64))
+
+    def record(self, t: float, phase: int, aoi: float, err: float, tasks: int) -> None:
+        i = self.n
+        if i >= len(self.time_s):  # horizon not a multiple of dt, or ticks past it
+            for name in ("time_s", "phase", "mean_aoi_s", "twin_error", "tasks_completed"):
+                arr = getattr(self, name)
+                setattr(self, name, np.concatenate([arr, np.zeros_like(arr)]))
+        self.time_s[i], self.phase[i], self.mean_aoi_s[i] = t, phase, aoi
+        self.twin_error[i], self.tasks_completed[i] = err, tasks
+        self.n = i + 1
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        n = self.n
+        return {
+            "time_s": self.time_s[:n], "phase": self.phase[:n], "mean_aoi_s": self.mean_aoi_s[:n],
+            "twin_error": self.twin_error[:n], "tasks_completed": self.tasks_completed[:n],
+        }
+
+
+class Simulator:
+    """Road network + background traffic + CAV fleet + digital twin, free of RL libraries.
+
+    ``controlled_phases`` lists the CAV phases (``TO_PICKUP``, ``TO_DROPOFF``) whose route
+    choices are left pending for an external controller; all others follow the autopilot.
+    """
+
+    def __init__(
+        self, config: CarShareConfig | str | None = None, network: RoadNetwork | None = None,
+        controlled_phases: tuple[int, ...] = (),
+    ) -> None:
+        cfg = config if isinstance(config, CarShareConfig) else load_config(config or "paper_campus")
+        self.cfg = cfg
+        self.net = network if network is not None else build_network(cfg.network)
+        self.n_cavs = cfg.fleet.n_cavs
+        self.dt = cfg.traffic.dt_s
+        self.horizon_s = cfg.horizon_s
+        self.controlled_phases = tuple(controlled_phases)
+        self.router = Router(self.net)
+        self.traffic = Traffic(cfg.traffic, self.net, self.n_cavs)
+        self.twin = DigitalTwin(cfg.sensing, self.net, cfg.traffic.v_min_mps)
+        self.tasks_source = make_task_source(cfg.demand, self.net)
+        self.phase_names = self.traffic.schedule.phase_names
+        self._start_nodes = None
+        if cfg.fleet.start_nodes is not None:
+            try:
+                self._start_nodes = np.array([self.net.node_index(x) for x in cfg.fleet.start_nodes])
+            except ConfigError as exc:
+                raise ConfigError(f"fleet.start_nodes: {exc}") from None
+        self._n_ticks = int(np.ceil(self.horizon_s / self.dt - 1e-9))
+        self.t = 0.0
+        self.reset(0)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int | np.random.SeedSequence | None = None) -> None:
+        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        rngs = dict(zip(SUBSYSTEMS, (np.random.default_rng(s) for s in ss.spawn(len(SUBSYSTEMS)))))
+        self.rngs = rngs
+        net, c = self.net, self.n_cavs
+        self.traffic.reset(rngs["traffic"])
+        self.twin.reset(rngs["sensing"])
+        self.tasks_source.reset(rngs["demand"])
+        self.fleet = Fleet.empty(c)
+        self.task_log = TaskLog()
+        self.metrics = Metrics.empty(self._n_ticks + 1)
+        self.info_gain_acc = np.zeros(c)  # [s] AoI reset by each CAV since last read
+        self.pickups_acc = np.zeros(c, np.int64)
+        self.dropoffs_acc = np.zeros(c, np.int64)
+        # warm-up: background traffic only, from -warmup_s to 0
+        warm = self.cfg.traffic.warmup_s
+        self.t = -warm if warm > 0 else 0.0
+        self.traffic.apply_schedule(0.0)
+        no_cav = np.full(c, -1, np.int64)
+        still = np.zeros(c, bool)
+        while self.t < -1e-9:
+            self.traffic.tick(no_cav, still)
+            self.t = min(0.0, self.t + self.dt)
+        self.t = 0.0
+        self._place_cavs(rngs["fleet"])
+        self.twin.sense(0.0, self.traffic.counts, self.cav_edge, self.cav_xy())
+        self._start_tasks()
+        self._handle_nodes(np.arange(c))
+        self._record()
+
+    def _place_cavs(self, rng: np.random.Generator) -> None:
+        net, veh, c = self.net, self.traffic.veh, self.n_cavs
+        if self._start_nodes is not None:
+            nodes = self._start_nodes
+        elif isinstance(self.tasks_source, ScriptedTrips):
+            nodes = np.array([self._scripted_start(i, rng) for i in range(c)])
+        else:
+            pool = getattr(self.tasks_source, "pickups", np.arange(net.num_nodes))
+            nodes = rng.choice(pool, size=c, replace=len(pool) < c)
+        counts = self.traffic.count()
+        for i, node in enumerate(nodes):
+            ins = net.in_edges[net.in_ptr[node] : net.in_ptr[node + 1]]
+            room = ins[counts[ins] < self.traffic.capacity[ins]]
+            e = int(rng.choice(room if len(room) else ins))
+            if counts[e] >= self.traffic.capacity[e]:
+                bg = np.flatnonzero(veh.active & (veh.edge == e))
+                bg = bg[bg >= c]
+                if len(bg):
+                    self.traffic._relocate(int(bg[0]))
+            veh.edge[i], veh.pos_m[i], veh.wait_s[i], veh.active[i] = e, net.length_m[e], 0.0, True
+            counts[e] += 1
+        self.traffic.counts = self.traffic.count()
+
+    def _scripted_start(self, cav: int, rng: np.random.Generator) -> int:
+        trip = self.tasks_source.first_trip(cav)
+        if trip is not None:
+            return trip.pickup
+        return int(rng.integers(self.net.num_nodes))
+
+    def _start_tasks(self) -> None:
+        for i in range(self.n_cavs):
+            self._next_task(i, self.cav_node(i))
+
+    # ------------------------------------------------------------------ CAV geometry
+    @property
+    def cav_edge(self) -> np.ndarray:
+        return self.traffic.veh.edge[: self.n_cavs]
+
+    def cav_at_node(self) -> np.ndarray:
+        """(C,) bool: the CAV stands at the end of its edge (at an intersection)."""
+        veh = self.traffic.veh
+        c = self.n_cavs
+        return veh.pos_m[:c] >= self.net.length_m[veh.edge[:c]]
+
+    def cav_node(self, i: int) -> int:
+        return int(self.net.edge_dst[self.traffic.veh.edge[i]])
+
+    def cav_xy(self) -> np.ndarray:
+        """(C, 2) positions [m]."""
+        net, veh, c = self.net, self.traffic.veh, self.n_cavs
+        e = veh.edge[:c]
+        frac = (veh.pos_m[:c] / net.length_m[e])[:, None]
+        a, b = net.node_xy[net.edge_src[e]], net.node_xy[net.edge_dst[e]]
+        return a + frac * (b - a)
+
+    # ------------------------------------------------------------------ tasks
+    def _next_task(self, i: int, node: int) -> None:
+        f, t = self.fleet, self.t
+        trip = self.tasks_source.next_task(i, node, t)
+        if trip is None:
+            f.set_phase(i, IDLE, t)
+            f.pickup[i] = f.dropoff[i] = -1
+            return
+        f.pickup[i], f.dropoff[i] = trip.pickup, trip.dropoff
+        f.task_start_s[i], f.task_pickup_s[i] = t, np.nan
+        if trip.start_loaded:
+            f.task_pickup_s[i] = t
+            f.set_phase(i, TO_DROPOFF, t)
+        else:
+            f.set_phase(i, TO_PICKUP, t)
+
+    def _handle_nodes(self, cavs: np.ndarray) -> None:
+        """Task events and next-edge needs of CAVs standing at a node."""
+        f, t = self.fleet, self.t
+        at_node = self.cav_at_node()
+        for i in cavs:
+            if not at_node[i] or f.next_edge[i] >= 0:
+                continue
+            node = self.cav_node(i)
+            for _ in range(4):  # a chain of events at one node: drop-off, next pickup here, ...
+                ph = f.phase[i]
+                if ph == IDLE:
+                    self._next_task(i, node)
+                    if f.phase[i] == IDLE:
+                        break
+                elif ph == TO_PICKUP and node == f.pickup[i]:
+                    f.task_pickup_s[i] = t
+                    f.dwell_until_s[i] = t + self.cfg.fleet.dwell_s
+                    f.set_phase(i, DWELL, t)
+                    self.pickups_acc[i] += 1
+                elif ph == DWELL and t >= f.dwell_until_s[i] - 1e-9:
+                    f.set_phase(i, TO_DROPOFF, t)
+                elif ph == TO_DROPOFF and node == f.dropoff[i]:
+                    self.task_log.add(
+                        int(i), int(f.pickup[i]), int(f.dropoff[i]), float(f.task_start_s[i]),
+                        float(f.task_pickup_s[i]), t, self.traffic.schedule.phase_index(t),
+                    )
+                    self.dropoffs_acc[i] += 1
+                    self._next_task(i, node)
+                else:
+                    break
+            f.pending[i] = f.phase[i] in (TO_PICKUP, TO_DROPOFF)
+        self._resolve_pending()
+
+    def legal_exits(self, cavs: np.ndarray) -> np.ndarray:
+        """(m, S) legal exits of the CAVs' nodes (slot order, -1 padded; no U-turn but at dead ends)."""
+        e = self.cav_edge[cavs]
+        return self.router.legal_exits(self.net.edge_dst[e], e)
+
+    def _resolve_pending(self) -> None:
+        f = self.fleet
+        pend = np.flatnonzero(f.pending)
+        if not len(pend):
+            return
+        legal = self.legal_exits(pend)
+        n_legal = (legal >= 0).sum(1)
+        forced = n_legal == 1
+        if forced.any():
+            rows = pend[forced]
+            f.next_edge[rows] = legal[forced].max(1)
+            f.pending[rows] = False
+        auto = ~forced & ~np.isin(f.phase[pend], self.controlled_phases)
+        if auto.any():
+            rows = pend[auto]
+            f.next_edge[rows] = self.autopilot(rows)
+            f.pending[rows] = False
+
+    # ------------------------------------------------------------------ decisions
+    def route_weights(self, beta: float) -> np.ndarray:
+        """(E,) the twin's AoI-weighted travel time for this β, at the current time."""
+        return self.twin.t_weighted(self.t, beta)
+
+    def autopilot(self, cavs: np.ndarray) -> np.ndarray:
+        """The analytic next hop for each CAV at a node: β = routing.beta when empty, 0 when loaded."""
+        cavs = np.asarray(cavs, dtype=np.int64)
+        f = self.fleet
+        out = np.full(len(cavs), -1, np.int64)
+        target = f.target()[cavs]
+        e = self.cav_edge[cavs]
+        for beta, mask in ((self.cfg.routing.beta, f.phase[cavs] == TO_PICKUP), (0.0, f.phase[cavs] == TO_DROPOFF)):
+            if mask.any():
+                w = self.route_weights(beta)
+                out[mask] = self.router.next_hops(self.net.edge_dst[e[mask]], e[mask], target[mask], w)
+        return out
+
+    def pending_decisions(self) -> np.ndarray:
+        """CAVs waiting for an external route choice."""
+        return np.flatnonzero(self.fleet.pending)
+
+    def set_next_edges(self, cavs, edges) -> None:
+        """Give CAVs standing at a node their next edge (must be a legal exit)."""
+        cavs = np.atleast_1d(np.asarray(cavs, dtype=np.int64))
+        edges = np.atleast_1d(np.asarray(edges, dtype=np.int64))
+        legal = self.legal_exits(cavs)
+        ok = (legal == edges[:, None]).any(1) & (edges >= 0)
+        if not ok.all():
+            i = int(np.flatnonzero(~ok)[0])
+            raise ValueError(
+                f"edge {int(edges[i])} is not a legal exit for CAV {int(cavs[i])} at node"
+                f" '{self.net.node_ids[self.cav_node(int(cavs[i]))]}'"
+            )
+        self.fleet.next_edge[cavs] = edges
+        self.fleet.pending[cavs] = False
+
+    # ------------------------------------------------------------------ time
+    @property
+    def done(self) -> bool:
+        return self.t >= self.horizon_s - 1e-9
+
+    def tick(self) -> None:
+        """Advance one ``dt`` (see the module docstring for the order)."""
+        f = self.fleet
+        if f.pending.any():
+            # an external controller did not decide: the autopilot does
+            rows = np.flatnonzero(f.pending)
+            f.next_edge[rows] = self.autopilot(rows)
+            f.pending[rows] = False
+        self.traffic.apply_schedule(self.t)
+        moving = (f.phase == TO_PICKUP) | (f.phase == TO_DROPOFF)
+        entered = self.traffic.tick(f.next_edge, moving)
+        f.next_edge[entered] = -1
+        self.t = self.t + self.dt
+        gain = self.twin.sense(self.t, self.traffic.counts, self.cav_edge, self.cav_xy())
+        self.info_gain_acc += gain
+        arrived = np.flatnonzero((f.next_edge < 0) & self.cav_at_node())
+        if len(arrived):
+            self._handle_nodes(arrived)
+        self._record()
+
+    def run_until_decision(self, max_duration_s: float = np.inf) -> float:
+        """Tick until some CAV waits for an external decision, ``max_duration_s`` passed, or
+        the horizon; returns the simulated time advanced [s]."""
+        t0 = self.t
+        while not self.done:
+            self.tick()
+            if self.fleet.pending.any() or self.t - t0 >= max_duration_s - 1e-9:
+                break
+        return self.t - t0
+
+    def run(self, until_s: float | None = None) -> None:
+        """Run under the autopilot until ``until_s`` (default: the horizon)."""
+        end = self.horizon_s if until_s is None else until_s
+        while self.t < end - 1e-9:
+            self.tick()
+
+    # ------------------------------------------------------------------ metrics
+    def _record(self) -> None:
+        t = self.t
+        k_true = self.traffic.density()
+        self.metrics.record(
+            t, self.traffic.schedule.phase_index(t), self.twin.mean_aoi(t), self.twin.error(k_true),
+            len(self.task_log),
+        )
+
+    def summary(self) -> dict:
+        """The paper's metrics per traffic phase: tasks/min and peak spatial mean AoI."""
+        m = self.metrics.as_dict()
+        tasks = self.task_log.table()
+        sched = self.traffic.schedule
+        out = {"phases": {}, "total_tasks": int(len(self.task_log)), "sim_time_s": float(self.t)}
+        bounds = list(sched.phase_starts) + [self.horizon_s]
+        for p, name in enumerate(sched.phase_names):
+            start, end = bounds[p], min(bounds[p + 1], self.t)
+            if end <= start:
+                continue
+            sel = m["phase"] == p
+            n_tasks = int((tasks["phase"] == p).sum())
+            out["phases"][name] = {
+                "start_s": float(start), "end_s": float(end), "tasks": n_tasks,
+                "tasks_per_min": n_tasks / ((end - start) / 60.0),
+                "peak_mean_aoi_s": float(m["mean_aoi_s"][sel].max()) if sel.any() else float("nan"),
+                "mean_aoi_s": float(m["mean_aoi_s"][sel].mean()) if sel.any() else float("nan"),
+            }
+        return out

@@ -1,0 +1,356 @@
+"""Mesoscopic traffic: vehicles on edges, Greenshields speeds, random turns, spillback.
+
+Every vehicle, background or CAV, is a row of the struct-of-arrays :class:`Vehicles`. Rows
+``0 … n_cavs-1`` are the CAVs; the rest are background vehicles that turn at random at every
+intersection, like AWSIM's RandomTrafficSimulator.
+
+Model (one tick of ``dt`` seconds)
+----------------------------------
+1. Density per lane ``k = n / (length · lanes_eff)`` counts every vehicle on the edge.
+2. Speed ``v = max(v_min, v_free_eff · (1 − k / k_max))`` (Greenshields), where incidents
+   scale ``v_free`` (``speed_factor``) and lanes (``capacity_factor``).
+3. Vehicles advance ``v · dt`` and stop at the end of their edge.
+4. A background vehicle at the end of its edge draws its next edge among the exits that are
+   not full, by turn weight (no U-turn, except at a dead end). A CAV takes the edge it was
+   given. Entries compete for free space in random order; who finds no space waits
+   (spillback). The free space of an edge is measured at the start of the tick.
+5. A background vehicle stuck longer than ``max_wait_s`` is teleported to a random edge with
+   free space (as SUMO's teleport does); a stuck CAV pushes one background vehicle off its
+   target edge by the same teleport, and enters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from carshare_env.config import TrafficConfig
+from carshare_env.core.network import RoadNetwork
+from carshare_env.core.travel_time import greenshields_speed
+
+STRAIGHT, LEFT, RIGHT, UTURN = 0, 1, 2, 3
+
+
+def turn_class(bearing_in_deg: np.ndarray, bearing_out_deg: np.ndarray) -> np.ndarray:
+    """Classify turns: straight (|Δ| < 45°), right (45–135° clockwise), left, U-turn (> 135°)."""
+    delta = np.mod(bearing_out_deg - bearing_in_deg + 180.0, 360.0) - 180.0
+    out = np.full(delta.shape, STRAIGHT, dtype=np.int8)
+    out[(delta >= 45.0) & (delta <= 135.0)] = RIGHT
+    out[(delta <= -45.0) & (delta >= -135.0)] = LEFT
+    out[np.abs(delta) > 135.0] = UTURN
+    return out
+
+
+@dataclass
+class TurnTable:
+    succ: np.ndarray  # (E, S) successor edges of each edge, -1 padded, slot order
+    weight: np.ndarray  # (E, S) turn weight, 0 for padding and for U-turns (but at dead ends)
+    legal: np.ndarray  # (E, S) bool: a legal next edge (no U-turn unless dead end)
+
+    @classmethod
+    def build(cls, net: RoadNetwork, straight: float, left: float, right: float) -> TurnTable:
+        node_exits = exit_table(net)
+        succ = node_exits[net.edge_dst]  # (E, S)
+        valid = succ >= 0
+        safe = np.where(valid, succ, 0)
+        is_uturn = valid & (succ == net.reverse_edge[:, None])
+        n_exits = valid.sum(1, keepdims=True)
+        legal = valid & (~is_uturn | (n_exits == 1))
+        cls_ = turn_class(net.bearing_deg[:, None], net.bearing_deg[safe])
+        w = np.choose(np.minimum(cls_, 2), [straight, left, right]).astype(np.float64)
+        w = np.where(legal, w, 0.0)
+        # a legal exit whose turn class has weight 0 is never drawn; if every legal exit has
+        # weight 0, fall back to uniform so that vehicles never get stuck by configuration
+        dead = legal.any(1) & (w.sum(1) == 0)
+        w[dead] = legal[dead].astype(np.float64)
+        return cls(succ=succ, weight=w, legal=legal)
+
+
+def exit_table(net: RoadNetwork) -> np.ndarray:
+    """(N, S) exits of each node in slot order, -1 padded (S = max out-degree)."""
+    deg = net.out_degree()
+    s = max(1, int(deg.max()))
+    table = np.full((net.num_nodes, s), -1, dtype=np.int64)
+    rows = np.repeat(np.arange(net.num_nodes), deg)
+    cols = net.slot_of_edge[net.out_edges]
+    table[rows, cols] = net.out_edges
+    return table
+
+
+class Schedule:
+    """Background volume, incidents and named phases over time (piecewise constant)."""
+
+    def __init__(self, cfg: TrafficConfig, net: RoadNetwork) -> None:
+        self.phase_names = [p.name for p in cfg.phases]
+        self.phase_starts = np.array([p.start_s for p in cfg.phases])
+        self.volume_times = np.array([0.0] + [v.time_s for v in cfg.volume if v.time_s > 0])
+        first = [v.n_vehicles for v in cfg.volume if v.time_s == 0]
+        self.volume_levels = np.array(
+            [first[0] if first else cfg.n_vehicles] + [v.n_vehicles for v in cfg.volume if v.time_s > 0]
+        )
+        self.incidents = []
+        for i, inc in enumerate(cfg.incidents):
+            try:
+                edges = np.array([net.edge_index(u, v) for u, v in inc.edges], dtype=np.int64)
+            except ValueError as exc:
+                raise type(exc)(f"traffic.incidents[{i}] ('{inc.name}'): {exc}") from None
+            self.incidents.append(
+                (inc.start_s, inc.end_s, edges, inc.speed_factor, inc.capacity_factor, inc.jam_fraction)
+            )
+        self.max_vehicles = int(max(self.volume_levels.max(), cfg.n_vehicles))
+        # stopped vehicles of incidents with a jam_fraction: rows reserved after the background
+        self.max_stalled = int(sum(np.ceil(inc[5] * net.capacity[inc[2]]).sum() for inc in self.incidents))
+        points = {0.0, *self.volume_times.tolist()}
+        for start, end, *_ in self.incidents:
+            points.update((start, end))
+        self.breakpoints = np.array(sorted(points))
+
+    def phase_index(self, t: float) -> int:
+        return int(np.searchsorted(self.phase_starts, t, side="right") - 1) if t >= 0 else 0
+
+    def volume(self, t: float) -> int:
+        return int(self.volume_levels[max(0, np.searchsorted(self.volume_times, t, side="right") - 1)])
+
+    def factors(self, t: float, num_edges: int) -> tuple[np.ndarray, np.ndarray]:
+        speed = np.ones(num_edges)
+        cap = np.ones(num_edges)
+        for start, end, edges, sf, cf, _ in self.incidents:
+            if start <= t < end:
+                speed[edges] *= sf
+                cap[edges] *= cf
+        return speed, cap
+
+    def jams(self, t: float) -> list[tuple[np.ndarray, float]]:
+        """(edges, jam_fraction) of the incidents active at ``t`` that hold stopped vehicles."""
+        return [(inc[2], inc[5]) for inc in self.incidents if inc[5] > 0 and inc[0] <= t < inc[1]]
+
+    def segment(self, t: float) -> int:
+        """Index of the schedule segment containing ``t`` (changes when anything changes)."""
+        return int(np.searchsorted(self.breakpoints, t, side="right"))
+
+
+@dataclass
+class Vehicles:
+    edge: np.ndarray  # (V,) int64 current edge
+    pos_m: np.ndarray  # (V,) [m] distance from the edge's start
+    wait_s: np.ndarray  # (V,) [s] time spent waiting at the end of the edge
+    active: np.ndarray  # (V,) bool: on the road
+    n_cavs: int
+
+    @classmethod
+    def empty(cls, n_cavs: int, n_background: int) -> Vehicles:
+        v = n_cavs + n_background
+        return cls(
+            edge=np.zeros(v, dtype=np.int64), pos_m=np.zeros(v), wait_s=np.zeros(v),
+            active=np.zeros(v, dtype=bool), n_cavs=n_cavs,
+        )
+
+
+class Traffic:
+    """Moves every vehicle one tick; knows nothing about tasks, twins or RL."""
+
+    def __init__(self, cfg: TrafficConfig, net: RoadNetwork, n_cavs: int) -> None:
+        self.cfg, self.net, self.n_cavs = cfg, net, n_cavs
+        self.schedule = Schedule(cfg, net)
+        tw = cfg.turn_weights
+        self.turns = TurnTable.build(net, tw.straight, tw.left, tw.right)
+        self.reset(np.random.default_rng(0))
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Empty road, no schedule applied yet; ``rng`` is the traffic subsystem's generator."""
+        net, n_cavs = self.net, self.n_cavs
+        self.rng = rng
+        n_bg = self.schedule.max_vehicles
+        self.veh = Vehicles.empty(n_cavs, n_bg + self.schedule.max_stalled)
+        self._stalled = np.arange(n_cavs + n_bg, len(self.veh.edge))  # rows of stopped vehicles
+        self.speed_factor = np.ones(net.num_edges)
+        self.capacity_factor = np.ones(net.num_edges)
+        self.lanes_eff = net.lanes.copy()
+        self.capacity = net.capacity.copy()
+        self._segment = -1
+        self.counts = np.zeros(net.num_edges, dtype=np.int64)
+        self.speed_mps = net.speed_mps.copy()
+        self.teleports = 0
+        self._bg = np.arange(n_cavs, n_cavs + n_bg)
+
+    # ------------------------------------------------------------------ schedule
+    def apply_schedule(self, t: float) -> None:
+        seg = self.schedule.segment(t)
+        if seg == self._segment:
+            return
+        self._segment = seg
+        net = self.net
+        self.speed_factor, self.capacity_factor = self.schedule.factors(t, net.num_edges)
+        self.lanes_eff = net.lanes * self.capacity_factor
+        self.capacity = np.maximum(
+            1, np.floor(net.k_max_vpm * net.length_m * self.lanes_eff + 1e-9)
+        ).astype(np.int64)
+        self.set_background_volume(self.schedule.volume(t))
+        self._place_jams(t)
+
+    def _place_jams(self, t: float) -> None:
+        """Stopped queues of active incidents: ``jam_fraction`` of each edge's capacity, as far
+        as there is room; they count in density, block space, and vanish when it clears."""
+        veh, net = self.veh, self.net
+        veh.active[self._stalled] = False
+        free_rows = iter(self._stalled)
+        counts = self.count()
+        for edges, frac in self.schedule.jams(t):
+            for e in edges:
+                n = int(min(np.floor(frac * self.capacity[e]), max(0, self.capacity[e] - counts[e])))
+                for k in range(n):
+                    r = next(free_rows)
+                    veh.edge[r], veh.pos_m[r], veh.active[r] = e, net.length_m[e] * (k + 0.5) / n, True
+                counts[e] += n
+
+    def set_background_volume(self, target: int) -> None:
+        veh = self.veh
+        bg_active = self._bg[veh.active[self._bg]]
+        diff = target - len(bg_active)
+        if diff < 0:
+            gone = self.rng.choice(bg_active, size=-diff, replace=False)
+            veh.active[gone] = False
+        elif diff > 0:
+            idle = self._bg[~veh.active[self._bg]][:diff]
+            self._insert(idle)
+
+    def _insert(self, rows: np.ndarray) -> None:
+        """Place vehicles on random edges with free space, spread by free space."""
+        veh, net = self.veh, self.net
+        counts = self.count()
+        free = np.maximum(0, self.capacity - counts).astype(np.float64)
+        if free.sum() < len(rows):
+            raise ValueError(
+                f"cannot place {len(rows)} background vehicles: the network holds only {int(free.sum())}"
+                " more (lower traffic.n_vehicles / traffic.volume, or raise network.k_max_vpm)"
+            )
+        # draw edges one by one without exceeding capacity: repeat edge ids by free slots
+        slots = np.repeat(np.arange(net.num_edges), free.astype(np.int64))
+        chosen = self.rng.choice(slots, size=len(rows), replace=False)
+        veh.edge[rows] = chosen
+        veh.pos_m[rows] = self.rng.uniform(0.0, 1.0, len(rows)) * net.length_m[chosen]
+        veh.wait_s[rows] = 0.0
+        veh.active[rows] = True
+
+    # ------------------------------------------------------------------ state
+    def count(self) -> np.ndarray:
+        veh = self.veh
+        return np.bincount(veh.edge[veh.active], minlength=self.net.num_edges)
+
+    def density(self, counts: np.ndarray | None = None) -> np.ndarray:
+        """True density per lane on the map's lanes [veh/m per lane] (what a sensor measures)."""
+        counts = self.counts if counts is None else counts
+        return counts / (self.net.length_m * self.net.lanes)
+
+    def speeds(self, counts: np.ndarray) -> np.ndarray:
+        net = self.net
+        k_eff = counts / (net.length_m * self.lanes_eff)
+        return greenshields_speed(net.speed_mps * self.speed_factor, k_eff, net.k_max_vpm, self.cfg.v_min_mps)
+
+    # ------------------------------------------------------------------ one tick
+    def tick(self, cav_next_edge: np.ndarray, cav_moving: np.ndarray) -> np.ndarray:
+        """Advance every vehicle by ``dt``.
+
+        ``cav_next_edge`` (C,) is the edge each CAV takes at the end of its edge (-1: none
+        yet); ``cav_moving`` (C,) is False for a CAV that holds still (dwelling, idle).
+        Returns a (C,) bool array: the CAVs that entered a new edge this tick.
+        """
+        veh, net, dt = self.veh, self.net, self.cfg.dt_s
+        c = veh.n_cavs
+        counts = self.count()
+        speed = self.speeds(counts)
+        self.speed_mps = speed
+        length = net.length_m[veh.edge]
+        moving = veh.active.copy()
+        moving[:c] &= cav_moving
+        moving[self._stalled] = False
+        raw = veh.pos_m + np.where(moving, speed[veh.edge] * dt, 0.0)
+        veh.pos_m = np.minimum(raw, length)
+        excess = raw - veh.pos_m
+        at_end = moving & (veh.pos_m >= length)
+
+        rows = np.flatnonzero(at_end)
+        want = np.full(len(rows), -1, dtype=np.int64)
+        is_cav = rows < c
+        free = self.capacity - counts
+        if is_cav.any():
+            want[is_cav] = cav_next_edge[rows[is_cav]]
+        bg = ~is_cav
+        if bg.any():
+            want[bg] = self._draw_exits(veh.edge[rows[bg]], free)
+        entered_cav = np.zeros(c, dtype=bool)
+        ok = want >= 0
+        if ok.any():
+            cand, targets = rows[ok], want[ok]
+            accepted = self._resolve(targets, free)
+            movers, dest = cand[accepted], targets[accepted]
+            veh.edge[movers] = dest
+            veh.pos_m[movers] = np.minimum(excess[movers], 0.999 * net.length_m[dest])
+            veh.wait_s[movers] = 0.0
+            entered_cav[movers[movers < c]] = True
+            stuck = np.setdiff1d(rows, movers, assume_unique=True)
+        else:
+            stuck = rows
+        veh.wait_s[stuck] += dt
+        late = stuck[veh.wait_s[stuck] > self.cfg.max_wait_s]
+        if len(late):
+            entered_cav |= self._teleport(late, cav_next_edge)
+        self.counts = self.count()
+        return entered_cav
+
+    def _draw_exits(self, edges: np.ndarray, free: np.ndarray) -> np.ndarray:
+        succ = self.turns.succ[edges]
+        w = self.turns.weight[edges] * (free[np.where(succ >= 0, succ, 0)] > 0)
+        total = w.sum(1)
+        cum = np.cumsum(w, axis=1)
+        u = self.rng.random(len(edges)) * total
+        pick = np.minimum((cum <= u[:, None]).sum(1), succ.shape[1] - 1)
+        out = succ[np.arange(len(edges)), pick]
+        out[total <= 0] = -1
+        return out
+
+    def _resolve(self, targets: np.ndarray, free: np.ndarray) -> np.ndarray:
+        """Random-priority admission: at most ``free[e]`` entries into each edge ``e``."""
+        m = len(targets)
+        order = self.rng.permutation(m)
+        t_ord = targets[order]
+        srt = np.argsort(t_ord, kind="stable")
+        ts = t_ord[srt]
+        starts = np.flatnonzero(np.r_[True, ts[1:] != ts[:-1]])
+        rank = np.arange(m) - np.repeat(starts, np.diff(np.r_[starts, m]))
+        accepted = np.empty(m, dtype=bool)
+        accepted[order[srt]] = rank < free[ts]
+        return accepted
+
+    def _teleport(self, rows: np.ndarray, cav_next_edge: np.ndarray) -> np.ndarray:
+        veh, net = self.veh, self.net
+        c = veh.n_cavs
+        entered = np.zeros(c, dtype=bool)
+        for r in rows:  # rare: only vehicles stuck for max_wait_s
+            if r < c:
+                target = cav_next_edge[r]
+                if target < 0:
+                    continue
+                others = np.flatnonzero(veh.active & (veh.edge == target))
+                others = others[(others >= c) & (others < self._stalled[0] if len(self._stalled) else True)]
+                if self.count()[target] >= self.capacity[target]:
+                    if len(others) == 0:
+                        continue
+                    self._relocate(others[self.rng.integers(len(others))])
+                veh.edge[r], veh.pos_m[r], veh.wait_s[r] = target, 0.0, 0.0
+                entered[r] = True
+            else:
+                self._relocate(r)
+        return entered
+
+    def _relocate(self, r: int) -> None:
+        veh, net = self.veh, self.net
+        counts = self.count()
+        free = np.flatnonzero(counts < self.capacity)
+        free = free[free != veh.edge[r]]
+        if len(free) == 0:
+            return
+        e = free[self.rng.integers(len(free))]
+        veh.edge[r], veh.pos_m[r], veh.wait_s[r] = e, 0.0, 0.0
+        self.teleports += 1

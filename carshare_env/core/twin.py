@@ -1,0 +1,171 @@
+"""Sensing and the digital twin: last-seen density ``k_hat``, last-update time ``u'``, AoI.
+
+- An RSU covers a fixed set of edges (explicit, or every edge within its range of its
+  position) and observes them every tick.
+- A CAV observes the edge it is on and every edge within ``cav_radius_m`` of its position
+  (point-to-segment distance).
+- An observation copies the edge's true density into ``k_hat`` and sets ``u'`` to the
+  observation time. With ``miss_prob`` each vehicle is missed with that probability; with
+  ``delay_s`` the twin receives the data that many seconds late (so AoI starts at the delay).
+- ``AoI_m(t) = t − u'_m``; at reset ``k_hat = 0`` (free flow) and ``u' = 0``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from carshare_env.config import ConfigError, SensingConfig
+from carshare_env.core.network import RoadNetwork
+from carshare_env.core.travel_time import aoi_weighted, t_dynamic
+
+
+def rsu_coverage(cfg: SensingConfig, net: RoadNetwork) -> np.ndarray:
+    """(E,) bool: edges covered by at least one RSU."""
+    covered = np.zeros(net.num_edges, dtype=bool)
+    for i, rsu in enumerate(cfg.rsus):
+        where = f"sensing.rsus[{i}] ('{rsu.name}')"
+        try:
+            if rsu.edges is not None:
+                covered[[net.edge_index(u, v) for u, v in rsu.edges]] = True
+            if rsu.range_m is not None:
+                if rsu.node is not None:
+                    xy = net.node_xy[net.node_index(rsu.node)]
+                else:
+                    xy = np.array([rsu.x_m, rsu.y_m], dtype=np.float64)
+                covered |= net.segment_distance(xy[None, :])[0] <= rsu.range_m
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+    return covered
+
+
+def sensing_candidates(net: RoadNetwork, radius_m: float) -> np.ndarray:
+    """(E, C) for each edge, the edges that a CAV anywhere on it may see (-1 padded).
+
+    A superset: edges within ``radius_m`` of the edge's segment; the exact test against the
+    CAV's position runs each tick on these candidates only.
+    """
+    e = net.num_edges
+    a, b = net.node_xy[net.edge_src], net.node_xy[net.edge_dst]
+    mid = 0.5 * (a + b)
+    half = 0.5 * net.length_m
+    lists = []
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(mid)
+    max_half = float(half.max())
+    for i in range(e):
+        near = np.asarray(tree.query_ball_point(mid[i], radius_m + half[i] + max_half), dtype=np.int64)
+        if len(near):
+            # distance from edge i's segment to each candidate segment, sampled along edge i
+            pts = a[i] + np.linspace(0.0, 1.0, 9)[:, None] * (b[i] - a[i])
+            d = net.segment_distance(pts, near).min(0)
+            near = near[d <= radius_m + net.length_m[i] / 16.0 + 1e-9]
+        lists.append(np.union1d(near, [i]))
+    width = max(len(x) for x in lists)
+    table = np.full((e, width), -1, dtype=np.int64)
+    for i, near in enumerate(lists):
+        table[i, : len(near)] = near
+    return table
+
+
+class DigitalTwin:
+    """The cloud twin: per-edge ``k_hat``, ``u'`` and the derived travel times."""
+
+    def __init__(self, cfg: SensingConfig, net: RoadNetwork, v_min_mps: float) -> None:
+        self.cfg, self.net, self.v_min_mps = cfg, net, v_min_mps
+        self.rsu_covered = rsu_coverage(cfg, net)  # (E,) bool
+        self._rsu_edges = np.flatnonzero(self.rsu_covered)
+        self.candidates = sensing_candidates(net, cfg.cav_radius_m) if cfg.cav_radius_m > 0 else None
+        if isinstance(cfg.aoi_edges, str):
+            mask = np.ones(net.num_edges, bool) if cfg.aoi_edges == "all" else ~self.rsu_covered
+        else:
+            mask = np.zeros(net.num_edges, bool)
+            try:
+                mask[[net.edge_index(u, v) for u, v in cfg.aoi_edges]] = True
+            except ConfigError as exc:
+                raise ConfigError(f"sensing.aoi_edges: {exc}") from None
+        if not mask.any():
+            raise ConfigError("sensing.aoi_edges selects no edge (every edge is under an RSU?)")
+        self.aoi_mask = mask
+        self._aoi_edges = np.flatnonzero(mask)
+        self.reset(np.random.default_rng(0))
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Initial twin: ``k_hat = 0`` (free flow), ``u' = 0``; ``rng`` draws detection misses."""
+        self.rng = rng
+        e = self.net.num_edges
+        self.k_hat = np.zeros(e)  # (E,) [veh/m per lane] last seen density
+        self.u_prime = np.zeros(e)  # (E,) [s] time of the data the twin holds
+        self._queue: deque = deque()
+
+    # ------------------------------------------------------------------ sensing
+    def sense(self, t: float, counts: np.ndarray, cav_edge: np.ndarray, cav_xy: np.ndarray) -> np.ndarray:
+        """Observe at time ``t``; returns each CAV's information gain [s] (the AoI it reset).
+
+        ``counts`` (E,) vehicles per edge; ``cav_edge`` (C,) and ``cav_xy`` (C, 2) the CAVs'
+        edges and positions. An edge refreshed by several sensors in the same tick splits its
+        AoI equally between them (an RSU counts as one sensor).
+        """
+        net = self.net
+        c = len(cav_edge)
+        if self.candidates is not None:
+            cand = self.candidates[cav_edge]  # (C, W)
+            valid = cand >= 0
+            safe = np.where(valid, cand, 0)
+            d = net.segment_distance(cav_xy, safe)
+            seen = valid & ((d <= self.cfg.cav_radius_m) | (safe == cav_edge[:, None]))
+            cav_idx = np.nonzero(seen)[0]
+            edges = safe[seen]
+        else:
+            cav_idx, edges = np.arange(c), cav_edge.copy()
+        n_sensors = np.bincount(edges, minlength=net.num_edges) + self.rsu_covered
+        aoi_before = np.maximum(0.0, t - self.u_prime)
+        gain = np.bincount(cav_idx, weights=aoi_before[edges] / n_sensors[edges], minlength=c)
+        observed = np.flatnonzero(n_sensors > 0)
+        detected = counts[observed]
+        if self.cfg.miss_prob > 0:
+            detected = self.rng.binomial(detected, 1.0 - self.cfg.miss_prob)
+        k_obs = detected / (net.length_m[observed] * net.lanes[observed])
+        if self.cfg.delay_s > 0:
+            self._queue.append((t + self.cfg.delay_s, t, observed, k_obs))
+            self.deliver(t)
+        else:
+            self.k_hat[observed] = k_obs
+            self.u_prime[observed] = t
+        return gain
+
+    def deliver(self, t: float) -> None:
+        """Apply delayed observations that have reached the cloud by ``t``."""
+        while self._queue and self._queue[0][0] <= t + 1e-9:
+            _, t_obs, edges, k_obs = self._queue.popleft()
+            newer = self.u_prime[edges] <= t_obs
+            self.k_hat[edges[newer]] = k_obs[newer]
+            self.u_prime[edges[newer]] = t_obs
+
+    # ------------------------------------------------------------------ derived arrays
+    def aoi(self, t: float) -> np.ndarray:
+        """(E,) Age of Information ``t − u'`` [s]."""
+        return np.maximum(0.0, t - self.u_prime)
+
+    def mean_aoi(self, t: float) -> float:
+        """Spatially averaged AoI over the configured edge set [s]."""
+        return float(max(0.0, t - self.u_prime[self._aoi_edges].mean()))
+
+    @property
+    def t_free(self) -> np.ndarray:
+        return self.net.t_free_s
+
+    def t_dynamic(self) -> np.ndarray:
+        """(E,) Greenshields travel time on the twin's ``k_hat`` (static map's v_free, k_max) [s]."""
+        net = self.net
+        return t_dynamic(net.length_m, net.speed_mps, self.k_hat, net.k_max_vpm, self.v_min_mps)
+
+    def t_weighted(self, t: float, beta: float) -> np.ndarray:
+        """(E,) the paper's AoI-weighted travel time (eq. 2) [s]."""
+        return aoi_weighted(self.t_dynamic(), self.net.t_free_s, self.aoi(t), beta)
+
+    def error(self, k_true: np.ndarray) -> float:
+        """Twin error: mean |k_hat − k| over all edges [veh/m per lane]."""
+        return float(np.abs(self.k_hat - k_true).mean())
