@@ -74,9 +74,6 @@ class NetworkConfig(_Strict):
     disconnected: Literal["largest_scc", "error"] = Field(
         "largest_scc", description="a graph that is not strongly connected is reduced (with a warning) or rejected"
     )
-    max_out_degree: int = Field(
-        6, ge=1, le=64, description="[-] exits a node may have (the env's action slots, max_slots)"
-    )
 
 
 # --------------------------------------------------------------------------- traffic
@@ -227,6 +224,36 @@ class RoutingConfig(_Strict):
     )
 
 
+class RewardConfig(_Strict):
+    delivery: float = Field(1.0, ge=-1e6, le=1e6, description="[1/task] per drop-off of this CAV")
+    pickup: float = Field(0.2, ge=-1e6, le=1e6, description="[1/pickup] per pickup of this CAV")
+    time_cost: float = Field(0.001, ge=0.0, le=1e6, description="[1/s] cost per simulated second")
+    info_gain: float = Field(
+        0.0005, ge=-1e6, le=1e6, description="[1/s] per second of AoI this CAV's sensing reset (shared)"
+    )
+    team_aoi: float = Field(
+        0.0, ge=0.0, le=1e6, description="[1/s^2] team penalty: spatial mean AoI integrated over the step"
+    )
+
+
+class EnvConfig(_Strict):
+    max_slots: int = Field(
+        6, ge=1, le=64, description="[-] exit slots per decision (action = 1 + max_slots); max out-degree of a map"
+    )
+    max_step_s: float = Field(60.0, gt=0.0, le=1e5, description="[s] longest simulated time of one env step")
+    invalid_action: Literal["noop", "raise"] = Field(
+        "noop", description="a masked or out-of-range action: treated as no-op and counted, or ValueError"
+    )
+    transport_control: Literal["autopilot", "policy"] = Field(
+        "autopilot", description="loaded CAVs: fastest route (β = 0, the paper) or the policy decides"
+    )
+    stale_threshold_s: float = Field(60.0, gt=0.0, le=1e6, description="[s] AoI above which an edge counts as stale")
+    time_scale_s: float = Field(
+        60.0, gt=0.0, le=1e6, description="[s] scale s of time features, observed as x / (x + s) in [0, 1)"
+    )
+    rewards: RewardConfig = RewardConfig()
+
+
 class CarShareConfig(_Strict):
     name: str = Field("custom", description="scenario name")
     horizon_s: float = Field(1500.0, gt=0.0, le=1e7, description="[s] simulated episode length")
@@ -236,6 +263,7 @@ class CarShareConfig(_Strict):
     fleet: FleetConfig = FleetConfig()
     demand: DemandConfig = DemandConfig()
     routing: RoutingConfig = RoutingConfig()
+    env: EnvConfig = EnvConfig()
 
     @model_validator(mode="after")
     def _check(self) -> CarShareConfig:

@@ -10,7 +10,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from carshare_env.config import ConfigError, GridConfig, NetworkConfig, PlanarConfig, SensingConfig
+from carshare_env.config import EnvConfig, ConfigError, GridConfig, NetworkConfig, PlanarConfig, SensingConfig
 from carshare_env.core.graphml import load_graphml
 from carshare_env.core.network import (
     CAMPUS_MAIN_MIDDLE,
@@ -65,7 +65,7 @@ def test_campus_size_connectivity_and_degree():
     net = _quiet(NetworkConfig())
     assert 25 <= net.num_nodes <= 40
     assert _strongly_connected(net)
-    assert net.out_degree().max() <= NetworkConfig().max_out_degree == 6
+    assert net.out_degree().max() <= EnvConfig().max_slots == 6
 
 
 def test_campus_main_road_middle_is_out_of_sight_of_the_northern_alternative():

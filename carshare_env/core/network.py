@@ -242,7 +242,7 @@ def from_networkx(
             if deg > max_out_degree:
                 raise NetworkError(
                     f"node '{label}' of network '{name}' has {deg} exits, more than max_slots ="
-                    f" {max_out_degree}; raise network.max_out_degree (the env's max_slots) to at least {deg}"
+                    f" {max_out_degree}; raise env.max_slots to at least {deg}"
                 )
     edges = list(dg.edges(data=True))
     return RoadNetwork(
@@ -426,11 +426,11 @@ def planar_graph(n_nodes: int, area_m: float, max_degree: int, lanes: int, speed
     return g
 
 
-def build_network(cfg: NetworkConfig) -> RoadNetwork:
-    """Build the network a config names."""
+def build_network(cfg: NetworkConfig, max_out_degree: int | None = 6) -> RoadNetwork:
+    """Build the network a config names; ``max_out_degree`` is the env's ``max_slots``."""
     common = dict(
         k_max_vpm=cfg.k_max_vpm, default_lanes=cfg.default_lanes, default_speed_mps=cfg.default_speed_mps,
-        disconnected=cfg.disconnected, max_out_degree=cfg.max_out_degree,
+        disconnected=cfg.disconnected, max_out_degree=max_out_degree,
     )
     if cfg.source == "campus":
         return from_networkx(campus_graph(), name="campus", **common)

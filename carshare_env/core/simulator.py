@@ -79,15 +79,19 @@ class Simulator:
 
     def __init__(
         self, config: CarShareConfig | str | None = None, network: RoadNetwork | None = None,
-        controlled_phases: tuple[int, ...] = (),
+        controlled_phases: tuple[int, ...] = (), controlled_cavs: np.ndarray | None = None,
     ) -> None:
         cfg = config if isinstance(config, CarShareConfig) else load_config(config or "paper_campus")
         self.cfg = cfg
-        self.net = network if network is not None else build_network(cfg.network)
+        self.net = network if network is not None else build_network(cfg.network, cfg.env.max_slots)
         self.n_cavs = cfg.fleet.n_cavs
         self.dt = cfg.traffic.dt_s
         self.horizon_s = cfg.horizon_s
         self.controlled_phases = tuple(controlled_phases)
+        # (C,) bool: whose decisions an external controller takes (default: every CAV)
+        self.controlled_cavs = (
+            np.ones(cfg.fleet.n_cavs, bool) if controlled_cavs is None else np.asarray(controlled_cavs, bool)
+        )
         self.router = Router(self.net)
         self.traffic = Traffic(cfg.traffic, self.net, self.n_cavs)
         self.twin = DigitalTwin(cfg.sensing, self.net, cfg.traffic.v_min_mps)
@@ -101,6 +105,7 @@ class Simulator:
                 raise ConfigError(f"fleet.start_nodes: {exc}") from None
         self._n_ticks = int(np.ceil(self.horizon_s / self.dt - 1e-9))
         self.t = 0.0
+        self._route_cache: dict = {}
         self.reset(0)
 
     # ------------------------------------------------------------------ reset
@@ -108,7 +113,8 @@ class Simulator:
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         rngs = dict(zip(SUBSYSTEMS, (np.random.default_rng(s) for s in ss.spawn(len(SUBSYSTEMS)))))
         self.rngs = rngs
-        net, c = self.net, self.n_cavs
+        self._route_cache.clear()
+        c = self.n_cavs
         self.traffic.reset(rngs["traffic"])
         self.twin.reset(rngs["sensing"])
         self.tasks_source.reset(rngs["demand"])
@@ -118,6 +124,7 @@ class Simulator:
         self.info_gain_acc = np.zeros(c)  # [s] AoI reset by each CAV since last read
         self.pickups_acc = np.zeros(c, np.int64)
         self.dropoffs_acc = np.zeros(c, np.int64)
+        self.cav_tasks = np.zeros(c, np.int64)  # tasks completed per CAV this episode
         # warm-up: background traffic only, from -warmup_s to 0
         warm = self.cfg.traffic.warmup_s
         self.t = -warm if warm > 0 else 0.0
@@ -232,6 +239,7 @@ class Simulator:
                         float(f.task_pickup_s[i]), t, self.traffic.schedule.phase_index(t),
                     )
                     self.dropoffs_acc[i] += 1
+                    self.cav_tasks[i] += 1
                     self._next_task(i, node)
                 else:
                     break
@@ -255,7 +263,7 @@ class Simulator:
             rows = pend[forced]
             f.next_edge[rows] = legal[forced].max(1)
             f.pending[rows] = False
-        auto = ~forced & ~np.isin(f.phase[pend], self.controlled_phases)
+        auto = ~forced & ~(np.isin(f.phase[pend], self.controlled_phases) & self.controlled_cavs[pend])
         if auto.any():
             rows = pend[auto]
             f.next_edge[rows] = self.autopilot(rows)
@@ -263,20 +271,48 @@ class Simulator:
 
     # ------------------------------------------------------------------ decisions
     def route_weights(self, beta: float) -> np.ndarray:
-        """(E,) the twin's AoI-weighted travel time for this β, at the current time."""
-        return self.twin.t_weighted(self.t, beta)
+        """(E,) the twin's AoI-weighted travel time for this β, at the current time (cached per tick)."""
+        key = (self.t, float(beta))
+        cache = self._route_cache
+        if cache.get("key") != self.t:
+            cache.clear()
+            cache["key"] = self.t
+        if key not in cache:
+            cache[key] = (self.twin.t_weighted(self.t, beta), {})
+        return cache[key][0]
+
+    def cost_rows(self, beta: float, targets: np.ndarray) -> np.ndarray:
+        """(len(targets), N) cost [s] from every node to each target under β (cached per tick)."""
+        w = self.route_weights(beta)
+        rows = self._route_cache[(self.t, float(beta))][1]
+        targets = np.asarray(targets, dtype=np.int64)
+        missing = np.unique(targets[[int(g) not in rows for g in targets]]) if len(targets) else targets
+        if len(missing):
+            dist = self.router.costs_to(missing, w)
+            for g, row in zip(missing, dist):
+                rows[int(g)] = row
+        return np.array([rows[int(g)] for g in targets]).reshape(len(targets), self.net.num_nodes)
+
+    def slot_costs(self, cavs: np.ndarray, beta: float, targets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(m, S) cost-to-target [s] via each legal exit slot (inf where illegal) and the exits."""
+        cavs = np.asarray(cavs, dtype=np.int64)
+        targets = self.fleet.target()[cavs] if targets is None else targets
+        ex = self.legal_exits(cavs)
+        safe = np.where(ex >= 0, ex, 0)
+        w = self.route_weights(beta)
+        dist = self.cost_rows(beta, np.maximum(targets, 0))
+        cost = w[safe] + dist[np.arange(len(cavs))[:, None], self.net.edge_dst[safe]]
+        return np.where(ex >= 0, cost, np.inf), ex
 
     def autopilot(self, cavs: np.ndarray) -> np.ndarray:
         """The analytic next hop for each CAV at a node: β = routing.beta when empty, 0 when loaded."""
         cavs = np.asarray(cavs, dtype=np.int64)
         f = self.fleet
         out = np.full(len(cavs), -1, np.int64)
-        target = f.target()[cavs]
-        e = self.cav_edge[cavs]
         for beta, mask in ((self.cfg.routing.beta, f.phase[cavs] == TO_PICKUP), (0.0, f.phase[cavs] == TO_DROPOFF)):
             if mask.any():
-                w = self.route_weights(beta)
-                out[mask] = self.router.next_hops(self.net.edge_dst[e[mask]], e[mask], target[mask], w)
+                cost, ex = self.slot_costs(cavs[mask], beta)
+                out[mask] = ex[np.arange(int(mask.sum())), np.argmin(cost, axis=1)]
         return out
 
     def pending_decisions(self) -> np.ndarray:

@@ -98,6 +98,7 @@ class DigitalTwin:
         e = self.net.num_edges
         self.k_hat = np.zeros(e)  # (E,) [veh/m per lane] last seen density
         self.u_prime = np.zeros(e)  # (E,) [s] time of the data the twin holds
+        self._u_obs = np.zeros(e)  # (E,) [s] time of the newest observation, delivered or in flight
         self._queue: deque = deque()
 
     # ------------------------------------------------------------------ sensing
@@ -121,9 +122,12 @@ class DigitalTwin:
         else:
             cav_idx, edges = np.arange(c), cav_edge.copy()
         n_sensors = np.bincount(edges, minlength=net.num_edges) + self.rsu_covered
-        aoi_before = np.maximum(0.0, t - self.u_prime)
+        # the AoI this observation resets when it arrives: the age since the newest observation
+        # (equal to ``t - u'`` without delay; with delay, data in flight is not counted twice)
+        aoi_before = np.maximum(0.0, t - self._u_obs)
         gain = np.bincount(cav_idx, weights=aoi_before[edges] / n_sensors[edges], minlength=c)
         observed = np.flatnonzero(n_sensors > 0)
+        self._u_obs[observed] = np.maximum(self._u_obs[observed], t)
         detected = counts[observed]
         if self.cfg.miss_prob > 0:
             detected = self.rng.binomial(detected, 1.0 - self.cfg.miss_prob)

@@ -1,0 +1,294 @@
+"""The PettingZoo parallel env: a thin adapter over :class:`~carshare_env.core.simulator.Simulator`."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from carshare_env.config import CarShareConfig, load_config
+from carshare_env.core.fleet import PHASE_NAMES, TO_DROPOFF, TO_PICKUP
+from carshare_env.core.simulator import Simulator
+from carshare_env.envs.observations import (
+    GLOBAL_FEATURES,
+    OWN_FEATURES,
+    SLOT_FEATURES,
+    SlotObservation,
+)
+from carshare_env.envs.rewards import COMPONENTS, reward_components
+
+INFO_KEYS = (
+    "action_mask", "reward_components", "dt_s", "sim_time_s", "phase", "tasks_completed", "mean_aoi_s",
+    "twin_error", "invalid_actions",
+)
+
+
+class CarShareParallelEnv(ParallelEnv):
+    """Cooperative autonomous car-sharing with a digital twin (PettingZoo parallel API).
+
+    **Agents.** ``cav_0 … cav_{n-1}``, one per connected autonomous vehicle
+    (``fleet.n_cavs``). The set is fixed for the episode; nobody terminates early.
+
+    **Decisions (event-driven).** ``step`` advances the simulator tick by tick (``dt_s``)
+    until some controlled CAV stands at an intersection with a route choice (two or more
+    legal exits), or for at most ``env.max_step_s``. Every CAV that reaches a decision in
+    that tick decides in the same step. By default the policy controls the empty phase
+    (to the pickup, where the paper explores); ``env.transport_control: policy`` hands it
+    the loaded phase too, otherwise loaded CAVs take the fastest route (β = 0).
+
+    **Action.** ``Discrete(1 + max_slots)``. ``0`` is the no-op: at a decision it means "the
+    autopilot's next hop" (the paper's AoI-weighted shortest path); elsewhere it does
+    nothing. ``1 + j`` takes exit slot ``j`` of the current intersection; slots are the
+    node's exits ordered by compass bearing (0° = north, clockwise). The mask (``np.int8``,
+    in ``obs[agent]["action_mask"]`` and ``infos[agent]["action_mask"]``) allows the no-op
+    always, and the legal exits at a decision: no U-turn, except at a dead end. A CAV
+    without a decision gets the no-op-only mask. A masked or out-of-range action is a no-op,
+    counted in ``infos[agent]["invalid_actions"]`` (``env.invalid_action: raise`` raises
+    ``ValueError`` instead).
+
+    **Observation.** ``Dict(observation=Box(0, 1, (D,), float32), action_mask=Box(0, 1,
+    (1 + max_slots,), int8))`` with ``D = 6 + 8·max_slots + 4`` (58 for 6 slots); no shape
+    depends on the map. Times, AoIs and costs are squashed ``x / (x + s)``,
+    ``s = env.time_scale_s`` (inf → 1).
+
+    ============================  =======  ==================================================
+    feature                       size     meaning
+    ============================  =======  ==================================================
+    phase one-hot                 4        idle, to_pickup, dwell, to_dropoff
+    time_in_phase                 1        squashed seconds since the phase began
+    at_decision                   1        1 if this CAV decides now
+    per slot ``j`` (× max_slots)  8        valid exit; T_free; twin T_dynamic; AoI; RSU flag;
+                                           other CAVs on/heading to it n/(n+1); cost to the
+                                           target via it under β = 0 and under routing.beta
+    mean_aoi                      1        squashed spatial mean AoI
+    stale_fraction                1        share of edges with AoI > env.stale_threshold_s
+    traffic_phase                 1        phase index / (number of phases − 1)
+    episode_progress              1        sim time / horizon
+    ============================  =======  ==================================================
+
+    Slot features are filled only for CAVs at a decision (zeros otherwise).
+
+    **Reward.** The sum of weighted components (``env.rewards``), each in
+    ``infos[agent]["reward_components"]``: delivery (per drop-off), pickup, time cost
+    (per simulated second), information gain (AoI this CAV's sensing reset, split equally
+    between sensors that refreshed the same edge) and a team AoI penalty (spatial mean AoI
+    integrated over the step).
+
+    **Episode end.** Truncation for every agent at ``horizon_s`` of simulated time, or after
+    ``max_cycles`` steps, whichever is first; ``agents`` is then empty.
+
+    **Infos.** ``action_mask, reward_components, dt_s, sim_time_s, phase (traffic phase
+    name), tasks_completed (fleet total), mean_aoi_s, twin_error, invalid_actions`` (this
+    agent's count), plus ``cav_phase`` and ``cav_tasks_completed``.
+
+    **State.** ``state()`` is every agent's observation concatenated (for centralised critics).
+
+    **Arguments.** ``scenario`` (shipped name or YAML path), ``config`` (a
+    :class:`CarShareConfig` or mapping; replaces the scenario), ``render_mode`` (None),
+    ``max_cycles`` (steps per episode, None = horizon only), ``**overrides`` (nested dicts
+    deep-merged into the config, e.g. ``routing={"beta": 0.05}``).
+
+    **Version history.** v0: initial release.
+    """
+
+    metadata = {"name": "carshare_env_v0", "render_modes": [], "is_parallelizable": True}
+
+    def __init__(
+        self, scenario: str = "paper_campus", config: CarShareConfig | dict | None = None,
+        render_mode: str | None = None, max_cycles: int | None = None, _controlled_cavs=None, **overrides: Any,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode '{render_mode}' is not supported (supported: None)")
+        if max_cycles is not None and (not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1):
+            raise ValueError(f"max_cycles must be a positive int or None, got {max_cycles!r}")
+        self.config = load_config(config if config is not None else scenario, overrides or None)
+        self.render_mode = render_mode
+        self.max_cycles = max_cycles
+        cfg = self.config
+        phases = (TO_PICKUP,) if cfg.env.transport_control == "autopilot" else (TO_PICKUP, TO_DROPOFF)
+        self.sim = Simulator(cfg, controlled_phases=phases, controlled_cavs=_controlled_cavs)
+        n = cfg.fleet.n_cavs
+        self.possible_agents = [f"cav_{i}" for i in range(n)]
+        self.agents: list[str] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self.max_slots = cfg.env.max_slots
+        self.obs_builder = SlotObservation(self.sim, self.max_slots, cfg.env.time_scale_s, cfg.env.stale_threshold_s)
+        obs_space = spaces.Dict({
+            "observation": spaces.Box(0.0, 1.0, (self.obs_builder.size,), np.float32),
+            "action_mask": spaces.Box(0, 1, (1 + self.max_slots,), np.int8),
+        })
+        self._obs_spaces = {a: obs_space for a in self.possible_agents}
+        self._act_spaces = {a: spaces.Discrete(1 + self.max_slots) for a in self.possible_agents}
+        self.state_space = spaces.Box(0.0, 1.0, (n * self.obs_builder.size,), np.float32)
+        self._np_random: np.random.Generator | None = None
+        self._np_random_seed: int | None = None
+        self._obs_matrix = np.zeros((n, self.obs_builder.size), np.float32)
+        self._masks = np.zeros((n, 1 + self.max_slots), np.int8)
+        self._exits = np.full((n, self.max_slots), -1, np.int64)
+        self._deciding = np.zeros(0, np.int64)
+        self._invalid = np.zeros(n, np.int64)
+        self._steps = 0
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent: str) -> spaces.Space:
+        return self._obs_spaces[self._check_agent(agent)]
+
+    def action_space(self, agent: str) -> spaces.Space:
+        return self._act_spaces[self._check_agent(agent)]
+
+    def _check_agent(self, agent: str) -> str:
+        if agent not in self._index:
+            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents[0]} … {self.possible_agents[-1]}")
+        return agent
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        if self._np_random is None:
+            self._np_random, self._np_random_seed = seeding.np_random()
+        return self._np_random
+
+    # ------------------------------------------------------------------ reset / step
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if options is not None:
+            if not isinstance(options, dict):
+                warnings.warn(f"reset(options=...) expects a dict, got {type(options).__name__}; ignored", stacklevel=2)
+            elif options:
+                warnings.warn(f"reset(options=...) has no options; ignoring {sorted(map(str, options))}", stacklevel=2)
+        if seed is not None:
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+            episode_seed = int(seed)
+        else:
+            episode_seed = int(self.np_random.integers(0, 2**63 - 1))
+        self.sim.reset(episode_seed)
+        self.agents = list(self.possible_agents)
+        self._invalid[:] = 0
+        self._steps = 0
+        self._observe()
+        zero = {k: 0.0 for k in COMPONENTS}
+        infos = {a: self._info(i, zero_components=zero, dt=0.0) for i, a in enumerate(self.agents)}
+        return self._obs_dict(), infos
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict agent -> int, got {type(actions).__name__}")
+        sim, cfg = self.sim, self.config
+        for agent in actions:
+            if agent not in self._index:
+                raise ValueError(f"unknown agent {agent!r} in actions; agents are {', '.join(self.agents)}")
+        self._apply_actions(actions)
+        sim.info_gain_acc[:] = 0.0
+        sim.pickups_acc[:] = 0
+        sim.dropoffs_acc[:] = 0
+        n0 = sim.metrics.n
+        dt = sim.run_until_decision(cfg.env.max_step_s)
+        self._steps += 1
+        aoi_int = float(sim.metrics.mean_aoi_s[n0 : sim.metrics.n].sum() * sim.dt)
+        comps = reward_components(cfg.env.rewards, sim.dropoffs_acc, sim.pickups_acc, dt, sim.info_gain_acc, aoi_int)
+        reward = sum(comps.values())
+        truncated = sim.done or (self.max_cycles is not None and self._steps >= self.max_cycles)
+        self._observe()
+        obs = self._obs_dict()
+        rewards = {a: float(reward[i]) for i, a in enumerate(self.agents)}
+        terms = {a: False for a in self.agents}
+        truncs = {a: bool(truncated) for a in self.agents}
+        infos = {
+            a: self._info(i, {k: float(v[i]) for k, v in comps.items()}, dt) for i, a in enumerate(self.agents)
+        }
+        if truncated:
+            self.agents = []
+        return obs, rewards, terms, truncs, infos
+
+    def _apply_actions(self, actions: dict) -> None:
+        sim = self.sim
+        raise_bad = self.config.env.invalid_action == "raise"
+        row_of = {int(c): r for r, c in enumerate(self._deciding)}
+        cavs, edges, auto = [], [], []
+        for agent, act in actions.items():
+            i = self._index[agent]
+            a = _as_action(act)
+            valid = a is not None and 0 <= a <= self.max_slots and self._masks[i, a] == 1
+            if not valid:
+                if raise_bad:
+                    raise ValueError(
+                        f"invalid action {act!r} for agent '{agent}': allowed are"
+                        f" {np.flatnonzero(self._masks[i]).tolist()} (see obs['{agent}']['action_mask'])"
+                    )
+                self._invalid[i] += 1
+                a = 0
+            if i in row_of:
+                if a == 0:
+                    auto.append(i)
+                else:
+                    cavs.append(i)
+                    edges.append(self._exits[i, a - 1])
+        if cavs:
+            sim.set_next_edges(np.array(cavs), np.array(edges))
+        # deciding CAVs without an action, or with the no-op, follow the autopilot (in tick())
+
+    def _observe(self) -> None:
+        sim = self.sim
+        deciding = sim.pending_decisions()
+        self._deciding = deciding
+        self._masks[:] = 0
+        self._masks[:, 0] = 1
+        self._exits[:] = -1
+        if len(deciding):
+            legal = sim.legal_exits(deciding)
+            self._exits[deciding, : legal.shape[1]] = legal
+            self._masks[deciding, 1:] = self._exits[deciding] >= 0
+        self._obs_matrix = self.obs_builder.build(deciding, self._masks, self._exits[deciding])
+
+    def _obs_dict(self) -> dict:
+        return {
+            a: {"observation": self._obs_matrix[i].copy(), "action_mask": self._masks[i].copy()}
+            for i, a in enumerate(self.agents)
+        }
+
+    def _info(self, i: int, zero_components: dict, dt: float) -> dict:
+        sim = self.sim
+        t = sim.t
+        f = sim.fleet
+        return {
+            "action_mask": self._masks[i].copy(),
+            "reward_components": dict(zero_components),
+            "dt_s": float(dt),
+            "sim_time_s": float(t),
+            "phase": sim.phase_names[sim.traffic.schedule.phase_index(t)],
+            "tasks_completed": len(sim.task_log),
+            "mean_aoi_s": float(sim.metrics.mean_aoi_s[sim.metrics.n - 1]),
+            "twin_error": float(sim.metrics.twin_error[sim.metrics.n - 1]),
+            "invalid_actions": int(self._invalid[i]),
+            "cav_phase": PHASE_NAMES[f.phase[i]],
+            "cav_tasks_completed": int(sim.cav_tasks[i]),
+        }
+
+    # ------------------------------------------------------------------ misc API
+    def state(self) -> np.ndarray:
+        return self._obs_matrix.reshape(-1).copy()
+
+    def render(self, *args, **kwargs):
+        return None
+
+    def close(self) -> None:
+        pass
+
+
+def _as_action(act: Any) -> int | None:
+    try:
+        arr = np.asarray(act)
+        if arr.size != 1 or not np.issubdtype(arr.dtype, np.integer) and not (
+            np.issubdtype(arr.dtype, np.floating) and float(arr.reshape(())) == int(arr.reshape(()))
+        ):
+            return None
+        return int(arr.reshape(()))
+    except (TypeError, ValueError, OverflowError):
+        return None
+
+
+FEATURE_NAMES = OWN_FEATURES, SLOT_FEATURES, GLOBAL_FEATURES

@@ -1,0 +1,36 @@
+"""Reward components of one env step and their weights (``env.rewards``).
+
+Every component is reported in ``infos[agent]["reward_components"]`` already weighted, and
+the reward is their sum. Costs are integrated over the step's simulated duration.
+
+| component   | per CAV                                                                  |
+|-------------|--------------------------------------------------------------------------|
+| delivery    | ``delivery`` × drop-offs this step                                       |
+| pickup      | ``pickup`` × pickups this step                                           |
+| time_cost   | −``time_cost`` × step duration [s]                                       |
+| info_gain   | ``info_gain`` × AoI [s] this CAV's sensing reset (split between sensors) |
+| team_aoi    | −``team_aoi`` × ∫ spatial mean AoI dt over the step [s²]                 |
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from carshare_env.config import RewardConfig
+
+COMPONENTS = ("delivery", "pickup", "time_cost", "info_gain", "team_aoi")
+
+
+def reward_components(
+    w: RewardConfig, dropoffs: np.ndarray, pickups: np.ndarray, dt_s: float, info_gain_s: np.ndarray,
+    aoi_integral_s2: float,
+) -> dict[str, np.ndarray]:
+    """(C,) arrays per component, weighted."""
+    c = len(dropoffs)
+    return {
+        "delivery": w.delivery * dropoffs.astype(np.float64),
+        "pickup": w.pickup * pickups.astype(np.float64),
+        "time_cost": np.full(c, -w.time_cost * dt_s),
+        "info_gain": w.info_gain * info_gain_s,
+        "team_aoi": np.full(c, -w.team_aoi * aoi_integral_s2),
+    }

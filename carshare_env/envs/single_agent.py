@@ -1,0 +1,57 @@
+"""The Gymnasium single-agent view: ``cav_0`` learns, the other CAVs follow the autopilot."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from carshare_env.config import CarShareConfig
+from carshare_env.envs.parallel import CarShareParallelEnv
+
+
+class CarShareSingleAgentEnv(gym.Env):
+    """``cav_0`` of :class:`CarShareParallelEnv` as a ``gymnasium.Env``.
+
+    Spaces, reward and infos are those of ``cav_0`` in the parallel env (see its docstring);
+    the other CAVs follow the core's autopilot (the paper's analytic routing). A step lasts
+    until ``cav_0`` faces its next route choice (or ``env.max_step_s``). The episode is
+    truncated at the horizon (or ``max_cycles`` steps), never terminated. The action mask is
+    in ``obs["action_mask"]`` and ``info["action_mask"]``; :meth:`action_masks` returns it
+    for sb3-contrib's MaskablePPO.
+    """
+
+    metadata = {"render_modes": [], "name": "CarShare-v0"}
+
+    def __init__(
+        self, scenario: str = "paper_campus", config: CarShareConfig | dict | None = None,
+        render_mode: str | None = None, max_cycles: int | None = None, **overrides: Any,
+    ) -> None:
+        super().__init__()
+        probe = CarShareParallelEnv(scenario, config, render_mode, max_cycles, **overrides)
+        mask = np.zeros(probe.config.fleet.n_cavs, bool)
+        mask[0] = True
+        self.par = CarShareParallelEnv(
+            scenario, probe.config, render_mode, max_cycles, _controlled_cavs=mask
+        )
+        self.agent = self.par.possible_agents[0]
+        self.observation_space = self.par.observation_space(self.agent)
+        self.action_space = self.par.action_space(self.agent)
+        self.render_mode = render_mode
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        episode_seed = seed if seed is not None else int(self.np_random.integers(0, 2**63 - 1))
+        obs, infos = self.par.reset(seed=episode_seed, options=options)
+        return obs[self.agent], infos[self.agent]
+
+    def step(self, action):
+        obs, rew, term, trunc, infos = self.par.step({self.agent: action})
+        return obs[self.agent], rew[self.agent], term[self.agent], trunc[self.agent], infos[self.agent]
+
+    def action_masks(self) -> np.ndarray:
+        return self.par._masks[0].astype(bool)
+
+    def render(self):
+        return None
