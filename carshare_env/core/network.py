@@ -342,7 +342,8 @@ def grid_graph(rows: int, cols: int, block_m: float, lanes: int, speed_mps: floa
 
 
 # The campus: a pickup area (west, 3x3 blocks) and a drop-off area (east, 3x3 blocks)
-# joined by a straight 2-lane main road and a winding 1-lane northern alternative. The
+# joined by a straight 2-lane main road and a winding 1-lane northern alternative (on
+# average 1.34x longer between the pickup and drop-off node sets). The
 # middle of the main road (M1-M4) is more than 150 m (the default sensing radius) from
 # every edge of the alternative and from both campus gates (W12, E10), so only a CAV that
 # drives on it sees it.
@@ -358,9 +359,9 @@ _CAMPUS_NODES: dict[str, tuple[float, float]] = {
     "E10": (740, 0), "E11": (840, 0), "E12": (940, 0),
     "E20": (740, 100), "E21": (840, 100), "E22": (940, 100),
     # northern alternative
-    "N1": (60, 250), "N2": (220, 320), "N3": (440, 330), "N4": (640, 260),
+    "N1": (60, 310), "N2": (220, 380), "N3": (440, 390), "N4": (640, 320),
     # side streets: a car park south of the main road (a dead end), the library north
-    "P1": (300, -150), "L1": (340, 430),
+    "P1": (300, -150), "L1": (340, 490),
 }
 _CAMPUS_STREETS: list[tuple[list[str], int, float]] = [
     # (chain of nodes, lanes, free speed [m/s]); every street is two-way
