@@ -17,12 +17,12 @@ import importlib.resources
 import typing
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-NodeId = Union[int, str]
+NodeId = int | str
 EdgeRef = tuple[NodeId, NodeId]
 
 
@@ -149,8 +149,8 @@ class TrafficConfig(_Strict):
 class RSUConfig(_Strict):
     name: str = Field("rsu", description="label")
     node: NodeId | None = Field(None, description="place at this node (or give x_m, y_m)")
-    x_m: float | None = Field(None, description="[m] position x")
-    y_m: float | None = Field(None, description="[m] position y")
+    x_m: float | None = Field(None, allow_inf_nan=False, description="[m] position x")
+    y_m: float | None = Field(None, allow_inf_nan=False, description="[m] position y")
     range_m: float | None = Field(None, gt=0.0, le=1e5, description="[m] covers every edge within this range")
     edges: tuple[EdgeRef, ...] | None = Field(None, description="or: an explicit list of covered edges")
 
@@ -193,26 +193,55 @@ class TripConfig(_Strict):
     start_loaded: bool = Field(False, description="the CAV starts at the pickup, already loaded")
 
 
+class ZoneConfig(_Strict):
+    name: str = Field("zone", description="label")
+    nodes: tuple[NodeId, ...] = Field(min_length=1, description="origin nodes of the zone")
+    rate_per_min: float = Field(ge=0.0, le=1e6, description="[1/min] requests from the zone, split evenly over its nodes")
+
+
 class DemandConfig(_Strict):
-    mode: Literal["repeated", "scripted"] = Field(
-        "repeated", description="repeated: a new task when one ends (the paper); scripted: a trip list"
+    mode: Literal["repeated", "scripted", "on_demand"] = Field(
+        "repeated",
+        description="repeated: a new task when one ends (the paper); scripted: a trip list; on_demand: Poisson requests",
     )
     pickup_nodes: tuple[NodeId, ...] | None = Field(None, description="pickup node set (default: all nodes)")
     pickup_weights: tuple[float, ...] | None = Field(None, description="[-] weights of pickup_nodes")
     dropoff_nodes: tuple[NodeId, ...] | None = Field(None, description="drop-off node set (default: all nodes)")
     dropoff_weights: tuple[float, ...] | None = Field(None, description="[-] weights of dropoff_nodes")
     trips: tuple[TripConfig, ...] = Field((), description="scripted trips")
+    rate_per_min: float = Field(
+        1.0, ge=0.0, le=1e6, description="[1/min] on_demand: requests from pickup_nodes, split by pickup_weights"
+    )
+    zones: tuple[ZoneConfig, ...] = Field((), description="on_demand: per-zone rates (replace rate_per_min)")
+    rate_profile: dict[str, float] = Field(
+        {}, description="[-] on_demand: rate multiplier per traffic phase name (default 1)"
+    )
+    max_wait_s: float = Field(300.0, gt=0.0, le=1e6, description="[s] a request not picked up this long is dropped")
+    dispatcher: Literal["greedy_nearest", "optimal"] = Field(
+        "greedy_nearest", description="on_demand: oldest request to nearest CAV, or min total pickup time"
+    )
+    dispatch_interval_s: float = Field(10.0, gt=0.0, le=1e5, description="[s] on_demand: time between dispatch batches")
+    allow_reassign: bool = Field(False, description="on_demand: a CAV on its way to a pickup may be re-assigned")
+    idle_policy: Literal["stay", "aoi_patrol"] = Field(
+        "stay", description="idle CAVs: wait at the node, or drive to the stalest edge (AoI-weighted cost)"
+    )
+    idle_decision_interval_s: float = Field(
+        30.0, gt=0.0, le=1e5, description="[s] a waiting idle CAV decides again after this long"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> DemandConfig:
+        for name, mult in self.rate_profile.items():
+            if not (0.0 <= mult <= 1e6) or mult != mult:
+                raise ValueError(f"rate_profile['{name}'] must be in [0, 1e6], got {mult}")
         for kind in ("pickup", "dropoff"):
             nodes, weights = getattr(self, f"{kind}_nodes"), getattr(self, f"{kind}_weights")
             if weights is None:
                 continue
             if nodes is None or len(nodes) != len(weights):
                 raise ValueError(f"{kind}_weights needs one weight per entry of {kind}_nodes")
-            if any(w < 0 for w in weights) or sum(weights) <= 0:
-                raise ValueError(f"{kind}_weights must be >= 0 with a positive sum, got {list(weights)}")
+            if not all(0 <= w < float("inf") for w in weights) or sum(weights) <= 0:
+                raise ValueError(f"{kind}_weights must be finite, >= 0 with a positive sum, got {list(weights)}")
         if self.mode == "scripted" and not self.trips:
             raise ValueError("mode 'scripted' needs at least one entry in 'trips'")
         return self
@@ -271,6 +300,17 @@ class CarShareConfig(_Strict):
             raise ValueError(
                 f"fleet.start_nodes has {len(self.fleet.start_nodes)} entries for {self.fleet.n_cavs} CAVs"
             )
+        ticks = self.horizon_s / self.traffic.dt_s
+        if abs(ticks - round(ticks)) > 1e-6:
+            raise ValueError(
+                f"horizon_s ({self.horizon_s}) must be a whole number of ticks of traffic.dt_s ({self.traffic.dt_s})"
+            )
+        unknown = set(self.demand.rate_profile) - {p.name for p in self.traffic.phases}
+        if unknown:
+            raise ValueError(
+                f"demand.rate_profile names unknown phase(s) {sorted(unknown)};"
+                f" phases are {[p.name for p in self.traffic.phases]}"
+            )
         for i, trip in enumerate(self.demand.trips):
             if trip.cav >= self.fleet.n_cavs:
                 raise ValueError(f"demand.trips[{i}].cav = {trip.cav}, but there are {self.fleet.n_cavs} CAVs")
@@ -296,7 +336,13 @@ def _format_loc(loc: tuple) -> str:
 def _wrap(err: ValidationError, prefix: str = "") -> ConfigError:
     lines = []
     for e in err.errors():
-        path = _format_loc(tuple(e["loc"]))
+        loc = tuple(e["loc"])
+        if e["type"] == "extra_forbidden" and loc:
+            # the unknown key verbatim: it may look like a union tag ('int', 'a[b]') or be ''
+            parent = _format_loc(loc[:-1])
+            path = str(loc[-1]) if parent == "<root>" else f"{parent}.{loc[-1]}"
+        else:
+            path = _format_loc(loc)
         if prefix:
             path = prefix if path == "<root>" else f"{prefix}.{path}"
         if e["type"] == "extra_forbidden":

@@ -13,7 +13,13 @@ import gymnasium
 import numpy as np
 import pettingzoo
 import pytest
-from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parallel_seed_test, seed_test
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    seed_test,
+)
 
 import carshare_env
 from carshare_env.config import scenario_names
@@ -88,7 +94,9 @@ def quiet_options_warning():
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=r"reset\(options=\.\.\.\) has no options")
         warnings.filterwarnings("ignore", message="Observation is not a NumPy array")
-        warnings.filterwarnings("ignore", message="Observation space for each agent probably should be")
+        warnings.filterwarnings(
+            "ignore", message="Observation space for each agent probably should be"
+        )
         yield
 
 
@@ -168,7 +176,7 @@ def test_whole_episode_determinism(name):
     a = rollout(short_episode(name), seed=11, action_seed=5)
     b = rollout(short_episode(name), seed=11, action_seed=5)
     assert len(a) == len(b) > 3
-    for k, (x, y) in enumerate(zip(a, b)):
+    for k, (x, y) in enumerate(zip(a, b, strict=True)):
         np.testing.assert_equal(x, y, err_msg=f"step {k}")
     # a different env seed (same action seed) gives a different trajectory
     c = rollout(short_episode(name), seed=12, action_seed=5)
@@ -234,6 +242,40 @@ def test_single_agent_obs_in_space_and_truncation():
     assert n == 30
 
 
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_space_shapes_do_not_depend_on_the_map(name):
+    env = make_par(name)
+    n = len(env.possible_agents)
+    assert env.possible_agents == [f"cav_{i}" for i in range(env.config.fleet.n_cavs)]
+    for a in env.possible_agents:
+        space = env.observation_space(a)
+        assert space["observation"].shape == (58,) and space["observation"].dtype == np.float32
+        assert space["action_mask"].shape == (7,) and space["action_mask"].dtype == np.int8
+        assert env.action_space(a) == gymnasium.spaces.Discrete(7)
+    assert env.state_space.shape == (n * 58,)
+
+
+def test_single_agent_steps_until_cav0_decides():
+    env = CarShareSingleAgentEnv("grid_small", max_cycles=None, horizon_s=300)
+    obs, info = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    kinds = {"decision": 0, "max_step": 0}
+    while True:
+        obs, _, _, trunc, info = env.step(int(rng.choice(np.flatnonzero(obs["action_mask"]))))
+        if trunc:
+            break
+        pending = env.par.sim.pending_decisions().tolist()
+        if obs["action_mask"][1:].any():
+            assert pending == [0]  # only cav_0 is controlled; the others never wait
+            kinds["decision"] += 1
+        else:
+            assert pending == []
+            assert info["dt_s"] == pytest.approx(env.par.config.env.max_step_s)
+            kinds["max_step"] += 1
+    assert kinds["decision"] > 0
+    assert info["sim_time_s"] == pytest.approx(300.0)
+
+
 # ---------------------------------------------------------------------------- registration
 
 
@@ -265,7 +307,11 @@ def test_reimport_does_not_warn_about_registration():
         warnings.simplefilter("always")
         importlib.reload(carshare_env)
         importlib.reload(carshare_env)
-    overriding = [w for w in caught if "overrid" in str(w.message).lower() or "already" in str(w.message).lower()]
+    overriding = [
+        w
+        for w in caught
+        if "overrid" in str(w.message).lower() or "already" in str(w.message).lower()
+    ]
     assert not overriding, [str(w.message) for w in overriding]
     assert carshare_env.ENV_ID in gymnasium.registry
     assert carshare_env.ENV_ID in pettingzoo.parallel_registry
@@ -279,8 +325,15 @@ def test_maskable_ppo_learns_and_predicts_legal_actions():
     sb3_contrib = pytest.importorskip("sb3_contrib")
     env = CarShareSingleAgentEnv("grid_small", max_cycles=50)
     model = sb3_contrib.MaskablePPO(
-        "MultiInputPolicy", env, n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu",
-        policy_kwargs={"net_arch": [16]}, verbose=0,
+        "MultiInputPolicy",
+        env,
+        n_steps=64,
+        batch_size=32,
+        n_epochs=1,
+        seed=0,
+        device="cpu",
+        policy_kwargs={"net_arch": [16]},
+        verbose=0,
     )
     model.learn(total_timesteps=256)
     assert model.num_timesteps >= 256

@@ -10,7 +10,14 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from carshare_env.config import EnvConfig, ConfigError, GridConfig, NetworkConfig, PlanarConfig, SensingConfig
+from carshare_env.config import (
+    ConfigError,
+    EnvConfig,
+    GridConfig,
+    NetworkConfig,
+    PlanarConfig,
+    SensingConfig,
+)
 from carshare_env.core.graphml import load_graphml
 from carshare_env.core.network import (
     CAMPUS_MAIN_MIDDLE,

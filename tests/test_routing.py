@@ -79,7 +79,7 @@ def test_next_hop_lies_on_a_shortest_path(seed, two_way):
     nodes = net.edge_dst[in_edges]
     targets = rng.integers(0, net.num_nodes, m)
     hops = router.next_hops(nodes, in_edges, targets, w)
-    for node, e_in, target, hop in zip(nodes, in_edges, targets, hops):
+    for node, e_in, target, hop in zip(nodes, in_edges, targets, hops, strict=True):
         node, target = int(node), int(target)
         legal = legal_exits_nx(net, g, node, e_in)
         assert hop in legal
@@ -114,7 +114,7 @@ def test_next_hop_ties_take_the_lowest_slot():
 
 def test_uturn_is_excluded_except_at_dead_end():
     g = nx.DiGraph()
-    for n, x in zip("ABCD", (0.0, 100.0, 200.0, 300.0)):
+    for n, x in zip("ABCD", (0.0, 100.0, 200.0, 300.0), strict=True):
         g.add_node(n, x=x, y=0.0)
     g.add_node("E", x=100.0, y=100.0)
     for u, v in ("AB", "BC", "CD", "BE"):

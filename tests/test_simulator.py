@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from carshare_env.config import load_config, scenario_names
+from carshare_env.config import ConfigError, load_config, scenario_names
 from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP
 from carshare_env.core.simulator import Simulator
 
@@ -327,8 +327,13 @@ def test_metrics_are_non_negative(name):
     assert (m["mean_aoi_s"] <= m["time_s"] + 1e-9).all()
 
 
-def test_horizon_not_a_multiple_of_dt():
-    sim = campus(horizon_s=10.5, traffic={"dt_s": 2.0})
+def test_horizon_not_a_multiple_of_dt_is_rejected():
+    with pytest.raises(ConfigError, match="horizon_s .* whole number of ticks"):
+        campus(horizon_s=10.5, traffic={"dt_s": 2.0})
+
+
+def test_horizon_is_reached_exactly():
+    sim = campus(horizon_s=12.0, traffic={"dt_s": 2.0})
     sim.run()
     assert sim.done and sim.t == 12.0
     assert sim.metrics.n == 7

@@ -21,7 +21,7 @@ def line_net(labels="ABC", length=100.0, lanes=1):
     g = nx.DiGraph(name="line")
     for i, n in enumerate(labels):
         g.add_node(n, x=i * length, y=0.0)
-    for u, v in zip(labels, labels[1:]):
+    for u, v in zip(labels, labels[1:], strict=False):
         g.add_edge(u, v, length=length, lanes=lanes)
         g.add_edge(v, u, length=length, lanes=lanes)
     return from_networkx(g)
@@ -79,7 +79,7 @@ def transitions(tr, n_ticks):
         active = tr.veh.active.copy()
         tick(tr)
         moved = np.flatnonzero(active & (tr.veh.edge != before))
-        out.extend(zip(before[moved].tolist(), tr.veh.edge[moved].tolist()))
+        out.extend(zip(before[moved].tolist(), tr.veh.edge[moved].tolist(), strict=True))
     return out
 
 
@@ -291,6 +291,32 @@ def test_volume_steps_insert_and_remove_to_target():
         want = 30 if t < 50 else (10 if t < 100 else 45)
         assert n_background(tr) == want, t
         check_invariants(tr)
+
+
+def test_volume_rise_as_an_incident_clears_uses_the_freed_space():
+    net = line_net("ABC")  # 4 edges x 15 = 60
+    bc = net.edge_index("B", "C")
+    inc = {"edges": [["B", "C"]], "start_s": 0, "end_s": 10, "jam_fraction": 0.8}
+    tr = make_traffic(net, n_vehicles=40, incidents=[inc], volume=[{"time_s": 10, "n_vehicles": 58}])
+    assert tr.count().sum() > 40  # some stopped vehicles on B->C
+    for t in range(15):
+        tick(tr, float(t))  # at t = 10 the queue leaves, then 18 more vehicles come
+        check_invariants(tr)
+    assert n_background(tr) == 58 and tr.veh.active.sum() == 58
+    assert not tr.veh.active[tr._stalled].any()
+    assert tr.count()[bc] <= 15
+
+
+def test_volume_change_during_an_incident_keeps_the_queue():
+    net = line_net("ABC")
+    bc = net.edge_index("B", "C")
+    inc = {"edges": [["B", "C"]], "start_s": 5, "end_s": 50, "jam_fraction": 0.8}
+    tr = make_traffic(net, n_vehicles=0, incidents=[inc], volume=[{"time_s": 20, "n_vehicles": 30}])
+    for t in range(25):
+        tick(tr, float(t))
+        assert tr.veh.active[tr._stalled].sum() == (12 if t >= 5 else 0)  # the queue was there first
+        assert tr.count()[bc] <= 15
+    assert n_background(tr) == 30
 
 
 def test_too_many_vehicles_is_an_error():

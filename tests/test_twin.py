@@ -5,9 +5,11 @@ from __future__ import annotations
 import networkx as nx
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from carshare_env.config import ConfigError, RSUConfig, SensingConfig
-from carshare_env.core.network import from_networkx
+from carshare_env.core.network import from_networkx, planar_graph
 from carshare_env.core.twin import DigitalTwin
 
 V_MIN = 0.5
@@ -314,3 +316,34 @@ def test_twin_error_is_mean_absolute_density_error():
     twin, net = make_twin()
     k_true = np.linspace(0.0, 0.1, net.num_edges)
     assert twin.error(k_true) == pytest.approx(np.abs(k_true).mean())
+
+
+# ---------------------------------------------------------------------- candidate table
+
+
+@settings(deadline=None, max_examples=30)
+@given(
+    map_seed=st.integers(0, 1000),
+    radius=st.sampled_from([0.0, 30.0, 150.0, 400.0]),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_cav_sees_exactly_the_edges_within_radius(map_seed, radius, seed):
+    """The precomputed candidate table loses no edge: sensing equals a brute-force distance test."""
+    net = from_networkx(planar_graph(30, 800.0, 4, 1, 13.9, map_seed))
+    twin = DigitalTwin(SensingConfig(cav_radius_m=radius), net, V_MIN)
+    rng = np.random.default_rng(seed)
+    c = 6
+    edges = rng.integers(0, net.num_edges, c)
+    frac = rng.uniform(0.0, 1.0, c)
+    a, b = net.node_xy[net.edge_src[edges]], net.node_xy[net.edge_dst[edges]]
+    xy = a + frac[:, None] * (b - a)
+    for i in range(c):
+        twin.reset(np.random.default_rng(0))
+        twin.sense(10.0, zeros(net), edges[i : i + 1], xy[i : i + 1])
+        seen = twin.aoi(10.0) == 0.0
+        want = net.segment_distance(xy[i : i + 1])[0] <= radius
+        want[edges[i]] = True
+        # points exactly at the radius may round either way
+        d = net.segment_distance(xy[i : i + 1])[0]
+        borderline = np.abs(d - radius) < 1e-6
+        assert (seen[~borderline] == want[~borderline]).all()

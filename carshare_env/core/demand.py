@@ -100,9 +100,24 @@ class ScriptedTrips:
         return None
 
 
+class DispatchedTasks:
+    """On demand: tasks come from the dispatcher (``core/service.py``), never from here."""
+
+    def __init__(self, cfg: DemandConfig, net: RoadNetwork) -> None:
+        self.pickups, _ = _node_set(net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes")
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def next_task(self, cav: int, node: int, t: float) -> Trip | None:
+        return None
+
+
 def make_task_source(cfg: DemandConfig, net: RoadNetwork):
     if cfg.mode == "repeated":
         return RepeatedTasks(cfg, net)
     if cfg.mode == "scripted":
         return ScriptedTrips(cfg, net)
+    if cfg.mode == "on_demand":
+        return DispatchedTasks(cfg, net)
     raise ConfigError(f"demand.mode '{cfg.mode}' is not supported")  # pragma: no cover

@@ -31,6 +31,7 @@ from carshare_env.core.demand import ScriptedTrips, make_task_source
 from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP, Fleet, TaskLog
 from carshare_env.core.network import RoadNetwork, build_network
 from carshare_env.core.routing import Router
+from carshare_env.core.service import Service
 from carshare_env.core.traffic import Traffic
 from carshare_env.core.twin import DigitalTwin
 
@@ -97,6 +98,7 @@ class Simulator:
         self.twin = DigitalTwin(cfg.sensing, self.net, cfg.traffic.v_min_mps)
         self.tasks_source = make_task_source(cfg.demand, self.net)
         self.phase_names = self.traffic.schedule.phase_names
+        self.service = Service(self) if cfg.demand.mode == "on_demand" else None
         self._start_nodes = None
         if cfg.fleet.start_nodes is not None:
             try:
@@ -118,6 +120,12 @@ class Simulator:
         self.traffic.reset(rngs["traffic"])
         self.twin.reset(rngs["sensing"])
         self.tasks_source.reset(rngs["demand"])
+        if self.service is not None:
+            self.service.reset(rngs["demand"])
+        self.idle_next_decision_s = np.zeros(c)  # [s] an idle CAV waiting at a node decides again then
+        self.idle_target = np.full(c, -1, np.int64)  # aoi_patrol: node an idle CAV drives to
+        self.odometer_m = np.zeros(c)  # [m] distance driven this episode
+        self.empty_m = np.zeros(c)  # [m] of it without a passenger (idle or to a pickup)
         self.fleet = Fleet.empty(c)
         self.task_log = TaskLog()
         self.metrics = Metrics.empty(self._n_ticks + 1)
@@ -135,6 +143,7 @@ class Simulator:
             self.traffic.tick(no_cav, still)
             self.t = min(0.0, self.t + self.dt)
         self.t = 0.0
+        self._ticks = 0
         self._place_cavs(rngs["fleet"])
         self.twin.sense(0.0, self.traffic.counts, self.cav_edge, self.cav_xy())
         self._start_tasks()
@@ -212,6 +221,15 @@ class Simulator:
         else:
             f.set_phase(i, TO_PICKUP, t)
 
+    def start_task(self, i: int, pickup: int, dropoff: int) -> None:
+        """Send CAV ``i`` (idle, or re-assigned) to a new pickup; the task starts now."""
+        f, t = self.fleet, self.t
+        f.pickup[i], f.dropoff[i] = pickup, dropoff
+        f.task_start_s[i], f.task_pickup_s[i] = t, np.nan
+        f.set_phase(i, TO_PICKUP, t)
+        f.pending[i] = False
+        self.idle_target[i] = -1
+
     def _handle_nodes(self, cavs: np.ndarray) -> None:
         """Task events and next-edge needs of CAVs standing at a node."""
         f, t = self.fleet, self.t
@@ -223,6 +241,8 @@ class Simulator:
             for _ in range(4):  # a chain of events at one node: drop-off, next pickup here, ...
                 ph = f.phase[i]
                 if ph == IDLE:
+                    if self.service is not None:
+                        break  # on demand: a task comes from the dispatcher
                     self._next_task(i, node)
                     if f.phase[i] == IDLE:
                         break
@@ -231,6 +251,8 @@ class Simulator:
                     f.dwell_until_s[i] = t + self.cfg.fleet.dwell_s
                     f.set_phase(i, DWELL, t)
                     self.pickups_acc[i] += 1
+                    if self.service is not None:
+                        self.service.on_pickup(i)
                 elif ph == DWELL and t >= f.dwell_until_s[i] - 1e-9:
                     f.set_phase(i, TO_DROPOFF, t)
                 elif ph == TO_DROPOFF and node == f.dropoff[i]:
@@ -240,10 +262,18 @@ class Simulator:
                     )
                     self.dropoffs_acc[i] += 1
                     self.cav_tasks[i] += 1
-                    self._next_task(i, node)
+                    if self.service is not None:
+                        self.service.on_dropoff(i)
+                        f.set_phase(i, IDLE, t)
+                        f.pickup[i] = f.dropoff[i] = -1
+                        self.idle_next_decision_s[i] = t
+                    else:
+                        self._next_task(i, node)
                 else:
                     break
-            f.pending[i] = f.phase[i] in (TO_PICKUP, TO_DROPOFF)
+            f.pending[i] = f.phase[i] in (TO_PICKUP, TO_DROPOFF) or (
+                f.phase[i] == IDLE and self.service is not None and t >= self.idle_next_decision_s[i] - 1e-9
+            )
         self._resolve_pending()
 
     def legal_exits(self, cavs: np.ndarray) -> np.ndarray:
@@ -258,16 +288,21 @@ class Simulator:
             return
         legal = self.legal_exits(pend)
         n_legal = (legal >= 0).sum(1)
-        forced = n_legal == 1
+        forced = (n_legal == 1) & (f.phase[pend] != IDLE)  # an idle CAV may also stay
         if forced.any():
             rows = pend[forced]
             f.next_edge[rows] = legal[forced].max(1)
             f.pending[rows] = False
         auto = ~forced & ~(np.isin(f.phase[pend], self.controlled_phases) & self.controlled_cavs[pend])
         if auto.any():
-            rows = pend[auto]
-            f.next_edge[rows] = self.autopilot(rows)
-            f.pending[rows] = False
+            self._apply_autopilot(pend[auto])
+
+    def _apply_autopilot(self, rows: np.ndarray) -> None:
+        f = self.fleet
+        f.next_edge[rows] = self.autopilot(rows)
+        f.pending[rows] = False
+        staying = rows[f.next_edge[rows] < 0]
+        self.idle_next_decision_s[staying] = self.t + self.cfg.demand.idle_decision_interval_s
 
     # ------------------------------------------------------------------ decisions
     def route_weights(self, beta: float) -> np.ndarray:
@@ -309,11 +344,34 @@ class Simulator:
         cavs = np.asarray(cavs, dtype=np.int64)
         f = self.fleet
         out = np.full(len(cavs), -1, np.int64)
-        for beta, mask in ((self.cfg.routing.beta, f.phase[cavs] == TO_PICKUP), (0.0, f.phase[cavs] == TO_DROPOFF)):
+        beta = self.cfg.routing.beta
+        patrol = (f.phase[cavs] == IDLE) & (self.cfg.demand.idle_policy == "aoi_patrol")
+        targets = f.target()[cavs]
+        if patrol.any():
+            targets[patrol] = self._patrol_targets(cavs[patrol])
+        for b, mask in ((beta, (f.phase[cavs] == TO_PICKUP) | patrol), (0.0, f.phase[cavs] == TO_DROPOFF)):
             if mask.any():
-                cost, ex = self.slot_costs(cavs[mask], beta)
+                cost, ex = self.slot_costs(cavs[mask], b, targets[mask])
                 out[mask] = ex[np.arange(int(mask.sum())), np.argmin(cost, axis=1)]
-        return out
+        return out  # idle CAVs under 'stay': -1, they wait at the node
+
+    def _patrol_targets(self, cavs: np.ndarray) -> np.ndarray:
+        """aoi_patrol: the head node of the stalest edge no RSU covers (ties: the cheapest to
+        reach under the AoI-weighted cost); kept until reached."""
+        net, twin = self.net, self.twin
+        here = net.edge_dst[self.cav_edge[cavs]]
+        keep = (self.idle_target[cavs] >= 0) & (self.idle_target[cavs] != here)
+        need = cavs[~keep]
+        if len(need):
+            aoi = np.where(twin.rsu_covered, -np.inf, twin.aoi(self.t))
+            if not np.isfinite(aoi).any():
+                aoi = twin.aoi(self.t)
+            stalest = np.flatnonzero(aoi >= aoi.max() - 1e-9)
+            heads = np.unique(net.edge_dst[stalest])
+            cost = self.cost_rows(self.cfg.routing.beta, heads)[:, net.edge_dst[self.cav_edge[need]]]  # (H, m)
+            cost[heads[:, None] == net.edge_dst[self.cav_edge[need]][None, :]] = np.inf
+            self.idle_target[need] = heads[np.argmin(cost, axis=0)]
+        return self.idle_target[cavs]
 
     def pending_decisions(self) -> np.ndarray:
         """CAVs waiting for an external route choice."""
@@ -344,16 +402,24 @@ class Simulator:
         f = self.fleet
         if f.pending.any():
             # an external controller did not decide: the autopilot does
-            rows = np.flatnonzero(f.pending)
-            f.next_edge[rows] = self.autopilot(rows)
-            f.pending[rows] = False
+            self._apply_autopilot(np.flatnonzero(f.pending))
         self.traffic.apply_schedule(self.t)
-        moving = (f.phase == TO_PICKUP) | (f.phase == TO_DROPOFF)
-        entered = self.traffic.tick(f.next_edge, moving)
+        veh, c = self.traffic.veh, self.n_cavs
+        veh.wait_s[:c][f.next_edge < 0] = 0.0  # waiting for a decision is not being stuck
+        e0, p0 = veh.edge[:c].copy(), veh.pos_m[:c].copy()
+        empty = (f.phase == IDLE) | (f.phase == TO_PICKUP)
+        entered = self.traffic.tick(f.next_edge, f.phase != DWELL)
         f.next_edge[entered] = -1
-        self.t = self.t + self.dt
+        moved = np.where(entered, self.net.length_m[e0] - p0 + veh.pos_m[:c], veh.pos_m[:c] - p0)
+        self.odometer_m += moved
+        self.empty_m += np.where(empty, moved, 0.0)
+        self.idle_next_decision_s[entered & (f.phase == IDLE)] = 0.0  # a driving idle CAV decides at the next node
+        self._ticks += 1
+        self.t = self._ticks * self.dt  # no float drift over long episodes
         gain = self.twin.sense(self.t, self.traffic.counts, self.cav_edge, self.cav_xy())
         self.info_gain_acc += gain
+        if self.service is not None:
+            self.service.tick()
         arrived = np.flatnonzero((f.next_edge < 0) & self.cav_at_node())
         if len(arrived):
             self._handle_nodes(arrived)
@@ -365,7 +431,8 @@ class Simulator:
         t0 = self.t
         while not self.done:
             self.tick()
-            if self.fleet.pending.any() or self.t - t0 >= max_duration_s - 1e-9:
+            # never past max_duration_s: stop when one more tick would exceed it (one tick at least)
+            if self.fleet.pending.any() or self.t - t0 + self.dt > max_duration_s + 1e-9:
                 break
         return self.t - t0
 
@@ -389,7 +456,12 @@ class Simulator:
         m = self.metrics.as_dict()
         tasks = self.task_log.table()
         sched = self.traffic.schedule
-        out = {"phases": {}, "total_tasks": int(len(self.task_log)), "sim_time_s": float(self.t)}
+        out = {
+            "phases": {}, "total_tasks": int(len(self.task_log)), "sim_time_s": float(self.t),
+            "empty_km": float(self.empty_m.sum() / 1000.0), "total_km": float(self.odometer_m.sum() / 1000.0),
+        }
+        if self.service is not None:
+            out["service"] = self.service.metrics()
         bounds = list(sched.phase_starts) + [self.horizon_s]
         for p, name in enumerate(sched.phase_names):
             start, end = bounds[p], min(bounds[p + 1], self.t)

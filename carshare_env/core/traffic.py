@@ -186,6 +186,11 @@ class Traffic:
         self.capacity = np.maximum(
             1, np.floor(net.k_max_vpm * net.length_m * self.lanes_eff + 1e-9)
         ).astype(np.int64)
+        # the stopped queues of incidents that cleared leave before new background vehicles come
+        jammed = np.zeros(net.num_edges, dtype=bool)
+        for edges, _ in self.schedule.jams(t):
+            jammed[edges] = True
+        self.veh.active[self._stalled[~jammed[self.veh.edge[self._stalled]]]] = False
         self.set_background_volume(self.schedule.volume(t))
         self._place_jams(t)
 
@@ -324,7 +329,7 @@ class Traffic:
         return accepted
 
     def _teleport(self, rows: np.ndarray, cav_next_edge: np.ndarray) -> np.ndarray:
-        veh, net = self.veh, self.net
+        veh = self.veh
         c = veh.n_cavs
         entered = np.zeros(c, dtype=bool)
         for r in rows:  # rare: only vehicles stuck for max_wait_s
@@ -345,7 +350,7 @@ class Traffic:
         return entered
 
     def _relocate(self, r: int) -> None:
-        veh, net = self.veh, self.net
+        veh = self.veh
         counts = self.count()
         free = np.flatnonzero(counts < self.capacity)
         free = free[free != veh.edge[r]]

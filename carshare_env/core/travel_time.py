@@ -9,11 +9,12 @@ import numpy as np
 
 
 def greenshields_speed(v_free_mps, k_vpm, k_max_vpm, v_min_mps):
-    """Greenshields speed ``v(k) = v_free·(1 − k/k_max)``, floored at ``v_min`` [m/s].
+    """Greenshields speed ``v(k) = v_free·(1 − k/k_max)``, floored at ``min(v_min, v_free)`` [m/s].
 
     ``k`` and ``k_max`` are per lane [veh/m per lane].
     """
-    return np.maximum(v_min_mps, v_free_mps * (1.0 - np.asarray(k_vpm) / k_max_vpm))
+    # the floor never lifts a slow street above its own free speed
+    return np.maximum(np.minimum(v_min_mps, v_free_mps), v_free_mps * (1.0 - np.asarray(k_vpm) / k_max_vpm))
 
 
 def t_free(length_m, v_free_mps):

@@ -11,7 +11,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from carshare_env.config import CarShareConfig, load_config
-from carshare_env.core.fleet import PHASE_NAMES, TO_DROPOFF, TO_PICKUP
+from carshare_env.core.fleet import IDLE, PHASE_NAMES, TO_DROPOFF, TO_PICKUP
 from carshare_env.core.simulator import Simulator
 from carshare_env.envs.observations import (
     GLOBAL_FEATURES,
@@ -23,7 +23,8 @@ from carshare_env.envs.rewards import COMPONENTS, reward_components
 
 INFO_KEYS = (
     "action_mask", "reward_components", "dt_s", "sim_time_s", "phase", "tasks_completed", "mean_aoi_s",
-    "twin_error", "invalid_actions",
+    "twin_error", "invalid_actions", "cav_phase", "cav_tasks_completed", "requests_served",
+    "requests_dropped", "requests_waiting",
 )
 
 
@@ -83,7 +84,14 @@ class CarShareParallelEnv(ParallelEnv):
 
     **Infos.** ``action_mask, reward_components, dt_s, sim_time_s, phase (traffic phase
     name), tasks_completed (fleet total), mean_aoi_s, twin_error, invalid_actions`` (this
-    agent's count), plus ``cav_phase`` and ``cav_tasks_completed``.
+    agent's count), plus ``cav_phase``, ``cav_tasks_completed`` and the on-demand service's
+    ``requests_served``, ``requests_dropped``, ``requests_waiting`` (0 in other demand modes).
+
+    **On demand** (``demand.mode: on_demand``): idle CAVs are agents too. An idle CAV
+    decides at every node it drives through, and while it waits, every
+    ``demand.idle_decision_interval_s`` or when it is dispatched; its no-op follows
+    ``demand.idle_policy`` (``stay`` or ``aoi_patrol``). :meth:`book` books a ride into the
+    running episode; :meth:`requests_table` reads every request's fate.
 
     **State.** ``state()`` is every agent's observation concatenated (for centralised critics).
 
@@ -103,13 +111,17 @@ class CarShareParallelEnv(ParallelEnv):
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode '{render_mode}' is not supported (supported: None)")
-        if max_cycles is not None and (not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1):
+        if max_cycles is not None and (
+            isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1
+        ):
             raise ValueError(f"max_cycles must be a positive int or None, got {max_cycles!r}")
         self.config = load_config(config if config is not None else scenario, overrides or None)
         self.render_mode = render_mode
         self.max_cycles = max_cycles
         cfg = self.config
         phases = (TO_PICKUP,) if cfg.env.transport_control == "autopilot" else (TO_PICKUP, TO_DROPOFF)
+        if cfg.demand.mode == "on_demand":
+            phases += (IDLE,)  # idle CAVs reposition: at every node, or every idle_decision_interval_s
         self.sim = Simulator(cfg, controlled_phases=phases, controlled_cavs=_controlled_cavs)
         n = cfg.fleet.n_cavs
         self.possible_agents = [f"cav_{i}" for i in range(n)]
@@ -168,9 +180,7 @@ class CarShareParallelEnv(ParallelEnv):
         self._invalid[:] = 0
         self._steps = 0
         self._observe()
-        zero = {k: 0.0 for k in COMPONENTS}
-        infos = {a: self._info(i, zero_components=zero, dt=0.0) for i, a in enumerate(self.agents)}
-        return self._obs_dict(), infos
+        return self._obs_dict(), self._infos(None, 0.0)
 
     def step(self, actions: dict):
         if not self.agents:
@@ -182,14 +192,16 @@ class CarShareParallelEnv(ParallelEnv):
             if agent not in self._index:
                 raise ValueError(f"unknown agent {agent!r} in actions; agents are {', '.join(self.agents)}")
         self._apply_actions(actions)
-        sim.info_gain_acc[:] = 0.0
-        sim.pickups_acc[:] = 0
-        sim.dropoffs_acc[:] = 0
         n0 = sim.metrics.n
         dt = sim.run_until_decision(cfg.env.max_step_s)
         self._steps += 1
         aoi_int = float(sim.metrics.mean_aoi_s[n0 : sim.metrics.n].sum() * sim.dt)
         comps = reward_components(cfg.env.rewards, sim.dropoffs_acc, sim.pickups_acc, dt, sim.info_gain_acc, aoi_int)
+        # consume the accumulators after reading them, so that events of reset() (e.g. a scripted
+        # CAV that starts at its pickup) are rewarded in the first step instead of being dropped
+        sim.info_gain_acc[:] = 0.0
+        sim.pickups_acc[:] = 0
+        sim.dropoffs_acc[:] = 0
         reward = sum(comps.values())
         truncated = sim.done or (self.max_cycles is not None and self._steps >= self.max_cycles)
         self._observe()
@@ -197,9 +209,7 @@ class CarShareParallelEnv(ParallelEnv):
         rewards = {a: float(reward[i]) for i, a in enumerate(self.agents)}
         terms = {a: False for a in self.agents}
         truncs = {a: bool(truncated) for a in self.agents}
-        infos = {
-            a: self._info(i, {k: float(v[i]) for k, v in comps.items()}, dt) for i, a in enumerate(self.agents)
-        }
+        infos = self._infos(comps, dt)
         if truncated:
             self.agents = []
         return obs, rewards, terms, truncs, infos
@@ -250,23 +260,60 @@ class CarShareParallelEnv(ParallelEnv):
             for i, a in enumerate(self.agents)
         }
 
-    def _info(self, i: int, zero_components: dict, dt: float) -> dict:
+    def _infos(self, components: dict[str, np.ndarray] | None, dt: float) -> dict[str, dict]:
+        """Per-agent infos; the fleet-wide entries are computed once per step."""
         sim = self.sim
-        t = sim.t
-        f = sim.fleet
-        return {
-            "action_mask": self._masks[i].copy(),
-            "reward_components": dict(zero_components),
+        t, f, n = sim.t, sim.fleet, sim.metrics.n
+        shared = {
             "dt_s": float(dt),
             "sim_time_s": float(t),
             "phase": sim.phase_names[sim.traffic.schedule.phase_index(t)],
             "tasks_completed": len(sim.task_log),
-            "mean_aoi_s": float(sim.metrics.mean_aoi_s[sim.metrics.n - 1]),
-            "twin_error": float(sim.metrics.twin_error[sim.metrics.n - 1]),
-            "invalid_actions": int(self._invalid[i]),
-            "cav_phase": PHASE_NAMES[f.phase[i]],
-            "cav_tasks_completed": int(sim.cav_tasks[i]),
+            "mean_aoi_s": float(sim.metrics.mean_aoi_s[n - 1]),
+            "twin_error": float(sim.metrics.twin_error[n - 1]),
         }
+        svc = sim.service
+        counts = svc.book.counts() if svc is not None and len(svc.book) else {}
+        service = {
+            "requests_served": counts.get("delivered", 0),
+            "requests_dropped": counts.get("dropped", 0),
+            "requests_waiting": counts.get("waiting", 0) + counts.get("assigned", 0),
+        }
+        out = {}
+        for i, a in enumerate(self.agents):
+            comps = {k: (float(v[i]) if components is not None else 0.0) for k, v in
+                     (components or dict.fromkeys(COMPONENTS, None)).items()}
+            out[a] = {
+                "action_mask": self._masks[i].copy(),
+                "reward_components": comps,
+                **shared,
+                "invalid_actions": int(self._invalid[i]),
+                "cav_phase": PHASE_NAMES[f.phase[i]],
+                "cav_tasks_completed": int(sim.cav_tasks[i]),
+                **service,
+            }
+        return out
+
+    # ------------------------------------------------------------------ on-demand service
+    def book(self, pickup, dropoff, earliest_s: float | None = None, max_wait_s: float | None = None) -> int:
+        """Book a ride into the running episode, as the paper's reservation app does.
+
+        ``pickup`` / ``dropoff`` are node labels, ``earliest_s`` the earliest pickup time
+        (default: now), ``max_wait_s`` (default ``demand.max_wait_s``). Returns the request
+        id; its fate is in :meth:`requests_table`. Needs ``demand.mode: on_demand``.
+        """
+        if self.sim.service is None:
+            raise ValueError(
+                f"book() needs demand.mode: on_demand (this env has '{self.config.demand.mode}');"
+                " try the 'campus_on_demand' scenario"
+            )
+        return self.sim.service.book_ride(pickup, dropoff, earliest_s, max_wait_s)
+
+    def requests_table(self) -> dict[str, np.ndarray]:
+        """Every request so far, one row each: ids, nodes, times and status (on demand)."""
+        if self.sim.service is None:
+            raise ValueError("requests_table() needs demand.mode: on_demand")
+        return self.sim.service.book.table()
 
     # ------------------------------------------------------------------ misc API
     def state(self) -> np.ndarray:
