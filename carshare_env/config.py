@@ -283,6 +283,15 @@ class EnvConfig(_Strict):
     rewards: RewardConfig = RewardConfig()
 
 
+class EvaluationConfig(_Strict):
+    policy_map: dict[str, str] = Field(
+        {}, description="agent -> policy for CAVs that follow a fixed policy (e.g. cav_0: free_flow_shortest_path)"
+    )
+    travel_time_cavs: tuple[int, ...] | None = Field(
+        None, description="CAVs whose trips make mean_travel_time_s (default: every CAV)"
+    )
+
+
 class CarShareConfig(_Strict):
     name: str = Field("custom", description="scenario name")
     horizon_s: float = Field(1500.0, gt=0.0, le=1e7, description="[s] simulated episode length")
@@ -293,6 +302,7 @@ class CarShareConfig(_Strict):
     demand: DemandConfig = DemandConfig()
     routing: RoutingConfig = RoutingConfig()
     env: EnvConfig = EnvConfig()
+    evaluation: EvaluationConfig = EvaluationConfig()
 
     @model_validator(mode="after")
     def _check(self) -> CarShareConfig:
@@ -311,6 +321,13 @@ class CarShareConfig(_Strict):
                 f"demand.rate_profile names unknown phase(s) {sorted(unknown)};"
                 f" phases are {[p.name for p in self.traffic.phases]}"
             )
+        agents = {f"cav_{i}" for i in range(self.fleet.n_cavs)}
+        bad = sorted(set(self.evaluation.policy_map) - agents)
+        if bad:
+            raise ValueError(f"evaluation.policy_map names unknown agent(s) {bad}; agents are cav_0..cav_{self.fleet.n_cavs - 1}")
+        for i, cav in enumerate(self.evaluation.travel_time_cavs or ()):
+            if not 0 <= cav < self.fleet.n_cavs:
+                raise ValueError(f"evaluation.travel_time_cavs[{i}] = {cav}, but there are {self.fleet.n_cavs} CAVs")
         for i, trip in enumerate(self.demand.trips):
             if trip.cav >= self.fleet.n_cavs:
                 raise ValueError(f"demand.trips[{i}].cav = {trip.cav}, but there are {self.fleet.n_cavs} CAVs")

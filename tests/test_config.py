@@ -411,6 +411,9 @@ def test_wheel_contains_scenarios_and_no_tests(tmp_path):
         assert f"carshare_env/scenarios/{n}.yaml" in names
     assert "carshare_env/py.typed" in names
     assert "carshare_env/core/simulator.py" in names
+    assert "carshare_env/evaluation/metrics.schema.json" in names
+    assert "carshare_baselines/aoi_shortest_path.py" in names  # baselines/ installs as carshare_baselines
     assert not [n for n in names if n.startswith("tests/")]
     tops = {n.split("/")[0] for n in names}
-    assert tops <= {"carshare_env"} | {t for t in tops if t.endswith(".dist-info")}
+    # no top-level `baselines` or `agents`: those names collide with other PyPI distributions
+    assert tops <= {"carshare_env", "carshare_baselines", "carshare_agents"} | {t for t in tops if t.endswith(".dist-info")}

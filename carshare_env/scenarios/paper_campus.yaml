@@ -1,7 +1,10 @@
 # The paper's simulation on the hand-made campus: 3 CAVs serve repeated tasks from the
 # west campus (pickups) to the east campus (drop-offs) among random background traffic.
-# Congestion: the middle of the main road, which no RSU covers, crawls at 10 % of its free
-# speed from 5 to 15 min, then clears. A router that ignores AoI keeps the jam it last saw.
+# Congestion (5-15 min): background traffic doubles, and an incident leaves a standing
+# queue (70 % of capacity) on the middle of the main road, which no RSU covers, from 5 to
+# 9 min. A router that ignores AoI keeps the jam it last saw and keeps taking the detour
+# long after the road has cleared; with AoI decay an empty CAV goes back to look.
+# Chosen on tuning seeds 1000-1019 (README, "Results"); reported seeds start at 0.
 name: paper_campus
 horizon_s: 1500            # [s] 25 min
 network:
@@ -14,13 +17,16 @@ traffic:
     - {name: normal, start_s: 0}
     - {name: congestion, start_s: 300}
     - {name: post_congestion, start_s: 900}
+  volume:                  # background vehicles from time_s on
+    - {time_s: 300, n_vehicles: 80}
+    - {time_s: 900, n_vehicles: 40}
   incidents:
     - name: main_road_jam
       edges: [[M1, M2], [M2, M3], [M3, M4], [M4, M3], [M3, M2], [M2, M1]]
       start_s: 300
-      end_s: 900
-      speed_factor: 0.5
-      jam_fraction: 0.8
+      end_s: 540
+      speed_factor: 1.0
+      jam_fraction: 0.7
 sensing:
   cav_radius_m: 150        # [m]
   rsus:
@@ -35,4 +41,4 @@ demand:
   pickup_nodes: [W00, W01, W10, W11, W20, W21]
   dropoff_nodes: [E01, E02, E11, E12, E21, E22]
 routing:
-  beta: 0.02               # [1/s]
+  beta: 0.05               # [1/s]

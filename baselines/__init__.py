@@ -1,0 +1,34 @@
+"""Analytic baseline policies of carshare-env (installed as ``carshare_baselines``).
+
+Importing this package registers them in ``carshare_env``'s policy registry:
+``aoi_shortest_path`` (the paper's proposal), ``shortest_path`` (the conventional method),
+``free_flow_shortest_path`` (PoC 2's ego decision), ``oracle_shortest_path`` (true travel
+times; an upper bound) and ``random``.
+"""
+
+from carshare_env.evaluation.policy import register_policy
+
+from .aoi_shortest_path import AoIShortestPath
+from .free_flow_shortest_path import FreeFlowShortestPath
+from .oracle_shortest_path import OracleShortestPath
+from .random_policy import RandomPolicy
+from .shortest_path import ShortestPath
+
+BASELINES = {
+    "aoi_shortest_path": AoIShortestPath,
+    "shortest_path": ShortestPath,
+    "free_flow_shortest_path": FreeFlowShortestPath,
+    "oracle_shortest_path": OracleShortestPath,
+    "random": RandomPolicy,
+}
+
+
+def register() -> None:
+    for name, factory in BASELINES.items():
+        register_policy(name, factory)
+
+
+register()
+
+__all__ = ["AoIShortestPath", "BASELINES", "FreeFlowShortestPath", "OracleShortestPath", "RandomPolicy",
+           "ShortestPath", "register"]

@@ -1,0 +1,53 @@
+"""Shared machinery of the analytic baselines: the next hop on a shortest path under
+per-edge weights that each baseline chooses."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from carshare_env.core.fleet import TO_DROPOFF, TO_PICKUP
+from carshare_env.evaluation.policy import PolicyError
+
+
+class RoutingPolicy:
+    """At a decision, take the legal exit slot minimising ``w[e] + cost(head(e) → target)``.
+
+    Subclasses choose the weights (:meth:`slot_costs`). An idle CAV, or a CAV without a
+    decision, gets the no-op (0).
+    """
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True, *, env=None, agents=None):
+        masks = np.asarray(observation["action_mask"])
+        actions = np.zeros(len(masks), dtype=np.int64)
+        if env is None or agents is None:
+            raise PolicyError(f"{type(self).__name__} reads the twin: call predict(..., env=env, agents=agents)")
+        sim = env.sim
+        cavs = np.array([env.possible_agents.index(a) for a in agents], dtype=np.int64)
+        phase = sim.fleet.phase[cavs]
+        rows = np.flatnonzero(masks[:, 1:].any(1) & ((phase == TO_PICKUP) | (phase == TO_DROPOFF)))
+        for ph in (TO_PICKUP, TO_DROPOFF):
+            sel = rows[phase[rows] == ph]
+            if len(sel):
+                cost = self.slot_costs(sim, cavs[sel], ph)
+                cost = np.where(masks[sel, 1 : 1 + cost.shape[1]] == 1, cost, np.inf)
+                actions[sel] = 1 + np.argmin(cost, axis=1)
+        return actions, state
+
+    def slot_costs(self, sim, cavs: np.ndarray, phase: int) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class StaticWeightsPolicy(RoutingPolicy):
+    """Routing on weights computed by :meth:`weights` (not the twin's cache)."""
+
+    def weights(self, sim) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def slot_costs(self, sim, cavs, phase):
+        w = self.weights(sim)
+        targets = sim.fleet.target()[cavs]
+        cost, _ = sim.router.slot_costs(sim.net.edge_dst[sim.cav_edge[cavs]], sim.cav_edge[cavs], targets, w)
+        return cost

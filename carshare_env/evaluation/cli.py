@@ -1,0 +1,129 @@
+"""The evaluator's command line (``evaluate.py`` and the ``carshare-evaluate`` script).
+
+    python evaluate.py --scenario paper_campus --policies aoi_shortest_path,shortest_path \
+        --seeds 5 --seed-offset 0 --out runs/eval_paper
+    python evaluate.py --scenario paper_campus --policies aoi_shortest_path \
+        --sweep routing.beta=0,0.01,0.02,0.05,0.1,0.2 --out runs/sweep_beta
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import yaml
+
+from carshare_env.config import ConfigError, deep_merge, load_config, parse_set
+from carshare_env.evaluation.outputs import plot_sweep, write_all
+from carshare_env.evaluation.policy import PolicyError, load_plugins, policy_names
+from carshare_env.evaluation.runner import aggregate, run_jobs
+
+DEFAULT_PLUGINS = ("carshare_baselines", "carshare_agents")
+
+
+def _progress(done: int, total: int) -> None:
+    try:
+        from tqdm import tqdm  # noqa: F401  (the eval extra; a plain counter otherwise)
+    except ImportError:
+        pass
+    bar = "#" * int(30 * done / total)
+    print(f"\r[{bar:<30}] {done}/{total} episodes", end="\n" if done == total else "", file=sys.stderr, flush=True)
+
+
+def _policy_map(arg: str | None) -> dict[str, str]:
+    if not arg:
+        return {}
+    out = {}
+    for item in arg.split(","):
+        if "=" not in item:
+            raise ConfigError(f"--policy-map expects cav_i=NAME[,cav_j=NAME], got '{item}'")
+        agent, name = item.split("=", 1)
+        out[agent.strip()] = name.strip()
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="carshare-evaluate", description="Evaluate routing policies over seeds.")
+    ap.add_argument("--scenario", default="paper_campus", help="shipped scenario name or YAML path")
+    ap.add_argument("--policies", default="aoi_shortest_path,shortest_path",
+                    help="comma-separated registry names or checkpoint paths")
+    ap.add_argument("--seeds", type=int, default=5, help="number of seeds")
+    ap.add_argument("--seed-offset", type=int, default=0, help="first seed")
+    ap.add_argument("--out", default="runs/eval", help="output folder")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field")
+    ap.add_argument("--policy-map", default=None, help="cav_0=NAME,... (overrides evaluation.policy_map)")
+    ap.add_argument("--sweep", default=None, metavar="KEY=V1,V2,...", help="evaluate once per value of a field")
+    ap.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    ap.add_argument("--no-plots", action="store_true", help="skip the figures")
+    ap.add_argument("--list-policies", action="store_true", help="print the registered policies and exit")
+    return ap
+
+
+def evaluate(scenario: str, policies: Sequence[str], seeds: Sequence[int], out: Path, overrides: dict | None = None,
+             workers: int | None = None, plots: bool = True, argv: Sequence[str] | None = None,
+             plugins: Sequence[str] = DEFAULT_PLUGINS, progress=_progress) -> dict:
+    """Run and write one evaluation; returns the metrics.json document."""
+    cfg = load_config(scenario, overrides)
+    results = run_jobs(cfg, policies, seeds, workers=workers, plugins=_importable(plugins), progress=progress)
+    metrics = aggregate(cfg, Path(str(scenario)).stem, seeds, results)
+    write_all(Path(out), cfg, metrics, results, argv=argv, plots=plots)
+    return metrics
+
+
+def _importable(plugins: Sequence[str]) -> tuple[str, ...]:
+    ok = []
+    for name in plugins:
+        try:
+            __import__(name)
+            ok.append(name)
+        except ImportError:
+            continue
+    return tuple(ok)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    full_argv = ["carshare-evaluate", *(argv if argv is not None else sys.argv[1:])]
+    load_plugins()
+    _importable(DEFAULT_PLUGINS)
+    if args.list_policies:
+        print("\n".join(policy_names()))
+        return 0
+    try:
+        overrides = parse_set(args.set)
+        pmap = _policy_map(args.policy_map)
+        if pmap:
+            overrides = deep_merge(overrides, {"evaluation": {"policy_map": pmap}})
+        policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+        seeds = list(range(args.seed_offset, args.seed_offset + args.seeds))
+        out = Path(args.out)
+        if args.sweep:
+            key, _, raw = args.sweep.partition("=")
+            values = [yaml.safe_load(v) for v in raw.split(",") if v.strip()]
+            if not key or not values:
+                raise ConfigError(f"--sweep expects dotted.key=v1,v2,..., got '{args.sweep}'")
+            entries = []
+            for v in values:
+                sub = deep_merge(overrides, parse_set([f"{key}={v}"]))
+                m = evaluate(args.scenario, policies, seeds, out / f"{key}={v}", sub, args.workers,
+                             not args.no_plots, full_argv)
+                entries.append({"value": v, **m})
+            (out / "sweep.json").write_text(json.dumps({"key": key, "values": values, "entries": entries}, indent=2))
+            if not args.no_plots:
+                plot_sweep(out, key, values, entries)
+            print(f"sweep of {key} over {values}: {out / 'sweep.json'}")
+        else:
+            evaluate(args.scenario, policies, seeds, out, overrides, args.workers, not args.no_plots, full_argv)
+            print((out / "summary.md").read_text())
+            print(f"outputs in {out}/")
+    except (ConfigError, PolicyError) as exc:
+        print(f"carshare-evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

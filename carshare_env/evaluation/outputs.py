@@ -1,0 +1,180 @@
+"""Evaluation outputs: metrics.json (+ its JSON Schema), CSVs, summary.md and the figures."""
+
+from __future__ import annotations
+
+import csv
+import importlib.resources
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from carshare_env.config import CarShareConfig
+from carshare_env.evaluation.runner import EpisodeResult, mean_ci95
+
+# The paper's Tables III and IV (delivery rate, peak spatial mean AoI per phase).
+PAPER = {
+    "proposal": {"throughput_tasks_per_min": [0.53, 0.33, 0.48], "peak_mean_aoi_s": [24.7, 49.4, 49.8]},
+    "conventional": {"throughput_tasks_per_min": [0.53, 0.30, 0.32], "peak_mean_aoi_s": [24.4, 64.2, 50.9]},
+}
+
+
+def schema() -> dict:
+    """The JSON Schema of ``metrics.json``."""
+    text = (importlib.resources.files("carshare_env") / "evaluation" / "metrics.schema.json").read_text()
+    return json.loads(text)
+
+
+def _fmt(stat: dict, digits: int) -> str:
+    if stat["mean"] is None:
+        return "n/a"
+    lo, hi = stat["ci95"]
+    return f"{stat['mean']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def summary_markdown(metrics: dict) -> str:
+    """The paper's Tables III and IV for the evaluated policies (mean [95 % CI] over seeds)."""
+    phases = [p["name"] for p in metrics["phases"]]
+    lines = [f"# {metrics['scenario']}: seeds {metrics['seeds'][0]}..{metrics['seeds'][-1]} ({len(metrics['seeds'])})", ""]
+    for key, title, digits in (("throughput_tasks_per_min", "Delivery rate [tasks/min] (Table III)", 2),
+                               ("peak_mean_aoi_s", "Peak spatial mean AoI [s] (Table IV)", 1)):
+        lines += [f"## {title}", "", "| policy | " + " | ".join(phases) + " |", "|---" * (len(phases) + 1) + "|"]
+        for name, entry in metrics["policies"].items():
+            lines.append(f"| {name} | " + " | ".join(_fmt(entry["phases"][p][key], digits) for p in phases) + " |")
+        if phases == ["normal", "congestion", "post_congestion"]:
+            for label, vals in PAPER.items():
+                lines.append(f"| paper: {label} | " + " | ".join(f"{v:g}" for v in vals[key]) + " |")
+        lines.append("")
+    lines += ["## Totals", "", "| policy | total tasks | mean task time [s] | mean travel time [s] | empty km |",
+              "|---|---|---|---|---|"]
+    for name, e in metrics["policies"].items():
+        lines.append(f"| {name} | {_fmt(e['total_tasks'], 1)} | {_fmt(e['mean_task_time_s'], 1)} |"
+                     f" {_fmt(e['mean_travel_time_s'], 1)} | {_fmt(e['empty_km'], 2)} |")
+    services = {n: e["service"] for n, e in metrics["policies"].items() if "service" in e}
+    if services:
+        keys = list(next(iter(services.values())))
+        lines += ["", "## Service (on demand)", "", "| policy | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+        for name, svc in services.items():
+            lines.append(f"| {name} | " + " | ".join(_fmt(svc[k], 1) for k in keys) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_csvs(out: Path, metrics: dict, results: Sequence[EpisodeResult]) -> None:
+    phases = [p["name"] for p in metrics["phases"]]
+    with open(out / "metrics.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["policy", "seed", "phase", "throughput_tasks_per_min", "peak_mean_aoi_s", "mean_aoi_s", "tasks"])
+        for r in results:
+            for p in phases:
+                s = r.summary["phases"].get(p, {})
+                w.writerow([r.policy, r.seed, p, s.get("tasks_per_min"), s.get("peak_mean_aoi_s"), s.get("mean_aoi_s"),
+                            s.get("tasks")])
+    with open(out / "timeseries.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["policy", "seed", "t_s", "phase", "mean_aoi_s", "tasks_completed"])
+        for r in results:
+            ts = r.timeseries
+            for t, ph, aoi, n in zip(ts["time_s"], ts["phase"], ts["mean_aoi_s"], ts["tasks_completed"]):
+                w.writerow([r.policy, r.seed, f"{t:g}", phases[ph] if ph < len(phases) else ph, f"{aoi:.3f}", n])
+    with open(out / "tasks.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["policy", "seed", "cav", "start_s", "pickup_s", "dropoff_s", "phase"])
+        for r in results:
+            t = r.tasks
+            for i in range(len(t["cav"])):
+                w.writerow([r.policy, r.seed, t["cav"][i], t["start_s"][i], t["pickup_s"][i], t["dropoff_s"][i],
+                            phases[t["phase"][i]]])
+
+
+def _band(series: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = min(len(s) for s in series)
+    arr = np.stack([s[:n] for s in series])
+    return arr.mean(0), np.percentile(arr, 2.5, axis=0), np.percentile(arr, 97.5, axis=0)
+
+
+def plot_timeseries(out: Path, metrics: dict, results: Sequence[EpisodeResult]) -> list[Path]:
+    """tasks.png (cumulative tasks) and aoi.png (spatial mean AoI): mean and 95 % band over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    for key, fname, ylabel, title in (("tasks_completed", "tasks.png", "completed tasks", "Total delivery tasks"),
+                                      ("mean_aoi_s", "aoi.png", "spatial mean AoI [s]", "Spatial average AoI")):
+        fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+        for name in metrics["policies"]:
+            runs = [r for r in results if r.policy == name]
+            t = np.asarray(runs[0].timeseries["time_s"]) / 60.0
+            mean, lo, hi = _band([np.asarray(r.timeseries[key], dtype=float) for r in runs])
+            n = len(mean)
+            ax.plot(t[:n], mean, label=name)
+            ax.fill_between(t[:n], lo, hi, alpha=0.2)
+        for ph in metrics["phases"][1:]:
+            ax.axvline(ph["start_s"] / 60.0, color="grey", ls="--", lw=0.8)
+        for ph in metrics["phases"]:
+            ax.text((ph["start_s"] + ph["end_s"]) / 120.0, ax.get_ylim()[1], ph["name"], ha="center", va="bottom",
+                    fontsize=8, color="grey")
+        ax.set_xlabel("time [min]")
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{title} ({metrics['scenario']}, {len(metrics['seeds'])} seeds, mean and 95 % band)", fontsize=9)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / fname)
+        plt.close(fig)
+        files.append(out / fname)
+    return files
+
+
+def write_run_info(out: Path, cfg: CarShareConfig, argv: Sequence[str] | None) -> None:
+    """The resolved config and the command line, so the run can be repeated."""
+    (out / "config.yaml").write_text(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
+    (out / "command.txt").write_text(" ".join(argv if argv is not None else sys.argv) + "\n")
+
+
+def write_all(out: Path, cfg: CarShareConfig, metrics: dict, results: Sequence[EpisodeResult],
+              argv: Sequence[str] | None = None, plots: bool = True) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    write_run_info(out, cfg, argv)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    write_csvs(out, metrics, results)
+    (out / "summary.md").write_text(summary_markdown(metrics))
+    if plots:
+        plot_timeseries(out, metrics, results)
+
+
+def plot_sweep(out: Path, key: str, values: Sequence[Any], entries: Sequence[dict]) -> Path:
+    """sweep.png: per-phase throughput and peak mean AoI against the swept value."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
+    x = np.asarray(values, dtype=float)
+    phases = [p["name"] for p in entries[0]["phases"]]
+    for name in entries[0]["policies"]:
+        for ax, metric, label in ((axes[0], "throughput_tasks_per_min", "tasks/min"),
+                                  (axes[1], "peak_mean_aoi_s", "peak spatial mean AoI [s]")):
+            for ph in phases:
+                stats_ = [e["policies"][name]["phases"][ph][metric] for e in entries]
+                y = np.array([s["mean"] if s["mean"] is not None else np.nan for s in stats_])
+                lo = np.array([s["ci95"][0] if s["ci95"][0] is not None else np.nan for s in stats_])
+                hi = np.array([s["ci95"][1] if s["ci95"][1] is not None else np.nan for s in stats_])
+                ax.errorbar(x, y, yerr=[y - lo, hi - y], marker="o", capsize=3, label=f"{name}: {ph}")
+                ax.set_xlabel(key)
+                ax.set_ylabel(label)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"{entries[0]['scenario']}: sweep of {key} ({len(entries[0]['seeds'])} seeds, mean and 95 % CI)", fontsize=9)
+    fig.tight_layout()
+    path = out / "sweep.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+__all__ = ["mean_ci95", "plot_sweep", "schema", "summary_markdown", "write_all"]
