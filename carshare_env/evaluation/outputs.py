@@ -117,8 +117,8 @@ def plot_timeseries(out: Path, metrics: dict, results: Sequence[EpisodeResult]) 
         for ph in metrics["phases"][1:]:
             ax.axvline(ph["start_s"] / 60.0, color="grey", ls="--", lw=0.8)
         for ph in metrics["phases"]:
-            ax.text((ph["start_s"] + ph["end_s"]) / 120.0, ax.get_ylim()[1], ph["name"], ha="center", va="bottom",
-                    fontsize=8, color="grey")
+            ax.text((ph["start_s"] + ph["end_s"]) / 120.0, 0.98, ph["name"], ha="center", va="top", fontsize=8,
+                    color="grey", transform=ax.get_xaxis_transform())
         ax.set_xlabel("time [min]")
         ax.set_ylabel(ylabel)
         ax.set_title(f"{title} ({metrics['scenario']}, {len(metrics['seeds'])} seeds, mean and 95 % band)", fontsize=9)

@@ -1,8 +1,7 @@
 # The campus as an on-demand service: ride requests arrive as a Poisson process at the west
 # campus (pickups) for the east campus (drop-offs), at a rate that keeps 3 CAVs busy but
-# not saturated; the dispatcher matches them to CAVs on the twin's travel times.
-# Congestion: the middle of the main road, which no RSU covers, crawls at 10 % of its free
-# speed from 5 to 15 min, then clears. A router that ignores AoI keeps the jam it last saw.
+# not saturated (about half of their time); the dispatcher matches them to CAVs on the
+# twin's travel times. Idle CAVs patrol toward stale edges. Traffic as in paper_campus.
 name: campus_on_demand
 horizon_s: 1500            # [s] 25 min
 network:
@@ -15,13 +14,16 @@ traffic:
     - {name: normal, start_s: 0}
     - {name: congestion, start_s: 300}
     - {name: post_congestion, start_s: 900}
+  volume:                  # background vehicles from time_s on
+    - {time_s: 300, n_vehicles: 80}
+    - {time_s: 900, n_vehicles: 40}
   incidents:
     - name: main_road_jam
       edges: [[M1, M2], [M2, M3], [M3, M4], [M4, M3], [M3, M2], [M2, M1]]
       start_s: 300
-      end_s: 900
-      speed_factor: 0.5
-      jam_fraction: 0.8
+      end_s: 540
+      speed_factor: 1.0
+      jam_fraction: 0.7
 sensing:
   cav_radius_m: 150        # [m]
   rsus:
@@ -35,11 +37,11 @@ demand:
   mode: on_demand
   pickup_nodes: [W00, W01, W10, W11, W20, W21]
   dropoff_nodes: [E01, E02, E11, E12, E21, E22]
-  rate_per_min: 0.45       # [1/min] about 75 % of what 3 CAVs deliver here
+  rate_per_min: 0.45       # [1/min]
   max_wait_s: 600          # [s]
   dispatcher: optimal
   dispatch_interval_s: 10  # [s]
   idle_policy: aoi_patrol
   idle_decision_interval_s: 30  # [s]
 routing:
-  beta: 0.02               # [1/s]
+  beta: 0.05               # [1/s]
