@@ -122,6 +122,9 @@ def test_on_demand_evaluation_reports_service(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     jsonschema.validate(metrics, schema())
     assert {"served", "dropped", "waiting", "pickup_wait_mean_s"} <= set(metrics["policies"]["shortest_path"]["service"])
+    header, *rows = (out / "requests.csv").read_text().splitlines()
+    assert header.startswith("policy,seed,request_id,pickup_node,dropoff_node,request_s")
+    assert len(rows) == metrics["policies"]["shortest_path"]["service"]["requests"]["mean"]
 
 
 def test_console_script_lists_policies():

@@ -294,7 +294,9 @@ class Traffic:
             veh.pos_m[movers] = np.minimum(excess[movers], 0.999 * net.length_m[dest])
             veh.wait_s[movers] = 0.0
             entered_cav[movers[movers < c]] = True
-            stuck = np.setdiff1d(rows, movers, assume_unique=True)
+            keep = np.ones(len(rows), bool)
+            keep[np.flatnonzero(ok)[accepted]] = False
+            stuck = rows[keep]
         else:
             stuck = rows
         veh.wait_s[stuck] += dt
@@ -322,8 +324,11 @@ class Traffic:
         t_ord = targets[order]
         srt = np.argsort(t_ord, kind="stable")
         ts = t_ord[srt]
-        starts = np.flatnonzero(np.r_[True, ts[1:] != ts[:-1]])
-        rank = np.arange(m) - np.repeat(starts, np.diff(np.r_[starts, m]))
+        new_group = np.empty(m, dtype=bool)
+        new_group[0] = True
+        np.not_equal(ts[1:], ts[:-1], out=new_group[1:])
+        starts = np.flatnonzero(new_group)
+        rank = np.arange(m) - np.repeat(starts, np.diff(np.append(starts, m)))
         accepted = np.empty(m, dtype=bool)
         accepted[order[srt]] = rank < free[ts]
         return accepted

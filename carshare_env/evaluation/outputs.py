@@ -80,6 +80,15 @@ def write_csvs(out: Path, metrics: dict, results: Sequence[EpisodeResult]) -> No
             ts = r.timeseries
             for t, ph, aoi, n in zip(ts["time_s"], ts["phase"], ts["mean_aoi_s"], ts["tasks_completed"]):
                 w.writerow([r.policy, r.seed, f"{t:g}", phases[ph] if ph < len(phases) else ph, f"{aoi:.3f}", n])
+    with_requests = [r for r in results if r.requests is not None]
+    if with_requests:
+        cols = list(with_requests[0].requests)
+        with open(out / "requests.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["policy", "seed", *cols])
+            for r in with_requests:
+                for i in range(len(r.requests["request_id"])):
+                    w.writerow([r.policy, r.seed, *(r.requests[c][i] for c in cols)])
     with open(out / "tasks.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["policy", "seed", "cav", "start_s", "pickup_s", "dropoff_s", "phase"])

@@ -29,6 +29,7 @@ class EpisodeResult:
     timeseries: dict[str, list]  # time_s, phase, mean_aoi_s, tasks_completed
     tasks: dict[str, list]  # one row per completed task
     travel_times_s: list[float] = field(default_factory=list)  # pickup -> drop-off of the travel_time_cavs
+    requests: dict[str, list] | None = None  # on demand: every request's fate (RequestBook.table())
 
 
 def policy_assignment(cfg: CarShareConfig, policy: str) -> dict[str, str]:
@@ -79,6 +80,7 @@ def run_episode(cfg: CarShareConfig, policy: str, seed: int, plugins: Sequence[s
         timeseries={k: v.tolist() for k, v in m.items()},
         tasks={k: v.tolist() for k, v in tasks.items()},
         travel_times_s=travel.tolist(),
+        requests={k: v.tolist() for k, v in sim.service.book.table().items()} if sim.service is not None else None,
     )
 
 
