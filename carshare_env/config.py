@@ -280,6 +280,9 @@ class EnvConfig(_Strict):
     time_scale_s: float = Field(
         60.0, gt=0.0, le=1e6, description="[s] scale s of time features, observed as x / (x + s) in [0, 1)"
     )
+    render_color: Literal["aoi", "density", "speed"] = Field(
+        "aoi", description="rendered frames colour edges by the twin's AoI, density estimate k_hat, or speed estimate / free speed"
+    )
     rewards: RewardConfig = RewardConfig()
 
 

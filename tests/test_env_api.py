@@ -212,6 +212,8 @@ def test_gymnasium_check_env():
     env = gymnasium.make("carshare_env/CarShare-v0", max_cycles=50)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        # check_env also makes the env in each render mode; headless, 'human' warns by design
+        warnings.filterwarnings("ignore", message="render_mode='human': no display")
         check_env(env.unwrapped)
 
 

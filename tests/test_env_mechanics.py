@@ -575,12 +575,13 @@ def test_bad_max_cycles(value):
         carshare_env.parallel_env("grid_small", max_cycles=value)
 
 
-def test_render_mode_human_rejected():
-    with pytest.raises(ValueError, match="human"):
-        carshare_env.parallel_env("grid_small", render_mode="human")
+def test_unknown_render_mode_rejected():
+    with pytest.raises(ValueError, match="ansi"):
+        carshare_env.parallel_env("grid_small", render_mode="ansi")
     env = carshare_env.parallel_env("grid_small", max_cycles=2)
     env.reset(seed=0)
-    assert env.render() is None
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None  # rendering itself: tests/test_render.py
 
 
 def test_step_after_end_raises():

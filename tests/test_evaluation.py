@@ -5,15 +5,20 @@ import shutil
 import subprocess
 import sys
 
+import carshare_baselines  # noqa: F401  fills the registry
 import jsonschema
 import numpy as np
 import pytest
 
-import carshare_baselines  # noqa: F401  fills the registry
 from carshare_env.config import load_config
 from carshare_env.evaluation.cli import main
 from carshare_env.evaluation.outputs import schema
-from carshare_env.evaluation.policy import PolicyError, make_policy, policy_label, register_checkpoint_loader
+from carshare_env.evaluation.policy import (
+    PolicyError,
+    make_policy,
+    policy_label,
+    register_checkpoint_loader,
+)
 from carshare_env.evaluation.runner import mean_ci95, policy_assignment, run_jobs
 
 TINY = ["--set", "horizon_s=240", "--set", "traffic.phases=[{name: normal, start_s: 0}, {name: congestion, start_s: 120}]",

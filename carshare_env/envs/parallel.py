@@ -96,21 +96,33 @@ class CarShareParallelEnv(ParallelEnv):
     **State.** ``state()`` is every agent's observation concatenated (for centralised critics).
 
     **Arguments.** ``scenario`` (shipped name or YAML path), ``config`` (a
-    :class:`CarShareConfig` or mapping; replaces the scenario), ``render_mode`` (None),
-    ``max_cycles`` (steps per episode, None = horizon only), ``**overrides`` (nested dicts
-    deep-merged into the config, e.g. ``routing={"beta": 0.05}``).
+    :class:`CarShareConfig` or mapping; replaces the scenario), ``render_mode`` (None,
+    ``"rgb_array"`` or ``"human"``), ``max_cycles`` (steps per episode, None = horizon only),
+    ``**overrides`` (nested dicts deep-merged into the config, e.g. ``routing={"beta": 0.05}``).
+
+    **Rendering.** ``render_mode="rgb_array"``: :meth:`render` returns an (H, W, 3) uint8
+    frame (the network coloured by the twin's AoI, or ``env.render_color``: density / speed;
+    RSUs; CAVs by phase with their planned routes; pickups, drop-offs, background vehicles;
+    clock, traffic phase, mean AoI, tasks done). ``"human"``: a window where a display
+    exists; without one it warns once and draws nothing. Needs matplotlib
+    (``pip install carshare-env[render]``); see :mod:`carshare_env.envs.render`.
 
     **Version history.** v0: initial release.
     """
 
-    metadata = {"name": "carshare_env_v0", "render_modes": [], "is_parallelizable": True}
+    metadata = {
+        "name": "carshare_env_v0", "render_modes": ["human", "rgb_array"], "render_fps": 10, "is_parallelizable": True,
+    }
 
     def __init__(
         self, scenario: str = "paper_campus", config: CarShareConfig | dict | None = None,
         render_mode: str | None = None, max_cycles: int | None = None, _controlled_cavs=None, **overrides: Any,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode '{render_mode}' is not supported (supported: None)")
+            raise ValueError(
+                f"render_mode {render_mode!r} is not supported (supported: None, "
+                + ", ".join(repr(m) for m in self.metadata["render_modes"]) + ")"
+            )
         if max_cycles is not None and (
             isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1
         ):
@@ -144,6 +156,14 @@ class CarShareParallelEnv(ParallelEnv):
         self._deciding = np.zeros(0, np.int64)
         self._invalid = np.zeros(n, np.int64)
         self._steps = 0
+        # rendering (built on the first render() call): a title for frames, and the β [1/s] of
+        # the empty CAVs' drawn routes (None: routing.beta; a number or one per CAV)
+        self.render_title: str | None = None
+        self.render_route_beta: float | np.ndarray | None = None
+        self._renderer = None
+        self._window = None
+        self._window_tried = False
+        self._render_warned = False
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Space:
@@ -320,10 +340,55 @@ class CarShareParallelEnv(ParallelEnv):
         return self._obs_matrix.reshape(-1).copy()
 
     def render(self, *args, **kwargs):
-        return None
+        """A frame of the current state (see :mod:`carshare_env.envs.render`).
+
+        ``rgb_array``: an (H, W, 3) uint8 array. ``human``: draws the frame in a window and
+        returns None; without a display it warns once and draws nothing. ``None``: warns once
+        and returns None. Extra arguments (e.g. RLlib's ``render(mode)``) are ignored.
+        Needs matplotlib (``pip install carshare-env[render]``).
+        """
+        mode = self.render_mode
+        if mode is None:
+            self._warn_once("render() called without a render_mode; create the env with"
+                            " render_mode='rgb_array' or 'human'")
+            return None
+        if mode == "human":
+            if self._window is None and not self._window_tried:
+                from carshare_env.envs.render import Window, has_display
+
+                self._window_tried = True
+                self._window = Window.open((720, 960), f"carshare_env: {self.config.name}")
+                if self._window is None:
+                    why = "no display" if not has_display() else "no interactive matplotlib backend could open a window"
+                    self._warn_once(f"render_mode='human': {why}; nothing is drawn"
+                                    " (render_mode='rgb_array' returns frames)")
+            if self._window is not None and not self._window.show(self._frame()):
+                self._window.close()  # closed by the user: not reopened
+                self._window = None
+            return None
+        return self._frame()
+
+    def _frame(self) -> np.ndarray:
+        r = self._renderer
+        if r is None or r.sim is not self.sim:
+            from carshare_env.envs.render import Renderer
+
+            r = self._renderer = Renderer(self.sim, color=self.config.env.render_color)
+        return r.frame(self.render_title, self.render_route_beta)
+
+    def _warn_once(self, message: str) -> None:
+        if not self._render_warned:
+            self._render_warned = True
+            warnings.warn(message, UserWarning, stacklevel=3)
 
     def close(self) -> None:
-        pass
+        if self._window is not None:
+            self._window.close()
+            self._window = None
+        self._window_tried = False
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
 
 
 def _as_action(act: Any) -> int | None:

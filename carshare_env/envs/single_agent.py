@@ -22,7 +22,7 @@ class CarShareSingleAgentEnv(gym.Env):
     for sb3-contrib's MaskablePPO.
     """
 
-    metadata = {"render_modes": [], "name": "CarShare-v0"}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10, "name": "CarShare-v0"}
 
     def __init__(
         self, scenario: str = "paper_campus", config: CarShareConfig | dict | None = None,
@@ -53,5 +53,11 @@ class CarShareSingleAgentEnv(gym.Env):
     def action_masks(self) -> np.ndarray:
         return self.par._masks[0].astype(bool)
 
-    def render(self):
-        return None
+    def render(self, *args, **kwargs):
+        """The parallel env's frame (``rgb_array``), a window (``human``) or None; see
+        :meth:`CarShareParallelEnv.render`."""
+        return self.par.render()
+
+    def close(self) -> None:
+        self.par.close()
+        super().close()

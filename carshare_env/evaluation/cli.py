@@ -4,6 +4,8 @@
         --seeds 5 --seed-offset 0 --out runs/eval_paper
     python evaluate.py --scenario paper_campus --policies aoi_shortest_path \
         --sweep routing.beta=0,0.01,0.02,0.05,0.1,0.2 --out runs/sweep_beta
+    python evaluate.py --scenario paper_campus --policies aoi_shortest_path,shortest_path \
+        --seeds 1 --video 1 --side-by-side --out runs/video     # MP4s in runs/video/videos/
 """
 
 from __future__ import annotations
@@ -17,9 +19,9 @@ from pathlib import Path
 import yaml
 
 from carshare_env.config import ConfigError, deep_merge, load_config, parse_set
-from carshare_env.evaluation.outputs import plot_sweep, write_all
+from carshare_env.evaluation.outputs import plot_sweep, side_by_side_stem, video_stem, write_all
 from carshare_env.evaluation.policy import PolicyError, load_plugins, policy_names
-from carshare_env.evaluation.runner import aggregate, run_jobs
+from carshare_env.evaluation.runner import aggregate, run_jobs, run_side_by_side_jobs
 
 DEFAULT_PLUGINS = ("carshare_baselines", "carshare_agents")
 
@@ -59,17 +61,38 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     ap.add_argument("--no-plots", action="store_true", help="skip the figures")
     ap.add_argument("--list-policies", action="store_true", help="print the registered policies and exit")
+    ap.add_argument("--video", type=int, default=0, metavar="N",
+                    help="record the first N seeds of each policy to <out>/videos/ (MP4; GIF without ffmpeg)")
+    ap.add_argument("--side-by-side", action="store_true",
+                    help="with --video N and exactly two policies: also one two-panel video per seed")
     return ap
 
 
 def evaluate(scenario: str, policies: Sequence[str], seeds: Sequence[int], out: Path, overrides: dict | None = None,
              workers: int | None = None, plots: bool = True, argv: Sequence[str] | None = None,
-             plugins: Sequence[str] = DEFAULT_PLUGINS, progress=_progress) -> dict:
-    """Run and write one evaluation; returns the metrics.json document."""
+             plugins: Sequence[str] = DEFAULT_PLUGINS, progress=_progress, video: int = 0,
+             side_by_side: bool = False) -> dict:
+    """Run and write one evaluation; returns the metrics.json document.
+
+    ``video``: record the first ``video`` seeds of each policy to ``<out>/videos/<policy>_seed<k>.mp4``;
+    ``side_by_side`` (exactly two policies): also ``<out>/videos/side_by_side_seed<k>.mp4``.
+    """
+    if video < 0:
+        raise ConfigError(f"--video expects a number of seeds >= 0, got {video}")
+    if side_by_side and (video <= 0 or len(policies) != 2):
+        raise ConfigError(f"--side-by-side needs --video N (N >= 1) and exactly two policies, got --video {video}"
+                          f" and {len(policies)} policies")
     cfg = load_config(scenario, overrides)
-    results = run_jobs(cfg, policies, seeds, workers=workers, plugins=_importable(plugins), progress=progress)
+    plugins = _importable(plugins)
+    out = Path(out)
+    recorded = list(seeds)[:video]
+    videos = {(p, s): str(video_stem(out, p, s)) for p in policies for s in recorded}
+    results = run_jobs(cfg, policies, seeds, workers=workers, plugins=plugins, progress=progress, videos=videos)
+    if side_by_side:
+        run_side_by_side_jobs(cfg, policies, {s: str(side_by_side_stem(out, s)) for s in recorded}, workers,
+                              plugins)
     metrics = aggregate(cfg, Path(str(scenario)).stem, seeds, results)
-    write_all(Path(out), cfg, metrics, results, argv=argv, plots=plots)
+    write_all(out, cfg, metrics, results, argv=argv, plots=plots)
     return metrics
 
 
@@ -109,15 +132,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             for v in values:
                 sub = deep_merge(overrides, parse_set([f"{key}={v}"]))
                 m = evaluate(args.scenario, policies, seeds, out / f"{key}={v}", sub, args.workers,
-                             not args.no_plots, full_argv)
+                             not args.no_plots, full_argv, video=args.video, side_by_side=args.side_by_side)
                 entries.append({"value": v, **m})
             (out / "sweep.json").write_text(json.dumps({"key": key, "values": values, "entries": entries}, indent=2))
             if not args.no_plots:
                 plot_sweep(out, key, values, entries)
             print(f"sweep of {key} over {values}: {out / 'sweep.json'}")
         else:
-            evaluate(args.scenario, policies, seeds, out, overrides, args.workers, not args.no_plots, full_argv)
+            evaluate(args.scenario, policies, seeds, out, overrides, args.workers, not args.no_plots, full_argv,
+                     video=args.video, side_by_side=args.side_by_side)
             print((out / "summary.md").read_text())
+            if args.video:
+                print("videos:", *sorted(str(p) for p in (out / "videos").glob("*") if p.suffix in (".mp4", ".gif")),
+                      sep="\n  ")
             print(f"outputs in {out}/")
     except (ConfigError, PolicyError) as exc:
         print(f"carshare-evaluate: error: {exc}", file=sys.stderr)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import importlib.resources
 import json
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -14,6 +15,7 @@ import numpy as np
 import yaml
 
 from carshare_env.config import CarShareConfig
+from carshare_env.evaluation.policy import policy_label
 from carshare_env.evaluation.runner import EpisodeResult, mean_ci95
 
 # The paper's Tables III and IV (delivery rate, peak spatial mean AoI per phase).
@@ -186,4 +188,19 @@ def plot_sweep(out: Path, key: str, values: Sequence[Any], entries: Sequence[dic
     return path
 
 
-__all__ = ["mean_ci95", "plot_sweep", "schema", "summary_markdown", "write_all"]
+def _file_name(text: str) -> str:
+    """A policy label as a file name (a checkpoint path keeps only safe characters)."""
+    return re.sub(r"[^A-Za-z0-9_.=-]+", "_", text).strip("_") or "policy"
+
+
+def video_stem(out: Path, policy: str, seed: int) -> Path:
+    """``<out>/videos/<policy>_seed<k>`` (the writer adds .mp4, or .gif without an encoder)."""
+    return Path(out) / "videos" / f"{_file_name(policy_label(policy))}_seed{int(seed)}"
+
+
+def side_by_side_stem(out: Path, seed: int) -> Path:
+    """``<out>/videos/side_by_side_seed<k>``."""
+    return Path(out) / "videos" / f"side_by_side_seed{int(seed)}"
+
+
+__all__ = ["mean_ci95", "plot_sweep", "schema", "side_by_side_stem", "summary_markdown", "video_stem", "write_all"]

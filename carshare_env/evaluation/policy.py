@@ -78,7 +78,9 @@ def policy_names() -> list[str]:
 
 
 def is_checkpoint(spec: str) -> bool:
-    return Path(spec).suffix != "" and Path(spec).exists()
+    """An existing file with a suffix, or an existing folder (e.g. a training run folder)."""
+    p = Path(spec)
+    return p.exists() and (p.suffix != "" or p.is_dir())
 
 
 def policy_label(spec: str) -> str:

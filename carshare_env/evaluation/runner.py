@@ -30,6 +30,7 @@ class EpisodeResult:
     tasks: dict[str, list]  # one row per completed task
     travel_times_s: list[float] = field(default_factory=list)  # pickup -> drop-off of the travel_time_cavs
     requests: dict[str, list] | None = None  # on demand: every request's fate (RequestBook.table())
+    video: str | None = None  # the episode's video file (--video)
 
 
 def policy_assignment(cfg: CarShareConfig, policy: str) -> dict[str, str]:
@@ -38,24 +39,40 @@ def policy_assignment(cfg: CarShareConfig, policy: str) -> dict[str, str]:
     return {a: cfg.evaluation.policy_map.get(a, policy) for a in agents}
 
 
-def run_episode(cfg: CarShareConfig, policy: str, seed: int, plugins: Sequence[str] = ()) -> EpisodeResult:
-    """One episode of ``policy`` (for the CAVs the policy map leaves out) on ``seed``."""
-    for module in plugins:  # worker processes import the policy plugins again
-        __import__(module)
-    env = CarShareParallelEnv(config=cfg)
-    assignment = policy_assignment(cfg, policy)
-    instances = {spec: make_policy(spec) for spec in set(assignment.values())}
-    groups: dict[str, list[str]] = {}
-    for agent, spec in assignment.items():
-        groups.setdefault(spec, []).append(agent)
-    obs, _ = env.reset(seed=seed)
-    for p in instances.values():
-        if hasattr(p, "reset"):
-            p.reset(seed)
-    first = True
-    while env.agents:
+# Videos: at most VIDEO_MAX_FRAMES frames per episode (a frame after an env step, once a
+# horizon / VIDEO_MAX_FRAMES of simulated time has passed since the last one), VIDEO_FPS.
+VIDEO_MAX_FRAMES = 300
+VIDEO_FPS = 10
+# the β of the empty CAVs' drawn routes for policies that do not follow routing.beta
+# (a policy may also say so itself with a ``route_beta`` attribute)
+ROUTE_BETA = {"shortest_path": 0.0}
+
+
+class _Episode:
+    """One policy driving one env through an episode, step by step."""
+
+    def __init__(self, cfg: CarShareConfig, policy: str, seed: int, render_mode: str | None = None) -> None:
+        env = CarShareParallelEnv(config=cfg, render_mode=render_mode)
+        assignment = policy_assignment(cfg, policy)
+        self.instances = {spec: make_policy(spec) for spec in set(assignment.values())}
+        self.groups: dict[str, list[str]] = {}
+        for agent, spec in assignment.items():
+            self.groups.setdefault(spec, []).append(agent)
+        self.env, self.cfg, self.policy, self.seed = env, cfg, policy, seed
+        self.obs, _ = env.reset(seed=seed)
+        for p in self.instances.values():
+            if hasattr(p, "reset"):
+                p.reset(seed)
+        self.first = True
+        if render_mode is not None:
+            env.render_title = f"{policy_label(policy)}  ·  {cfg.name}  ·  seed {seed}"
+            env.render_route_beta = np.array([_route_beta(self.instances[assignment[a]], assignment[a], cfg)
+                                              for a in env.possible_agents])
+
+    def step(self) -> None:
+        env, obs = self.env, self.obs
         actions = {}
-        for spec, agents in groups.items():
+        for spec, agents in self.groups.items():
             deciding = [a for a in agents if obs[a]["action_mask"][1:].any()]
             if not deciding:
                 continue
@@ -63,25 +80,110 @@ def run_episode(cfg: CarShareConfig, policy: str, seed: int, plugins: Sequence[s
                 "observation": np.stack([obs[a]["observation"] for a in deciding]),
                 "action_mask": np.stack([obs[a]["action_mask"] for a in deciding]),
             }
-            acts, _ = instances[spec].predict(
-                batch, None, np.full(len(deciding), first), True, env=env, agents=deciding
+            acts, _ = self.instances[spec].predict(
+                batch, None, np.full(len(deciding), self.first), True, env=env, agents=deciding
             )
             actions.update({a: int(x) for a, x in zip(deciding, np.asarray(acts).reshape(-1))})
-        first = False
-        obs, _, _, _, _ = env.step(actions)
-    sim = env.sim
-    tasks = sim.task_log.table()
-    tt_cavs = cfg.evaluation.travel_time_cavs
-    sel = np.ones(len(tasks["cav"]), bool) if tt_cavs is None else np.isin(tasks["cav"], tt_cavs)
-    travel = (tasks["dropoff_s"] - tasks["pickup_s"])[sel]
-    m = sim.metrics.as_dict()
-    return EpisodeResult(
-        policy=policy_label(policy), seed=int(seed), summary=sim.summary(),
-        timeseries={k: v.tolist() for k, v in m.items()},
-        tasks={k: v.tolist() for k, v in tasks.items()},
-        travel_times_s=travel.tolist(),
-        requests={k: v.tolist() for k, v in sim.service.book.table().items()} if sim.service is not None else None,
-    )
+        self.first = False
+        self.obs, _, _, _, _ = env.step(actions)
+
+    def result(self, video: str | None = None) -> EpisodeResult:
+        cfg, sim = self.cfg, self.env.sim
+        tasks = sim.task_log.table()
+        tt_cavs = cfg.evaluation.travel_time_cavs
+        sel = np.ones(len(tasks["cav"]), bool) if tt_cavs is None else np.isin(tasks["cav"], tt_cavs)
+        travel = (tasks["dropoff_s"] - tasks["pickup_s"])[sel]
+        m = sim.metrics.as_dict()
+        return EpisodeResult(
+            policy=policy_label(self.policy), seed=int(self.seed), summary=sim.summary(),
+            timeseries={k: v.tolist() for k, v in m.items()},
+            tasks={k: v.tolist() for k, v in tasks.items()},
+            travel_times_s=travel.tolist(),
+            requests={k: v.tolist() for k, v in sim.service.book.table().items()} if sim.service is not None else None,
+            video=video,
+        )
+
+
+def _route_beta(instance: Any, spec: str, cfg: CarShareConfig) -> float:
+    beta = getattr(instance, "route_beta", None)
+    if beta is None:
+        beta = ROUTE_BETA.get(policy_label(spec))
+    return float(cfg.routing.beta if beta is None else beta)
+
+
+class _FrameClock:
+    """Frame times: one frame per ``gap`` [s] of simulated time at most."""
+
+    def __init__(self, horizon_s: float, max_frames: int = VIDEO_MAX_FRAMES) -> None:
+        self.gap = horizon_s / max(1, max_frames)
+        self.next_t = self.gap
+
+    def due(self, t: float) -> bool:
+        if t < self.next_t - 1e-9:
+            return False
+        self.next_t = (np.floor(t / self.gap + 1e-9) + 1.0) * self.gap
+        return True
+
+
+def run_episode(cfg: CarShareConfig, policy: str, seed: int, plugins: Sequence[str] = (),
+                video: str | None = None) -> EpisodeResult:
+    """One episode of ``policy`` (for the CAVs the policy map leaves out) on ``seed``.
+
+    ``video``: a file path without suffix; the episode's frames are written there (MP4, or
+    GIF without an encoder), at most :data:`VIDEO_MAX_FRAMES` of them.
+    """
+    for module in plugins:  # worker processes import the policy plugins again
+        __import__(module)
+    ep = _Episode(cfg, policy, seed, render_mode="rgb_array" if video else None)
+    if not video:
+        while ep.env.agents:
+            ep.step()
+        return ep.result()
+    from carshare_env.envs.render import VideoWriter
+
+    writer = VideoWriter(video, fps=VIDEO_FPS)
+    clock = _FrameClock(cfg.horizon_s)
+    try:
+        writer.append(ep.env.render())
+        while ep.env.agents:
+            ep.step()
+            if clock.due(ep.env.sim.t) or not ep.env.agents:
+                writer.append(ep.env.render())
+    finally:
+        path = writer.close()
+        ep.env.close()
+    return ep.result(str(path))
+
+
+def run_side_by_side(cfg: CarShareConfig, policies: Sequence[str], seed: int, plugins: Sequence[str] = (),
+                     video: str = "side_by_side") -> str:
+    """One video of two (or more) policies on the same seed, one panel each, in lockstep by
+    simulated time: before each frame every env steps until its clock reaches the frame's
+    time (so the panels are at most one env step apart). Returns the file written."""
+    for module in plugins:
+        __import__(module)
+    from carshare_env.envs.render import VideoWriter
+
+    eps = [_Episode(cfg, p, seed, render_mode="rgb_array") for p in policies]
+    writer = VideoWriter(video, fps=VIDEO_FPS)
+    gap = cfg.horizon_s / VIDEO_MAX_FRAMES
+    t_frame = 0.0
+    try:
+        writer.append(np.hstack([ep.env.render() for ep in eps]))
+        while any(ep.env.agents for ep in eps):
+            t_frame += gap
+            moved = False
+            for ep in eps:
+                while ep.env.agents and ep.env.sim.t < t_frame - 1e-9:
+                    ep.step()
+                    moved = True
+            if moved:
+                writer.append(np.hstack([ep.env.render() for ep in eps]))
+    finally:
+        path = writer.close()
+        for ep in eps:
+            ep.env.close()
+    return str(path)
 
 
 def _run_job(args: tuple) -> EpisodeResult:
@@ -91,15 +193,20 @@ def _run_job(args: tuple) -> EpisodeResult:
 def run_jobs(
     cfg: CarShareConfig, policies: Sequence[str], seeds: Sequence[int], workers: int | None = None,
     plugins: Sequence[str] = (), progress: Callable[[int, int], None] | None = None,
+    videos: dict[tuple[str, int], str] | None = None,
 ) -> list[EpisodeResult]:
-    """Every (policy, seed) pair, in parallel worker processes (``workers=1``: in process)."""
+    """Every (policy, seed) pair, in parallel worker processes (``workers=1``: in process).
+
+    ``videos`` maps (policy spec, seed) to a video path (without suffix) for the episodes to record.
+    """
     labels = [policy_label(p) for p in policies]
     dup = sorted({x for x in labels if labels.count(x) > 1})
     if dup:
         raise PolicyError(f"duplicate policy name(s) {dup}: each policy may appear once")
     for p in policies:  # fail early, in this process, on unknown names
         make_policy(p)
-    jobs = [(cfg, p, s, tuple(plugins)) for p in policies for s in seeds]
+    videos = videos or {}
+    jobs = [(cfg, p, s, tuple(plugins), videos.get((p, s))) for p in policies for s in seeds]
     workers = min(len(jobs), workers or os.cpu_count() or 1)
     results: list[EpisodeResult] = []
     if workers <= 1:
@@ -114,6 +221,23 @@ def run_jobs(
             if progress:
                 progress(i + 1, len(jobs))
     return results
+
+
+def _run_side_by_side_job(args: tuple) -> str:
+    return run_side_by_side(*args)
+
+
+def run_side_by_side_jobs(
+    cfg: CarShareConfig, policies: Sequence[str], videos: dict[int, str], workers: int | None = None,
+    plugins: Sequence[str] = (),
+) -> list[str]:
+    """:func:`run_side_by_side` for each seed of ``videos`` (seed -> path without suffix)."""
+    jobs = [(cfg, tuple(policies), s, tuple(plugins), stem) for s, stem in videos.items()]
+    workers = min(len(jobs), workers or os.cpu_count() or 1)
+    if workers <= 1:
+        return [_run_side_by_side_job(job) for job in jobs]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(_run_side_by_side_job, jobs))
 
 
 # ---------------------------------------------------------------------- aggregation
