@@ -1,0 +1,240 @@
+"""The evaluator's SB3 checkpoint loader, and checkpoint helpers shared with training.
+
+A checkpoint is an SB3 ``.zip`` (MaskablePPO or PPO, detected from the saved policy class)
+or a training run folder, which resolves to ``best_model.zip``, else ``final_model.zip``,
+else the latest ``checkpoints/step_*.zip``. The loaded :class:`SB3Policy` answers the
+evaluator's ``predict`` protocol on a batch of agents' observations and never returns a
+masked action: MaskablePPO predicts with ``action_masks``, PPO's logits are masked before
+the arg-max (or the sample).
+
+Heavy imports (torch, SB3) happen inside functions, so ``import carshare_agents`` works
+without the training extra.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from carshare_env.evaluation.policy import PolicyError
+
+RUN_FILES = ("best_model.zip", "final_model.zip")
+CHECKPOINT_RE = re.compile(r"^step_(\d+)\.zip$")
+
+
+class CheckpointError(PolicyError):
+    """A checkpoint is missing, unreadable, or does not fit the env it is used with."""
+
+
+# ---------------------------------------------------------------------- files
+
+
+def checkpoints_in(run_dir: Path) -> list[tuple[int, Path]]:
+    """``(step, path)`` of the run's ``checkpoints/step_*.zip``, oldest first."""
+    folder = Path(run_dir) / "checkpoints"
+    if not folder.is_dir():
+        return []
+    found = []
+    for p in folder.iterdir():
+        m = CHECKPOINT_RE.match(p.name)
+        if m and p.is_file():
+            found.append((int(m.group(1)), p))
+    return sorted(found)
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    found = checkpoints_in(run_dir)
+    return found[-1][1] if found else None
+
+
+def resolve_checkpoint(path: str | os.PathLike) -> Path:
+    """The ``.zip`` a checkpoint spec stands for (a file, or a run folder)."""
+    p = Path(path)
+    if p.is_dir():
+        for name in RUN_FILES:
+            if (p / name).is_file():
+                return p / name
+        latest = latest_checkpoint(p)
+        if latest is not None:
+            return latest
+        raise CheckpointError(f"run folder '{p}' holds no {' / '.join(RUN_FILES)} and no checkpoints/step_*.zip")
+    if not p.is_file():
+        raise CheckpointError(f"checkpoint '{p}' does not exist")
+    return p
+
+
+def is_sb3_zip(path: Path) -> bool:
+    try:
+        with zipfile.ZipFile(path) as z:
+            return "data" in z.namelist() and "policy.pth" in z.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+def accepts(path: Path) -> bool:
+    """The evaluator's test: an SB3 ``.zip``, or a run folder with a model in it."""
+    path = Path(path)
+    if path.is_dir():
+        try:
+            return is_sb3_zip(resolve_checkpoint(path))
+        except CheckpointError:
+            return False
+    return path.suffix == ".zip" and path.is_file() and is_sb3_zip(path)
+
+
+def read_meta(path: str | os.PathLike) -> dict[str, Any]:
+    """Algorithm, spaces and step counter of a checkpoint, without building the model."""
+    from stable_baselines3.common.save_util import json_to_data
+
+    p = resolve_checkpoint(path)
+    try:
+        with zipfile.ZipFile(p) as z:
+            raw = z.read("data").decode()
+    except (OSError, KeyError, zipfile.BadZipFile) as exc:
+        raise CheckpointError(f"'{p}' is not an SB3 checkpoint: {exc}") from None
+    module = json.loads(raw).get("policy_class", {}).get("__module__", "")
+    skip = {k: None for k in ("policy_class", "lr_schedule", "learning_rate", "clip_range", "clip_range_vf",
+                              "_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
+                              "ep_success_buffer", "rollout_buffer_class", "rollout_buffer_kwargs", "action_noise",
+                              "policy_kwargs")}
+    data = json_to_data(raw, custom_objects=skip)
+    return {
+        "path": p,
+        "algorithm": "maskable_ppo" if module.startswith("sb3_contrib") else "ppo",
+        "observation_space": data["observation_space"],
+        "action_space": data["action_space"],
+        "num_timesteps": int(data.get("num_timesteps", 0)),
+        "n_envs": int(data.get("n_envs", 1)),
+    }
+
+
+def algorithm_class(name: str):
+    if name == "maskable_ppo":
+        from sb3_contrib import MaskablePPO
+
+        return MaskablePPO
+    if name == "ppo":
+        from stable_baselines3 import PPO
+
+        return PPO
+    raise CheckpointError(f"unknown algorithm '{name}' (maskable_ppo or ppo)")
+
+
+def describe_spaces(obs_space, act_space) -> str:
+    parts = []
+    for key, sp in getattr(obs_space, "spaces", {"obs": obs_space}).items():
+        parts.append(f"{key}{tuple(sp.shape)}")
+    n = getattr(act_space, "n", None)
+    return f"obs {{{', '.join(parts)}}}, actions Discrete({int(n)})" if n is not None else f"obs {{{', '.join(parts)}}}, {act_space}"
+
+
+def check_spaces(meta: dict, obs_space, act_space, what: str = "this env") -> None:
+    """Raise :class:`CheckpointError` naming both sides when a checkpoint does not fit."""
+    if meta["observation_space"] != obs_space or meta["action_space"] != act_space:
+        raise CheckpointError(
+            f"checkpoint '{meta['path']}' does not fit {what}: it was trained on"
+            f" {describe_spaces(meta['observation_space'], meta['action_space'])}, but {what} has"
+            f" {describe_spaces(obs_space, act_space)} (different env.max_slots, or independent: true vs false?)"
+        )
+
+
+def load_model(path: str | os.PathLike, env=None, for_training: bool = False):
+    """Load an SB3 model; for inference the saved seed is dropped (no global reseeding)."""
+    meta = read_meta(path)
+    cls = algorithm_class(meta["algorithm"])
+    if env is not None:
+        check_spaces(meta, env.observation_space, env.action_space, "the training env")
+    custom = None if for_training else {"seed": None}
+    return cls.load(str(meta["path"]), env=env, device="cpu", custom_objects=custom), meta
+
+
+# ---------------------------------------------------------------------- the policy
+
+
+class SB3Policy:
+    """A trained SB3 model behind the evaluator's ``predict`` protocol (never a masked action)."""
+
+    def __init__(self, model, algorithm: str, path: Path) -> None:
+        self.model = model
+        self.algorithm = algorithm
+        self.path = Path(path)
+        space = model.observation_space
+        self.obs_dim = int(space["observation"].shape[0])
+        self.n_actions = int(model.action_space.n)
+        self.roles = int(space["role"].shape[0]) if "role" in space.spaces else 0
+
+    def _check(self, obs: np.ndarray, masks: np.ndarray) -> None:
+        if obs.ndim != 2 or masks.ndim != 2 or obs.shape[1] != self.obs_dim or masks.shape[1] != self.n_actions:
+            raise CheckpointError(
+                f"checkpoint '{self.path}' was trained on observations of size {self.obs_dim} with"
+                f" {self.n_actions} actions, but this env gives observations of shape {tuple(obs.shape[1:])} with"
+                f" {masks.shape[-1]} actions (a different env.max_slots?)"
+            )
+
+    def _role_rows(self, n: int, agents) -> np.ndarray:
+        if agents is None or len(agents) != n:
+            raise CheckpointError(f"checkpoint '{self.path}' is agent-conditioned (independent: true) and needs"
+                                  " the agent names of the rows (predict(..., agents=[...]))")
+        role = np.zeros((n, self.roles), np.float32)
+        for r, agent in enumerate(agents):
+            idx = int(str(agent).rsplit("_", 1)[-1])
+            role[r, idx % self.roles] = 1.0  # more CAVs than at training: roles repeat
+        return role
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True, **kwargs):
+        obs = np.asarray(observation["observation"], np.float32)
+        masks_raw = np.asarray(observation["action_mask"])
+        if obs.ndim == 1:
+            obs, masks_raw = obs[None], masks_raw[None]
+        self._check(obs, masks_raw)
+        masks = masks_raw.astype(bool)
+        batch = {"observation": obs, "action_mask": masks_raw.astype(np.int8)}
+        if self.roles:
+            batch["role"] = self._role_rows(len(obs), kwargs.get("agents"))
+        if self.algorithm == "maskable_ppo":
+            actions, _ = self.model.predict(batch, state, episode_start, deterministic, action_masks=masks)
+        else:
+            actions = self._masked_ppo(batch, masks, deterministic)
+        actions = np.asarray(actions, np.int64).reshape(-1)
+        rows = np.arange(len(actions))
+        illegal = ~masks[rows, np.clip(actions, 0, self.n_actions - 1)] | (actions < 0) | (actions >= self.n_actions)
+        actions[illegal] = 0  # the no-op is always legal (never hit with masked logits; a safety net)
+        return actions, state
+
+    def _masked_ppo(self, batch: dict, masks: np.ndarray, deterministic: bool) -> np.ndarray:
+        import torch as th
+
+        policy = self.model.policy
+        policy.set_training_mode(False)
+        obs_t, _ = policy.obs_to_tensor(batch)
+        with th.no_grad():
+            logits = policy.get_distribution(obs_t).distribution.logits
+            logits = logits.masked_fill(~th.as_tensor(masks, device=logits.device), float("-inf"))
+            if deterministic:
+                acts = logits.argmax(dim=1)
+            else:
+                acts = th.distributions.Categorical(logits=logits).sample()
+        return acts.cpu().numpy()
+
+
+def load(path: Path) -> SB3Policy:
+    """The evaluator's loader: a ``.zip`` or a run folder -> :class:`SB3Policy`."""
+    try:
+        model, meta = load_model(path)
+    except CheckpointError:
+        raise
+    except ImportError as exc:
+        raise CheckpointError(f"loading '{path}' needs the training extra (torch, stable-baselines3, sb3-contrib): {exc}") from None
+    return SB3Policy(model, meta["algorithm"], meta["path"])
+
+
+def register() -> None:
+    from carshare_env.evaluation.policy import register_checkpoint_loader
+
+    register_checkpoint_loader("sb3", accepts, load)
