@@ -321,3 +321,18 @@ def test_resuming_a_checkpoint_is_reproducible(tmp_path):
         assert model.num_timesteps == 384
         weights.append(model.policy.state_dict())
     assert all(th.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_pretrained_checkpoint_runs_on_the_paper_campus_and_other_maps(tmp_path):
+    from pathlib import Path
+
+    from carshare_env.evaluation.cli import main as evaluate_main
+
+    ckpt = Path(__file__).resolve().parents[1] / "agents" / "pretrained" / "mppo_paper_campus.zip"
+    assert ckpt.is_file() and ckpt.stat().st_size < 512 * 1024
+    for scenario in ("paper_campus", "grid_small"):
+        out = tmp_path / scenario
+        rc = evaluate_main(["--scenario", scenario, "--policies", str(ckpt), "--seeds", "1", "--workers", "1",
+                            "--no-plots", "--out", str(out), "--set", "horizon_s=120"])
+        assert rc == 0
+        assert "pretrained/mppo_paper_campus" in (out / "metrics.json").read_text()

@@ -7,6 +7,7 @@ from their own generator, independent of what the CAVs do, until their routes di
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -215,7 +216,9 @@ def run_jobs(
             if progress:
                 progress(i + 1, len(jobs))
         return results
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # spawn, not fork: a forked child of a process that has run torch (a checkpoint policy)
+    # can deadlock in torch's thread pool
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         for i, res in enumerate(pool.map(_run_job, jobs)):
             results.append(res)
             if progress:
@@ -236,7 +239,9 @@ def run_side_by_side_jobs(
     workers = min(len(jobs), workers or os.cpu_count() or 1)
     if workers <= 1:
         return [_run_side_by_side_job(job) for job in jobs]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # spawn, not fork: a forked child of a process that has run torch (a checkpoint policy)
+    # can deadlock in torch's thread pool
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         return list(pool.map(_run_side_by_side_job, jobs))
 
 

@@ -128,6 +128,7 @@ env:
   transport_control: autopilot
   stale_threshold_s: 60.0
   time_scale_s: 60.0
+  render_color: aoi
   rewards:
     delivery: 1.0
     pickup: 0.2
