@@ -14,9 +14,6 @@ from carshare_env.config import CarShareConfig, load_config
 from carshare_env.core.fleet import IDLE, PHASE_NAMES, TO_DROPOFF, TO_PICKUP
 from carshare_env.core.simulator import Simulator
 from carshare_env.envs.observations import (
-    GLOBAL_FEATURES,
-    OWN_FEATURES,
-    SLOT_FEATURES,
     SlotObservation,
 )
 from carshare_env.envs.rewards import COMPONENTS, reward_components
@@ -402,5 +399,3 @@ def _as_action(act: Any) -> int | None:
     except (TypeError, ValueError, OverflowError):
         return None
 
-
-FEATURE_NAMES = OWN_FEATURES, SLOT_FEATURES, GLOBAL_FEATURES
