@@ -2,7 +2,11 @@
 
 A checkpoint is an SB3 ``.zip`` (MaskablePPO or PPO, detected from the saved policy class)
 or a training run folder, which resolves to ``best_model.zip``, else ``final_model.zip``,
-else the latest ``checkpoints/step_*.zip``. The loaded :class:`SB3Policy` answers the
+else the latest ``checkpoints/step_*.zip``. A run with independent policies
+(``policy_sharing: independent``) holds *model sets* instead: folders of one zip per CAV
+(``best_model/cav_0.zip``, ``final_model/cav_<k>.zip``, ``checkpoints/step_<N>/cav_<k>.zip``);
+such a folder (or its run folder) loads as one :class:`IndependentPolicy` that routes each
+agent's rows to its own model (``cav_i`` -> model ``i mod n``). The loaded :class:`SB3Policy` answers the
 evaluator's ``predict`` protocol on a batch of agents' observations and never returns a
 masked action: MaskablePPO predicts with ``action_masks``, PPO's logits are masked before
 the arg-max (or the sample).
@@ -25,7 +29,9 @@ import numpy as np
 from carshare_env.evaluation.policy import PolicyError
 
 RUN_FILES = ("best_model.zip", "final_model.zip")
-CHECKPOINT_RE = re.compile(r"^step_(\d+)\.zip$")
+RUN_ENTRIES = ("best_model.zip", "best_model", "final_model.zip", "final_model")
+CHECKPOINT_RE = re.compile(r"^step_(\d+)(\.zip)?$")
+MODEL_SET_RE = re.compile(r"^cav_(\d+)\.zip$")
 
 
 class CheckpointError(PolicyError):
@@ -35,15 +41,37 @@ class CheckpointError(PolicyError):
 # ---------------------------------------------------------------------- files
 
 
+def model_set_files(folder: Path) -> list[Path]:
+    """The ``cav_<k>.zip`` of a model set (independent policies), by index; [] if not one.
+
+    The indices must be ``0 .. n-1``.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    found = {}
+    for p in folder.iterdir():
+        m = MODEL_SET_RE.match(p.name)
+        if m and p.is_file():
+            found[int(m.group(1))] = p
+    if not found or sorted(found) != list(range(len(found))):
+        return []
+    return [found[k] for k in range(len(found))]
+
+
+def is_model_set(path: Path) -> bool:
+    return bool(model_set_files(path))
+
+
 def checkpoints_in(run_dir: Path) -> list[tuple[int, Path]]:
-    """``(step, path)`` of the run's ``checkpoints/step_*.zip``, oldest first."""
+    """``(step, path)`` of the run's ``checkpoints/step_*.zip`` (or ``step_*/`` model sets), oldest first."""
     folder = Path(run_dir) / "checkpoints"
     if not folder.is_dir():
         return []
     found = []
     for p in folder.iterdir():
         m = CHECKPOINT_RE.match(p.name)
-        if m and p.is_file():
+        if m and ((m.group(2) and p.is_file()) or (not m.group(2) and is_model_set(p))):
             found.append((int(m.group(1)), p))
     return sorted(found)
 
@@ -54,16 +82,20 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
 
 
 def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """The ``.zip`` a checkpoint spec stands for (a file, or a run folder)."""
+    """The ``.zip`` (or model-set folder) a checkpoint spec stands for (a file, a model set, or a run folder)."""
     p = Path(path)
     if p.is_dir():
-        for name in RUN_FILES:
-            if (p / name).is_file():
-                return p / name
+        if is_model_set(p):
+            return p
+        for name in RUN_ENTRIES:
+            q = p / name
+            if (q.is_file() and name.endswith(".zip")) or is_model_set(q):
+                return q
         latest = latest_checkpoint(p)
         if latest is not None:
             return latest
-        raise CheckpointError(f"run folder '{p}' holds no {' / '.join(RUN_FILES)} and no checkpoints/step_*.zip")
+        raise CheckpointError(f"run folder '{p}' holds no {' / '.join(RUN_FILES)} (or best_model/ / final_model/"
+                              " with cav_<k>.zip) and no checkpoints/step_*")
     if not p.is_file():
         raise CheckpointError(f"checkpoint '{p}' does not exist")
     return p
@@ -82,9 +114,12 @@ def accepts(path: Path) -> bool:
     path = Path(path)
     if path.is_dir():
         try:
-            return is_sb3_zip(resolve_checkpoint(path))
+            target = resolve_checkpoint(path)
         except CheckpointError:
             return False
+        if target.is_dir():
+            return all(is_sb3_zip(f) for f in model_set_files(target))
+        return is_sb3_zip(target)
     return path.suffix == ".zip" and path.is_file() and is_sb3_zip(path)
 
 
@@ -93,6 +128,8 @@ def read_meta(path: str | os.PathLike) -> dict[str, Any]:
     from stable_baselines3.common.save_util import json_to_data
 
     p = resolve_checkpoint(path)
+    if p.is_dir():  # a model set: the meta of its first model (all share the spaces)
+        p = model_set_files(p)[0]
     try:
         with zipfile.ZipFile(p) as z:
             raw = z.read("data").decode()
@@ -140,7 +177,7 @@ def check_spaces(meta: dict, obs_space, act_space, what: str = "this env") -> No
         raise CheckpointError(
             f"checkpoint '{meta['path']}' does not fit {what}: it was trained on"
             f" {describe_spaces(meta['observation_space'], meta['action_space'])}, but {what} has"
-            f" {describe_spaces(obs_space, act_space)} (different env.max_slots, or independent: true vs false?)"
+            f" {describe_spaces(obs_space, act_space)} (different env.max_slots, or another policy_sharing?)"
         )
 
 
@@ -179,7 +216,7 @@ class SB3Policy:
 
     def _role_rows(self, n: int, agents) -> np.ndarray:
         if agents is None or len(agents) != n:
-            raise CheckpointError(f"checkpoint '{self.path}' is agent-conditioned (independent: true) and needs"
+            raise CheckpointError(f"checkpoint '{self.path}' is agent-conditioned (policy_sharing: role_conditioned) and needs"
                                   " the agent names of the rows (predict(..., agents=[...]))")
         role = np.zeros((n, self.roles), np.float32)
         for r, agent in enumerate(agents):
@@ -223,9 +260,46 @@ class SB3Policy:
         return acts.cpu().numpy()
 
 
-def load(path: Path) -> SB3Policy:
-    """The evaluator's loader: a ``.zip`` or a run folder -> :class:`SB3Policy`."""
+class IndependentPolicy:
+    """A model set (one SB3 model per CAV) behind the evaluator's ``predict`` protocol.
+
+    Row ``r`` goes to model ``i mod n`` for agent ``cav_i`` (``agents=`` is required); each
+    model never returns a masked action (:class:`SB3Policy`).
+    """
+
+    def __init__(self, policies: list[SB3Policy], path: Path) -> None:
+        self.policies = list(policies)
+        self.path = Path(path)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True, **kwargs):
+        obs = np.asarray(observation["observation"])
+        masks = np.asarray(observation["action_mask"])
+        if obs.ndim == 1:
+            obs, masks = obs[None], masks[None]
+        agents = kwargs.get("agents")
+        if agents is None or len(agents) != len(obs):
+            raise CheckpointError(f"'{self.path}' holds one model per CAV (policy_sharing: independent) and needs"
+                                  " the agent names of the rows (predict(..., agents=[...]))")
+        owner = np.array([int(str(a).rsplit("_", 1)[-1]) % len(self.policies) for a in agents], np.int64)
+        actions = np.zeros(len(obs), np.int64)
+        for k in np.unique(owner):
+            rows = np.flatnonzero(owner == k)
+            acts, _ = self.policies[k].predict({"observation": obs[rows], "action_mask": masks[rows]}, None, None,
+                                               deterministic)
+            actions[rows] = acts
+        return actions, state
+
+
+def load(path: Path) -> SB3Policy | IndependentPolicy:
+    """The evaluator's loader: a ``.zip``, a model set or a run folder -> a policy."""
     try:
+        target = resolve_checkpoint(path)
+        if target.is_dir():
+            policies = []
+            for f in model_set_files(target):
+                model, meta = load_model(f)
+                policies.append(SB3Policy(model, meta["algorithm"], meta["path"]))
+            return IndependentPolicy(policies, target)
         model, meta = load_model(path)
     except CheckpointError:
         raise

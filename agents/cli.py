@@ -22,7 +22,7 @@ from carshare_env.evaluation.policy import PolicyError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="carshare-train", description="Train a shared routing policy (SB3) on carshare-env.")
+    ap = argparse.ArgumentParser(prog="carshare-train", description="Train routing policies (SB3: shared, role-conditioned or one per CAV) on carshare-env.")
     ap.add_argument("--config", default=None, help="training config YAML (e.g. configs/train/maskable_ppo_paper.yaml)")
     ap.add_argument("--total-timesteps", type=int, default=None, help="override total_timesteps (SB3 steps)")
     ap.add_argument("--seed", type=int, default=None, help="override seed (not with --resume)")

@@ -5,13 +5,16 @@ path): the scenario (shipped name or YAML path) plus ``env_overrides`` (validate
 loading the env config), the algorithm, ``n_envs`` env copies, ``total_timesteps`` (SB3
 steps, i.e. agent-steps: one env step of one copy counts ``n_cavs``), the seed, the SB3
 ``hyperparameters`` (a closed set of keys, nothing evaluated), periodic ``evaluation`` on
-held-out seeds through the evaluator, ``checkpoint_every_steps`` and ``independent``.
+held-out seeds through the evaluator, ``checkpoint_every_steps`` and ``policy_sharing``.
 
-**Parameter sharing.** One network acts for every CAV (:class:`CarShareVecEnv`: one
-VecEnv slot per (copy, CAV)). ``independent: true`` is *agent-conditioned sharing*, not
-separate weights: the observation gains the one-hot of the CAV index (``obs["role"]``), so
-the shared network can learn a different behaviour per CAV. On a map with more CAVs than
-at training, roles repeat (``cav_i`` gets role ``i mod n``).
+**Policy sharing.** ``shared`` (default): one network acts for every CAV
+(:class:`CarShareVecEnv`: one VecEnv slot per (copy, CAV)). ``role_conditioned``
+(``independent: true`` in older configs is an alias): still one network, but the
+observation gains the one-hot of the CAV index (``obs["role"]``), so it can learn a
+different behaviour per CAV. ``independent``: one model with its own weights per CAV,
+trained in round-robin rounds (:func:`_train_independent`, :class:`SingleCavVecEnv`); no
+``--resume`` yet. On a map with more CAVs than at training, roles / models repeat
+(``cav_i`` gets ``i mod n``).
 
 **Run folder.** ``config.yaml`` (the resolved training config), ``env_config.yaml`` (the
 resolved env config), ``command.txt`` (one line per start / resume), ``versions.json``,
@@ -139,11 +142,37 @@ class TrainConfig(_Strict):
     hyperparameters: Hyperparameters = Hyperparameters()
     evaluation: EvaluationSettings = EvaluationSettings()
     checkpoint_every_steps: int = Field(20_000, ge=0, description="[steps] checkpoint this often (0: end only)")
-    independent: bool = Field(False, description="agent-conditioned sharing: the CAV one-hot joins the observation")
+    policy_sharing: Literal["shared", "role_conditioned", "independent"] = Field(
+        "shared", description="shared: one network for all CAVs; role_conditioned: one network, the CAV one-hot joins"
+        " the observation; independent: one model (own weights) per CAV, trained in round-robin rounds"
+    )
     progress_every_steps: int = Field(5_000, ge=0, description="[steps] progress line on stderr (0: quiet)")
     torch_threads: int | None = Field(
         1, ge=1, le=256, description="torch intra-op threads (1: best for these small nets next to the env; None: torch's default)"
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _independent_alias(cls, data: Any) -> Any:
+        """Older configs' ``independent: true / false`` = ``policy_sharing: role_conditioned / shared``.
+
+        Given with ``policy_sharing: shared | role_conditioned`` (e.g. ``--set independent=true`` on a
+        newer YAML), the alias decides; with ``policy_sharing: independent``, ``true`` is an error.
+        """
+        if not isinstance(data, Mapping) or "independent" not in data:
+            return data
+        data = dict(data)
+        flag = data.pop("independent")
+        if not isinstance(flag, bool):
+            raise ValueError(f"independent must be true or false (got {flag!r}); prefer policy_sharing")
+        sharing = data.get("policy_sharing")
+        if sharing == "independent":  # false only says "not role-conditioned"
+            if flag:
+                raise ValueError("independent: true (= policy_sharing: role_conditioned) contradicts"
+                                 " policy_sharing: independent; drop independent")
+            return data
+        data["policy_sharing"] = "role_conditioned" if flag else "shared"  # the alias picks between the two
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> TrainConfig:
@@ -170,7 +199,9 @@ def _wrap(err: ValidationError) -> ConfigError:
     lines = []
     for e in err.errors():
         loc = tuple(e["loc"])
-        if e["type"] == "extra_forbidden" and loc:
+        if not loc and e["type"] == "value_error":  # a model-level check (e.g. the independent alias)
+            lines.append(str(e["msg"]).removeprefix("Value error, "))
+        elif e["type"] == "extra_forbidden" and loc:
             parent = _format_loc(loc[:-1])
             path = str(loc[-1]) if parent == "<root>" else f"{parent}.{loc[-1]}"
             lines.append(f"unknown key '{path}'")
@@ -226,11 +257,14 @@ def load_train_config(
         cfg = cfg.model_copy(update={"scenario": str(p.resolve())})
     env_cfg = env_config(cfg)
     _check_metric(cfg, env_cfg)
-    rollout = cfg.hyperparameters.n_steps * cfg.n_envs * env_cfg.fleet.n_cavs
+    independent = cfg.policy_sharing == "independent"
+    rollout = cfg.hyperparameters.n_steps * cfg.n_envs * (1 if independent else env_cfg.fleet.n_cavs)
     if cfg.hyperparameters.batch_size > rollout:
         raise ConfigError(
             f"invalid training config: hyperparameters.batch_size ({cfg.hyperparameters.batch_size}) exceeds the"
-            f" rollout size hyperparameters.n_steps x n_envs x fleet.n_cavs = {rollout}"
+            f" rollout size hyperparameters.n_steps x n_envs"
+            + (" (per CAV model, policy_sharing: independent)" if independent else " x fleet.n_cavs")
+            + f" = {rollout}"
         )
     if cfg.algorithm == "ppo" and env_cfg.env.invalid_action == "raise":
         raise ConfigError(
@@ -331,6 +365,49 @@ def checkpoint_path(run_dir: Path, step: int) -> Path:
     return run_dir / "checkpoints" / f"step_{int(step):09d}.zip"
 
 
+def checkpoint_dir(run_dir: Path, step: int) -> Path:
+    """The model-set checkpoint folder (independent policies: ``cav_<k>.zip`` inside)."""
+    return run_dir / "checkpoints" / f"step_{int(step):09d}"
+
+
+def _swap_dir(src: Path, dst: Path) -> None:
+    """Put the folder ``src`` at ``dst`` (replacing it) with renames only."""
+    old = None
+    if dst.exists():
+        old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(dst, old)
+    os.replace(src, dst)
+    if old is not None:
+        shutil.rmtree(old)
+
+
+def save_model_set(models: Sequence[Any], folder: Path) -> Path:
+    """One ``cav_<k>.zip`` per model into ``folder``, written in a temporary folder that is then renamed."""
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = folder.with_name(f".{folder.name}.{os.getpid()}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        for k, model in enumerate(models):
+            model.save(tmp / f"cav_{k}.zip", exclude=["_last_obs", "_last_episode_starts", "_last_original_obs"])
+        _swap_dir(tmp, folder)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    return folder
+
+
+def copy_dir_atomic(src: Path, dst: Path) -> None:
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    shutil.copytree(src, tmp)
+    _swap_dir(tmp, dst)
+
+
 def versions() -> dict[str, Any]:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -401,14 +478,17 @@ class ResumableCSV:
         pass
 
 
-def make_logger(run_dir: Path):
+def make_logger(run_dir: Path, name: str | None = None):
+    """TensorBoard (``tb/``) + ``progress.csv``; with ``name`` (one model of a set): ``tb/<name>/``, ``progress_<name>.csv``."""
     from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat
 
     class _CSV(ResumableCSV, KVWriter):
         pass
 
-    (run_dir / "tb").mkdir(parents=True, exist_ok=True)
-    return Logger(str(run_dir), [TensorBoardOutputFormat(str(run_dir / "tb")), _CSV(run_dir / "progress.csv")])
+    tb = run_dir / "tb" / name if name else run_dir / "tb"
+    tb.mkdir(parents=True, exist_ok=True)
+    csv_path = run_dir / (f"progress_{name}.csv" if name else "progress.csv")
+    return Logger(str(run_dir), [TensorBoardOutputFormat(str(tb)), _CSV(csv_path)])
 
 
 # ====================================================================== callbacks
@@ -646,7 +726,8 @@ def make_vec_env(cfg: TrainConfig, env_cfg: CarShareConfig | None = None, seed: 
     from carshare_agents.vec_env import CarShareVecEnv
 
     return CarShareVecEnv(config=env_cfg or env_config(cfg), n_envs=cfg.n_envs, max_cycles=cfg.max_cycles,
-                          seed=cfg.seed if seed is None else seed, role_features=cfg.independent)
+                          seed=cfg.seed if seed is None else seed,
+                          role_features=cfg.policy_sharing == "role_conditioned")
 
 
 def resume_seed(seed: int, num_timesteps: int) -> int:
@@ -669,14 +750,20 @@ class _Run:
                         self.best = float(row["best"])
 
     def evaluate(self, model, logger=None) -> dict:
-        """The model through the evaluator (``run_jobs``, in process) on the held-out seeds."""
+        """The model (or the list of per-CAV models) through the evaluator (``run_jobs``, in process) on the held-out seeds."""
         import torch as th
 
         from carshare_env.evaluation.policy import policy_label
         from carshare_env.evaluation.runner import aggregate, run_jobs
 
         ev = self.cfg.evaluation
-        cand = save_atomic(model, self.run_dir / "eval" / "candidate.zip")
+        models = list(model) if isinstance(model, (list, tuple)) else None
+        if models is not None:
+            cand = save_model_set(models, self.run_dir / "eval" / "candidate")
+            step = sum(int(m.num_timesteps) for m in models)
+        else:
+            cand = save_atomic(model, self.run_dir / "eval" / "candidate.zip")
+            step = int(model.num_timesteps)
         rng = (th.get_rng_state(), np.random.get_state(), random.getstate())
         try:
             results = run_jobs(self.env_cfg, [str(cand)], list(ev.seeds), workers=1)
@@ -689,10 +776,13 @@ class _Run:
         value = metric_value(entry, ev.metric)
         improved = is_better(value, self.best, ev.mode)
         if improved:
-            copy_atomic(cand, self.run_dir / "best_model.zip")
+            if models is not None:
+                copy_dir_atomic(cand, self.run_dir / "best_model")
+            else:
+                copy_atomic(cand, self.run_dir / "best_model.zip")
             self.best = value
         row = {
-            "step": int(model.num_timesteps), "metric": ev.metric, "value": _finite(value), "best": _finite(self.best),
+            "step": step, "metric": ev.metric, "value": _finite(value), "best": _finite(self.best),
             "improved": improved, "seeds": list(ev.seeds), "total_tasks": metric_value(entry, "total_tasks"),
             "phases": {p: {k: v["mean"] for k, v in d.items()} for p, d in entry["phases"].items()},
         }
@@ -734,6 +824,8 @@ def train(cfg: TrainConfig, out: str | os.PathLike, argv: Sequence[str] | None =
                             " or choose another --out")
     env_cfg = env_config(cfg)
     _set_threads(cfg)
+    if cfg.policy_sharing == "independent":
+        return _train_independent(cfg, env_cfg, run_dir, argv)
     venv = make_vec_env(cfg, env_cfg)
     cls = algorithm_class(cfg.algorithm)
     model = cls("MultiInputPolicy", venv, seed=cfg.seed, device="cpu", verbose=0,
@@ -757,6 +849,9 @@ def resume(run_dir: str | os.PathLike, total_timesteps: int | None = None, overr
     if "seed" in extra:
         raise TrainingError("cannot resume with another seed: the seed belongs to the run")
     cfg = load_train_config(run_dir / "config.yaml", extra or None)
+    if cfg.policy_sharing == "independent":
+        raise TrainingError(f"cannot resume '{run_dir}': --resume is not supported yet for policy_sharing: independent"
+                            " (one model per CAV); its checkpoints/step_*/cav_<k>.zip can still be evaluated")
     ckpt = latest_checkpoint(run_dir)
     if ckpt is None:
         raise TrainingError(f"cannot resume: '{run_dir / 'checkpoints'}' holds no step_*.zip checkpoint")
@@ -872,5 +967,144 @@ def _learn(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, model, resu
         _atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     if not interrupted:
         print(f"[carshare-train] done: {model.num_timesteps:,} steps in {wall:.0f} s"
+              f" ({result.timing['steps_per_s']:.0f} steps/s); outputs in {run_dir}/", file=sys.stderr, flush=True)
+    return result
+
+
+# ====================================================================== independent policies
+
+
+def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, argv) -> TrainResult:
+    """One model per CAV, trained in round-robin rounds (``policy_sharing: independent``).
+
+    Round ``r`` trains CAV ``k = r mod n``: model ``k`` collects one rollout
+    (``n_steps x n_envs`` steps) on :class:`SingleCavVecEnv` (its slots of every env copy)
+    and runs its PPO update, while the other CAVs act with their own current models
+    (stochastic, masked; weights frozen during the round). The env copies keep running
+    across rounds. ``total_timesteps`` counts the steps of all models together;
+    checkpoints (``checkpoints/step_<N>/cav_<k>.zip``), evaluations (the set of models
+    together, ``best_model/``) and ``final_model/`` hold one zip per CAV.
+    """
+    from carshare_agents.vec_env import SingleCavVecEnv
+
+    base = make_vec_env(cfg, env_cfg)
+    n = base.n_agents
+    cls = algorithm_class(cfg.algorithm)
+    models, views = [], []
+    for k in range(n):
+        view = SingleCavVecEnv(base, k, {})
+        model = cls("MultiInputPolicy", view, seed=(cfg.seed + k) % 2**32, device="cpu", verbose=0,
+                    **cfg.hyperparameters.sb3_kwargs())
+        models.append(model)
+        views.append(view)
+
+    def actor(model):
+        if cfg.algorithm == "maskable_ppo":
+            return lambda obs, masks: model.predict(obs, action_masks=masks, deterministic=False)[0]
+        return lambda obs, masks: model.predict(obs, deterministic=False)[0]  # masked picks become no-ops
+
+    for k, view in enumerate(views):
+        view.others = {j: actor(models[j]) for j in range(n) if j != k}
+    run_dir.mkdir(parents=True, exist_ok=True)
+    _write_run_files(run_dir, cfg, env_cfg, argv, resumed=False)
+    for k, model in enumerate(models):
+        model.set_logger(make_logger(run_dir, f"cav_{k}"))
+
+    StopOnSignal, EpisodeStats, *_ = _callbacks()
+    run = _Run(cfg, env_cfg, run_dir)
+    stop = _StopRequest()
+    stats = [EpisodeStats() for _ in models]
+    chunk = cfg.hyperparameters.n_steps * cfg.n_envs
+
+    def total() -> int:
+        return sum(int(m.num_timesteps) for m in models)
+
+    def next_mark(every: int) -> int | None:
+        return (total() // every + 1) * every if every else None
+
+    ck_every = cfg.checkpoint_every_steps
+    ev_every = cfg.evaluation.every_steps if cfg.evaluation.seeds else 0
+    pr_every = cfg.progress_every_steps
+    next_ck, next_ev, next_pr = next_mark(ck_every), next_mark(ev_every), next_mark(pr_every)
+    eval_s, last_eval = 0.0, None
+    interrupted, signum = False, None
+    t0 = time.perf_counter()
+    r = 0
+    try:
+        with stop:
+            while total() < cfg.total_timesteps and stop.signum is None:
+                k = r % n
+                model = models[k]
+                model._last_obs = None  # the view hands over the running episodes' current observations
+                model.learn(total_timesteps=chunk, callback=[StopOnSignal(stop), stats[k]], reset_num_timesteps=False,
+                            tb_log_name=f"cav_{k}")
+                r += 1
+                if stop.signum is not None:
+                    break
+                if next_ck is not None and total() >= next_ck:
+                    save_model_set(models, checkpoint_dir(run_dir, total()))
+                    next_ck = next_mark(ck_every)
+                if next_ev is not None and total() >= next_ev:
+                    t_ev = time.perf_counter()
+                    run.evaluate(models, model.logger)
+                    eval_s += time.perf_counter() - t_ev
+                    last_eval = total()
+                    next_ev = next_mark(ev_every)
+                if next_pr is not None and total() >= next_pr:
+                    wall = max(time.perf_counter() - t0, 1e-9)
+                    msg = (f"[carshare-train] step {total():,}/{cfg.total_timesteps:,} (round {r}, {n} CAV models)"
+                           f"  {total() / wall:.0f} steps/s")
+                    if run.best is not None:
+                        msg += f"  best {cfg.evaluation.metric} {run.best:.3g}"
+                    print(msg, file=sys.stderr, flush=True)
+                    next_pr = next_mark(pr_every)
+            signum = stop.signum
+            interrupted = signum is not None
+    except KeyboardInterrupt:
+        interrupted, signum = True, stop.signum or signal.SIGINT
+    except Exception:  # a crash: keep what was learned, then re-raise
+        with _SignalsIgnored():
+            try:
+                path = save_model_set(models, checkpoint_dir(run_dir, total()))
+                print(f"[carshare-train] training failed at step {total():,}; checkpoint {path}", file=sys.stderr,
+                      flush=True)
+            except Exception:  # noqa: BLE001  the original error matters more
+                pass
+            for m in models:
+                m.logger.close()
+        raise
+    wall = time.perf_counter() - t0
+    result = TrainResult(run_dir=run_dir, num_timesteps=total(), interrupted=interrupted,
+                         signum=int(signum) if signum is not None else None)
+    with _SignalsIgnored():
+        result.last_checkpoint = save_model_set(models, checkpoint_dir(run_dir, total()))
+        if interrupted:
+            print(f"[carshare-train] interrupted at step {total():,}; checkpoint {result.last_checkpoint}"
+                  " (--resume is not supported yet for policy_sharing: independent)", file=sys.stderr, flush=True)
+        else:
+            result.final_model = save_model_set(models, run_dir / "final_model")
+            if cfg.evaluation.seeds and last_eval != total():
+                t_ev = time.perf_counter()
+                run.evaluate(models, models[0].logger)
+                eval_s += time.perf_counter() - t_ev
+        result.timing = {
+            "wall_s": wall, "steps": total(), "steps_per_s": total() / max(wall, 1e-9),
+            "env_step_fraction": base.env_step_time_s / max(wall, 1e-9), "eval_fraction": eval_s / max(wall, 1e-9),
+            "rounds": r,
+        }
+        for m in models:
+            m.logger.record("time/total_timesteps", int(m.num_timesteps))
+            m.logger.dump(m.num_timesteps)
+            m.logger.close()
+        base.close()
+        best = run_dir / "best_model"
+        result.best_model = best if best.is_dir() else None
+        result.best_value = run.best
+        summary = {"num_timesteps": result.num_timesteps, "per_cav_timesteps": [int(m.num_timesteps) for m in models],
+                   "policy_sharing": "independent", "interrupted": interrupted, "best_metric": cfg.evaluation.metric,
+                   "best_value": _finite(run.best) if run.best is not None else None, "last_session": result.timing}
+        _atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    if not interrupted:
+        print(f"[carshare-train] done: {total():,} steps ({n} CAV models, {r} rounds) in {wall:.0f} s"
               f" ({result.timing['steps_per_s']:.0f} steps/s); outputs in {run_dir}/", file=sys.stderr, flush=True)
     return result

@@ -23,6 +23,9 @@ model's seed).
 
 With ``role_features=True`` the observation gains a key ``role``: the one-hot of the CAV
 index (an agent-conditioned shared policy, see ``carshare_agents.training``).
+
+:class:`SingleCavVecEnv` is a view of the adapter for one CAV (independent policies: one
+model per CAV, trained in round-robin rounds while the other CAVs act with their models).
 """
 
 from __future__ import annotations
@@ -248,6 +251,99 @@ class CarShareVecEnv(VecEnv):
             masks = self.action_masks()
             return [masks[i] for i in idx]
         return [getattr(self.envs[int(i) // self.n_agents], method_name)(*method_args, **method_kwargs) for i in idx]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+class SingleCavVecEnv(VecEnv):
+    """A view of a :class:`CarShareVecEnv` for one CAV (independent, non-shared policies).
+
+    Slot ``c`` is CAV ``focus`` of env copy ``c`` (``num_envs = n_copies``). ``step`` builds
+    the full action vector from the given actions (the focus CAV's slots) and the other
+    CAVs' actions (``others[j](obs, masks) -> actions``: their current models' stochastic
+    ``predict`` with their action masks; their weights are not touched here), steps the shared adapter, and returns only the
+    focus CAV's observations, rewards, dones and infos (``carshare_episode`` is copied
+    onto the focus slot). ``reset`` resets the adapter only the first time: later views
+    (the next round of another CAV) continue its running episodes. ``seed`` is a no-op
+    (the adapter's episode seeds are set by the trainer).
+    """
+
+    def __init__(self, base: CarShareVecEnv, focus: int, others: Mapping[int, Any]) -> None:
+        if base.role_features:
+            raise ValueError("independent policies take no role features")
+        self.base, self.focus, self.others = base, int(focus), dict(others)
+        self._rows = np.arange(base.n_copies) * base.n_agents + self.focus
+        super().__init__(base.n_copies, base.observation_space, base.action_space)
+
+    @property
+    def env_step_time_s(self) -> float:
+        return self.base.env_step_time_s
+
+    def _view(self, obs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {k: v[self._rows].copy() for k, v in obs.items()}
+
+    def reset(self) -> dict[str, np.ndarray]:
+        if not getattr(self.base, "_started", False):
+            self.base.reset()
+            self.base._started = True
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self._view(self.base._buf)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        acts = np.asarray(actions).reshape(self.num_envs).astype(np.int64)
+        full = np.zeros(self.base.num_envs, np.int64)
+        full[self._rows] = acts
+        n = self.base.n_agents
+        masks = self.base.action_masks()
+        for j, act in self.others.items():
+            rows = np.arange(self.base.n_copies) * n + j
+            obs = {k: v[rows] for k, v in self.base._buf.items()}
+            full[rows] = np.asarray(act(obs, masks[rows])).reshape(-1)
+        self.base.step_async(full)
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.base.step_wait()
+        out = []
+        for c, i in enumerate(self._rows):
+            info = infos[i]
+            first = infos[c * self.base.n_agents]
+            if "carshare_episode" in first and "carshare_episode" not in info:
+                info = {**info, "carshare_episode": first["carshare_episode"]}
+            out.append(info)
+        return self._view(obs), rewards[self._rows].copy(), dones[self._rows].copy(), out
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        return [self.base.base_seed] * self.num_envs
+
+    def action_masks(self) -> np.ndarray:
+        return self.base.action_masks()[self._rows]
+
+    def close(self) -> None:
+        pass  # the trainer closes the shared adapter
+
+    def render(self, mode: str | None = None):
+        return None
+
+    def get_images(self):
+        return [None] * self.num_envs
+
+    def has_attr(self, attr_name: str) -> bool:
+        return attr_name == "action_masks" or self.base.has_attr(attr_name)
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self.base.envs[int(c)], attr_name) for c in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        for c in self._get_indices(indices):
+            setattr(self.base.envs[int(c)], attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        idx = list(self._get_indices(indices))
+        if method_name == "action_masks":
+            masks = self.action_masks()
+            return [masks[i] for i in idx]
+        return [getattr(self.base.envs[int(c)], method_name)(*method_args, **method_kwargs) for c in idx]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]

@@ -15,10 +15,10 @@ pytest.importorskip("sb3_contrib")
 
 import carshare_agents  # noqa: E402, F401  registers the sb3 checkpoint loader
 import torch as th  # noqa: E402
-from carshare_agents.checkpoint import CheckpointError, load_model, read_meta  # noqa: E402
+from carshare_agents.checkpoint import CheckpointError, IndependentPolicy, load_model, read_meta  # noqa: E402
 from carshare_agents.cli import main as train_main  # noqa: E402
 from carshare_agents.training import load_train_config, train  # noqa: E402
-from carshare_agents.vec_env import CarShareVecEnv  # noqa: E402
+from carshare_agents.vec_env import CarShareVecEnv, SingleCavVecEnv  # noqa: E402
 from sb3_contrib import MaskablePPO  # noqa: E402
 from sb3_contrib.common.maskable.utils import get_action_masks, is_masking_supported  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
@@ -336,3 +336,87 @@ def test_pretrained_checkpoint_runs_on_the_paper_campus_and_other_maps(tmp_path)
                             "--no-plots", "--out", str(out), "--set", "horizon_s=120"])
         assert rc == 0
         assert "pretrained/mppo_paper_campus" in (out / "metrics.json").read_text()
+
+
+# ---------------------------------------------------------------------- independent (non-shared) policies
+
+
+def test_single_cav_view_steps_the_adapter_with_the_other_cavs_models():
+    base = CarShareVecEnv("paper_campus", n_envs=2, overrides=STRICT, seed=4)  # a masked action raises
+    rng = np.random.default_rng(0)
+
+    def legal(obs, masks):  # a random legal action per row
+        return np.array([rng.choice(np.flatnonzero(m)) for m in masks])
+
+    view = SingleCavVecEnv(base, 1, {0: legal, 2: legal})
+    assert view.num_envs == 2 and view.observation_space == base.observation_space and is_masking_supported(view)
+    obs = view.reset()
+    seen_done = False
+    for _ in range(40):
+        masks = view.action_masks()
+        assert masks.shape == (2, 7) and np.array_equal(masks, base.action_masks()[[1, 4]])
+        assert np.array_equal(obs["observation"], base._buf["observation"][[1, 4]])
+        obs, rewards, dones, infos = view.step(legal(obs, masks))
+        assert rewards.shape == dones.shape == (2,) and len(infos) == 2
+        if dones[0]:
+            seen_done = True
+            assert "terminal_observation" in infos[0] and "carshare_episode" in infos[0]
+    assert seen_done
+    assert view.reset()["observation"].shape == (2, 58)  # a later view continues, it does not reset the episodes
+
+
+def test_independent_policies_train_save_evaluate_and_refuse_resume(tmp_path, capsys):
+    run = tmp_path / "ind"
+    sets = [*TINY_SET, "policy_sharing=independent", "env_overrides.fleet.n_cavs=2", "evaluation.every_steps=128"]
+    assert train_main(["--config", str(CONFIG), "--out", str(run), "--total-timesteps", "256", *_sets(sets)]) == 0
+    ckpts = sorted((run / "checkpoints").iterdir())
+    assert ckpts and all(c.is_dir() for c in ckpts)
+    for folder in (run / "final_model", run / "best_model", ckpts[-1]):
+        assert sorted(p.name for p in folder.iterdir()) == ["cav_0.zip", "cav_1.zip"], folder
+    assert not list(run.rglob("*.tmp")) and (run / "progress_cav_1.csv").is_file()
+    assert len((run / "evaluations.jsonl").read_text().splitlines()) == 2
+    models = [load_model(run / "final_model" / f"cav_{k}.zip")[0] for k in range(2)]
+    assert all(m.num_timesteps >= 128 for m in models) and "role" not in models[0].observation_space.spaces
+    s0, s1 = (m.policy.state_dict() for m in models)
+    assert s0.keys() == s1.keys() and not all(th.equal(s0[k], s1[k]) for k in s0)  # own weights per CAV
+
+    # the run folder is one policy routing each agent's rows to its own model
+    policy = make_policy(str(run))
+    assert isinstance(policy, IndependentPolicy) and len(policy.policies) == 2
+    rng = np.random.default_rng(1)
+    masks = (rng.random((300, 7)) < 0.3).astype(np.int8)
+    masks[:, 0] = 1
+    batch = {"observation": rng.random((300, 58)).astype(np.float32), "action_mask": masks}
+    agents = [f"cav_{i % 3}" for i in range(300)]  # 3 CAVs on 2 models: cav_2 -> model 0
+    acts, _ = policy.predict(batch, None, None, True, agents=agents)
+    assert masks[np.arange(300), acts].all()
+    for k, rows in ((0, [i for i in range(300) if i % 3 != 1]), (1, [i for i in range(300) if i % 3 == 1])):
+        own, _ = policy.policies[k].predict({key: v[rows] for key, v in batch.items()}, None, None, True)
+        assert np.array_equal(acts[rows], own)
+    with pytest.raises(CheckpointError, match="agent names"):
+        policy.predict(batch)
+
+    # the evaluator runs the run folder and a model set under strict masks (a masked action would raise)
+    out = tmp_path / "eval"
+    policies = f"{run},{run / 'checkpoints' / ckpts[0].name},aoi_shortest_path"
+    assert evaluate_main(["--scenario", "paper_campus", "--policies", policies, "--out", str(out), *EVAL_TINY,
+                          "--set", "fleet.n_cavs=2"]) == 0
+    assert {"ind", ckpts[0].name} <= {k.rsplit("/", 1)[-1] for k in json.loads((out / "metrics.json").read_text())["policies"]}
+
+    assert train_main(["--resume", str(run)]) == 2
+    assert "not supported yet for policy_sharing: independent" in capsys.readouterr().err
+
+
+def test_policy_sharing_config_values():
+    assert load_train_config(CONFIG).policy_sharing == "shared"
+    assert load_train_config(CONFIG, {"independent": True}).policy_sharing == "role_conditioned"  # the old alias
+    assert load_train_config(CONFIG, {"independent": False}).policy_sharing == "shared"
+    with pytest.raises(ConfigError, match=r"field 'policy_sharing'.*'separate'"):
+        load_train_config(CONFIG, {"policy_sharing": "separate"})
+    with pytest.raises(ConfigError, match="contradicts policy_sharing: independent"):
+        load_train_config(CONFIG, {"independent": True, "policy_sharing": "independent"})
+    with pytest.raises(ConfigError, match="unknown key 'policy_sharin'"):
+        load_train_config(CONFIG, {"policy_sharin": "independent"})
+    with pytest.raises(ConfigError, match="per CAV model"):  # independent rollouts hold n_steps x n_envs samples
+        load_train_config(CONFIG, {"policy_sharing": "independent", "n_envs": 1,
+                                   "hyperparameters": {"n_steps": 64, "batch_size": 128}})

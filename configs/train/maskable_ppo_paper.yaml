@@ -9,7 +9,7 @@ algorithm: maskable_ppo
 n_envs: 4                    # env copies -> 4 x 3 = 12 VecEnv slots
 total_timesteps: 150000      # budget decided later; --total-timesteps overrides
 seed: 0
-independent: false           # true: agent-conditioned sharing (CAV one-hot in the observation)
+policy_sharing: shared       # role_conditioned: + CAV one-hot in the observation; independent: one model per CAV
 hyperparameters:
   learning_rate: 0.0003
   n_steps: 256               # per slot: rollout = 256 x 12 = 3072 samples
