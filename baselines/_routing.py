@@ -3,21 +3,23 @@ per-edge weights that each baseline chooses."""
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import numpy as np
 
 from carshare_env.core.fleet import TO_DROPOFF, TO_PICKUP
 from carshare_env.evaluation.policy import PolicyError
 
 
-class RoutingPolicy:
+class RoutingPolicy(ABC):
     """At a decision, take the legal exit slot minimising ``w[e] + cost(head(e) → target)``.
 
     Subclasses choose the weights (:meth:`slot_costs`). An idle CAV, or a CAV without a
     decision, gets the no-op (0).
     """
 
-    def reset(self, seed: int | None = None) -> None:
-        pass
+    def reset(self, seed: int | None = None) -> None:  # noqa: B027 - optional hook, deterministic policies keep no state
+        """Called by the evaluator at each episode start."""
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True, *, env=None, agents=None):
         masks = np.asarray(observation["action_mask"])
@@ -36,15 +38,17 @@ class RoutingPolicy:
                 actions[sel] = 1 + np.argmin(cost, axis=1)
         return actions, state
 
-    def slot_costs(self, sim, cavs: np.ndarray, phase: int) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abstractmethod
+    def slot_costs(self, sim, cavs: np.ndarray, phase: int) -> np.ndarray:
+        """(m, S) cost-to-target via each exit slot of the CAVs' nodes (inf where illegal)."""
 
 
 class StaticWeightsPolicy(RoutingPolicy):
     """Routing on weights computed by :meth:`weights` (not the twin's cache)."""
 
-    def weights(self, sim) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abstractmethod
+    def weights(self, sim) -> np.ndarray:
+        """(E,) the edge weights this policy routes on."""
 
     def slot_costs(self, sim, cavs, phase):
         w = self.weights(sim)
