@@ -12,8 +12,9 @@ held-out seeds through the evaluator, ``checkpoint_every_steps`` and ``policy_sh
 (``independent: true`` in older configs is an alias): still one network, but the
 observation gains the one-hot of the CAV index (``obs["role"]``), so it can learn a
 different behaviour per CAV. ``independent``: one model with its own weights per CAV,
-trained in round-robin rounds (:func:`_train_independent`, :class:`SingleCavVecEnv`); no
-``--resume`` yet. On a map with more CAVs than at training, roles / models repeat
+trained in round-robin rounds (:func:`_train_independent`, :class:`SingleCavVecEnv`); its
+checkpoints also hold ``state.json`` (the next round), so ``--resume`` continues the
+round-robin. On a map with more CAVs than at training, roles / models repeat
 (``cav_i`` gets ``i mod n``).
 
 **Run folder.** ``config.yaml`` (the resolved training config), ``env_config.yaml`` (the
@@ -58,6 +59,7 @@ from carshare_agents.checkpoint import (
     algorithm_class,
     check_spaces,
     latest_checkpoint,
+    model_set_files,
     read_meta,
 )
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -383,8 +385,15 @@ def _swap_dir(src: Path, dst: Path) -> None:
         shutil.rmtree(old)
 
 
-def save_model_set(models: Sequence[Any], folder: Path) -> Path:
-    """One ``cav_<k>.zip`` per model into ``folder``, written in a temporary folder that is then renamed."""
+STATE_FILE = "state.json"
+
+
+def save_model_set(models: Sequence[Any], folder: Path, state: Mapping[str, Any] | None = None) -> Path:
+    """One ``cav_<k>.zip`` per model into ``folder``, written in a temporary folder that is then renamed.
+
+    ``state`` (training bookkeeping, e.g. the next round of the round-robin) goes with them
+    as ``state.json``, in the same rename.
+    """
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = folder.with_name(f".{folder.name}.{os.getpid()}.tmp")
     if tmp.exists():
@@ -393,6 +402,8 @@ def save_model_set(models: Sequence[Any], folder: Path) -> Path:
     try:
         for k, model in enumerate(models):
             model.save(tmp / f"cav_{k}.zip", exclude=["_last_obs", "_last_episode_starts", "_last_original_obs"])
+        if state is not None:
+            (tmp / STATE_FILE).write_text(json.dumps(dict(state), indent=2) + "\n")
         _swap_dir(tmp, folder)
     finally:
         if tmp.exists():
@@ -850,8 +861,13 @@ def resume(run_dir: str | os.PathLike, total_timesteps: int | None = None, overr
         raise TrainingError("cannot resume with another seed: the seed belongs to the run")
     cfg = load_train_config(run_dir / "config.yaml", extra or None)
     if cfg.policy_sharing == "independent":
-        raise TrainingError(f"cannot resume '{run_dir}': --resume is not supported yet for policy_sharing: independent"
-                            " (one model per CAV); its checkpoints/step_*/cav_<k>.zip can still be evaluated")
+        ckpt = latest_checkpoint(run_dir)
+        if ckpt is None or not ckpt.is_dir():
+            raise TrainingError(f"cannot resume: '{run_dir / 'checkpoints'}' holds no step_*/ checkpoint with"
+                                " cav_<k>.zip (policy_sharing: independent)")
+        env_cfg = env_config(cfg)
+        _set_threads(cfg)
+        return _train_independent(cfg, env_cfg, run_dir, argv, resume_from=ckpt)
     ckpt = latest_checkpoint(run_dir)
     if ckpt is None:
         raise TrainingError(f"cannot resume: '{run_dir / 'checkpoints'}' holds no step_*.zip checkpoint")
@@ -974,7 +990,8 @@ def _learn(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, model, resu
 # ====================================================================== independent policies
 
 
-def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, argv) -> TrainResult:
+def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, argv,
+                       resume_from: Path | None = None) -> TrainResult:
     """One model per CAV, trained in round-robin rounds (``policy_sharing: independent``).
 
     Round ``r`` trains CAV ``k = r mod n``: model ``k`` collects one rollout
@@ -982,21 +999,74 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
     and runs its PPO update, while the other CAVs act with their own current models
     (stochastic, masked; weights frozen during the round). The env copies keep running
     across rounds. ``total_timesteps`` counts the steps of all models together;
-    checkpoints (``checkpoints/step_<N>/cav_<k>.zip``), evaluations (the set of models
-    together, ``best_model/``) and ``final_model/`` hold one zip per CAV.
+    checkpoints (``checkpoints/step_<N>/cav_<k>.zip`` + ``state.json``: the next round),
+    evaluations (the set of models together, ``best_model/``) and ``final_model/`` hold one
+    zip per CAV.
+
+    With ``resume_from`` (a checkpoint folder), the models are loaded from it (step
+    counters kept, ``config.yaml``'s hyperparameters applied) and the round-robin goes on
+    at the saved round; the env copies start fresh episodes seeded from
+    :func:`resume_seed` (run seed, total step counter), which also re-seeds torch.
     """
     from carshare_agents.vec_env import SingleCavVecEnv
 
-    base = make_vec_env(cfg, env_cfg)
-    n = base.n_agents
     cls = algorithm_class(cfg.algorithm)
-    models, views = [], []
-    for k in range(n):
-        view = SingleCavVecEnv(base, k, {})
-        model = cls("MultiInputPolicy", view, seed=(cfg.seed + k) % 2**32, device="cpu", verbose=0,
-                    **cfg.hyperparameters.sb3_kwargs())
-        models.append(model)
-        views.append(view)
+    chunk = cfg.hyperparameters.n_steps * cfg.n_envs
+    r = 0
+    if resume_from is None:
+        base = make_vec_env(cfg, env_cfg)
+        n = base.n_agents
+        models, views = [], []
+        for k in range(n):
+            view = SingleCavVecEnv(base, k, {})
+            model = cls("MultiInputPolicy", view, seed=(cfg.seed + k) % 2**32, device="cpu", verbose=0,
+                        **cfg.hyperparameters.sb3_kwargs())
+            models.append(model)
+            views.append(view)
+    else:
+        files = model_set_files(resume_from)
+        metas = [read_meta(f) for f in files]
+        done = sum(m["num_timesteps"] for m in metas)
+        for f, meta in zip(files, metas):
+            if meta["algorithm"] != cfg.algorithm:
+                raise CheckpointError(f"checkpoint '{f}' is {meta['algorithm']}, but the run config says {cfg.algorithm}")
+        state_path = resume_from / STATE_FILE
+        if state_path.is_file():
+            try:
+                r = int(json.loads(state_path.read_text())["round"])
+            except (ValueError, KeyError, TypeError) as exc:
+                raise TrainingError(f"cannot resume: '{state_path}' is unreadable: {exc}") from None
+        else:  # an older checkpoint: rounds of one rollout each
+            r = done // max(chunk, 1)
+        seed = resume_seed(cfg.seed, done)
+        base = make_vec_env(cfg, env_cfg, seed=seed)
+        n = base.n_agents
+        if len(files) != n:
+            raise CheckpointError(f"checkpoint '{resume_from}' holds {len(files)} CAV models, but the env of this run"
+                                  f" config has {n} CAVs (fleet.n_cavs)")
+        final = run_dir / "final_model"
+        if done >= cfg.total_timesteps and model_set_files(final):
+            print(f"[carshare-train] '{run_dir}' is complete ({done:,} >= total_timesteps {cfg.total_timesteps:,});"
+                  " extend it with --total-timesteps N", file=sys.stderr, flush=True)
+            best = run_dir / "best_model"
+            return TrainResult(run_dir=run_dir, num_timesteps=done, last_checkpoint=resume_from, final_model=final,
+                               best_model=best if best.is_dir() else None, best_value=_Run(cfg, env_cfg, run_dir).best)
+        hp = cfg.hyperparameters.sb3_kwargs()
+        arch = hp.pop("policy_kwargs")
+        models, views = [], []
+        for k, (f, meta) in enumerate(zip(files, metas)):
+            view = SingleCavVecEnv(base, k, {})
+            check_spaces(meta, view.observation_space, view.action_space, "the env of this run config")
+            model = cls.load(str(f), env=view, device="cpu", custom_objects=hp)  # config.yaml's hyperparameters apply
+            saved_arch = (model.policy_kwargs or {}).get("net_arch")
+            if saved_arch is not None and saved_arch != arch["net_arch"]:
+                raise CheckpointError(f"checkpoint '{f}' has net_arch {saved_arch}, but the run config says"
+                                      f" {arch['net_arch']}")
+            model._last_obs = None  # start fresh episodes (the env copies are new)
+            models.append(model)
+            views.append(view)
+        for k, model in enumerate(models):  # torch / numpy / action spaces; the last call sets the global RNGs
+            model.set_random_seed((seed + k) % 2**32)
 
     def actor(model):
         if cfg.algorithm == "maskable_ppo":
@@ -1006,7 +1076,7 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
     for k, view in enumerate(views):
         view.others = {j: actor(models[j]) for j in range(n) if j != k}
     run_dir.mkdir(parents=True, exist_ok=True)
-    _write_run_files(run_dir, cfg, env_cfg, argv, resumed=False)
+    _write_run_files(run_dir, cfg, env_cfg, argv, resumed=resume_from is not None)
     for k, model in enumerate(models):
         model.set_logger(make_logger(run_dir, f"cav_{k}"))
 
@@ -1014,10 +1084,12 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
     run = _Run(cfg, env_cfg, run_dir)
     stop = _StopRequest()
     stats = [EpisodeStats() for _ in models]
-    chunk = cfg.hyperparameters.n_steps * cfg.n_envs
 
     def total() -> int:
         return sum(int(m.num_timesteps) for m in models)
+
+    def state() -> dict[str, Any]:
+        return {"round": r, "num_timesteps": total(), "per_cav_timesteps": [int(m.num_timesteps) for m in models]}
 
     def next_mark(every: int) -> int | None:
         return (total() // every + 1) * every if every else None
@@ -1029,7 +1101,7 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
     eval_s, last_eval = 0.0, None
     interrupted, signum = False, None
     t0 = time.perf_counter()
-    r = 0
+    r0, n0 = r, total()
     try:
         with stop:
             while total() < cfg.total_timesteps and stop.signum is None:
@@ -1042,7 +1114,7 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
                 if stop.signum is not None:
                     break
                 if next_ck is not None and total() >= next_ck:
-                    save_model_set(models, checkpoint_dir(run_dir, total()))
+                    save_model_set(models, checkpoint_dir(run_dir, total()), state())
                     next_ck = next_mark(ck_every)
                 if next_ev is not None and total() >= next_ev:
                     t_ev = time.perf_counter()
@@ -1053,7 +1125,7 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
                 if next_pr is not None and total() >= next_pr:
                     wall = max(time.perf_counter() - t0, 1e-9)
                     msg = (f"[carshare-train] step {total():,}/{cfg.total_timesteps:,} (round {r}, {n} CAV models)"
-                           f"  {total() / wall:.0f} steps/s")
+                           f"  {(total() - n0) / wall:.0f} steps/s")
                     if run.best is not None:
                         msg += f"  best {cfg.evaluation.metric} {run.best:.3g}"
                     print(msg, file=sys.stderr, flush=True)
@@ -1065,9 +1137,9 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
     except Exception:  # a crash: keep what was learned, then re-raise
         with _SignalsIgnored():
             try:
-                path = save_model_set(models, checkpoint_dir(run_dir, total()))
-                print(f"[carshare-train] training failed at step {total():,}; checkpoint {path}", file=sys.stderr,
-                      flush=True)
+                path = save_model_set(models, checkpoint_dir(run_dir, total()), state())
+                print(f"[carshare-train] training failed at step {total():,}; checkpoint {path};"
+                      f" continue with --resume {run_dir}", file=sys.stderr, flush=True)
             except Exception:  # noqa: BLE001  the original error matters more
                 pass
             for m in models:
@@ -1077,10 +1149,10 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
     result = TrainResult(run_dir=run_dir, num_timesteps=total(), interrupted=interrupted,
                          signum=int(signum) if signum is not None else None)
     with _SignalsIgnored():
-        result.last_checkpoint = save_model_set(models, checkpoint_dir(run_dir, total()))
+        result.last_checkpoint = save_model_set(models, checkpoint_dir(run_dir, total()), state())
         if interrupted:
-            print(f"[carshare-train] interrupted at step {total():,}; checkpoint {result.last_checkpoint}"
-                  " (--resume is not supported yet for policy_sharing: independent)", file=sys.stderr, flush=True)
+            print(f"[carshare-train] interrupted at step {total():,}; checkpoint {result.last_checkpoint};"
+                  f" continue with --resume {run_dir}", file=sys.stderr, flush=True)
         else:
             result.final_model = save_model_set(models, run_dir / "final_model")
             if cfg.evaluation.seeds and last_eval != total():
@@ -1088,9 +1160,9 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
                 run.evaluate(models, models[0].logger)
                 eval_s += time.perf_counter() - t_ev
         result.timing = {
-            "wall_s": wall, "steps": total(), "steps_per_s": total() / max(wall, 1e-9),
+            "wall_s": wall, "steps": total() - n0, "steps_per_s": (total() - n0) / max(wall, 1e-9),
             "env_step_fraction": base.env_step_time_s / max(wall, 1e-9), "eval_fraction": eval_s / max(wall, 1e-9),
-            "rounds": r,
+            "rounds": r - r0,
         }
         for m in models:
             m.logger.record("time/total_timesteps", int(m.num_timesteps))

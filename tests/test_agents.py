@@ -365,14 +365,15 @@ def test_single_cav_view_steps_the_adapter_with_the_other_cavs_models():
     assert view.reset()["observation"].shape == (2, 58)  # a later view continues, it does not reset the episodes
 
 
-def test_independent_policies_train_save_evaluate_and_refuse_resume(tmp_path, capsys):
+def test_independent_policies_train_save_and_evaluate(tmp_path):
     run = tmp_path / "ind"
     sets = [*TINY_SET, "policy_sharing=independent", "env_overrides.fleet.n_cavs=2", "evaluation.every_steps=128"]
     assert train_main(["--config", str(CONFIG), "--out", str(run), "--total-timesteps", "256", *_sets(sets)]) == 0
     ckpts = sorted((run / "checkpoints").iterdir())
     assert ckpts and all(c.is_dir() for c in ckpts)
     for folder in (run / "final_model", run / "best_model", ckpts[-1]):
-        assert sorted(p.name for p in folder.iterdir()) == ["cav_0.zip", "cav_1.zip"], folder
+        extra = ["state.json"] if folder.parent.name == "checkpoints" else []  # the round-robin's next round
+        assert sorted(p.name for p in folder.iterdir()) == ["cav_0.zip", "cav_1.zip", *extra], folder
     assert not list(run.rglob("*.tmp")) and (run / "progress_cav_1.csv").is_file()
     assert len((run / "evaluations.jsonl").read_text().splitlines()) == 2
     models = [load_model(run / "final_model" / f"cav_{k}.zip")[0] for k in range(2)]
@@ -403,8 +404,41 @@ def test_independent_policies_train_save_evaluate_and_refuse_resume(tmp_path, ca
                           "--set", "fleet.n_cavs=2"]) == 0
     assert {"ind", ckpts[0].name} <= {k.rsplit("/", 1)[-1] for k in json.loads((out / "metrics.json").read_text())["policies"]}
 
-    assert train_main(["--resume", str(run)]) == 2
-    assert "not supported yet for policy_sharing: independent" in capsys.readouterr().err
+
+def test_independent_run_resumes_its_round_robin_reproducibly(tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "base"
+    sets = [*TINY_SET, "policy_sharing=independent", "env_overrides.fleet.n_cavs=2", "evaluation.seeds=[]"]
+    assert train_main(["--config", str(CONFIG), "--out", str(run), "--total-timesteps", "192", *_sets(sets)]) == 0
+    ckpt = sorted((run / "checkpoints").iterdir())[-1]  # 3 rounds of 64 steps: cav_0, cav_1, cav_0
+    state = json.loads((ckpt / "state.json").read_text())
+    assert state["round"] == 3 and state["num_timesteps"] == 192 and state["per_cav_timesteps"] == [128, 64]
+    before = [read_meta(ckpt / f"cav_{k}.zip")["num_timesteps"] for k in range(2)]
+    weights = []
+    for name in ("a", "b"):
+        shutil.copytree(run, tmp_path / name)
+        events = {k: set((tmp_path / name / "tb" / f"cav_{k}").glob("events.out.tfevents.*")) for k in range(2)}
+        rows = {k: len((tmp_path / name / f"progress_cav_{k}.csv").read_text().splitlines()) for k in range(2)}
+        assert all(events.values())
+        assert train_main(["--resume", str(tmp_path / name), "--total-timesteps", "320"]) == 0
+        models = [load_model(tmp_path / name / "final_model" / f"cav_{k}.zip")[0] for k in range(2)]
+        counts = [int(m.num_timesteps) for m in models]
+        assert sum(counts) == 320 and all(c >= b for c, b in zip(counts, before))
+        assert counts == [192, 128]  # rounds 3 (cav_1) and 4 (cav_0) followed the saved round
+        last = sorted((tmp_path / name / "checkpoints").iterdir())[-1]
+        assert json.loads((last / "state.json").read_text())["round"] == 5
+        for k in range(2):
+            after = set((tmp_path / name / "tb" / f"cav_{k}").glob("events.out.tfevents.*"))
+            assert events[k] < after  # earlier event files kept, same folder
+            assert len((tmp_path / name / f"progress_cav_{k}.csv").read_text().splitlines()) > rows[k]
+        assert "# resumed" in (tmp_path / name / "command.txt").read_text()
+        weights.append([m.policy.state_dict() for m in models])
+    for wa, wb in zip(*weights):
+        assert all(th.equal(wa[key], wb[key]) for key in wa)
+    capsys.readouterr()
+    assert train_main(["--resume", str(tmp_path / "a")]) == 0  # complete: nothing to do
+    assert "is complete" in capsys.readouterr().err
 
 
 def test_policy_sharing_config_values():
