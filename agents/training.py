@@ -64,7 +64,13 @@ from carshare_agents.checkpoint import (
 )
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from carshare_env.config import CarShareConfig, ConfigError, deep_merge, load_config
+from carshare_env.config import (
+    CarShareConfig,
+    ConfigError,
+    deep_merge,
+    load_config,
+    wrap_validation_error,
+)
 
 
 class TrainingError(ValueError):
@@ -183,35 +189,8 @@ class TrainConfig(_Strict):
         return self
 
 
-def _format_loc(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        elif str(part) in ("int", "str", "float", "bool", "NetArch") or "[" in str(part) or str(part).startswith(
-            ("literal", "function", "tuple")
-        ):
-            continue  # pydantic's union member tags
-        else:
-            out += ("." if out else "") + str(part)
-    return out or "<root>"
-
-
 def _wrap(err: ValidationError) -> ConfigError:
-    lines = []
-    for e in err.errors():
-        loc = tuple(e["loc"])
-        if not loc and e["type"] == "value_error":  # a model-level check (e.g. the independent alias)
-            lines.append(str(e["msg"]).removeprefix("Value error, "))
-        elif e["type"] == "extra_forbidden" and loc:
-            parent = _format_loc(loc[:-1])
-            path = str(loc[-1]) if parent == "<root>" else f"{parent}.{loc[-1]}"
-            lines.append(f"unknown key '{path}'")
-        else:
-            shown = repr(e.get("input"))
-            shown = shown if len(shown) <= 60 else shown[:57] + "..."
-            lines.append(f"field '{_format_loc(loc)}': {e['msg']} (got {shown})")
-    return ConfigError("invalid training config:\n  " + "\n  ".join(dict.fromkeys(lines)))
+    return wrap_validation_error(err, title="training config", tags=("NetArch",))
 
 
 def read_yaml(path: str | os.PathLike, what: str = "training config") -> dict[str, Any]:

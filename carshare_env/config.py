@@ -340,40 +340,52 @@ class CarShareConfig(_Strict):
 # --------------------------------------------------------------------------- loading
 
 
-def _format_loc(loc: tuple) -> str:
+def _format_loc(loc: tuple, tags: tuple[str, ...] = ()) -> str:
+    """A pydantic error location as a dotted path, without pydantic's union-member tags
+    (``int``, ``str``, ``tuple[...]``, ``literal[...]``, ``function-...``, or model names in ``tags``)."""
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        else:
-            # pydantic puts union members (e.g. 'int', 'str', 'tuple[...]') in the path
-            if part in ("int", "str", "float", "bool") or "[" in str(part) or part.startswith("literal"):
-                continue
-            out += ("." if out else "") + str(part)
+            continue
+        text = str(part)
+        if text in ("int", "str", "float", "bool", *tags) or "[" in text or text.startswith(
+            ("literal", "function", "tuple")
+        ):
+            continue
+        out += ("." if out else "") + text
     return out or "<root>"
 
 
-def _wrap(err: ValidationError, prefix: str = "") -> ConfigError:
+def wrap_validation_error(
+    err: ValidationError, prefix: str = "", title: str = "carshare-env config", tags: tuple[str, ...] = ()
+) -> ConfigError:
+    """One :class:`ConfigError` listing every problem of ``err`` with its field's full path."""
     lines = []
     for e in err.errors():
         loc = tuple(e["loc"])
+        if not loc and e["type"] == "value_error":  # a check across fields of the whole config
+            lines.append(str(e["msg"]).removeprefix("Value error, "))
+            continue
         if e["type"] == "extra_forbidden" and loc:
             # the unknown key verbatim: it may look like a union tag ('int', 'a[b]') or be ''
-            parent = _format_loc(loc[:-1])
+            parent = _format_loc(loc[:-1], tags)
             path = str(loc[-1]) if parent == "<root>" else f"{parent}.{loc[-1]}"
         else:
-            path = _format_loc(loc)
+            path = _format_loc(loc, tags)
         if prefix:
             path = prefix if path == "<root>" else f"{prefix}.{path}"
         if e["type"] == "extra_forbidden":
             lines.append(f"unknown key '{path}'")
         else:
-            got = e.get("input")
-            shown = repr(got)
+            shown = repr(e.get("input"))
             if len(shown) > 60:
                 shown = shown[:57] + "..."
             lines.append(f"field '{path}': {e['msg']} (got {shown})")
-    return ConfigError("invalid carshare-env config:\n  " + "\n  ".join(dict.fromkeys(lines)))
+    return ConfigError(f"invalid {title}:\n  " + "\n  ".join(dict.fromkeys(lines)))
+
+
+_wrap = wrap_validation_error
 
 
 def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
