@@ -69,6 +69,7 @@ from carshare_env.config import (
     ConfigError,
     deep_merge,
     load_config,
+    parse_yaml_mapping,
     wrap_validation_error,
 )
 
@@ -197,15 +198,7 @@ def read_yaml(path: str | os.PathLike, what: str = "training config") -> dict[st
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{what} '{p}' does not exist")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{what} '{p}' is not valid YAML: {exc}") from None
-    if data is None:
-        data = {}
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{what} '{p}' must be a YAML mapping, got {type(data).__name__}")
-    return dict(data)
+    return parse_yaml_mapping(p.read_text(), f"{what} '{p}'")
 
 
 def load_train_config(
@@ -670,30 +663,37 @@ class _StopRequest:
             pass
 
     def __enter__(self) -> _StopRequest:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._handle)
+        self._old = _install_signal_handler(self._handle)
         return self
 
     def __exit__(self, *exc) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        self._old.clear()
+        _restore_signal_handlers(self._old)
+        self._old = {}
 
 
 class _SignalsIgnored:
     """Ignore SIGINT / SIGTERM while the last checkpoint is written."""
 
     def __enter__(self):
-        self._old = {}
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, signal.SIG_IGN)
+        self._old = _install_signal_handler(signal.SIG_IGN)
         return self
 
     def __exit__(self, *exc) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
+        _restore_signal_handlers(self._old)
+
+
+def _install_signal_handler(handler) -> dict[int, Any]:
+    """Set ``handler`` for SIGINT and SIGTERM (main thread only); returns the previous handlers."""
+    old: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, handler)
+    return old
+
+
+def _restore_signal_handlers(old: dict[int, Any]) -> None:
+    for sig, handler in old.items():
+        signal.signal(sig, handler)
 
 
 # ====================================================================== training

@@ -421,14 +421,19 @@ def read_scenario(scenario: str | Path) -> dict[str, Any]:
                 " (or give a path to a YAML file)"
             )
         text = resource.read_text()
+    return parse_yaml_mapping(text, f"scenario '{scenario}'")
+
+
+def parse_yaml_mapping(text: str, what: str) -> dict[str, Any]:
+    """A YAML document that must be a mapping (empty: ``{}``); ``what`` names it in errors."""
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"scenario '{scenario}' is not valid YAML: {exc}") from None
+        raise ConfigError(f"{what} is not valid YAML: {exc}") from None
     if data is None:
         data = {}
     if not isinstance(data, Mapping):
-        raise ConfigError(f"scenario '{scenario}' must be a YAML mapping, got {type(data).__name__}")
+        raise ConfigError(f"{what} must be a YAML mapping, got {type(data).__name__}")
     return dict(data)
 
 
