@@ -52,12 +52,12 @@ class SlotObservation:
         obs[:, g0 + 2] = sim.traffic.schedule.phase_index(t) / self._phase_div
         obs[:, g0 + 3] = min(1.0, max(0.0, t / sim.horizon_s))
         if len(deciding):
-            obs[deciding, len(OWN_FEATURES):g0] = self._slots(deciding, exits).reshape(len(deciding), -1)
+            obs[deciding, len(OWN_FEATURES):g0] = self._slots(deciding, exits, aoi).reshape(len(deciding), -1)
         return obs
 
-    def _slots(self, cavs: np.ndarray, exits: np.ndarray) -> np.ndarray:
+    def _slots(self, cavs: np.ndarray, exits: np.ndarray, aoi: np.ndarray) -> np.ndarray:
         sim, scale = self.sim, self.scale
-        twin, t = sim.twin, sim.t
+        twin = sim.twin
         m = len(cavs)
         feats = np.zeros((m, self.S, len(SLOT_FEATURES)))
         valid = exits >= 0
@@ -76,7 +76,7 @@ class SlotObservation:
         feats[..., 0] = valid
         feats[..., 1] = squash(twin.t_free[safe], scale)
         feats[..., 2] = squash(twin.t_dynamic()[safe], scale)
-        feats[..., 3] = squash(twin.aoi(t)[safe], scale)
+        feats[..., 3] = squash(aoi[safe], scale)
         feats[..., 4] = twin.rsu_covered[safe]
         others = per_edge[safe] - mine
         feats[..., 5] = others / (others + 1.0)
