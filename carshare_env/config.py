@@ -314,6 +314,70 @@ class EvaluationConfig(_Strict):
     )
 
 
+class SeedRange(_Strict):
+    start: int = Field(ge=0, le=2**63 - 1, description="[-] first seed of the range")
+    stop: int = Field(ge=1, le=2**63, description="[-] one past the last seed of the range")
+
+    @model_validator(mode="after")
+    def _check(self) -> SeedRange:
+        if self.stop <= self.start:
+            raise ValueError(f"seed range stop ({self.stop}) must be above start ({self.start})")
+        return self
+
+    def seeds(self, n: int | None = None) -> range:
+        """The first ``n`` seeds of the range (all of it by default); more than it holds is an error."""
+        size = self.stop - self.start
+        if n is None:
+            n = size
+        if not 0 <= n <= size:
+            raise ValueError(f"asked for {n} seeds of the range [{self.start}, {self.stop}), which holds {size}")
+        return range(self.start, self.start + n)
+
+
+class TaskSeeds(_Strict):
+    """A benchmark task's three disjoint seed ranges: training (and beta tuning) draws only from
+    ``train``, checkpoint and approach selection uses ``validation``, reported numbers use ``test``."""
+
+    train: SeedRange = SeedRange(start=1000, stop=2**31)
+    validation: SeedRange = SeedRange(start=500, stop=600)
+    test: SeedRange = SeedRange(start=0, stop=100)
+
+    @model_validator(mode="after")
+    def _check(self) -> TaskSeeds:
+        ranges = [("train", self.train), ("validation", self.validation), ("test", self.test)]
+        for i, (na, a) in enumerate(ranges):
+            for nb, b in ranges[i + 1:]:
+                if a.start < b.stop and b.start < a.stop:
+                    raise ValueError(
+                        f"task.seeds.{na} [{a.start}, {a.stop}) overlaps task.seeds.{nb} [{b.start}, {b.stop})"
+                    )
+        return self
+
+
+class TaskConfig(_Strict):
+    """Benchmark-task metadata of a scenario (absent on plain scenarios). Changing a task's map,
+    generator ranges, seed ranges or tuned beta bumps ``version``."""
+
+    id: str = Field(min_length=1, description="registry id, e.g. carshare_env/Campus-Incidents-v0")
+    version: int = Field(0, ge=0, le=10_000, description="[-] task version (the id's -vN suffix)")
+    seeds: TaskSeeds = TaskSeeds()
+    tuned_beta: float | None = Field(
+        None, ge=0.0, le=10.0, description="[1/s] beta of aoi_shortest_path, tuned by the evaluator on train seeds"
+    )
+    test_episodes: int = Field(100, ge=1, le=100_000, description="[-] test seeds the suite reports on")
+    held_out: bool = Field(False, description="a map no shipped policy was trained on (generalisation)")
+    description: str = Field("", description="one line: what the task tests")
+
+    @model_validator(mode="after")
+    def _check(self) -> TaskConfig:
+        if not self.id.endswith(f"-v{self.version}"):
+            raise ValueError(f"task.id {self.id!r} must end with -v{self.version} (task.version)")
+        size = self.seeds.test.stop - self.seeds.test.start
+        if self.test_episodes > size:
+            raise ValueError(f"task.test_episodes ({self.test_episodes}) exceeds the test range's {size} seeds")
+        return self
+
+
 class CarShareConfig(_Strict):
     name: str = Field("custom", description="scenario name")
     horizon_s: float = Field(1500.0, gt=0.0, le=1e7, description="[s] simulated episode length")
@@ -326,6 +390,7 @@ class CarShareConfig(_Strict):
     env: EnvConfig = EnvConfig()
     observation: ObservationConfig = ObservationConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
+    task: TaskConfig | None = Field(None, description="benchmark-task metadata (seed ranges, tuned beta, version)")
 
     @model_validator(mode="after")
     def _check(self) -> CarShareConfig:
@@ -548,7 +613,8 @@ def config_fields(model: type[BaseModel] = CarShareConfig, prefix: str = "") -> 
             default = "[" + ", ".join(str(v.model_dump()) for v in field.default) + "]"
         rows.append((path, default, ", ".join(bounds), field.description or ""))
         if item is not None:
-            rows.extend(config_fields(item, path + "[]."))
+            direct = typing.get_origin(ann) is not tuple and item in typing.get_args(ann)  # `Model | None`
+            rows.extend(config_fields(item, path + ("." if direct else "[].")))
     return rows
 
 

@@ -417,3 +417,17 @@ def test_wheel_contains_scenarios_and_no_tests(tmp_path):
     tops = {n.split("/")[0] for n in names}
     # no top-level `baselines` or `agents`: those names collide with other PyPI distributions
     assert tops <= {"carshare_env", "carshare_baselines", "carshare_agents"} | {t for t in tops if t.endswith(".dist-info")}
+
+
+def test_task_section_seed_ranges_are_disjoint_and_id_carries_the_version():
+    from carshare_env.config import load_config
+
+    base = {"id": "carshare_env/T-v0", "version": 0}
+    cfg = load_config("paper_campus", {"task": base})
+    assert cfg.task.seeds.train.start == 1000 and list(cfg.task.seeds.test.seeds(3)) == [0, 1, 2]
+    with pytest.raises(ConfigError, match="overlaps"):
+        load_config("paper_campus", {"task": {**base, "seeds": {"validation": {"start": 50, "stop": 150}}}})
+    with pytest.raises(ConfigError, match="-v1"):
+        load_config("paper_campus", {"task": {**base, "version": 1}})
+    with pytest.raises(ValueError, match="holds 100"):
+        cfg.task.seeds.test.seeds(101)
