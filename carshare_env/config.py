@@ -312,6 +312,9 @@ class EvaluationConfig(_Strict):
     travel_time_cavs: tuple[int, ...] | None = Field(
         None, description="CAVs whose trips make mean_travel_time_s (default: every CAV)"
     )
+    paper_reference: bool = Field(
+        False, description="summary.md adds the paper's Tables III/IV rows (the scenario reproduces its experiment)"
+    )
 
 
 class SeedRange(_Strict):

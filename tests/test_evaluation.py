@@ -56,7 +56,7 @@ def test_in_process_and_worker_pool_agree():
 
 
 def test_mean_ci95_is_a_t_interval():
-    assert mean_ci95([2.0]) == {"mean": 2.0, "ci95": [2.0, 2.0]}
+    assert mean_ci95([2.0]) == {"mean": 2.0, "ci95": [None, None]}  # one seed: no interval
     stat = mean_ci95([1.0, 2.0, 3.0])
     half = 4.302652729911275 * 1.0 / np.sqrt(3)  # t(0.975, 2) * s / sqrt(n)
     assert stat["mean"] == 2.0 and np.allclose(stat["ci95"], [2.0 - half, 2.0 + half])
@@ -138,3 +138,18 @@ def test_console_script_lists_policies():
     out = subprocess.run([*cmd, "--list-policies"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0
     assert "aoi_shortest_path" in out.stdout.split()
+
+
+def test_baseline_flag_pairs_the_others_with_it(tmp_path, capsys):
+    out = tmp_path / "eval"
+    rc = main(["--scenario", "paper_campus", "--policies", "aoi_shortest_path,shortest_path", "--seeds", "2",
+               "--baseline", "shortest_path", "--out", str(out), "--workers", "1", "--no-plots", *TINY])
+    assert rc == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    jsonschema.validate(metrics, schema())
+    assert metrics["schema_version"] == 2 and metrics["paired"]["baseline"] == "shortest_path"
+    assert list(metrics["paired"]["policies"]) == ["aoi_shortest_path"]
+    assert "## Paired against shortest_path" in (out / "summary.md").read_text()
+    assert main(["--scenario", "paper_campus", "--policies", "shortest_path", "--baseline", "random",
+                 "--out", str(tmp_path / "bad"), *TINY]) == 2
+    assert "--baseline 'random' is not one of the evaluated policies" in capsys.readouterr().err

@@ -21,7 +21,7 @@ import yaml
 
 from carshare_env.config import ConfigError, deep_merge, load_config, parse_set
 from carshare_env.evaluation.outputs import plot_sweep, side_by_side_stem, video_stem, write_all
-from carshare_env.evaluation.policy import PolicyError, load_plugins, policy_names
+from carshare_env.evaluation.policy import PolicyError, load_plugins, policy_label, policy_names
 from carshare_env.evaluation.runner import aggregate, run_jobs, run_side_by_side_jobs
 
 DEFAULT_PLUGINS = ("carshare_baselines", "carshare_agents")
@@ -65,6 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="process: a local process pool; ray: one Ray task per (policy, seed) (the rllib extra)")
     ap.add_argument("--address", default=None, metavar="ADDR",
                     help="with --engine ray: a running Ray cluster (HOST:PORT or ray://HOST:PORT); default: a local Ray")
+    ap.add_argument("--baseline", default=None, metavar="NAME",
+                    help="the policy the others are compared with, seed by seed (default: the first policy)")
     ap.add_argument("--no-plots", action="store_true", help="skip the figures")
     ap.add_argument("--list-policies", action="store_true", help="print the registered policies and exit")
     ap.add_argument("--video", type=int, default=0, metavar="N",
@@ -77,14 +79,17 @@ def build_parser() -> argparse.ArgumentParser:
 def evaluate(scenario: str, policies: Sequence[str], seeds: Sequence[int], out: Path, overrides: dict | None = None,
              workers: int | None = None, plots: bool = True, argv: Sequence[str] | None = None,
              plugins: Sequence[str] = DEFAULT_PLUGINS, progress=_progress, video: int = 0,
-             side_by_side: bool = False, engine: str = "process", address: str | None = None) -> dict:
+             side_by_side: bool = False, engine: str = "process", address: str | None = None,
+             baseline: str | None = None) -> dict:
     """Run and write one evaluation; returns the metrics.json document.
 
     ``video``: record the first ``video`` seeds of each policy to ``<out>/videos/<policy>_seed<k>.mp4``;
     ``side_by_side`` (exactly two policies): also ``<out>/videos/side_by_side_seed<k>.mp4``.
     ``engine``: ``"process"`` (a local process pool) or ``"ray"`` (Ray tasks, locally or on the
-    cluster at ``address``), with the same outputs.
+    cluster at ``address``), with the same outputs. ``baseline``: the policy (name or checkpoint
+    path, as given) the others are paired with (default: the first).
     """
+    baseline_label = check_baseline(policies, baseline)
     if video < 0:
         raise ConfigError(f"--video expects a number of seeds >= 0, got {video}")
     if side_by_side and (video <= 0 or len(policies) != 2):
@@ -100,9 +105,21 @@ def evaluate(scenario: str, policies: Sequence[str], seeds: Sequence[int], out: 
     if side_by_side:
         run_side_by_side_jobs(cfg, policies, {s: str(side_by_side_stem(out, s)) for s in recorded}, workers,
                               plugins, engine=engine, address=address)
-    metrics = aggregate(cfg, Path(str(scenario)).stem, seeds, results)
+    metrics = aggregate(cfg, Path(str(scenario)).stem, seeds, results, baseline=baseline_label)
     write_all(out, cfg, metrics, results, argv=argv, plots=plots)
     return metrics
+
+
+def check_baseline(policies: Sequence[str], baseline: str | None) -> str | None:
+    """The baseline's label in outputs (None: the first policy); an error if it is not evaluated."""
+    if baseline is None:
+        return None
+    labels = [policy_label(p) for p in policies]
+    if baseline in labels:
+        return baseline
+    if policy_label(baseline) in labels:
+        return policy_label(baseline)
+    raise ConfigError(f"--baseline {baseline!r} is not one of the evaluated policies {labels}")
 
 
 def _importable(plugins: Sequence[str]) -> tuple[str, ...]:
@@ -142,7 +159,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 sub = deep_merge(overrides, parse_set([f"{key}={v}"]))
                 m = evaluate(args.scenario, policies, seeds, out / f"{key}={v}", sub, args.workers,
                              not args.no_plots, full_argv, video=args.video, side_by_side=args.side_by_side,
-                             engine=args.engine, address=args.address)
+                             engine=args.engine, address=args.address, baseline=args.baseline)
                 entries.append({"value": v, **m})
             (out / "sweep.json").write_text(json.dumps({"key": key, "values": values, "entries": entries}, indent=2))
             if not args.no_plots:
@@ -150,7 +167,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"sweep of {key} over {values}: {out / 'sweep.json'}")
         else:
             evaluate(args.scenario, policies, seeds, out, overrides, args.workers, not args.no_plots, full_argv,
-                     video=args.video, side_by_side=args.side_by_side, engine=args.engine, address=args.address)
+                     video=args.video, side_by_side=args.side_by_side, engine=args.engine, address=args.address,
+                     baseline=args.baseline)
             print((out / "summary.md").read_text())
             if args.video:
                 print("videos:", *sorted(str(p) for p in (out / "videos").glob("*") if p.suffix in (".mp4", ".gif")),

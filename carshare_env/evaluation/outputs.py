@@ -17,6 +17,7 @@ import yaml
 from carshare_env.config import CarShareConfig
 from carshare_env.evaluation.policy import policy_label
 from carshare_env.evaluation.runner import EpisodeResult, mean_ci95
+from carshare_env.evaluation.stats import BRACKETS, fmt_interval, fmt_value
 
 # The paper's Tables III and IV (delivery rate, peak spatial mean AoI per phase).
 PAPER = {
@@ -35,19 +36,76 @@ def _fmt(stat: dict, digits: int) -> str:
     if stat["mean"] is None:
         return "n/a"
     lo, hi = stat["ci95"]
+    if lo is None:
+        return f"{stat['mean']:.{digits}f} [n/a]"
     return f"{stat['mean']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
-def summary_markdown(metrics: dict) -> str:
-    """The paper's Tables III and IV for the evaluated policies (mean [95 % CI] over seeds)."""
+# (metric, label, digits) of the paired tables, phase metrics first
+PAIRED_ROWS = (("throughput_tasks_per_min", "tasks/min", 2), ("peak_mean_aoi_s", "peak mean AoI [s]", 1),
+               ("mean_aoi_s", "mean AoI [s]", 1))
+PAIRED_TOTALS = (("total_tasks", "total tasks", 1), ("mean_task_time_s", "mean task time [s]", 1),
+                 ("mean_travel_time_s", "mean travel time [s]", 1), ("empty_km", "empty km", 2))
+
+
+def _paired_row(label: str, st: dict, digits: int) -> str:
+    diff = f"{fmt_value(st['mean_diff'], digits, signed=True)} {fmt_interval(st['ci95'], digits, signed=True)}"
+    rel = st["relative_change"]
+    rel_ci = st["relative_ci95"]
+    rel_txt = "n/a" if rel is None else f"{100 * rel:+.1f} % " + (
+        "[n/a]" if rel_ci is None else f"[{100 * rel_ci[0]:+.1f}, {100 * rel_ci[1]:+.1f}]")
+    wtl = "–" if st["wins"] is None else f"{st['wins']}/{st['ties']}/{st['losses']}"
+    prob = "–" if st["prob_improvement"] is None else f"{st['prob_improvement']:.2f}"
+    return (f"| {label} | {st['direction']} | {fmt_value(st['baseline_mean'], digits)} |"
+            f" {fmt_value(st['policy_mean'], digits)} | {diff} | {rel_txt} | {wtl} | {prob} | {st['note'] or ''} |")
+
+
+def paired_markdown(paired: dict, phases: Sequence[str]) -> list[str]:
+    """The paired tables of summary.md: every policy against the baseline, seed by seed."""
+    lines = [f"## Paired against {paired['baseline']} (policy − baseline on the same seeds)", "", BRACKETS,
+             "`better`: the direction of an improvement; W/T/L: seeds won / tied / lost; P(better): the paired"
+             " probability of improvement, (W + T/2) / n.", ""]
+    for name, block in paired["policies"].items():
+        lines += [f"### {name}", "", "| metric | better | baseline | policy | difference [95 % CI] |"
+                  " relative change [95 % CI] | W/T/L | P(better) | note |", "|---" * 9 + "|"]
+        for ph in phases:
+            for key, label, digits in PAIRED_ROWS:
+                st = block.get("phases", {}).get(ph, {}).get(key)
+                if st is not None:
+                    lines.append(_paired_row(f"{label}: {ph}", st, digits))
+        for key, label, digits in PAIRED_TOTALS:
+            if key in block:
+                lines.append(_paired_row(label, block[key], digits))
+        for key, st in block.get("service", {}).items():
+            lines.append(_paired_row(f"service: {key}", st, 1))
+        lines.append("")
+    return lines
+
+
+def score_markdown(score: dict) -> list[str]:
+    lines = [f"## Normalised delivery score ({score['zero']} = 0, {score['one']} = 1)", "",
+             f"From the task-level means of {score['metric']}; brackets: the 95 % {score['interval']} interval"
+             f" ({score['resamples']:,} joint resamples of the seeds); n/a where the references' gap has an"
+             " interval that includes 0.", "", "| policy | score [95 % CI] | note |", "|---|---|---|"]
+    for name, st in score["policies"].items():
+        lines.append(f"| {name} | {fmt_value(st['score'], 2)} {fmt_interval(st['ci95'], 2) if st['score'] is not None else ''}"
+                     f" | {st['note'] or ''} |")
+    return lines + [""]
+
+
+def summary_markdown(metrics: dict, paper_reference: bool = False) -> str:
+    """The paper's Tables III and IV for the evaluated policies (mean [95 % CI] over seeds), then
+    the paired comparison against the baseline. ``paper_reference``: add the paper's rows
+    (the scenario's ``evaluation.paper_reference``)."""
     phases = [p["name"] for p in metrics["phases"]]
-    lines = [f"# {metrics['scenario']}: seeds {metrics['seeds'][0]}..{metrics['seeds'][-1]} ({len(metrics['seeds'])})", ""]
+    lines = [f"# {metrics['scenario']}: seeds {metrics['seeds'][0]}..{metrics['seeds'][-1]} ({len(metrics['seeds'])})", "",
+             "Brackets in the per-policy tables: the 95 % t-interval of the mean over seeds (n/a with one seed).", ""]
     for key, title, digits in (("throughput_tasks_per_min", "Delivery rate [tasks/min] (Table III)", 2),
                                ("peak_mean_aoi_s", "Peak spatial mean AoI [s] (Table IV)", 1)):
         lines += [f"## {title}", "", "| policy | " + " | ".join(phases) + " |", "|---" * (len(phases) + 1) + "|"]
         for name, entry in metrics["policies"].items():
             lines.append(f"| {name} | " + " | ".join(_fmt(entry["phases"][p][key], digits) for p in phases) + " |")
-        if phases == ["normal", "congestion", "post_congestion"]:
+        if paper_reference:
             for label, vals in PAPER.items():
                 lines.append(f"| paper: {label} | " + " | ".join(f"{v:g}" for v in vals[key]) + " |")
         lines.append("")
@@ -62,7 +120,11 @@ def summary_markdown(metrics: dict) -> str:
         lines += ["", "## Service (on demand)", "", "| policy | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
         for name, svc in services.items():
             lines.append(f"| {name} | " + " | ".join(_fmt(svc[k], 1) for k in keys) + " |")
-    return "\n".join(lines) + "\n"
+    if metrics.get("paired"):
+        lines += [""] + paired_markdown(metrics["paired"], phases)
+    if metrics.get("normalised_score"):
+        lines += [""] + score_markdown(metrics["normalised_score"])
+    return "\n".join(lines).rstrip("\n") + "\n"
 
 
 def write_csvs(out: Path, metrics: dict, results: Sequence[EpisodeResult]) -> None:
@@ -153,7 +215,7 @@ def write_all(out: Path, cfg: CarShareConfig, metrics: dict, results: Sequence[E
     write_run_info(out, cfg, argv)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     write_csvs(out, metrics, results)
-    (out / "summary.md").write_text(summary_markdown(metrics))
+    (out / "summary.md").write_text(summary_markdown(metrics, cfg.evaluation.paper_reference))
     if plots:
         plot_timeseries(out, metrics, results)
 
@@ -203,4 +265,4 @@ def side_by_side_stem(out: Path, seed: int) -> Path:
     return Path(out) / "videos" / f"side_by_side_seed{int(seed)}"
 
 
-__all__ = ["mean_ci95", "plot_sweep", "schema", "side_by_side_stem", "summary_markdown", "video_stem", "write_all"]
+__all__ = ["mean_ci95", "paired_markdown", "plot_sweep", "schema", "side_by_side_stem", "summary_markdown", "video_stem", "write_all"]

@@ -20,6 +20,7 @@ from scipy import stats
 from carshare_env.config import CarShareConfig, ConfigError
 from carshare_env.envs.parallel import CarShareParallelEnv
 from carshare_env.evaluation.policy import PolicyError, make_policy, policy_label
+from carshare_env.evaluation.stats import SCHEMA_VERSION, add_statistics
 
 
 @dataclass
@@ -266,12 +267,14 @@ def run_side_by_side_jobs(
 
 
 def mean_ci95(values: Sequence[float]) -> dict[str, Any]:
-    """Mean and the 95 % t-interval over seeds (``[mean, mean]`` with one value)."""
+    """Mean and the 95 % t-interval over seeds (``[None, None]``, no interval, with one value)."""
     x = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=np.float64)
     if len(x) == 0:
         return {"mean": None, "ci95": [None, None]}
     mean = float(x.mean())
-    if len(x) == 1 or np.allclose(x, mean):
+    if len(x) == 1:
+        return {"mean": mean, "ci95": [None, None]}
+    if np.allclose(x, mean):
         return {"mean": mean, "ci95": [mean, mean]}
     half = float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
     return {"mean": mean, "ci95": [mean - half, mean + half]}
@@ -283,14 +286,18 @@ SERVICE_KEYS = ("requests", "served", "dropped", "waiting", "pickup_wait_mean_s"
                 "in_vehicle_mean_s", "in_vehicle_p95_s")
 
 
-def aggregate(cfg: CarShareConfig, scenario: str, seeds: Sequence[int], results: Sequence[EpisodeResult]) -> dict:
-    """The ``metrics.json`` document (see ``metrics.schema.json``)."""
+def aggregate(cfg: CarShareConfig, scenario: str, seeds: Sequence[int], results: Sequence[EpisodeResult],
+              baseline: str | None = None, references: tuple[str, str] | None = None) -> dict:
+    """The ``metrics.json`` document (see ``metrics.schema.json``), with the paired statistics
+    against ``baseline`` (default: the first policy of ``results``) and the normalised score
+    between ``references`` (default: the tuned rule and the perfect-information rule)."""
     phase_rows = []
     starts = [p.start_s for p in cfg.traffic.phases] + [cfg.horizon_s]
     for i, p in enumerate(cfg.traffic.phases):
         if starts[i] < cfg.horizon_s:
             phase_rows.append({"name": p.name, "start_s": float(starts[i]), "end_s": float(min(starts[i + 1], cfg.horizon_s))})
-    out: dict[str, Any] = {"scenario": scenario, "seeds": [int(s) for s in seeds], "phases": phase_rows, "policies": {}}
+    out: dict[str, Any] = {"schema_version": SCHEMA_VERSION, "scenario": scenario, "seeds": [int(s) for s in seeds],
+                           "phases": phase_rows, "policies": {}}
     by_policy: dict[str, list[EpisodeResult]] = {}
     for r in results:
         by_policy.setdefault(r.policy, []).append(r)
@@ -312,17 +319,19 @@ def aggregate(cfg: CarShareConfig, scenario: str, seeds: Sequence[int], results:
         if "service" in runs[0].summary:
             entry["service"] = {k: mean_ci95([r.summary["service"][k] for r in runs]) for k in SERVICE_KEYS}
         entry["per_seed"] = []
-        for r in runs:
+        for i, r in enumerate(runs):
             row = {"seed": r.seed, "total_tasks": int(r.summary["total_tasks"]), "phases": {}}
             for ph in phase_rows:
                 src = r.summary["phases"].get(ph["name"], {})
                 row["phases"][ph["name"]] = {key: _plain(src.get(s)) for key, s in PHASE_METRICS}
             row["mean_travel_time_s"] = _plain(np.mean(r.travel_times_s)) if r.travel_times_s else None
+            row["mean_task_time_s"] = _plain(task_times[i])
+            row["empty_km"] = _plain(r.summary["empty_km"])
             if "service" in r.summary:
                 row["service"] = {k: _plain(r.summary["service"][k]) for k in SERVICE_KEYS}
             entry["per_seed"].append(row)
         out["policies"][name] = entry
-    return out
+    return add_statistics(out, baseline, *(references or ()))
 
 
 def _plain(x: Any) -> float | None:

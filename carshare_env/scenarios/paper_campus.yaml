@@ -42,3 +42,5 @@ demand:
   dropoff_nodes: [E01, E02, E11, E12, E21, E22]
 routing:
   beta: 0.05               # [1/s]
+evaluation:
+  paper_reference: true    # summary.md prints the paper's Tables III/IV rows beside ours
