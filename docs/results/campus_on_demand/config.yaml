@@ -22,6 +22,10 @@ network:
   default_speed_mps: 13.9
   disconnected: largest_scc
 traffic:
+  backend: meso
+  micro:
+    step_s: 0.2
+    lane_changes: true
   dt_s: 1.0
   v_min_mps: 0.5
   n_vehicles: 40
@@ -128,12 +132,17 @@ env:
   transport_control: autopilot
   stale_threshold_s: 60.0
   time_scale_s: 60.0
+  render_color: aoi
   rewards:
     delivery: 1.0
     pickup: 0.2
     time_cost: 0.001
     info_gain: 0.0005
     team_aoi: 0.0
+observation:
+  mode: vector
 evaluation:
   policy_map: {}
   travel_time_cavs: null
+  paper_reference: false
+task: null

@@ -22,6 +22,10 @@ network:
   default_speed_mps: 13.9
   disconnected: largest_scc
 traffic:
+  backend: meso
+  micro:
+    step_s: 0.2
+    lane_changes: true
   dt_s: 1.0
   v_min_mps: 0.5
   n_vehicles: 40
@@ -135,6 +139,10 @@ env:
     time_cost: 0.001
     info_gain: 0.0005
     team_aoi: 0.0
+observation:
+  mode: vector
 evaluation:
   policy_map: {}
   travel_time_cavs: null
+  paper_reference: true
+task: null

@@ -22,6 +22,10 @@ network:
   default_speed_mps: 13.9
   disconnected: largest_scc
 traffic:
+  backend: meso
+  micro:
+    step_s: 0.2
+    lane_changes: true
   dt_s: 1.0
   v_min_mps: 0.5
   n_vehicles: 40
@@ -120,14 +124,19 @@ env:
   transport_control: policy
   stale_threshold_s: 60.0
   time_scale_s: 60.0
+  render_color: aoi
   rewards:
     delivery: 1.0
     pickup: 0.2
     time_cost: 0.001
     info_gain: 0.0005
     team_aoi: 0.0
+observation:
+  mode: vector
 evaluation:
   policy_map:
     cav_0: free_flow_shortest_path
   travel_time_cavs:
   - 1
+  paper_reference: false
+task: null
