@@ -7,6 +7,7 @@
     python evaluate.py --scenario paper_campus --policies aoi_shortest_path,shortest_path \
         --seeds 1 --video 1 --side-by-side --out runs/video     # MP4s in runs/video/videos/
     python evaluate.py --engine ray [--address HOST:PORT | ray://HOST:PORT] ...   # (policy, seed) jobs as Ray tasks
+    python evaluate.py --suite carshare-v0 --policies random,shortest_path --out runs/suite [--quick] [--resume]
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from carshare_env.config import ConfigError, deep_merge, load_config, parse_set
 from carshare_env.evaluation.outputs import plot_sweep, side_by_side_stem, video_stem, write_all
 from carshare_env.evaluation.policy import PolicyError, load_plugins, policy_label, policy_names
 from carshare_env.evaluation.runner import aggregate, run_jobs, run_side_by_side_jobs
+from carshare_env.evaluation.suite import add_suite_arguments, suite_main
 
 DEFAULT_PLUGINS = ("carshare_baselines", "carshare_agents")
 
@@ -73,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="record the first N seeds of each policy to <out>/videos/ (MP4; GIF without ffmpeg)")
     ap.add_argument("--side-by-side", action="store_true",
                     help="with --video N and exactly two policies: also one two-panel video per seed")
+    add_suite_arguments(ap)
     return ap
 
 
@@ -141,6 +144,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.list_policies:
         print("\n".join(policy_names()))
         return 0
+    if args.suite:
+        return suite_main(args, full_argv, _importable(DEFAULT_PLUGINS))
+    if args.resume or args.overwrite or args.quick or args.policies_file or args.references:
+        print("carshare-evaluate: error: --resume, --overwrite, --quick, --policies-file and --references need --suite",
+              file=sys.stderr)
+        return 2
     try:
         overrides = parse_set(args.set)
         pmap = _policy_map(args.policy_map)
