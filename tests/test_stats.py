@@ -141,3 +141,11 @@ def test_one_seed_document_says_n_a():
     assert m["policies"]["a"]["total_tasks"]["ci95"] == [None, None]
     text = summary_markdown(m)
     assert "+1.0 n/a" in text and "3.0 [n/a]" in text
+
+
+def test_identical_inputs_give_an_identical_document():
+    per_policy = {"rule": [10, 11, 10, 12, 9], "other": [12, 12, 11, 13, 9], "ceiling": [14, 15, 15, 16, 12]}
+    docs = [json.dumps(stats.add_statistics(_metrics(per_policy), zero="rule", one="ceiling")) for _ in range(2)]
+    roundtrip = json.loads(json.dumps(_metrics(per_policy)))  # as the Ray path sees its inputs
+    docs.append(json.dumps(stats.add_statistics(roundtrip, zero="rule", one="ceiling")))
+    assert docs[0] == docs[1] == docs[2]
