@@ -4,10 +4,10 @@
         --seeds 5 --seed-offset 0 --out runs/eval_paper
     python evaluate.py --scenario paper_campus --policies aoi_shortest_path \
         --sweep routing.beta=0,0.01,0.02,0.05,0.1,0.2 --out runs/sweep_beta
+    python evaluate.py --suite carshare-v0 --policies random,shortest_path --out runs/suite [--quick] [--resume]
     python evaluate.py --scenario paper_campus --policies aoi_shortest_path,shortest_path \
         --seeds 1 --video 1 --side-by-side --out runs/video     # MP4s in runs/video/videos/
     python evaluate.py --engine ray [--address HOST:PORT | ray://HOST:PORT] ...   # (policy, seed) jobs as Ray tasks
-    python evaluate.py --suite carshare-v0 --policies random,shortest_path --out runs/suite [--quick] [--resume]
 """
 
 from __future__ import annotations
@@ -48,6 +48,18 @@ def _policy_map(arg: str | None) -> dict[str, str]:
         agent, name = item.split("=", 1)
         out[agent.strip()] = name.strip()
     return out
+
+
+def check_baseline(policies: Sequence[str], baseline: str | None) -> str | None:
+    """The baseline's label in outputs (None: the first policy); an error if it is not evaluated."""
+    if baseline is None:
+        return None
+    labels = [policy_label(p) for p in policies]
+    if baseline in labels:
+        return baseline
+    if policy_label(baseline) in labels:
+        return policy_label(baseline)
+    raise ConfigError(f"--baseline {baseline!r} is not one of the evaluated policies {labels}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -111,18 +123,6 @@ def evaluate(scenario: str, policies: Sequence[str], seeds: Sequence[int], out: 
     metrics = aggregate(cfg, Path(str(scenario)).stem, seeds, results, baseline=baseline_label)
     write_all(out, cfg, metrics, results, argv=argv, plots=plots)
     return metrics
-
-
-def check_baseline(policies: Sequence[str], baseline: str | None) -> str | None:
-    """The baseline's label in outputs (None: the first policy); an error if it is not evaluated."""
-    if baseline is None:
-        return None
-    labels = [policy_label(p) for p in policies]
-    if baseline in labels:
-        return baseline
-    if policy_label(baseline) in labels:
-        return policy_label(baseline)
-    raise ConfigError(f"--baseline {baseline!r} is not one of the evaluated policies {labels}")
 
 
 def _importable(plugins: Sequence[str]) -> tuple[str, ...]:
