@@ -149,3 +149,11 @@ def test_identical_inputs_give_an_identical_document():
     roundtrip = json.loads(json.dumps(_metrics(per_policy)))  # as the Ray path sees its inputs
     docs.append(json.dumps(stats.add_statistics(roundtrip, zero="rule", one="ceiling")))
     assert docs[0] == docs[1] == docs[2]
+
+
+def test_iqm_of_relative_paired_differences():
+    # per seed (x - b) / mean(b): task 1 gives 0.1 each, task 2 gives 0.5 each; 4 + 4 values pooled
+    st = stats.iqm_relative_differences([([11, 11, 11, 11], [10, 10, 10, 10]), ([3, 3, 3, 3], [2, 2, 2, 2])])
+    assert st["iqm"] == pytest.approx(0.3) and st["tasks"] == 2
+    assert st["ci95"] == pytest.approx([0.3, 0.3])  # no spread within a task: every resample is the same
+    assert stats.iqm_relative_differences([([1], [2])])["ci95"] is None

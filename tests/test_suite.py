@@ -68,7 +68,9 @@ def test_suite_writes_one_file_per_task_and_policy_and_a_leaderboard(tiny_suite,
     text = (out / "leaderboard.md").read_text()
     assert "| test/TinyA-v0 | 3 |" in text and "**IQM**" in text and "percentile bootstrap" in text
     assert board["policies"] == ["random", "aoi_shortest_path", "shortest_path"]
-    assert set(board["iqm"]) == set(board["policies"])
+    assert set(board["iqm"]) == set(board["policies"]) == set(board["iqm_relative_to_zero"])
+    assert board["iqm_relative_to_zero"]["random"]["iqm"] == 0.0  # the rule against itself
+    assert "IQM of the paired difference" in text
 
 
 def test_resume_recomputes_nothing_finished(tiny_suite, tmp_path, monkeypatch):

@@ -307,6 +307,37 @@ def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
     return stats.trim_mean(values, 0.25, axis=axis)
 
 
+def _stratified_iqm(tasks: Sequence[Sequence[Sequence[float]]], per_seed: Callable[..., np.ndarray],
+                    zero_note: str) -> dict[str, Any]:
+    """The IQM of ``per_seed(*task)`` pooled over every (task, seed), with a stratified
+    percentile bootstrap: each task's seeds resampled on their own, jointly over its arrays."""
+    arrays = [tuple(np.asarray(x, dtype=np.float64) for x in t) for t in tasks]
+    if not arrays:
+        return {"iqm": None, "ci95": None, "tasks": 0, "note": "no task"}
+
+    def pooled(groups):  # per task a tuple of (..., n_task) arrays -> (...) IQM over the pooled values
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return iqm(np.concatenate([per_seed(*g) for g in groups], axis=-1))
+
+    point = float(pooled(arrays))
+    if any(len(t[0]) < 2 for t in arrays):
+        return {"iqm": point, "ci95": None, "tasks": len(arrays), "note": "a task with fewer than 2 seeds: no interval"}
+    rng = np.random.default_rng(RNG_SEED)
+    resampled = [tuple(x[idx] for x in t) for t in arrays for idx in [_joint_resamples(len(t[0]), rng)]]
+    ci, dropped = _percentile_finite(pooled(resampled))
+    note = f"{dropped} of {RESAMPLES} resamples {zero_note} and were dropped" if dropped else None
+    return {"iqm": point, "ci95": ci, "tasks": len(arrays), "note": note}
+
+
+def _score_per_seed(p: np.ndarray, z: np.ndarray, o: np.ndarray) -> np.ndarray:
+    mz = z.mean(axis=-1, keepdims=True)
+    return (p - mz) / (o.mean(axis=-1, keepdims=True) - mz)
+
+
+def _relative_per_seed(p: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return (p - b) / b.mean(axis=-1, keepdims=True)
+
+
 def iqm_normalised_scores(tasks: Sequence[tuple[Sequence[float], Sequence[float], Sequence[float]]]) -> dict[str, Any]:
     """IQM across tasks of the per-seed normalised scores of one policy.
 
@@ -316,26 +347,14 @@ def iqm_normalised_scores(tasks: Sequence[tuple[Sequence[float], Sequence[float]
     stratified bootstrap: seeds resampled within each task, jointly for the policy and the
     references, the task's means re-estimated in each resample.
     """
-    arrays = [tuple(np.asarray(x, dtype=np.float64) for x in t) for t in tasks]
-    if not arrays:
-        return {"iqm": None, "ci95": None, "tasks": 0, "note": "no task with a normalised score"}
+    return _stratified_iqm(tasks, _score_per_seed, "had a zero reference gap")
 
-    def pooled(ps, zs, os_):  # each (..., n_task) -> (...) IQM over the pooled scores
-        parts = []
-        for p, z, o in zip(ps, zs, os_):
-            mz = z.mean(axis=-1, keepdims=True)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                parts.append((p - mz) / (o.mean(axis=-1, keepdims=True) - mz))
-        return iqm(np.concatenate(parts, axis=-1))
 
-    point = float(pooled(*zip(*arrays)))
-    rng = np.random.default_rng(RNG_SEED)
-    resampled = [tuple(x[idx] for x in t) for t in arrays for idx in [_joint_resamples(len(t[0]), rng)]]
-    ci, dropped = _percentile_finite(pooled(*zip(*resampled)))
-    note = f"{dropped} of {RESAMPLES} resamples had a zero reference gap and were dropped" if dropped else None
-    if any(len(t[0]) < 2 for t in arrays):
-        ci, note = None, "a task with fewer than 2 seeds: no interval"
-    return {"iqm": point, "ci95": ci, "tasks": len(arrays), "note": note}
+def iqm_relative_differences(tasks: Sequence[tuple[Sequence[float], Sequence[float]]]) -> dict[str, Any]:
+    """IQM across tasks of the per-seed paired differences relative to the baseline's task mean,
+    ``(x_s - b_s) / mean(b)`` (a task's mean of them is its relative change, a ratio of means);
+    ``tasks``: per task (policy, baseline) on the same seeds. Stratified bootstrap as above."""
+    return _stratified_iqm(tasks, _relative_per_seed, "had a zero baseline mean")
 
 
 def fmt_interval(ci: Sequence[float] | None, digits: int, signed: bool = False) -> str:

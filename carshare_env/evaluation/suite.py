@@ -20,7 +20,8 @@ Output layout (``out``):
 - ``tasks/<task>/metrics.json`` and ``summary.md``: the evaluator's document for the task
   (``metrics.schema.json``), paired against the tuned rule;
 - ``leaderboard.md`` and ``leaderboard.json``: tasks x policies, normalised scores with
-  their intervals, and the IQM across tasks.
+  their intervals, and the IQM across tasks (of the normalised scores, and of the paired
+  differences relative to the tuned rule's mean).
 
 ``resume=True`` keeps every (task, policy, seed) episode already in ``results/`` (if the
 task's resolved config and the policy's spec are unchanged) and runs only the missing ones.
@@ -358,8 +359,18 @@ def leaderboard(suite: str, tasks: Sequence[tuple[str, CarShareConfig]], per_tas
             per_seed = {n: [r["total_tasks"] for r in m["policies"][n]["per_seed"]] for n in (name, zero, one)}
             usable.append((per_seed[name], per_seed[zero], per_seed[one]))
         iqm[name] = {**stats.iqm_normalised_scores(usable), "skipped_tasks": skipped}
+    relative = {}
+    for name in names:
+        usable, skipped = [], []
+        for sc, _ in tasks:
+            m = per_task[sc]
+            if name not in m["policies"] or not m["policies"][zero]["total_tasks"]["mean"]:
+                skipped.append(m["task"]["id"])
+                continue
+            usable.append(tuple([r["total_tasks"] for r in m["policies"][n]["per_seed"]] for n in (name, zero)))
+        relative[name] = {**stats.iqm_relative_differences(usable), "skipped_tasks": skipped}
     return {"suite": suite, "zero": zero, "one": one, "metric": stats.SCORE_METRIC, "statistics": stats.method(),
-            "policies": names, "tasks": rows, "iqm": iqm}
+            "policies": names, "tasks": rows, "iqm": iqm, "iqm_relative_to_zero": relative}
 
 
 def leaderboard_markdown(board: Mapping[str, Any]) -> str:
@@ -404,6 +415,14 @@ def leaderboard_markdown(board: Mapping[str, Any]) -> str:
                 text += f"; {stats.fmt_value(v['mean_diff'], 1, signed=True)} {stats.fmt_interval(v['ci95'], 1, signed=True)}"
             cells.append(text)
         lines.append(f"| {row['task']} | " + " | ".join(cells) + " |")
+    rel_cells = []
+    for n in names:
+        q = board["iqm_relative_to_zero"][n]
+        rel_cells.append("n/a" if q["iqm"] is None else f"{100 * q['iqm']:+.1f} %"
+                         + (" [n/a]" if q["ci95"] is None else f" [{100 * q['ci95'][0]:+.1f}, {100 * q['ci95'][1]:+.1f}]"))
+    lines += ["| **IQM of the paired difference / the rule's mean** | " + " | ".join(rel_cells) + " |", "",
+              "Per seed (x − rule) / the rule's task mean, pooled over tasks and seeds; interquartile mean with a"
+              " stratified bootstrap interval."]
     return "\n".join(lines) + "\n"
 
 
