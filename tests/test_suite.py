@@ -141,4 +141,7 @@ def test_suite_from_the_command_line(tiny_suite, tmp_path, capsys):
     assert main(["--suite", tiny_suite, "--set", "horizon_s=60", "--out", str(tmp_path / "x")]) == 2
     assert "does not apply to --suite" in capsys.readouterr().err
     assert main(["--suite", "no-such-suite", "--out", str(tmp_path / "y")]) == 2
+    assert main(["--suite", tiny_suite, "--seeds", "11", "--references", "random,aoi_shortest_path",
+                 "--out", str(tmp_path / "w")]) == 2  # the test range holds 10
+    assert "has 10 test seeds" in capsys.readouterr().err
     assert main(["--resume", "--out", str(tmp_path / "z")]) == 2

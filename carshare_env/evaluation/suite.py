@@ -211,7 +211,8 @@ def run_suite(suite: str, out: Path, policies: Sequence[str] = (), policies_file
 
     ``policies`` run on every task (registry names or checkpoints), ``policies_file`` adds
     per-task ones (:func:`read_policies_file`). ``quick``: the first :data:`QUICK_SEEDS` test
-    seeds of each task; ``n_seeds``: the first ``n_seeds`` (default ``task.test_episodes``).
+    seeds of each task; ``n_seeds``: the first ``n_seeds`` of the test range (default
+    ``task.test_episodes``).
     ``references``: the normalised score's (zero, one) policies (default: the tuned rule and
     the perfect-information rule). Returns the leaderboard document.
     """
@@ -232,11 +233,15 @@ def run_suite(suite: str, out: Path, policies: Sequence[str] = (), policies_file
             make_policy(spec)
     seeds_of: dict[str, list[int]] = {}
     for scenario, cfg in tasks:
-        n = QUICK_SEEDS if quick else (n_seeds if n_seeds is not None else cfg.task.test_episodes)
-        n = min(n, cfg.task.test_episodes)
-        if n < 1:
-            raise ConfigError(f"--seeds must be at least 1, got {n_seeds}")
-        seeds_of[scenario] = list(cfg.task.seeds.test.seeds(n))
+        if quick:
+            n = min(QUICK_SEEDS, cfg.task.test_episodes)
+        else:
+            n = n_seeds if n_seeds is not None else cfg.task.test_episodes
+        test = cfg.task.seeds.test
+        if not 1 <= n <= test.stop - test.start:
+            raise ConfigError(f"--seeds {n}: task {cfg.task.id} has {test.stop - test.start} test seeds"
+                              f" ({test.start}..{test.stop - 1})")
+        seeds_of[scenario] = list(test.seeds(n))
     cfg_of = dict(tasks)
     files = {(sc, name): _ResultsFile(out, suite, sc, cfg_of[sc], name, spec, resume and not overwrite)
              for sc, specs in plan.items() for name, spec in specs.items()}
