@@ -56,7 +56,7 @@ def test_degenerate_data_give_the_point_and_a_note_never_nan():
 def test_one_seed_has_no_interval():
     st = stats.paired_difference([3.0], [5.0], "higher")
     assert st["mean_diff"] == 2.0 and st["ci95"] is None and st["relative_ci95"] is None
-    assert st["prob_improvement_ci95"] is None and "one seed" in st["note"]
+    assert st["prob_improvement_ci95"] is None and "one paired seed" in st["note"]
     assert mean_ci95([2.0]) == {"mean": 2.0, "ci95": [None, None]}
 
 

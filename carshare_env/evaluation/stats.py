@@ -143,7 +143,7 @@ def paired_difference(baseline: Sequence[float | None], policy: Sequence[float |
         out.update(wins=int((better & ~tie).sum()), ties=int(tie.sum()), losses=int((~better & ~tie).sum()),
                    prob_improvement=float(score.mean()))
     if n < 2:
-        notes.append("one seed: no interval")
+        notes.append("one paired seed: no interval")
         out["note"] = "; ".join(notes)
         return out
     if np.ptp(d) == 0.0:  # the bootstrap would only return the point (scipy warns on such data)
