@@ -110,8 +110,20 @@ def test_out_folder_needs_resume_or_overwrite(tiny_suite, tmp_path):
     path.write_text(json.dumps(doc))
     with pytest.raises(ConfigError, match="another spec"):
         suite.run_suite(tiny_suite, out, [], quick=True, resume=True, workers=1, references=REFS, progress=False)
+    (out / "results" / "TinyA-v0" / "stale.json").write_text("{}")
+    (out / "notes.txt").write_text("mine")
     suite.run_suite(tiny_suite, out, [], quick=True, overwrite=True, workers=1, references=REFS, progress=False)
     assert json.loads(path.read_text())["spec"] == "random"
+    assert not (out / "results" / "TinyA-v0" / "stale.json").exists()  # --overwrite starts clean
+    assert (out / "notes.txt").read_text() == "mine"  # and leaves other files alone
+
+
+def test_a_folder_without_suite_results_is_used_as_it_is(tiny_suite, tmp_path):
+    out = tmp_path / "suite"
+    out.mkdir()
+    (out / "README.txt").write_text("notes")
+    suite.run_suite(tiny_suite, out, [], quick=True, workers=1, references=REFS, progress=False)
+    assert (out / "leaderboard.md").is_file() and (out / "README.txt").is_file()
 
 
 def test_policy_file_maps_tasks_to_their_policies(tiny_suite, tmp_path):
@@ -144,4 +156,4 @@ def test_suite_from_the_command_line(tiny_suite, tmp_path, capsys):
     assert main(["--suite", tiny_suite, "--seeds", "11", "--references", "random,aoi_shortest_path",
                  "--out", str(tmp_path / "w")]) == 2  # the test range holds 10
     assert "has 10 test seeds" in capsys.readouterr().err
-    assert main(["--resume", "--out", str(tmp_path / "z")]) == 2
+    assert main(["--quick", "--out", str(tmp_path / "z")]) == 2

@@ -146,9 +146,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.suite:
         return suite_main(args, full_argv, _importable(DEFAULT_PLUGINS))
-    if args.resume or args.overwrite or args.quick or args.policies_file or args.references:
-        print("carshare-evaluate: error: --resume, --overwrite, --quick, --policies-file and --references need --suite",
-              file=sys.stderr)
+    if args.quick or args.policies_file or args.references:
+        print("carshare-evaluate: error: --quick, --policies-file and --references need --suite", file=sys.stderr)
         return 2
     try:
         overrides = parse_set(args.set)

@@ -34,6 +34,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import shutil
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -53,15 +54,26 @@ LAYOUT_VERSION = 1
 QUICK_SEEDS = 2  # --quick: the first seeds of each task's test range (2: the fewest with an interval)
 
 
+# what a suite run writes into its folder (--overwrite removes these first, nothing else)
+SUITE_OUTPUTS = ("suite.json", "leaderboard.md", "leaderboard.json", "results", "tasks")
+
+
 def check_out_folder(out: Path, overwrite: bool, resume: bool) -> None:
-    """An existing, non-empty ``out`` needs ``overwrite`` (write over it) or ``resume`` (keep
-    its finished episodes); both at once is an error."""
+    """A folder that holds suite outputs needs ``overwrite`` (start clean: those outputs are
+    removed first, other files stay) or ``resume`` (keep its finished episodes); both at once
+    is an error. The same flags and meaning as the evaluator's ``--out`` check."""
     if overwrite and resume:
-        raise ConfigError("--overwrite and --resume exclude each other")
+        raise ConfigError("--overwrite and --resume exclude each other: start clean, or keep finished results")
     if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not (overwrite or resume):
-        raise ConfigError(f"--out {out} is not empty: pass --resume to continue it or --overwrite to write over it")
+        raise ConfigError(f"--out '{out}' is a file, not a folder")
+    found = [out / name for name in SUITE_OUTPUTS if (out / name).exists()]
+    if found and not (overwrite or resume):
+        raise ConfigError(f"--out '{out}' already holds suite results ({', '.join(p.name for p in found)}); pass"
+                          " --resume to keep the finished episodes and run the rest, --overwrite to start clean"
+                          " (removes them), or choose another folder")
+    if overwrite:
+        for p in found:
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
 def _task_dir(cfg: CarShareConfig) -> str:
@@ -243,7 +255,7 @@ def run_suite(suite: str, out: Path, policies: Sequence[str] = (), policies_file
                               f" ({test.start}..{test.stop - 1})")
         seeds_of[scenario] = list(test.seeds(n))
     cfg_of = dict(tasks)
-    files = {(sc, name): _ResultsFile(out, suite, sc, cfg_of[sc], name, spec, resume and not overwrite)
+    files = {(sc, name): _ResultsFile(out, suite, sc, cfg_of[sc], name, spec, resume)
              for sc, specs in plan.items() for name, spec in specs.items()}
     out.mkdir(parents=True, exist_ok=True)
     _write_json(out / "suite.json", {
