@@ -138,6 +138,14 @@ class EvaluationSettings(_Strict):
         " mean_travel_time_s, empty_km or service.KEY (mean over the seeds)",
     )
     mode: Literal["min", "max"] = Field("min", description="whether a lower or a higher metric is better")
+    validation_seeds: int = Field(
+        10, ge=1, le=100_000, description="on a task: evaluate on the first N seeds of task.seeds.validation"
+        " (unless seeds is given, which must then lie in that range)"
+    )
+    baseline: str | None = Field(
+        "aoi_shortest_path", description="rule paired against every evaluation on the same seeds (its mean and the"
+        " paired difference of the metric in evaluations.jsonl); null: none"
+    )
 
 
 class TrainConfig(_Strict):
@@ -149,6 +157,10 @@ class TrainConfig(_Strict):
     total_timesteps: int = Field(150_000, ge=1, le=10**12, description="[SB3 steps] training budget")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="run seed (weights, episode seeds)")
     hyperparameters: Hyperparameters = Hyperparameters()
+    primary_metric: str | None = Field(
+        None, description="the metric that selects checkpoints, declared before the run (sets evaluation.metric and"
+        " its mode from the metric's direction); required on a benchmark task"
+    )
     evaluation: EvaluationSettings = EvaluationSettings()
     checkpoint_every_steps: int = Field(20_000, ge=0, description="[steps] checkpoint this often (0: end only)")
     policy_sharing: Literal["shared", "role_conditioned", "independent"] = Field(
@@ -234,8 +246,11 @@ def load_train_config(
     Also validates the env config (``scenario`` + ``env_overrides``), the evaluation metric
     against the scenario's phases, and the batch size against the rollout size.
     """
+    from carshare_agents.validation import resolve
+
     cfg = read_run_config(TrainConfig, source, overrides, "training config", tags=("NetArch",))
     env_cfg = env_config(cfg)
+    cfg = resolve(cfg, env_cfg)
     _check_metric(cfg, env_cfg)
     independent = cfg.policy_sharing == "independent"
     rollout = cfg.hyperparameters.n_steps * cfg.n_envs * (1 if independent else env_cfg.fleet.n_cavs)
@@ -740,6 +755,7 @@ class _Run:
     def __init__(self, cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path) -> None:
         self.cfg, self.env_cfg, self.run_dir = cfg, env_cfg, run_dir
         self.best: float | None = None
+        self._baseline_results: list | None = None  # the rule's episodes on the evaluation seeds (run once)
         self.history_path = run_dir / "evaluations.jsonl"
         if self.history_path.is_file():
             for line in self.history_path.read_text().splitlines():
@@ -762,9 +778,22 @@ class _Run:
         else:
             copy_atomic(cand, self.run_dir / "best_model.zip")
 
+    def baseline_results(self) -> list:
+        """The rule's (``evaluation.baseline``) episodes on the evaluation seeds, run once per session."""
+        from carshare_env.evaluation.runner import run_jobs
+
+        ev = self.cfg.evaluation
+        if ev.baseline is None:
+            return []
+        if self._baseline_results is None:
+            self._baseline_results = run_jobs(self.env_cfg, [ev.baseline], list(ev.seeds), workers=1)
+        return self._baseline_results
+
     def evaluate(self, model, logger=None) -> dict:
-        """The model (or the list of per-CAV models) through the evaluator (``run_jobs``, in process) on the held-out seeds."""
+        """The model (or the list of per-CAV models) through the evaluator (``run_jobs``, in process) on the
+        held-out seeds, paired against ``evaluation.baseline`` on the same seeds."""
         import torch as th
+        from carshare_agents.validation import paired_entry
 
         from carshare_env.evaluation.policy import policy_label
         from carshare_env.evaluation.runner import aggregate, run_jobs
@@ -774,12 +803,15 @@ class _Run:
         rng = (th.get_rng_state(), np.random.get_state(), random.getstate())
         try:
             results = run_jobs(self.env_cfg, [str(cand)], list(ev.seeds), workers=1)
+            rule = self.baseline_results()
         finally:
             th.set_rng_state(rng[0])
             np.random.set_state(rng[1])
             random.setstate(rng[2])
-        metrics = aggregate(self.env_cfg, self.env_cfg.name, list(ev.seeds), results)
-        entry = metrics["policies"][policy_label(str(cand))]
+        label = policy_label(str(cand))
+        metrics = aggregate(self.env_cfg, self.env_cfg.name, list(ev.seeds), rule + results,
+                            baseline=ev.baseline if rule else None)
+        entry = metrics["policies"][label]
         value = metric_value(entry, ev.metric)
         improved = is_better(value, self.best, ev.mode)
         if improved:
@@ -790,6 +822,12 @@ class _Run:
             "improved": improved, "seeds": list(ev.seeds), "total_tasks": metric_value(entry, "total_tasks"),
             "phases": {p: {k: v["mean"] for k, v in d.items()} for p, d in entry["phases"].items()},
         }
+        if rule:
+            pair = paired_entry(metrics.get("paired"), label, ev.metric) or {}
+            row["baseline"] = ev.baseline
+            row["baseline_value"] = _finite(metric_value(metrics["policies"][ev.baseline], ev.metric))
+            row["paired"] = {k: pair.get(k) for k in ("n", "mean_diff", "ci95", "relative_change", "relative_ci95",
+                                                      "wins", "ties", "losses", "prob_improvement", "note")}
         with self.history_path.open("a") as f:
             f.write(json.dumps(row) + "\n")
         if logger is not None:
@@ -797,6 +835,12 @@ class _Run:
             if self.best is not None:
                 logger.record(f"eval/best_{ev.metric}", self.best)
             logger.record("eval/total_tasks", row["total_tasks"])
+            if rule:
+                logger.record(f"eval/{ev.baseline}/{ev.metric}", _nan(row["baseline_value"]))
+                logger.record(f"eval/paired_diff/{ev.metric}", _nan(row["paired"]["mean_diff"]))
+                ci = row["paired"]["ci95"] or (None, None)
+                logger.record(f"eval/paired_diff_lo/{ev.metric}", _nan(ci[0]))
+                logger.record(f"eval/paired_diff_hi/{ev.metric}", _nan(ci[1]))
             for p, d in row["phases"].items():
                 for k, v in d.items():
                     logger.record(f"eval/{p}/{k}", float("nan") if v is None else v)
@@ -805,6 +849,20 @@ class _Run:
 
 def _finite(x: float | None) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
+
+
+def _write_learning_curve(run_dir: Path) -> None:
+    """``learning_curve.png`` from ``evaluations.jsonl`` (skipped without evaluations or matplotlib)."""
+    from carshare_agents.curves import CurveError, learning_curve
+
+    try:
+        learning_curve(run_dir)
+    except (ImportError, CurveError):
+        pass
+
+
+def _nan(x: float | None) -> float:
+    return float("nan") if x is None else float(x)
 
 
 def _write_run_files(run_dir: Path, cfg: TrainConfig, env_cfg: CarShareConfig, argv, resumed: bool) -> None:
@@ -972,8 +1030,10 @@ def _learn(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, model, resu
         result.best_model = best if best.is_file() else None
         result.best_value = run.best
         summary = {"num_timesteps": result.num_timesteps, "interrupted": interrupted, "best_metric": cfg.evaluation.metric,
+                   "primary_metric": cfg.primary_metric,
                    "best_value": _finite(run.best) if run.best is not None else None, "last_session": result.timing}
         _atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+        _write_learning_curve(run_dir)
     if not interrupted:
         print(f"[carshare-train] done: {model.num_timesteps:,} steps in {wall:.0f} s"
               f" ({result.timing['steps_per_s']:.0f} steps/s); outputs in {run_dir}/", file=sys.stderr, flush=True)
@@ -1169,6 +1229,7 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
                    "policy_sharing": "independent", "interrupted": interrupted, "best_metric": cfg.evaluation.metric,
                    "best_value": _finite(run.best) if run.best is not None else None, "last_session": result.timing}
         _atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+        _write_learning_curve(run_dir)
     if not interrupted:
         print(f"[carshare-train] done: {total():,} steps ({n} CAV models, {r} rounds) in {wall:.0f} s"
               f" ({result.timing['steps_per_s']:.0f} steps/s); outputs in {run_dir}/", file=sys.stderr, flush=True)

@@ -17,9 +17,11 @@ Episodes end by truncation for every CAV of a copy at once; the slots then get
 ``r``, ``l``, ``t`` plus the slot's reward components); the first slot of the copy also
 gets ``infos[i]["carshare_episode"]`` with the copy's episode statistics (delivery rate,
 mean / peak spatial AoI per phase, twin error, invalid actions). The copy is then reset
-with the seed ``SeedSequence([base_seed, copy_index, episode_index])``, so the stream of
-episodes is a function of the base seed alone (set by ``seed()``, which SB3 calls with the
-model's seed).
+with a seed drawn by ``SeedSequence([base_seed, copy_index, episode_index])``, so the stream
+of episodes is a function of the base seed alone (set by ``seed()``, which SB3 calls with the
+model's seed). On a benchmark task (``task:`` in the config) every seed lies in the task's
+train range, at full width; elsewhere it is the 32-bit value of earlier releases (see
+:mod:`carshare_agents.seeds`).
 
 With ``role_features=True`` the observation gains a key ``role``: the one-hot of the CAV
 index (an agent-conditioned shared policy, see ``carshare_agents.training``).
@@ -36,6 +38,7 @@ from typing import Any
 
 import numpy as np
 from carshare_agents.episodes import episode_stats
+from carshare_agents.seeds import SeedRange, legacy_seed, range_seed, train_range
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -46,9 +49,11 @@ from carshare_env.envs.rewards import COMPONENTS
 ROLE_KEY = "role"
 
 
-def episode_seed(base_seed: int, copy_index: int, episode_index: int) -> int:
-    """The reset seed of episode ``episode_index`` of env copy ``copy_index``."""
-    return int(np.random.SeedSequence([int(base_seed), int(copy_index), int(episode_index)]).generate_state(1)[0])
+def episode_seed(base_seed: int, copy_index: int, episode_index: int, seed_range: SeedRange | None = None) -> int:
+    """The reset seed of episode ``episode_index`` of env copy ``copy_index``: in ``seed_range``
+    (``[start, stop)``, a task's train range) if given, else the 32-bit value of earlier releases."""
+    entropy = (base_seed, copy_index, episode_index)
+    return legacy_seed(entropy) if seed_range is None else range_seed(entropy, *seed_range)
 
 
 class CarShareVecEnv(VecEnv):
@@ -57,19 +62,22 @@ class CarShareVecEnv(VecEnv):
     ``scenario`` (shipped name or YAML path) or ``config`` (a :class:`CarShareConfig`),
     ``overrides`` (nested dict deep-merged into the scenario), ``max_cycles`` (env steps per
     episode, None = the horizon), ``seed`` (base seed of the episode seeds; ``seed()``
-    replaces it), ``role_features`` (append the CAV one-hot under ``obs["role"]``).
+    replaces it), ``role_features`` (append the CAV one-hot under ``obs["role"]``),
+    ``seed_range`` (``[start, stop)`` of the episode seeds; default: the config's
+    ``task.seeds.train``, none without a task).
     """
 
     def __init__(
         self, scenario: str = "paper_campus", n_envs: int = 1, overrides: Mapping[str, Any] | None = None,
         max_cycles: int | None = None, seed: int | None = 0, role_features: bool = False,
-        config: CarShareConfig | None = None,
+        config: CarShareConfig | None = None, seed_range: SeedRange | None = None,
     ) -> None:
         if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
             raise ValueError(f"n_envs must be a positive int, got {n_envs!r}")
         self.config = load_config(config if config is not None else scenario, overrides or None)
         self.envs = [CarShareParallelEnv(config=self.config, max_cycles=max_cycles) for _ in range(int(n_envs))]
         self.n_copies = len(self.envs)
+        self.seed_range = tuple(int(x) for x in seed_range) if seed_range is not None else train_range(self.config)
         self.agents = list(self.envs[0].possible_agents)
         self.n_agents = len(self.agents)
         self.role_features = bool(role_features)
@@ -87,7 +95,7 @@ class CarShareVecEnv(VecEnv):
         self._actions = np.zeros(n, np.int64)
         self._base_seed = int(seed) if seed is not None else int(np.random.SeedSequence().generate_state(1)[0])
         self._episode_index = np.zeros(self.n_copies, np.int64)
-        self._current_seed = np.zeros(self.n_copies, np.int64)
+        self._current_seed = np.zeros(self.n_copies, np.uint64)  # task seeds may reach 2**63 - 1
         self._ep_return = np.zeros(n, np.float64)
         self._ep_components = np.zeros((n, len(COMPONENTS)), np.float64)
         self._ep_len = np.zeros(self.n_copies, np.int64)
@@ -108,7 +116,7 @@ class CarShareVecEnv(VecEnv):
                 self._buf[key][base + k] = o[key]
 
     def _reset_copy(self, c: int) -> list[dict]:
-        seed = episode_seed(self._base_seed, c, self._episode_index[c])
+        seed = episode_seed(self._base_seed, c, self._episode_index[c], self.seed_range)
         self._episode_index[c] += 1
         self._current_seed[c] = seed
         t0 = time.perf_counter()

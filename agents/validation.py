@@ -1,0 +1,97 @@
+"""Validation during training: the declared primary metric, validation seeds, the paired rule.
+
+**Primary metric.** ``primary_metric`` in a training config names the one metric that
+selects checkpoints (``best_model``), declared before the run starts: ``total_tasks``,
+``PHASE.peak_mean_aoi_s`` and the other keys of :data:`carshare_agents.training.TOP_METRIC_KEYS`
+/ ``PHASE_METRIC_KEYS``, or ``service.KEY`` on demand. It sets ``evaluation.metric``, and
+``evaluation.mode`` follows the metric's direction in the evaluator's statistics (lower AoI
+is better, more deliveries are better). On a benchmark task it is required.
+
+**Validation seeds.** On a task (a scenario with a ``task:`` section), periodic evaluation
+uses ``task.seeds.validation`` only: the first ``evaluation.validation_seeds`` of it unless
+``evaluation.seeds`` lists seeds, which must then lie in that range. Train and test seeds
+are refused. The resolved seeds are written into the run's ``config.yaml``.
+
+**The rule on the same seeds.** Each evaluation is paired against ``evaluation.baseline``
+(default ``aoi_shortest_path``, the tuned rule on a task) on the same seeds, with the
+evaluator's paired statistics (:func:`carshare_env.evaluation.stats.paired_difference`):
+the row of ``evaluations.jsonl`` gets the rule's mean (``baseline_value``) and the paired
+difference of the primary metric (``paired``: mean, 95 % bootstrap interval, relative
+change, wins / ties / losses). The rule runs once per start or resume of a run (its episodes
+do not depend on the policy), and its per-seed results are kept in memory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from carshare_agents.seeds import range_of, validation_seeds
+
+from carshare_env.config import CarShareConfig, ConfigError
+from carshare_env.evaluation.stats import DIRECTIONS
+
+
+def metric_direction(metric: str) -> str:
+    """``higher``, ``lower`` or ``none`` for a training metric name (``PHASE.KEY``, ``service.KEY`` or a total)."""
+    return DIRECTIONS.get(metric.rpartition(".")[2], "none")
+
+
+def resolve(cfg, env_cfg: CarShareConfig):
+    """The training config with ``primary_metric`` applied and, on a task, the validation seeds
+    resolved (``ConfigError`` for a missing primary metric on a task or seeds outside validation)."""
+    ev = cfg.evaluation
+    update: dict[str, Any] = {}
+    if cfg.primary_metric is not None:
+        direction = metric_direction(cfg.primary_metric)
+        if direction == "none":
+            raise ConfigError(f"invalid training config: primary_metric '{cfg.primary_metric}' has no direction"
+                              " (better is neither higher nor lower); choose another metric")
+        mode = "max" if direction == "higher" else "min"
+        if "metric" in ev.model_fields_set and ev.metric != cfg.primary_metric:
+            raise ConfigError(f"invalid training config: evaluation.metric '{ev.metric}' differs from primary_metric"
+                              f" '{cfg.primary_metric}'; give only primary_metric")
+        if "mode" in ev.model_fields_set and ev.mode != mode:
+            raise ConfigError(f"invalid training config: evaluation.mode '{ev.mode}' contradicts primary_metric"
+                              f" '{cfg.primary_metric}' (better is {direction}: mode {mode})")
+        update.update(metric=cfg.primary_metric, mode=mode)
+    if ev.baseline is not None:
+        from carshare_env.evaluation.policy import PolicyError, make_policy
+
+        try:
+            make_policy(ev.baseline)
+        except PolicyError as exc:
+            raise ConfigError(f"invalid training config: evaluation.baseline: {exc}") from None
+    task = env_cfg.task
+    if task is not None:
+        if cfg.primary_metric is None:
+            raise ConfigError(f"invalid training config: scenario '{cfg.scenario}' is the benchmark task {task.id};"
+                              " declare primary_metric (e.g. total_tasks or congestion.peak_mean_aoi_s) before training")
+        val = task.seeds.validation
+        if "seeds" in ev.model_fields_set:
+            outside = [s for s in ev.seeds if range_of(env_cfg, s) != "validation"]
+            if outside:
+                names = sorted({range_of(env_cfg, s) or "no range" for s in outside})
+                raise ConfigError(f"invalid training config: evaluation.seeds {outside[:5]} lie outside"
+                                  f" task.seeds.validation [{val.start}, {val.stop}) ({', '.join(names)}); on a task"
+                                  " checkpoints are selected on validation seeds only")
+        else:
+            update["seeds"] = tuple(validation_seeds(env_cfg, ev.validation_seeds))
+    if not update:
+        return cfg
+    evaluation = type(ev).model_validate({**ev.model_dump(), **update})
+    return cfg.model_copy(update={"evaluation": evaluation})
+
+
+def paired_entry(paired: Mapping[str, Any] | None, label: str, metric: str) -> dict | None:
+    """The paired difference of ``metric`` for policy ``label`` in a ``metrics.json`` ``paired`` block."""
+    if not paired:
+        return None
+    node: Any = (paired.get("policies") or {}).get(label)
+    head, _, tail = metric.partition(".")
+    if node is None:
+        return None
+    if tail:
+        node = (node.get("service") if head == "service" else (node.get("phases") or {}).get(head)) or {}
+        return node.get(tail)
+    return node.get(metric)
