@@ -1,0 +1,136 @@
+"""Training on benchmark tasks: train-range episode seeds, validation-range evaluation, the paired rule, curves."""
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("sb3_contrib")
+
+from carshare_agents.curves import CURVE_FILE, CurveError, learning_curve  # noqa: E402
+from carshare_agents.seeds import range_of, range_seed  # noqa: E402
+from carshare_agents.training import load_train_config, train  # noqa: E402
+from carshare_agents.vec_env import CarShareVecEnv, episode_seed  # noqa: E402
+
+from carshare_env.config import ConfigError, load_config  # noqa: E402
+
+TRAIN = (1000, 2**63)  # the widest train range a task may declare
+TASK = {"id": "carshare_env/Tiny-v0", "seeds": {"train": {"start": TRAIN[0], "stop": TRAIN[1]},
+                                               "validation": {"start": 500, "stop": 600},
+                                               "test": {"start": 0, "stop": 100}}}
+TASK_ENV = {"horizon_s": 200, "traffic": {"warmup_s": 0}, "env": {"invalid_action": "raise"}, "task": TASK}
+TINY = {
+    "scenario": "paper_campus", "env_overrides": TASK_ENV, "max_cycles": 4, "n_envs": 2, "total_timesteps": 300,
+    "primary_metric": "total_tasks", "hyperparameters": {"n_steps": 16, "batch_size": 48, "n_epochs": 1},
+    "evaluation": {"every_steps": 150, "validation_seeds": 2}, "checkpoint_every_steps": 0,
+    "progress_every_steps": 0,
+}
+
+
+@pytest.fixture(scope="module")
+def task_run(tmp_path_factory):
+    """A tiny training run on a task, recording every episode seed the training env copies draw."""
+    drawn = []
+    original = CarShareVecEnv._reset_copy
+
+    def spy(self, c):
+        out = original(self, c)
+        drawn.append(int(self._current_seed[c]))
+        return out
+
+    CarShareVecEnv._reset_copy = spy
+    try:
+        out = tmp_path_factory.mktemp("task_run") / "run"
+        result = train(load_train_config(TINY), out)
+    finally:
+        CarShareVecEnv._reset_copy = original
+    return result, drawn
+
+
+def test_training_draws_episode_seeds_only_from_the_train_range(task_run):
+    _, drawn = task_run
+    cfg = load_config("paper_campus", TASK_ENV)
+    assert len(drawn) >= 20  # 100 env steps per copy pair / 4 per episode
+    assert all(TRAIN[0] <= s < TRAIN[1] for s in drawn)
+    assert {range_of(cfg, s) for s in drawn} == {"train"}  # never a validation or test seed
+    assert max(drawn) > 2**32  # full width, not hashed into 32 bits
+    assert len(set(drawn)) == len(drawn)
+
+
+def test_episode_seeds_are_deterministic_per_run_seed_and_fill_narrow_ranges():
+    def seeds(base, seed_range):
+        return [episode_seed(base, c, e, seed_range) for c in range(2) for e in range(50)]
+
+    assert seeds(7, TRAIN) == seeds(7, TRAIN)
+    assert seeds(7, TRAIN) != seeds(8, TRAIN)
+    narrow = seeds(7, (1000, 1004))
+    assert set(narrow) == {1000, 1001, 1002, 1003}
+    assert range_seed([1, 2, 3], 5, 6) == 5
+
+
+def test_without_a_task_the_episode_seeds_stay_the_32_bit_stream():
+    """Runs on plain scenarios (the shipped checkpoint's among them) reproduce from their command."""
+    assert episode_seed(0, 1, 2) == int(np.random.SeedSequence([0, 1, 2]).generate_state(1)[0])
+    venv = CarShareVecEnv("paper_campus", n_envs=1, overrides={"horizon_s": 60}, seed=3)
+    assert venv.seed_range is None
+    venv.reset()
+    assert int(venv._current_seed[0]) == episode_seed(3, 0, 0) < 2**32
+
+
+def test_a_task_vec_env_takes_the_train_range_from_the_config():
+    venv = CarShareVecEnv("paper_campus", n_envs=1, overrides=TASK_ENV, seed=3)
+    assert venv.seed_range == TRAIN
+    infos = venv._reset_copy(0)
+    assert infos[0]["episode_seed"] == episode_seed(3, 0, 0, TRAIN)
+
+
+def test_evaluations_use_validation_seeds_and_pair_the_rule(task_run):
+    result, _ = task_run
+    rows = [json.loads(x) for x in (result.run_dir / "evaluations.jsonl").read_text().splitlines()]
+    assert len(rows) >= 2 and rows[0]["step"] >= 150
+    for r in rows:
+        assert r["seeds"] == [500, 501]
+        assert r["metric"] == "total_tasks"
+        assert r["baseline"] == "aoi_shortest_path" and r["baseline_value"] is not None
+        assert r["paired"]["n"] == 2
+        assert r["paired"]["mean_diff"] == pytest.approx(r["value"] - r["baseline_value"])
+    saved = load_train_config(result.run_dir / "config.yaml")  # the resolved seeds reload (resume) unchanged
+    assert saved.evaluation.seeds == (500, 501) and saved.evaluation.mode == "max"
+    assert (result.run_dir / CURVE_FILE).stat().st_size > 1000
+    assert json.loads((result.run_dir / "summary.json").read_text())["primary_metric"] == "total_tasks"
+
+
+def test_learning_curve_cli_writes_the_png(task_run, tmp_path):
+    from carshare_agents.curves import main
+
+    result, _ = task_run
+    out = tmp_path / "curve.png"
+    assert main([str(result.run_dir), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(CurveError, match="evaluations.jsonl"):
+        learning_curve(tmp_path)
+
+
+def test_a_task_needs_a_declared_primary_metric():
+    cfg = {k: v for k, v in TINY.items() if k != "primary_metric"}
+    with pytest.raises(ConfigError, match="declare primary_metric"):
+        load_train_config(cfg)
+
+
+@pytest.mark.parametrize("seeds, named", [([0, 1], "test"), ([1000], "train"), ([500, 650], "no range")])
+def test_task_evaluation_seeds_outside_validation_are_refused(seeds, named):
+    with pytest.raises(ConfigError, match=f"outside task.seeds.validation.*{named}"):
+        load_train_config({**TINY, "evaluation": {"seeds": seeds}})
+
+
+def test_primary_metric_sets_metric_and_direction():
+    cfg = load_train_config({**TINY, "primary_metric": "normal.peak_mean_aoi_s"})
+    assert (cfg.evaluation.metric, cfg.evaluation.mode) == ("normal.peak_mean_aoi_s", "min")
+    assert cfg.evaluation.seeds == (500, 501)
+    with pytest.raises(ConfigError, match="contradicts primary_metric"):
+        load_train_config({**TINY, "evaluation": {"mode": "min"}})
+    with pytest.raises(ConfigError, match="differs from primary_metric"):
+        load_train_config({**TINY, "evaluation": {"metric": "empty_km"}})
+    with pytest.raises(ConfigError, match="evaluation.baseline"):
+        load_train_config({**TINY, "evaluation": {"baseline": "no_such_rule"}})
