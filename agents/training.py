@@ -107,6 +107,10 @@ class Hyperparameters(_Strict):
     batch_size: int = Field(256, ge=2, le=10_000_000, description="[samples] minibatch size")
     n_epochs: int = Field(10, ge=1, le=1000, description="passes over each rollout")
     gamma: float = Field(0.99, gt=0.0, le=1.0, description="discount per env step (event-driven, ~15 s)")
+    gamma_per_s: float | None = Field(
+        None, gt=0.0, le=1.0, description="[1/s] discount per simulated second: step t counts gamma_per_s ** dt_s(t)"
+        " in GAE and returns instead of gamma (carshare_agents.discount); null: gamma per env step"
+    )
     gae_lambda: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda")
     ent_coef: float = Field(0.0, ge=0.0, le=10.0, description="entropy bonus")
     vf_coef: float = Field(0.5, ge=0.0, le=100.0, description="value loss weight")
@@ -114,8 +118,13 @@ class Hyperparameters(_Strict):
     clip_range: float = Field(0.2, gt=0.0, le=10.0, description="PPO clip range")
     policy_kwargs: PolicyKwargs = PolicyKwargs()
 
-    def sb3_kwargs(self) -> dict[str, Any]:
-        kw = self.model_dump(exclude={"policy_kwargs"})
+    def sb3_kwargs(self, algorithm: str = "maskable_ppo") -> dict[str, Any]:
+        kw = self.model_dump(exclude={"policy_kwargs", "gamma_per_s"})
+        if self.gamma_per_s is not None:  # SB3's own hooks: our rollout buffer reads each step's dt_s
+            from carshare_agents.discount import buffer_class
+
+            kw["rollout_buffer_class"] = buffer_class(algorithm)
+            kw["rollout_buffer_kwargs"] = {"gamma_per_s": self.gamma_per_s}
         arch = self.policy_kwargs.net_arch
         kw["policy_kwargs"] = {
             "net_arch": dict(pi=list(arch.pi), vf=list(arch.vf)) if isinstance(arch, NetArch) else list(arch)
@@ -744,6 +753,27 @@ def make_vec_env(cfg: TrainConfig, env_cfg: CarShareConfig | None = None, seed: 
                           role_features=cfg.policy_sharing == "role_conditioned")
 
 
+def _model_env(cfg: TrainConfig, venv):
+    """The VecEnv the model trains on: with ``gamma_per_s``, wrapped to record each step's ``dt_s``."""
+    if cfg.hyperparameters.gamma_per_s is None:
+        return venv
+    from carshare_agents.discount import StepDurations
+
+    return StepDurations(venv)
+
+
+def _attach(model, venv) -> None:
+    if model_gamma_per_s(model) is not None:
+        from carshare_agents.discount import attach
+
+        attach(model, venv)
+
+
+def model_gamma_per_s(model) -> float | None:
+    """The model's per-second discount (None: per env step)."""
+    return (getattr(model, "rollout_buffer_kwargs", None) or {}).get("gamma_per_s")
+
+
 def resume_seed(seed: int, num_timesteps: int) -> int:
     """The seed of a run resumed at ``num_timesteps`` (torch, and the base of the episode seeds)."""
     return int(np.random.SeedSequence([int(seed), int(num_timesteps)]).generate_state(1)[0])
@@ -888,10 +918,11 @@ def train(cfg: TrainConfig, out: str | os.PathLike, argv: Sequence[str] | None =
     _set_threads(cfg)
     if cfg.policy_sharing == "independent":
         return _train_independent(cfg, env_cfg, run_dir, argv)
-    venv = make_vec_env(cfg, env_cfg)
+    venv = _model_env(cfg, make_vec_env(cfg, env_cfg))
     cls = algorithm_class(cfg.algorithm)
     model = cls("MultiInputPolicy", venv, seed=cfg.seed, device="cpu", verbose=0,
-                **cfg.hyperparameters.sb3_kwargs())
+                **cfg.hyperparameters.sb3_kwargs(cfg.algorithm))
+    _attach(model, venv)
     run_dir.mkdir(parents=True, exist_ok=True)
     _write_run_files(run_dir, cfg, env_cfg, argv, resumed=False)
     return _learn(cfg, env_cfg, run_dir, model, resumed=False)
@@ -928,7 +959,7 @@ def resume(run_dir: str | os.PathLike, total_timesteps: int | None = None, overr
         raise CheckpointError(f"checkpoint '{ckpt}' is {meta['algorithm']}, but the run config says {cfg.algorithm}")
     seed = resume_seed(cfg.seed, meta["num_timesteps"])
     _set_threads(cfg)
-    venv = make_vec_env(cfg, env_cfg, seed=seed)
+    venv = _model_env(cfg, make_vec_env(cfg, env_cfg, seed=seed))
     check_spaces(meta, venv.observation_space, venv.action_space, "the env of this run config")
     if meta["num_timesteps"] >= cfg.total_timesteps and (run_dir / "final_model.zip").is_file():
         print(f"[carshare-train] '{run_dir}' is complete ({meta['num_timesteps']:,} >= total_timesteps"
@@ -938,9 +969,10 @@ def resume(run_dir: str | os.PathLike, total_timesteps: int | None = None, overr
                            final_model=run_dir / "final_model.zip", best_model=best if best.is_file() else None,
                            best_value=_Run(cfg, env_cfg, run_dir).best)
     cls = algorithm_class(cfg.algorithm)
-    hp = cfg.hyperparameters.sb3_kwargs()
+    hp = cfg.hyperparameters.sb3_kwargs(cfg.algorithm)
     arch = hp.pop("policy_kwargs")
     model = cls.load(str(ckpt), env=venv, device="cpu", custom_objects=hp)  # config.yaml's hyperparameters apply
+    _attach(model, venv)
     saved_arch = (model.policy_kwargs or {}).get("net_arch")
     if saved_arch is not None and saved_arch != arch["net_arch"]:
         raise CheckpointError(f"checkpoint '{ckpt}' has net_arch {saved_arch}, but the run config says {arch['net_arch']}")
@@ -1072,8 +1104,10 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
         models, views = [], []
         for k in range(n):
             view = SingleCavVecEnv(base, k, {})
-            model = cls("MultiInputPolicy", view, seed=(cfg.seed + k) % 2**32, device="cpu", verbose=0,
-                        **cfg.hyperparameters.sb3_kwargs())
+            env = _model_env(cfg, view)
+            model = cls("MultiInputPolicy", env, seed=(cfg.seed + k) % 2**32, device="cpu", verbose=0,
+                        **cfg.hyperparameters.sb3_kwargs(cfg.algorithm))
+            _attach(model, env)
             models.append(model)
             views.append(view)
     else:
@@ -1104,13 +1138,15 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
             best = run_dir / "best_model"
             return TrainResult(run_dir=run_dir, num_timesteps=done, last_checkpoint=resume_from, final_model=final,
                                best_model=best if best.is_dir() else None, best_value=_Run(cfg, env_cfg, run_dir).best)
-        hp = cfg.hyperparameters.sb3_kwargs()
+        hp = cfg.hyperparameters.sb3_kwargs(cfg.algorithm)
         arch = hp.pop("policy_kwargs")
         models, views = [], []
         for k, (f, meta) in enumerate(zip(files, metas)):
             view = SingleCavVecEnv(base, k, {})
             check_spaces(meta, view.observation_space, view.action_space, "the env of this run config")
-            model = cls.load(str(f), env=view, device="cpu", custom_objects=hp)  # config.yaml's hyperparameters apply
+            env = _model_env(cfg, view)
+            model = cls.load(str(f), env=env, device="cpu", custom_objects=hp)  # config.yaml's hyperparameters apply
+            _attach(model, env)
             saved_arch = (model.policy_kwargs or {}).get("net_arch")
             if saved_arch is not None and saved_arch != arch["net_arch"]:
                 raise CheckpointError(f"checkpoint '{f}' has net_arch {saved_arch}, but the run config says"
