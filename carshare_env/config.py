@@ -303,6 +303,17 @@ class ObservationConfig(_Strict):
         "vector",
         description="per-CAV observation: the flat slot vector, or the whole road graph (node and edge features, edge_index)",
     )
+    features: Literal["base", "route_aoi"] = Field(
+        "base", description="vector features: base (58 for 6 slots), or route_aoi: + per slot the AoI and the twin's jams"
+        " along its fastest route to the target, + the shares of jammed and stale-jammed edges (78 for 6 slots)"
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> ObservationConfig:
+        if self.features != "base" and self.mode != "vector":
+            raise ValueError(f"observation.features: {self.features} extends the vector observation;"
+                             " observation.mode: graph takes features: base")
+        return self
 
 
 class EvaluationConfig(_Strict):

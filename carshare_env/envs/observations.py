@@ -4,7 +4,8 @@ Times, AoIs and costs are squashed as ``x / (x + s)`` with ``s = env.time_scale_
 maps ``[0, ∞]`` onto ``[0, 1]`` (``inf`` → 1), so no feature depends on the map's size.
 
 - :class:`SlotObservation` (``observation.mode: vector``, the default): one vector per CAV
-  whose shape does not depend on the map.
+  whose shape does not depend on the map; ``observation.features: route_aoi`` appends the
+  columns of :mod:`carshare_env.envs.route_features` after the base ones.
 - :class:`GraphObservation` (``observation.mode: graph``): node and edge features of the
   whole road network, its fixed ``edge_index``, the CAV's exit slots and its context (own
   and global features of the vector mode); shapes follow the map (N nodes, E edges).
@@ -18,6 +19,7 @@ from gymnasium import spaces
 from carshare_env.core import kernels
 from carshare_env.core.fleet import NUM_PHASES
 from carshare_env.core.simulator import Simulator
+from carshare_env.envs.route_features import RouteFeatures
 
 OWN_FEATURES = ("phase_idle", "phase_to_pickup", "phase_dwell", "phase_to_dropoff", "time_in_phase", "at_decision")
 SLOT_FEATURES = (
@@ -46,17 +48,26 @@ class SlotObservation:
 
     def __init__(self, sim: Simulator, max_slots: int, time_scale_s: float, stale_threshold_s: float) -> None:
         self.sim, self.S, self.scale, self.stale = sim, max_slots, time_scale_s, stale_threshold_s
-        self.size = obs_size(max_slots)
+        self.base_size = obs_size(max_slots)
+        self.route = (RouteFeatures(sim, max_slots, time_scale_s, stale_threshold_s)
+                      if sim.cfg.observation.features == "route_aoi" else None)
+        self.size = self.base_size + (self.route.size if self.route is not None else 0)
         n_phases = len(sim.phase_names)
         self._phase_div = max(1, n_phases - 1)
 
     def build(self, deciding: np.ndarray, masks: np.ndarray, exits: np.ndarray) -> np.ndarray:
         """``deciding`` (m,) CAVs at a decision, ``exits`` (m, S) their legal exits (-1 padded)."""
+        base = self._build_base(deciding, masks, exits)
+        if self.route is None:
+            return base
+        return np.concatenate([base, self.route.build(deciding, exits)], axis=1)
+
+    def _build_base(self, deciding: np.ndarray, masks: np.ndarray, exits: np.ndarray) -> np.ndarray:
         if kernels.ENABLED:
             return self._build_compiled(deciding, exits)
         sim, s, scale = self.sim, self.S, self.scale
         f, t, c = sim.fleet, sim.t, sim.n_cavs
-        obs = np.zeros((c, self.size), dtype=np.float32)
+        obs = np.zeros((c, self.base_size), dtype=np.float32)
         obs[np.arange(c), f.phase] = 1.0
         obs[:, NUM_PHASES] = squash(t - f.phase_since_s, scale)
         obs[deciding, NUM_PHASES + 1] = 1.0
@@ -84,7 +95,7 @@ class SlotObservation:
             c0, _ = sim.slot_costs(deciding, 0.0)
             cb, _ = sim.slot_costs(deciding, sim.cfg.routing.beta)
             cost0[:, : c0.shape[1]], costb[:, : cb.shape[1]] = c0, cb
-        obs = np.zeros((sim.n_cavs, self.size), dtype=np.float32)
+        obs = np.zeros((sim.n_cavs, self.base_size), dtype=np.float32)
         _fill_obs(
             obs, sim.t, self.scale, self.stale, f.phase, f.phase_since_s, f.next_edge, target, sim.cav_edge,
             deciding, exits, cost0, costb, net.t_free_s, net.length_m, net.speed_mps, net.k_max_vpm,
