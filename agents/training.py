@@ -915,6 +915,9 @@ def train(cfg: TrainConfig, out: str | os.PathLike, argv: Sequence[str] | None =
         raise TrainingError(f"run folder '{run_dir}' already exists; continue it with --resume {run_dir},"
                             " or choose another --out")
     env_cfg = env_config(cfg)
+    from carshare_agents.validation import resolve
+
+    cfg = resolve(cfg, env_cfg)  # a config built in code: the task's validation seeds, the primary metric
     _set_threads(cfg)
     if cfg.policy_sharing == "independent":
         return _train_independent(cfg, env_cfg, run_dir, argv)

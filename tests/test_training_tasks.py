@@ -134,3 +134,33 @@ def test_primary_metric_sets_metric_and_direction():
         load_train_config({**TINY, "evaluation": {"metric": "empty_km"}})
     with pytest.raises(ConfigError, match="evaluation.baseline"):
         load_train_config({**TINY, "evaluation": {"baseline": "no_such_rule"}})
+
+
+TASK_CONFIGS = ("campus_incidents", "grid_incidents", "city_incidents", "campus_on_demand_incidents")
+
+
+@pytest.mark.parametrize("task", TASK_CONFIGS)
+def test_task_training_configs_load_with_validation_seeds_and_a_primary_metric(task):
+    from pathlib import Path
+
+    from carshare_env.config import scenario_names
+
+    if task not in scenario_names():
+        pytest.skip(f"the task scenario {task} is not in this checkout")
+    cfg = load_train_config(Path(__file__).resolve().parent.parent / "configs" / "train" / f"{task}.yaml")
+    env = load_config(task)
+    assert env.task is not None and cfg.primary_metric is not None
+    assert {range_of(env, s) for s in cfg.evaluation.seeds} == {"validation"}
+    assert len(cfg.evaluation.seeds) == cfg.evaluation.validation_seeds
+
+
+def test_train_resolves_a_config_built_in_code(tmp_path):
+    from carshare_agents.training import TrainConfig
+
+    cfg = TrainConfig(scenario="paper_campus", env_overrides=TASK_ENV, n_envs=1, total_timesteps=48, max_cycles=4,
+                      primary_metric="total_tasks", hyperparameters={"n_steps": 16, "batch_size": 48, "n_epochs": 1},
+                      evaluation={"validation_seeds": 1, "baseline": None}, checkpoint_every_steps=0,
+                      progress_every_steps=0)
+    result = train(cfg, tmp_path / "run")
+    row = json.loads((result.run_dir / "evaluations.jsonl").read_text().splitlines()[-1])
+    assert row["seeds"] == [500] and "paired" not in row  # no baseline: no paired block
