@@ -7,6 +7,13 @@ steps, i.e. agent-steps: one env step of one copy counts ``n_cavs``), the seed, 
 ``hyperparameters`` (a closed set of keys, nothing evaluated), periodic ``evaluation`` on
 held-out seeds through the evaluator, ``checkpoint_every_steps`` and ``policy_sharing``.
 
+**Benchmark tasks** (a scenario with a ``task:`` section): episode seeds come only from
+``task.seeds.train`` (:mod:`carshare_agents.seeds`), evaluations use validation seeds, the
+declared ``primary_metric`` selects ``best_model``, and every evaluation is paired against
+``evaluation.baseline`` on the same seeds (:mod:`carshare_agents.validation`);
+``learning_curve.png`` plots it (:mod:`carshare_agents.curves`). ``hyperparameters.gamma_per_s``
+discounts per simulated second (:mod:`carshare_agents.discount`).
+
 **Policy sharing.** ``shared`` (default): one network acts for every CAV
 (:class:`CarShareVecEnv`: one VecEnv slot per (copy, CAV)). ``role_conditioned``
 (``independent: true`` in older configs is an alias): still one network, but the
@@ -21,7 +28,8 @@ round-robin. On a map with more CAVs than at training, roles / models repeat
 resolved env config), ``command.txt`` (one line per start / resume), ``versions.json``,
 ``tb/`` (TensorBoard events), ``progress.csv``, ``checkpoints/step_<N>.zip`` (written
 atomically: tmp file + ``os.replace``), ``evaluations.jsonl``, ``best_model.zip`` (best
-evaluation by ``evaluation.metric``), ``final_model.zip``, ``summary.json``.
+evaluation by ``evaluation.metric``), ``final_model.zip``, ``summary.json``,
+``learning_curve.png``.
 
 **Interruptions.** The first SIGINT / SIGTERM asks training to stop after the current env
 step (the model is then in a consistent state); a second one raises ``KeyboardInterrupt``

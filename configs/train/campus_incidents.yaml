@@ -1,18 +1,20 @@
-# MaskablePPO, one network shared by all CAVs, on the benchmark task Campus-Incidents-v0: the paper's campus, 3 CAVs, 8-12 drawn standing queues per episode.
+# MaskablePPO, one network shared by all CAVs, on the benchmark task Campus-Incidents-v0:
+# the paper's campus, 3 CAVs, 8-12 drawn standing queues per episode.
 #   python train.py --config configs/train/campus_incidents.yaml --out runs/campus_incidents_s0
 #   python train.py --config configs/train/campus_incidents.yaml --out runs/campus_incidents_s1 --set seed=1   # >= 3 seeds
 # Training draws episode seeds only from the task's train range; evaluations use the first
 # evaluation.validation_seeds seeds of its validation range, paired against aoi_shortest_path
 # (the tuned rule) on the same seeds; best_model by primary_metric. Test seeds: evaluate.py --suite.
-# Budget: about 45 min on 2 cores. Measured on 2 shared cores (load 4-6) with a short run of these
-# hyperparameters: 910 agent-steps/s, about 0.18 s per validation episode of the policy, so
-# 2,000,000 steps ~ 37 min + 20 evaluations x 20 seeds ~ 1 min (+ the rule once).
+# Budget: about 45 min on 2 cores. Measured on 2 cores shared with other jobs (load 10) by a run of
+# 18,432 steps (6 rollouts) of this config without evaluation: 797 agent-steps/s, plus about 0.18 s per
+# validation episode of the policy; so 1,800,000 steps ~ 38 min + 18 evaluations x 20 seeds
+# ~ 1 min (+ the rule once, and ~20 s start-up). On idle cores it runs faster.
 scenario: campus_incidents
 env_overrides: {}            # e.g. {observation: {features: route_aoi}}, {env: {transport_control: policy}}
 max_cycles: null
 algorithm: maskable_ppo
 n_envs: 4                     # VecEnv slots = 4 x 3 = 12
-total_timesteps: 2000000      # [agent-steps]
+total_timesteps: 1800000      # [agent-steps]
 seed: 0
 policy_sharing: shared
 primary_metric: total_tasks  # declared before running; the alternative target: disrupted.peak_mean_aoi_s

@@ -1,12 +1,14 @@
-# MaskablePPO, one network shared by all CAVs, on the benchmark task Campus-OnDemand-Incidents-v0: on-demand requests on the campus, idle CAVs are agents, 6-10 drawn queues.
+# MaskablePPO, one network shared by all CAVs, on the benchmark task Campus-OnDemand-Incidents-v0:
+# on-demand requests on the campus, idle CAVs are agents, 6-10 drawn queues.
 #   python train.py --config configs/train/campus_on_demand_incidents.yaml --out runs/campus_on_demand_incidents_s0
 #   python train.py --config configs/train/campus_on_demand_incidents.yaml --out runs/campus_on_demand_incidents_s1 --set seed=1   # >= 3 seeds
 # Training draws episode seeds only from the task's train range; evaluations use the first
 # evaluation.validation_seeds seeds of its validation range, paired against aoi_shortest_path
 # (the tuned rule) on the same seeds; best_model by primary_metric. Test seeds: evaluate.py --suite.
-# Budget: about 45 min on 2 cores. Measured on 2 shared cores (load 4-6) with a short run of these
-# hyperparameters: 283 agent-steps/s, about 1.4 s per validation episode of the policy, so
-# 600,000 steps ~ 35 min + 12 evaluations x 20 seeds ~ 6 min (+ the rule once).
+# Budget: about 45 min on 2 cores. Measured on 2 cores shared with other jobs (load 10) by a run of
+# 18,432 steps (6 rollouts) of this config without evaluation: 306 agent-steps/s, plus about 1.4 s per
+# validation episode of the policy; so 600,000 steps ~ 33 min + 12 evaluations x 20 seeds
+# ~ 6 min (+ the rule once, and ~20 s start-up). On idle cores it runs faster.
 scenario: campus_on_demand_incidents
 env_overrides: {}            # e.g. {observation: {features: route_aoi}}, {env: {transport_control: policy}}
 max_cycles: null

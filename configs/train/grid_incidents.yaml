@@ -1,18 +1,20 @@
-# MaskablePPO, one network shared by all CAVs, on the benchmark task Grid-Incidents-v0: 10x10 two-way grid, 8 CAVs, corner RSUs, 8-12 drawn queues.
+# MaskablePPO, one network shared by all CAVs, on the benchmark task Grid-Incidents-v0:
+# 10x10 two-way grid, 8 CAVs, corner RSUs, 8-12 drawn queues.
 #   python train.py --config configs/train/grid_incidents.yaml --out runs/grid_incidents_s0
 #   python train.py --config configs/train/grid_incidents.yaml --out runs/grid_incidents_s1 --set seed=1   # >= 3 seeds
 # Training draws episode seeds only from the task's train range; evaluations use the first
 # evaluation.validation_seeds seeds of its validation range, paired against aoi_shortest_path
 # (the tuned rule) on the same seeds; best_model by primary_metric. Test seeds: evaluate.py --suite.
-# Budget: about 45 min on 2 cores. Measured on 2 shared cores (load 4-6) with a short run of these
-# hyperparameters: 1,315 agent-steps/s, about 1.9 s per validation episode of the policy, so
-# 2,800,000 steps ~ 35 min + 14 evaluations x 10 seeds ~ 4 min (+ the rule once).
+# Budget: about 45 min on 2 cores. Measured on 2 cores shared with other jobs (load 10) by a run of
+# 24,576 steps (6 rollouts) of this config without evaluation: 1,255 agent-steps/s, plus about 1.9 s per
+# validation episode of the policy; so 2,600,000 steps ~ 35 min + 13 evaluations x 10 seeds
+# ~ 4 min (+ the rule once, and ~20 s start-up). On idle cores it runs faster.
 scenario: grid_incidents
 env_overrides: {}            # e.g. {observation: {features: route_aoi}}, {env: {transport_control: policy}}
 max_cycles: null
 algorithm: maskable_ppo
 n_envs: 4                     # VecEnv slots = 4 x 8 = 32
-total_timesteps: 2800000      # [agent-steps]
+total_timesteps: 2600000      # [agent-steps]
 seed: 0
 policy_sharing: shared
 primary_metric: total_tasks  # declared before running; the alternative target: disrupted.peak_mean_aoi_s
