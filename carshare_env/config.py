@@ -378,6 +378,128 @@ class TaskConfig(_Strict):
         return self
 
 
+# --------------------------------------------------------------------------- disruptions
+
+
+def _check_range(owner: str, name: str, value: tuple | None, lo: float, hi: float, open_lo: bool = False) -> None:
+    """A ``[lo, hi]`` range field: two numbers, ``lo <= hi``, both inside the field's bounds."""
+    if value is None:
+        return
+    a, b = value
+    if not (a > lo if open_lo else a >= lo) or not b <= hi or a != a or b != b:
+        bound = f"({lo:g}, {hi:g}]" if open_lo else f"[{lo:g}, {hi:g}]"
+        raise ValueError(f"{owner}.{name} = [{a}, {b}] must lie in {bound}")
+    if b < a:
+        raise ValueError(f"{owner}.{name} = [{a}, {b}]: the low end is above the high end")
+
+
+class _DrawnWindow(_Strict):
+    """When a drawn disruption happens: inside a named traffic phase (or the whole episode)."""
+
+    phase: str | None = Field(
+        "congestion", description="drawn inside this traffic phase's window (null: the whole episode)"
+    )
+    start_s: tuple[float, float] | None = Field(
+        None, description="[s] [lo, hi] start after the window opens (null: uniform where the whole duration fits)"
+    )
+    duration_s: tuple[float, float] = Field(
+        (120.0, 300.0), description="[s] [lo, hi] duration (cut at the window's end)"
+    )
+    placement: Literal["demand", "uniform"] = Field(
+        "demand",
+        description="where: weighted by the edges' use on free-flow fastest pickup <-> drop-off paths, or uniform",
+    )
+
+    def _check_window(self, owner: str) -> None:
+        _check_range(owner, "start_s", self.start_s, 0.0, 1e7)
+        _check_range(owner, "duration_s", self.duration_s, 0.0, 1e7, open_lo=True)
+
+
+class DrawnIncidents(_Strict):
+    count: tuple[int, int] = Field((0, 0), description="[-] [lo, hi] incidents per episode (0, 0: none)")
+    edges: tuple[int, int] = Field((1, 3), description="[-] [lo, hi] edges of each incident's connected stretch")
+    both_directions: float = Field(
+        0.5, ge=0.0, le=1.0, description="[-] probability that the stretch's opposite direction is hit too"
+    )
+    jam_fraction: tuple[float, float] = Field(
+        (0.6, 0.8), description="[-] [lo, hi] standing queue, share of capacity (what sensing sees), in [0, 1)"
+    )
+    speed_factor: tuple[float, float] = Field(
+        (1.0, 1.0), description="[-] [lo, hi] multiplies free speed, in (0, 1] (invisible to the twin by itself)"
+    )
+    capacity_factor: tuple[float, float] = Field(
+        (1.0, 1.0), description="[-] [lo, hi] multiplies lanes, in (0, 1] (the twin sees only the queues it causes)"
+    )
+    phase: str | None = _DrawnWindow.model_fields["phase"]
+    start_s: tuple[float, float] | None = _DrawnWindow.model_fields["start_s"]
+    duration_s: tuple[float, float] = _DrawnWindow.model_fields["duration_s"]
+    placement: Literal["demand", "uniform"] = _DrawnWindow.model_fields["placement"]
+
+    @model_validator(mode="after")
+    def _check(self) -> DrawnIncidents:
+        where = "disruptions.incidents"
+        _check_range(where, "count", self.count, 0, 64)
+        _check_range(where, "edges", self.edges, 1, 32)
+        _check_range(where, "jam_fraction", self.jam_fraction, 0.0, 0.99)
+        _check_range(where, "speed_factor", self.speed_factor, 0.0, 1.0, open_lo=True)
+        _check_range(where, "capacity_factor", self.capacity_factor, 0.0, 1.0, open_lo=True)
+        _DrawnWindow._check_window(self, where)
+        return self
+
+
+class DrawnSurges(_Strict):
+    count: tuple[int, int] = Field((0, 0), description="[-] [lo, hi] volume surges per episode (0, 0: none)")
+    vehicles: tuple[int, int] = Field((20, 40), description="[-] [lo, hi] extra background vehicles of a surge")
+    radius_m: tuple[float, float] = Field(
+        (150.0, 250.0), description="[m] [lo, hi] the surge's area: edges whose midpoint is this near its centre node"
+    )
+    respawn_s: float = Field(
+        60.0, gt=0.0, le=1e5,
+        description="[s] surge vehicles are trips that start in the area and leave the map after this long (then start again)",
+    )
+    phase: str | None = _DrawnWindow.model_fields["phase"]
+    start_s: tuple[float, float] | None = _DrawnWindow.model_fields["start_s"]
+    duration_s: tuple[float, float] = _DrawnWindow.model_fields["duration_s"]
+    placement: Literal["demand", "uniform"] = _DrawnWindow.model_fields["placement"]
+
+    @model_validator(mode="after")
+    def _check(self) -> DrawnSurges:
+        where = "disruptions.surges"
+        _check_range(where, "count", self.count, 0, 64)
+        _check_range(where, "vehicles", self.vehicles, 1, 100_000)
+        _check_range(where, "radius_m", self.radius_m, 0.0, 1e5, open_lo=True)
+        _DrawnWindow._check_window(self, where)
+        return self
+
+
+class DrawnOutages(_Strict):
+    count: tuple[int, int] = Field(
+        (0, 0), description="[-] [lo, hi] RSU outages per episode, each on a different RSU (0, 0: none)"
+    )
+    phase: str | None = _DrawnWindow.model_fields["phase"]
+    start_s: tuple[float, float] | None = _DrawnWindow.model_fields["start_s"]
+    duration_s: tuple[float, float] = _DrawnWindow.model_fields["duration_s"]
+
+    @model_validator(mode="after")
+    def _check(self) -> DrawnOutages:
+        _check_range("disruptions.rsu_outages", "count", self.count, 0, 10_000)
+        _DrawnWindow._check_window(self, "disruptions.rsu_outages")
+        return self
+
+
+class DisruptionsConfig(_Strict):
+    """Disruptions drawn afresh at every ``reset(seed)`` from their own generator (the last
+    child of the episode's SeedSequence), the same for every policy on a seed."""
+
+    incidents: DrawnIncidents = DrawnIncidents()
+    surges: DrawnSurges = DrawnSurges()
+    rsu_outages: DrawnOutages = DrawnOutages()
+
+    @property
+    def enabled(self) -> bool:
+        return any(k.count[1] > 0 for k in (self.incidents, self.surges, self.rsu_outages))
+
+
 class CarShareConfig(_Strict):
     name: str = Field("custom", description="scenario name")
     horizon_s: float = Field(1500.0, gt=0.0, le=1e7, description="[s] simulated episode length")
@@ -390,6 +512,7 @@ class CarShareConfig(_Strict):
     env: EnvConfig = EnvConfig()
     observation: ObservationConfig = ObservationConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
+    disruptions: DisruptionsConfig = DisruptionsConfig()
     task: TaskConfig | None = Field(None, description="benchmark-task metadata (seed ranges, tuned beta, version)")
 
     @model_validator(mode="after")
@@ -419,7 +542,26 @@ class CarShareConfig(_Strict):
         for i, trip in enumerate(self.demand.trips):
             if trip.cav >= self.fleet.n_cavs:
                 raise ValueError(f"demand.trips[{i}].cav = {trip.cav}, but there are {self.fleet.n_cavs} CAVs")
+        self._check_disruptions()
         return self
+
+    def _check_disruptions(self) -> None:
+        d = self.disruptions
+        phases = [p.name for p in self.traffic.phases]
+        for kind in ("incidents", "surges", "rsu_outages"):
+            sub = getattr(d, kind)
+            if sub.count[1] > 0 and sub.phase is not None and sub.phase not in phases:
+                raise ValueError(
+                    f"disruptions.{kind}.phase '{sub.phase}' is not a traffic phase ({phases});"
+                    " name one, or set it to null for the whole episode"
+                )
+        n_rsus = len(self.sensing.rsus)
+        if d.rsu_outages.count[1] > n_rsus:
+            raise ValueError(
+                f"disruptions.rsu_outages.count goes up to {d.rsu_outages.count[1]}, but there are {n_rsus} RSUs"
+            )
+        if d.surges.count[1] > 0 and self.traffic.backend != "meso":
+            raise ValueError("disruptions.surges needs traffic.backend 'meso'")
 
 
 # --------------------------------------------------------------------------- loading

@@ -29,6 +29,12 @@ CASES = [(name, {}) for name in scenario_names()] + [
     ("paper_campus", {"sensing": {"delay_s": 3.0, "miss_prob": 0.2}}),  # delayed data in flight, the sensing rng
     ("campus_on_demand", {"demand": {"allow_reassign": True, "idle_policy": "aoi_patrol"}}),
     ("grid_small", {"observation": {"mode": "graph"}, "env": {"transport_control": "policy"}}),
+    # disruptions drawn per episode: the snapshot carries the drawn schedule, surge batches
+    # and RSU outages (seed 5 draws into the replayed part; the fresh env drew seed 0's)
+    ("paper_campus", {"disruptions": {
+        "incidents": {"count": [2, 3]}, "surges": {"count": [1, 2]},
+        "rsu_outages": {"count": [1, 2], "phase": None, "start_s": [150, 250]},
+    }, "observation": {"mode": "graph"}}),
 ]
 
 
@@ -175,7 +181,7 @@ def test_static_objects_are_not_copied_and_new_attributes_are():
     objs = snap["objects"]
     assert {"net", "cfg", "router", "controlled_cavs"}.isdisjoint(objs[""]["state"])
     assert {"net", "cfg", "schedule", "turns", "_kernel"}.isdisjoint(objs["traffic"]["state"])
-    assert {"candidates", "rsu_covered", "net", "cfg"}.isdisjoint(objs["twin"]["state"])
+    assert {"candidates", "rsu_table", "net", "cfg"}.isdisjoint(objs["twin"]["state"])
     assert "_route_cache" not in objs[""]["state"]
     assert {"_uniforms", "_cursor", "_cav_pos"} <= set(objs["traffic"]["state"])
     saved = tr._uniforms.copy()

@@ -31,6 +31,7 @@ from carshare_env.config import CarShareConfig, ConfigError, load_config
 from carshare_env.core import kernels, snapshot
 from carshare_env.core.backends import make_traffic
 from carshare_env.core.demand import ScriptedTrips, make_task_source
+from carshare_env.core.disruptions import Disruptions
 from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP, Fleet, TaskLog
 from carshare_env.core.network import RoadNetwork, build_network
 from carshare_env.core.routing import Router
@@ -106,6 +107,10 @@ class Simulator:
         self.traffic = make_traffic(cfg.traffic, self.net, self.n_cavs)
         self._meso = type(self.traffic) is Traffic  # the compiled loops know the mesoscopic model only
         self.twin = DigitalTwin(cfg.sensing, self.net, cfg.traffic.v_min_mps)
+        # disruptions drawn per episode (config 'disruptions'): schedule entries the traffic reads
+        self.disruptions = Disruptions(cfg, self.net, self.traffic.schedule.static_breakpoints)
+        self.traffic.schedule.attach_drawn(self.disruptions)
+        self._outages = self.disruptions.max_outages > 0
         self.tasks_source = make_task_source(cfg.demand, self.net)
         self.phase_names = self.traffic.schedule.phase_names
         self._phase_starts = self.traffic.schedule.phase_starts.astype(np.float64)
@@ -133,10 +138,13 @@ class Simulator:
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | np.random.SeedSequence | None = None) -> None:
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        rngs = dict(zip(SUBSYSTEMS, (np.random.default_rng(s) for s in ss.spawn(len(SUBSYSTEMS)))))
+        # the disruptions' child comes last, so the subsystems' draws are those of spawn(4)
+        *children, drawn_ss = ss.spawn(len(SUBSYSTEMS) + 1)
+        rngs = dict(zip(SUBSYSTEMS, (np.random.default_rng(s) for s in children)))
         self.rngs = rngs
         self._route_cache.clear()
         c = self.n_cavs
+        self.disruptions.draw(drawn_ss)
         self.traffic.reset(rngs["traffic"])
         self.twin.reset(rngs["sensing"])
         self.tasks_source.reset(rngs["demand"])
@@ -164,6 +172,7 @@ class Simulator:
             self.t = min(0.0, self.t + self.dt)
         self.t = 0.0
         self._ticks = 0
+        self._apply_outages()
         self._place_cavs(rngs["fleet"])
         self.twin.sense(0.0, self.sensor_counts(), self.cav_edge, self.cav_xy())
         self._start_tasks()
@@ -464,7 +473,7 @@ class Simulator:
         if f.pending.any():
             # an external controller did not decide: the autopilot does
             self._apply_autopilot(np.flatnonzero(f.pending))
-        self.traffic.apply_schedule(self.t)
+        self._apply_schedule()
         veh, c = self.traffic.veh, self.n_cavs
         veh.wait_s[:c][f.next_edge < 0] = 0.0  # waiting for a decision is not being stuck
         e0, p0 = veh.edge[:c].copy(), veh.pos_m[:c].copy()
@@ -547,7 +556,7 @@ class Simulator:
                 self._apply_autopilot(rows)
         if f.next_edge.max() >= net.num_edges:  # the compiled loop indexes with it unchecked
             raise ValueError(f"fleet.next_edge holds an edge >= {net.num_edges}; use set_next_edges()")
-        tr.apply_schedule(self.t)
+        self._apply_schedule()
         bp = tr.schedule.breakpoints
         nxt = tr._segment  # = searchsorted(bp, t, "right"): the next breakpoint's index
         no_start_s = float(bp[nxt]) if nxt < len(bp) else math.inf
@@ -584,6 +593,23 @@ class Simulator:
             self._record()
         else:
             m.n += done
+
+    # ------------------------------------------------------------------ schedule
+    def _apply_schedule(self) -> None:
+        """The traffic schedule at the current time, and RSU outages when a segment begins."""
+        tr = self.traffic
+        seg = tr._segment
+        tr.apply_schedule(self.t)
+        if self._outages and tr._segment != seg:
+            self._apply_outages()
+
+    def _apply_outages(self) -> None:
+        if self._outages:
+            self.twin.set_rsus_down(self.disruptions.rsus_down(self.t))
+
+    def disruptions_table(self) -> list[dict]:
+        """The disruptions drawn for this episode (see :meth:`Disruptions.table`)."""
+        return self.disruptions.table()
 
     # ------------------------------------------------------------------ snapshots
     def state_dict(self) -> dict:

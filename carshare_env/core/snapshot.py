@@ -70,8 +70,8 @@ STATIC_ATTRS: dict[str, frozenset[str]] = {
     "Simulator": frozenset({  # set by the env that drives it (checked); build-time lookups; scratch
         "controlled_phases", "controlled_cavs", "_controlled_phase", "_phase_starts", "_record_buf",
     }),
-    "DigitalTwin": frozenset({
-        "rsu_covered", "_rsu_edges", "candidates", "candidate_table", "aoi_mask", "_aoi_edges", "compiled",
+    "DigitalTwin": frozenset({  # (rsu_covered, _rsu_edges, aoi_mask, _aoi_edges change with RSU outages: stored)
+        "rsu_table", "candidates", "candidate_table", "compiled",
         "_n_sensors",  # scratch of the compiled sensing, zero between calls
     }),
     "Traffic": frozenset({"_scratch"}),  # scratch of the compiled tick

@@ -91,6 +91,7 @@ class Schedule:
             [first[0] if first else cfg.n_vehicles] + [v.n_vehicles for v in cfg.volume if v.time_s > 0]
         )
         self.incidents = []
+        self._net_capacity_max = int(net.capacity.max(initial=1))
         for i, inc in enumerate(cfg.incidents):
             try:
                 edges = np.array([net.edge_index(u, v) for u, v in inc.edges], dtype=np.int64)
@@ -102,10 +103,31 @@ class Schedule:
         self.max_vehicles = int(max(self.volume_levels.max(), cfg.n_vehicles))
         # stopped vehicles of incidents with a jam_fraction: rows reserved after the background
         self.max_stalled = int(sum(np.ceil(inc[5] * net.capacity[inc[2]]).sum() for inc in self.incidents))
+        self.max_surge = 0  # rows of drawn volume surges (between the background and the stopped rows)
         points = {0.0, *self.volume_times.tolist()}
         for start, end, *_ in self.incidents:
             points.update((start, end))
-        self.breakpoints = np.array(sorted(points))
+        self.static_breakpoints = np.array(sorted(points))
+        self.drawn = None  # the episode's drawn disruptions (attach_drawn), read at every query
+
+    def attach_drawn(self, drawn) -> None:
+        """Read the drawn disruptions (:class:`~carshare_env.core.disruptions.Disruptions`) too;
+        rows for their queues and surges are reserved for the config ranges' maxima."""
+        self.drawn = drawn if drawn.enabled else None
+        if self.drawn is None:
+            return
+        jam_hi = drawn.cfg.disruptions.incidents.jam_fraction[1]
+        per_edge = int(np.ceil(jam_hi * self._net_capacity_max))
+        self.max_stalled += drawn.max_incidents * drawn.max_inc_edges * per_edge
+        self.max_surge = drawn.max_surges * drawn.max_surge_vehicles
+
+    @property
+    def breakpoints(self) -> np.ndarray:
+        """[s] times at which anything changes (sorted; inf padded when disruptions are drawn)."""
+        return self.static_breakpoints if self.drawn is None else self.drawn.breakpoints
+
+    def all_incidents(self) -> list:
+        return self.incidents if self.drawn is None else self.incidents + self.drawn.incidents()
 
     def phase_index(self, t: float) -> int:
         return int(np.searchsorted(self.phase_starts, t, side="right") - 1) if t >= 0 else 0
@@ -116,7 +138,7 @@ class Schedule:
     def factors(self, t: float, num_edges: int) -> tuple[np.ndarray, np.ndarray]:
         speed = np.ones(num_edges)
         cap = np.ones(num_edges)
-        for start, end, edges, sf, cf, _ in self.incidents:
+        for start, end, edges, sf, cf, _ in self.all_incidents():
             if start <= t < end:
                 speed[edges] *= sf
                 cap[edges] *= cf
@@ -124,7 +146,7 @@ class Schedule:
 
     def jams(self, t: float) -> list[tuple[np.ndarray, float]]:
         """(edges, jam_fraction) of the incidents active at ``t`` that hold stopped vehicles."""
-        return [(inc[2], inc[5]) for inc in self.incidents if inc[5] > 0 and inc[0] <= t < inc[1]]
+        return [(inc[2], inc[5]) for inc in self.all_incidents() if inc[5] > 0 and inc[0] <= t < inc[1]]
 
     def segment(self, t: float) -> int:
         """Index of the schedule segment containing ``t`` (changes when anything changes)."""
@@ -241,8 +263,11 @@ class Traffic(BackgroundPopulation):
         net, n_cavs = self.net, self.n_cavs
         self.rng = rng
         n_bg = self.schedule.max_vehicles
-        self.veh = Vehicles.empty(n_cavs, n_bg + self.schedule.max_stalled)
-        self._stalled = np.arange(n_cavs + n_bg, len(self.veh.edge))  # rows of stopped vehicles
+        n_surge = self.schedule.max_surge
+        self.veh = Vehicles.empty(n_cavs, n_bg + n_surge + self.schedule.max_stalled)
+        self._surge_rows = np.arange(n_cavs + n_bg, n_cavs + n_bg + n_surge)  # rows of drawn surges' vehicles
+        self._surge_epoch = np.full(max(1, len(self._surge_rows)), -1, np.int64)  # batch of each surge on the map
+        self._stalled = np.arange(n_cavs + n_bg + n_surge, len(self.veh.edge))  # rows of stopped vehicles
         self.speed_factor = np.ones(net.num_edges)
         self.vfree_eff = net.speed_mps * self.speed_factor  # [m/s] free speed under incidents
         self.capacity_factor = np.ones(net.num_edges)
@@ -253,7 +278,7 @@ class Traffic(BackgroundPopulation):
         self.speed_mps = net.speed_mps.copy()
         self.teleports = 0
         self._bg = np.arange(n_cavs, n_cavs + n_bg)
-        self.stalled0 = n_cavs + n_bg  # first row of the stopped vehicles
+        self.stalled0 = n_cavs + n_bg + n_surge  # first row of the stopped vehicles
         v = len(self.veh.edge)
         self._scratch = (np.empty(v, np.int64), np.empty(v))  # for the compiled tick
 
@@ -276,7 +301,36 @@ class Traffic(BackgroundPopulation):
             jammed[edges] = True
         self.veh.active[self._stalled[~jammed[self.veh.edge[self._stalled]]]] = False
         self.set_background_volume(self.schedule.volume(t))
+        if self.schedule.drawn is not None and self.schedule.drawn.n_surges:
+            self._place_surges(t)
         self._place_jams(t)
+
+    def _place_surges(self, t: float) -> None:
+        """Drawn volume surges: a new batch of each active surge's vehicles starts on free
+        space in its area (the previous batch leaves the map); an ended surge's vehicles leave."""
+        drawn, veh, net = self.schedule.drawn, self.veh, self.net
+        per = drawn.max_surge_vehicles
+        for j in range(drawn.n_surges):
+            epoch = drawn.surge_epoch(j, t)
+            if epoch == self._surge_epoch[j]:
+                continue
+            self._surge_epoch[j] = epoch
+            rows = self._surge_rows[j * per : (j + 1) * per]
+            veh.active[rows] = False
+            if epoch < 0:
+                continue
+            rows = rows[: drawn.surge_vehicles[j]]
+            area = np.flatnonzero(drawn.surge_area[j])
+            free = np.maximum(0, self.capacity[area] - self.count()[area])
+            slots = np.repeat(area, free)
+            if not len(slots):
+                continue
+            rows = rows[: len(slots)]
+            chosen = drawn.rng_place.choice(slots, size=len(rows), replace=False)
+            veh.edge[rows] = chosen
+            veh.pos_m[rows] = drawn.rng_place.uniform(0.0, 1.0, len(rows)) * net.length_m[chosen]
+            veh.wait_s[rows] = 0.0
+            veh.active[rows] = True
 
     # ------------------------------------------------------------------ state
     def speeds(self, counts: np.ndarray) -> np.ndarray:

@@ -23,11 +23,12 @@ from carshare_env.core.network import RoadNetwork
 from carshare_env.core.travel_time import aoi_weighted, t_dynamic
 
 
-def rsu_coverage(cfg: SensingConfig, net: RoadNetwork) -> np.ndarray:
-    """(E,) bool: edges covered by at least one RSU."""
-    covered = np.zeros(net.num_edges, dtype=bool)
+def rsu_coverage_table(cfg: SensingConfig, net: RoadNetwork) -> np.ndarray:
+    """(R, E) bool: the edges each RSU covers."""
+    table = np.zeros((len(cfg.rsus), net.num_edges), dtype=bool)
     for i, rsu in enumerate(cfg.rsus):
         where = f"sensing.rsus[{i}] ('{rsu.name}')"
+        covered = table[i]
         try:
             if rsu.edges is not None:
                 covered[[net.edge_index(u, v) for u, v in rsu.edges]] = True
@@ -39,7 +40,12 @@ def rsu_coverage(cfg: SensingConfig, net: RoadNetwork) -> np.ndarray:
                 covered |= net.segment_distance(xy[None, :])[0] <= rsu.range_m
         except ConfigError as exc:
             raise ConfigError(f"{where}: {exc}") from None
-    return covered
+    return table
+
+
+def rsu_coverage(cfg: SensingConfig, net: RoadNetwork) -> np.ndarray:
+    """(E,) bool: edges covered by at least one RSU."""
+    return rsu_coverage_table(cfg, net).any(0)
 
 
 def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -100,7 +106,8 @@ class DigitalTwin:
 
     def __init__(self, cfg: SensingConfig, net: RoadNetwork, v_min_mps: float) -> None:
         self.cfg, self.net, self.v_min_mps = cfg, net, v_min_mps
-        self.rsu_covered = rsu_coverage(cfg, net)  # (E,) bool
+        self.rsu_table = rsu_coverage_table(cfg, net)  # (R, E) bool: each RSU's edges
+        self.rsu_covered = self.rsu_table.any(0)  # (E,) bool: covered by a working RSU (outages: set_rsus_down)
         self._rsu_edges = np.flatnonzero(self.rsu_covered)
         self.candidates = sensing_candidates(net, cfg.cav_radius_m) if cfg.cav_radius_m > 0 else None
         if isinstance(cfg.aoi_edges, str):
@@ -115,6 +122,7 @@ class DigitalTwin:
             raise ConfigError("sensing.aoi_edges selects no edge (every edge is under an RSU?)")
         self.aoi_mask = mask
         self._aoi_edges = np.flatnonzero(mask)
+        self.rsus_down = np.zeros(len(cfg.rsus), bool)  # (R,) RSUs out of service now
         # for the compiled sensing: candidate table (a CAV sees its own edge at radius 0)
         e = net.num_edges
         self.candidate_table = self.candidates if self.candidates is not None else np.arange(e)[:, None]
@@ -135,6 +143,21 @@ class DigitalTwin:
         self.u_prime = np.zeros(e)  # (E,) [s] time of the data the twin holds
         self._u_obs = np.zeros(e)  # (E,) [s] time of the newest observation, delivered or in flight
         self._queue: deque = deque()
+        self.set_rsus_down(np.zeros(len(self.cfg.rsus), bool))
+
+    def set_rsus_down(self, down: np.ndarray) -> None:
+        """RSU outages: the RSUs marked in ``down`` (R,) stop reporting. Their edges (unless a
+        working RSU covers them too) lose the RSU flag, age like edges no RSU sees, join the
+        ``uncovered`` AoI edge set, and become ``aoi_patrol`` targets."""
+        down = np.asarray(down, bool)
+        if np.array_equal(down, self.rsus_down):
+            return
+        self.rsus_down = down.copy()
+        self.rsu_covered = self.rsu_table[~down].any(0) if len(down) else np.zeros(self.net.num_edges, bool)
+        self._rsu_edges = np.flatnonzero(self.rsu_covered)
+        if self.cfg.aoi_edges == "uncovered":
+            self.aoi_mask = ~self.rsu_covered
+            self._aoi_edges = np.flatnonzero(self.aoi_mask)
 
     # ------------------------------------------------------------------ sensing
     def sense(self, t: float, counts: np.ndarray, cav_edge: np.ndarray, cav_xy: np.ndarray) -> np.ndarray:

@@ -211,18 +211,24 @@ class GraphObservation:
         self._phase_div = max(1, len(sim.phase_names) - 1)
         self.edge_index = np.stack([net.edge_src, net.edge_dst]).astype(np.int64)
         self.edge_index.flags.writeable = False
-        rsu = sim.twin.rsu_covered
+        self._static_nodes = np.zeros((self.N, len(NODE_FEATURES)), np.float32)
+        self._static_edges = np.zeros((self.E, len(EDGE_FEATURES)), np.float32)
+        self._static_edges[:, 0] = squash(net.t_free_s, time_scale_s)
+        self._rsu_features()
+        self._k_max = net.k_max_vpm
+
+    def _rsu_features(self) -> None:
+        """The RSU columns from the twin's coverage by working RSUs (again after an RSU outage
+        starts or ends: the twin then holds a new coverage array)."""
+        net = self.sim.net
+        rsu = self._rsu_seen = self.sim.twin.rsu_covered
         touching = np.bincount(net.edge_src, minlength=self.N) + np.bincount(net.edge_dst, minlength=self.N)
         covered = np.bincount(net.edge_src, weights=rsu, minlength=self.N) + np.bincount(
             net.edge_dst, weights=rsu, minlength=self.N
         )
         self.node_rsu = (covered / np.maximum(touching, 1)).astype(np.float32)
-        self._static_nodes = np.zeros((self.N, len(NODE_FEATURES)), np.float32)
         self._static_nodes[:, 2] = self.node_rsu
-        self._static_edges = np.zeros((self.E, len(EDGE_FEATURES)), np.float32)
-        self._static_edges[:, 0] = squash(net.t_free_s, time_scale_s)
         self._static_edges[:, 5] = rsu
-        self._k_max = net.k_max_vpm
 
     def space(self) -> spaces.Dict:
         """One agent's observation space."""
@@ -252,6 +258,8 @@ class GraphObservation:
         sim, scale = self.sim, self.scale
         net, twin, f, t, c = sim.net, sim.twin, sim.fleet, sim.t, sim.n_cavs
         aoi = twin.aoi(t)
+        if twin.rsu_covered is not self._rsu_seen:
+            self._rsu_features()
         edges = self._static_edges.copy()
         edges[:, 1] = squash(twin.t_dynamic(), scale)
         edges[:, 2] = squash(aoi, scale)

@@ -124,6 +124,11 @@ class CarShareParallelEnv(ParallelEnv):
     ``demand.idle_policy`` (``stay`` or ``aoi_patrol``). :meth:`book` books a ride into the
     running episode; :meth:`requests_table` reads every request's fate.
 
+    **Disruptions** (config ``disruptions``): incidents, volume surges and RSU outages drawn
+    afresh at every reset from the seed alone, so every policy meets the same ones on a
+    seed; :meth:`disruptions` lists them, the rendered frame marks the active ones, and
+    snapshots carry them. Infos stay as they are.
+
     **State.** ``state()`` is every agent's observation concatenated (for centralised critics;
     in graph mode the fleet-wide graph, see above).
 
@@ -391,6 +396,14 @@ class CarShareParallelEnv(ParallelEnv):
         if self.sim.service is None:
             raise ValueError("requests_table() needs demand.mode: on_demand")
         return self.sim.service.book.table()
+
+    # ------------------------------------------------------------------ disruptions
+    def disruptions(self) -> list[dict]:
+        """The disruptions drawn for this episode (config ``disruptions``), one record each:
+        ``kind`` (incident, surge, rsu_outage), ``index``, ``start_s``, ``end_s`` and the kind's
+        own fields (edges as node-label pairs, severities, surge centre and vehicles, RSU name).
+        The same on every policy for a seed; empty when nothing is drawn."""
+        return self.sim.disruptions_table()
 
     # ------------------------------------------------------------------ snapshots
     def state_dict(self) -> dict[str, Any]:

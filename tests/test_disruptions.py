@@ -1,0 +1,346 @@
+"""Disruptions drawn per episode (config ``disruptions``): incidents, volume surges, RSU outages."""
+
+from __future__ import annotations
+
+import pickle
+
+import networkx as nx
+import numpy as np
+import pytest
+
+import carshare_env
+from carshare_env.config import ConfigError, load_config
+from carshare_env.core.disruptions import demand_edge_usage, demand_nodes
+from carshare_env.core.simulator import SUBSYSTEMS, Simulator
+
+ALL = {"incidents": {"count": [1, 3]}, "surges": {"count": [1, 2]}, "rsu_outages": {"count": [1, 2]}}
+
+
+def campus(**drawn) -> Simulator:
+    return Simulator(load_config("paper_campus", {"disruptions": drawn or ALL}))
+
+
+def drawn_arrays(sim: Simulator) -> dict:
+    d = sim.disruptions
+    return {k: v.copy() for k, v in vars(d).items() if isinstance(v, np.ndarray) and k not in d._snapshot_static}
+
+
+# ---------------------------------------------------------------------- config
+
+
+@pytest.mark.parametrize(("over", "message"), [
+    ({"incidents": {"count": [3, 1]}}, "low end is above the high end"),
+    ({"incidents": {"count": [1, 2], "typo": 1}}, "unknown key 'disruptions.incidents.typo'"),
+    ({"incidents": {"count": [1, 2], "jam_fraction": [0.5, 1.0]}}, "jam_fraction"),
+    ({"incidents": {"count": [1, 2], "phase": "rush_hour"}}, "'rush_hour' is not a traffic phase"),
+    ({"rsu_outages": {"count": [1, 4]}}, "there are 3 RSUs"),
+    ({"surges": {"count": [1, 1], "duration_s": [0, 10]}}, "duration_s"),
+])
+def test_config_rejects_bad_ranges_and_names(over, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config("paper_campus", {"disruptions": over})
+
+
+def test_surges_need_the_mesoscopic_backend():
+    with pytest.raises(ConfigError, match="meso"):
+        load_config("paper_campus", {"traffic": {"backend": "micro"}, "disruptions": {"surges": {"count": [1, 1]}}})
+
+
+# ---------------------------------------------------------------------- seeding
+
+
+def test_existing_draws_are_untouched():
+    """The disruptions' generator is an extra SeedSequence child appended after the others:
+    the subsystems' generators are those of spawn(4), so their draws are what they were."""
+    five, four = np.random.SeedSequence(7).spawn(5), np.random.SeedSequence(7).spawn(4)
+    assert [c.spawn_key for c in five[:4]] == [c.spawn_key for c in four]
+    plain, drawn = Simulator(load_config("paper_campus")), campus()
+    plain.reset(7)
+    drawn.reset(7)  # nothing drawn is active before the congestion phase
+    for name in SUBSYSTEMS:
+        assert plain.rngs[name].bit_generator.state == drawn.rngs[name].bit_generator.state, name
+    c = plain.n_cavs + plain.traffic.schedule.max_vehicles
+    np.testing.assert_array_equal(plain.traffic.veh.edge[:c], drawn.traffic.veh.edge[:c])
+    np.testing.assert_array_equal(plain.traffic.veh.pos_m[:c], drawn.traffic.veh.pos_m[:c])
+    assert plain.disruptions_table() == [] and plain.traffic.schedule.drawn is None
+
+
+def test_draws_repeat_per_seed_and_differ_across_seeds():
+    a, b = campus(), campus()
+    a.reset(11)
+    b.reset(3)
+    b.reset(11)
+    assert a.disruptions_table() == b.disruptions_table() and a.disruptions_table()
+    for k, v in drawn_arrays(a).items():
+        np.testing.assert_array_equal(v, getattr(b.disruptions, k), err_msg=k)
+    tables = set()
+    for seed in range(6):
+        a.reset(seed)
+        tables.add(repr(a.disruptions_table()))
+    assert len(tables) == 6
+
+
+def test_each_kind_has_its_own_generator():
+    """Turning surges and outages on leaves a seed's incidents as they were."""
+    only, every = campus(incidents={"count": [1, 3]}), campus()
+    only.reset(4)
+    every.reset(4)
+    pick = [r for r in every.disruptions_table() if r["kind"] == "incident"]
+    assert only.disruptions_table() == pick
+
+
+def test_every_policy_meets_the_same_disruptions():
+    tables = []
+    for beta in (0.0, 0.05):
+        sim = Simulator(load_config("paper_campus", {"routing": {"beta": beta}, "disruptions": ALL}))
+        sim.reset(2)
+        first = sim.disruptions_table()
+        sim.run(700.0)
+        assert sim.disruptions_table() == first  # drawn once, at reset
+        tables.append(first)
+    assert tables[0] == tables[1]
+
+
+# ---------------------------------------------------------------------- what is drawn
+
+
+def test_draws_stay_inside_their_ranges_and_phase_window():
+    over = {
+        "incidents": {"count": [2, 4], "edges": [2, 3], "duration_s": [60, 200], "jam_fraction": [0.5, 0.7],
+                      "speed_factor": [0.5, 0.9], "capacity_factor": [0.6, 0.8]},
+        "surges": {"count": [1, 2], "vehicles": [5, 9], "radius_m": [100, 150], "phase": "post_congestion"},
+        "rsu_outages": {"count": [2, 3], "phase": None, "duration_s": [30, 60]},
+    }
+    sim = campus(**over)
+    net = sim.net
+    for seed in range(25):
+        sim.reset(seed)
+        d = sim.disruptions
+        assert 2 <= d.n_incidents <= 4 and 1 <= d.n_surges <= 2 and 2 <= d.n_outages <= 3
+        for start, end, edges, sf, cf, jam in d.incidents():
+            assert 300 <= start < end <= 900 and end - start <= 200
+            assert 0.5 <= jam <= 0.7 and 0.5 <= sf <= 0.9 and 0.6 <= cf <= 0.8
+            assert 1 <= len(edges) <= 6 and len(set(edges.tolist())) == len(edges)
+        for j in range(d.n_surges):
+            assert 900 <= d.surge_start_s[j] < d.surge_end_s[j] <= 1500
+            assert 5 <= d.surge_vehicles[j] <= 9 and 100 <= d.surge_radius_m[j] <= 150
+            assert d.surge_area[j].any()
+        rsus = d.outage_rsu[: d.n_outages]
+        assert len(set(rsus.tolist())) == len(rsus)  # a different RSU each
+        assert (d.outage_start_s[: d.n_outages] >= 0).all() and (d.outage_end_s[: d.n_outages] <= 1500).all()
+        # sized for the maxima, whatever this seed drew
+        assert d.inc_edges.shape == (4, 6) and d.surge_area.shape == (2, net.num_edges) and d.outage_rsu.shape == (3,)
+
+
+def test_an_incident_is_a_connected_stretch():
+    sim = campus(incidents={"count": [3, 3], "edges": [3, 3], "both_directions": 0.0})
+    net = sim.net
+    for seed in range(10):
+        sim.reset(seed)
+        for *_, edges, _sf, _cf, _jam in sim.disruptions.incidents():
+            assert (net.edge_dst[edges[:-1]] == net.edge_src[edges[1:]]).all()
+
+
+def test_both_directions_adds_the_opposite_edges():
+    sim = campus(incidents={"count": [2, 2], "edges": [2, 2], "both_directions": 1.0})
+    net = sim.net
+    sim.reset(0)
+    for *_, edges, _sf, _cf, _jam in sim.disruptions.incidents():
+        assert set(net.reverse_edge[edges].tolist()) <= set(edges.tolist())
+
+
+def test_demand_placement_follows_the_fleets_paths():
+    """On the campus the fleet drives west <-> east: demand-weighted incidents start only on
+    edges that some free-flow fastest path between pickups and drop-offs uses."""
+    sim = campus(incidents={"count": [3, 3], "edges": [1, 1], "both_directions": 0.0})
+    used = sim.disruptions.edge_weight > 0
+    assert 0 < used.sum() < sim.net.num_edges
+    uniform = campus(incidents={"count": [3, 3], "edges": [1, 1], "both_directions": 0.0, "placement": "uniform"})
+    hit_unused = False
+    for seed in range(30):
+        sim.reset(seed)
+        uniform.reset(seed)
+        assert used[[e[0] for *_, e, _a, _b, _c in sim.disruptions.incidents()]].all()
+        hit_unused |= not used[[e[0] for *_, e, _a, _b, _c in uniform.disruptions.incidents()]].all()
+    assert hit_unused
+
+
+def test_demand_usage_counts_the_fastest_paths():
+    """A chain a -> b -> c with a slow shortcut a -> c: paths a -> c go by b."""
+    from carshare_env.core.network import from_networkx
+
+    g = nx.DiGraph()
+    for n, x in (("a", 0.0), ("b", 100.0), ("c", 200.0)):
+        g.add_node(n, x=x, y=0.0)
+    g.add_edge("a", "b", length=100.0, speed_mps=10.0)
+    g.add_edge("b", "c", length=100.0, speed_mps=10.0)
+    g.add_edge("a", "c", length=200.0, speed_mps=5.0)
+    g.add_edge("c", "a", length=200.0, speed_mps=10.0)
+    net = from_networkx(g)
+    use = demand_edge_usage(net, np.array([net.node_index("a")]), np.ones(1), np.array([net.node_index("c")]), np.ones(1))
+    assert use[net.edge_index("a", "b")] == use[net.edge_index("b", "c")] == 1.0
+    assert use[net.edge_index("a", "c")] == 0.0 and use[net.edge_index("c", "a")] == 0.0
+
+
+# ---------------------------------------------------------------------- effects
+
+
+def _first(sim: Simulator, kind: str) -> dict:
+    return next(r for r in sim.disruptions_table() if r["kind"] == kind)
+
+
+def test_drawn_incident_holds_a_queue_sensors_see():
+    """Default severities are standing queues: the density on the stretch rises to about the
+    jam fraction of k_max, which is what the twin measures."""
+    sim = campus(incidents={"count": [1, 1], "edges": [2, 2]})
+    sim.reset(1)
+    inc = _first(sim, "incident")
+    edges = np.array([sim.net.edge_index(u, v) for u, v in inc["edges"]])
+    sim.run(inc["start_s"] + 1)
+    k = sim.traffic.density()[edges] / sim.net.k_max_vpm[edges]
+    assert (k >= inc["jam_fraction"] - 0.2).all()
+    sim.run(inc["end_s"] + 1)
+    assert not sim.traffic.veh.active[sim.traffic._stalled].any()
+
+
+def test_surge_adds_vehicles_in_its_area_and_removes_them_at_its_end():
+    sim = campus(surges={"count": [1, 1], "vehicles": [30, 30]})
+    sim.reset(0)
+    s = _first(sim, "surge")
+    tr = sim.traffic
+    rows = tr._surge_rows
+    sim.run(s["start_s"] - 1)
+    assert not tr.veh.active[rows].any()
+    sim.run(s["start_s"] + 1)
+    on = rows[tr.veh.active[rows]]
+    assert 0 < len(on) <= 30
+    area = sim.disruptions.surge_area[0]
+    assert area[tr.veh.edge[on]].mean() > 0.8  # a second after the start, nearly all still in the area
+    sim.run(s["end_s"] + 1)
+    assert not tr.veh.active[rows].any()
+
+
+def test_rsu_outage_uncovers_the_rsus_edges():
+    """While an RSU is out: its edges lose the RSU flag (observation slot feature 4), age, join
+    the 'uncovered' AoI edge set, and the twin's sensing skips them; all of it ends with it."""
+    cfg = load_config("paper_campus", {
+        "sensing": {"aoi_edges": "uncovered"},
+        "disruptions": {"rsu_outages": {"count": [1, 1], "phase": None, "start_s": [100, 100], "duration_s": [200, 200]}},
+    })
+    env = carshare_env.parallel_env(config=cfg)
+    env.reset(seed=0)
+    sim, twin = env.sim, env.sim.twin
+    out = sim.disruptions.outage_rsu[0]
+    mine = twin.rsu_table[out] & ~twin.rsu_table[np.arange(len(twin.rsu_table)) != out].any(0)
+    assert mine.any() and twin.rsu_covered[mine].all() and not twin.aoi_mask[mine].any()
+    sim.run(250.0)
+    assert twin.rsus_down[out] and not twin.rsu_covered[mine].any()
+    assert twin.aoi_mask[mine].all() and np.isin(np.flatnonzero(mine), twin._aoi_edges).all()
+    assert (twin.aoi(sim.t)[mine] > 0).any()  # nobody refreshes them every tick any more
+    sim.run(301.0)
+    assert not twin.rsus_down.any() and twin.rsu_covered[mine].all() and not twin.aoi_mask[mine].any()
+    assert (twin.aoi(sim.t)[mine] == 0).all()
+
+
+def test_rsu_outage_makes_its_edges_patrol_targets():
+    cfg = load_config("campus_on_demand", {
+        "demand": {"idle_policy": "aoi_patrol"},
+        "disruptions": {"rsu_outages": {"count": [1, 1], "phase": None, "start_s": [0, 0], "duration_s": [900, 900]}},
+    })
+    sim = Simulator(cfg)
+    sim.reset(0)
+    out = sim.disruptions.outage_rsu[0]
+    edges = np.flatnonzero(sim.twin.rsu_table[out])
+    sim.twin.u_prime[:] = 10.0
+    sim.twin.u_prime[edges[0]] = 0.0  # the stalest edge is one of the out RSU's
+    sim.t = 20.0
+    idle = np.array([0])
+    sim.idle_target[:] = -1
+    target = sim._patrol_targets(idle)[0]
+    assert target == sim.net.edge_dst[edges[0]]
+
+
+def test_rsu_flag_in_observations_follows_outages():
+    cfg = load_config("paper_campus", {
+        "observation": {"mode": "graph"},
+        "disruptions": {"rsu_outages": {"count": [3, 3], "phase": None, "start_s": [50, 50], "duration_s": [100, 100]}},
+    })
+    env = carshare_env.parallel_env(config=cfg)
+    obs, _ = env.reset(seed=0)
+    assert obs["cav_0"]["edge_features"][:, 5].any()
+    while env.sim.t < 60:
+        obs = env.step({})[0]
+    assert not obs["cav_0"]["edge_features"][:, 5].any() and not env.sim.twin.rsu_covered.any()
+
+
+# ---------------------------------------------------------------------- visible and restorable
+
+
+def test_env_lists_the_drawn_disruptions():
+    env = carshare_env.parallel_env("paper_campus", disruptions=ALL)
+    env.reset(seed=3)
+    table = env.disruptions()
+    kinds = {r["kind"] for r in table}
+    assert kinds == {"incident", "surge", "rsu_outage"}
+    for r in table:
+        assert r["start_s"] < r["end_s"]
+    plain = carshare_env.parallel_env("paper_campus")
+    plain.reset(seed=3)
+    shape = {k: np.shape(v) for k, v in env.step({})[4]["cav_0"].items()}
+    assert shape == {k: np.shape(v) for k, v in plain.step({})[4]["cav_0"].items()}  # infos keep their shape
+
+
+def test_snapshot_restores_the_drawn_schedule_into_a_fresh_env():
+    env = carshare_env.parallel_env("paper_campus", horizon_s=900, disruptions=ALL)
+    obs, _ = env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    while env.sim.t < 450:
+        obs = env.step({a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()})[0]
+    snap = pickle.loads(pickle.dumps(env.state_dict()))
+    fresh = carshare_env.parallel_env(config=env.config)  # reset to seed 0 at build: other draws
+    assert fresh.disruptions() != env.disruptions()
+    fresh.load_state_dict(snap)
+    assert fresh.disruptions() == env.disruptions()
+    for k, v in drawn_arrays(env.sim).items():
+        np.testing.assert_array_equal(v, getattr(fresh.sim.disruptions, k), err_msg=k)
+    np.testing.assert_array_equal(fresh.sim.twin.rsu_covered, env.sim.twin.rsu_covered)
+    np.testing.assert_array_equal(fresh.sim.traffic._surge_epoch, env.sim.traffic._surge_epoch)
+
+
+def _graphml_town(path) -> str:
+    """A 4 x 4 two-way grid in OSMnx conventions (every attribute a string)."""
+    g = nx.MultiDiGraph()
+    for i in range(4):
+        for j in range(4):
+            g.add_node(f"n{i}{j}", x=str(120.0 * j), y=str(120.0 * i))
+    for i in range(4):
+        for j in range(4):
+            for di, dj in ((0, 1), (1, 0)):
+                if i + di < 4 and j + dj < 4:
+                    a, b = f"n{i}{j}", f"n{i + di}{j + dj}"
+                    g.add_edge(a, b, length="120.0", speed_kph="36")
+                    g.add_edge(b, a, length="120.0", speed_kph="36")
+    nx.write_graphml(g, path)
+    return str(path)
+
+
+def test_generator_works_on_a_graphml_map(tmp_path):
+    cfg = load_config(None, {
+        "horizon_s": 600,
+        "network": {"source": "graphml", "graphml_path": _graphml_town(tmp_path / "town.graphml")},
+        "traffic": {"n_vehicles": 30, "phases": [{"name": "normal", "start_s": 0}, {"name": "congestion", "start_s": 200}]},
+        "sensing": {"rsus": [{"name": "corner", "node": "n00", "range_m": 130}]},
+        "fleet": {"n_cavs": 2},
+        "demand": {"pickup_nodes": ["n00", "n01"], "dropoff_nodes": ["n33", "n32"]},
+        "disruptions": {"incidents": {"count": [2, 2]}, "surges": {"count": [1, 1]}, "rsu_outages": {"count": [1, 1]}},
+    })
+    sims = [Simulator(cfg) for _ in range(2)]
+    for sim in sims:
+        sim.reset(9)
+        assert len(sim.disruptions_table()) == 4
+        for r in sim.disruptions_table():
+            assert 200 <= r["start_s"] < r["end_s"] <= 600
+            for u, v in r.get("edges", []):
+                sim.net.edge_index(u, v)  # labels of the GraphML map
+        sim.run()
+    assert sims[0].summary() == sims[1].summary()
