@@ -344,3 +344,40 @@ def test_generator_works_on_a_graphml_map(tmp_path):
                 sim.net.edge_index(u, v)  # labels of the GraphML map
         sim.run()
     assert sims[0].summary() == sims[1].summary()
+
+
+def test_evaluator_writes_what_each_seed_drew(tmp_path):
+    import csv
+
+    import carshare_baselines  # noqa: F401  fills the policy registry
+    from carshare_env.evaluation.cli import main
+
+    out = tmp_path / "eval"
+    sets = ["--set", "horizon_s=420", "--set", "disruptions.incidents.count=[1,2]",
+            "--set", "disruptions.rsu_outages.count=[1,1]"]
+    assert main(["--scenario", "paper_campus", "--policies", "aoi_shortest_path,shortest_path", "--seeds", "2",
+                 "--seed-offset", "4", "--out", str(out), "--workers", "1", "--no-plots", *sets]) == 0
+    rows = list(csv.DictReader(open(out / "disruptions.csv")))
+    env = carshare_env.parallel_env("paper_campus", horizon_s=420,
+                                    disruptions={"incidents": {"count": [1, 2]}, "rsu_outages": {"count": [1, 1]}})
+    for seed in (4, 5):
+        env.reset(seed=seed)
+        mine = [r for r in rows if r["seed"] == str(seed)]  # one set per seed, whatever the policy
+        assert [(r["kind"], float(r["start_s"]), float(r["end_s"])) for r in mine] == [
+            (d["kind"], d["start_s"], d["end_s"]) for d in env.disruptions()]
+
+
+def test_frame_shows_active_disruptions():
+    pytest.importorskip("matplotlib")
+    over = {"incidents": {"count": [1, 1], "phase": None, "start_s": [0, 0], "duration_s": [300, 300]}}
+    env = carshare_env.parallel_env("paper_campus", render_mode="rgb_array", disruptions=over)
+    env.reset(seed=0)
+
+    def magenta(frame):
+        return int(((frame[..., 0] > 230) & (frame[..., 1] < 40) & (frame[..., 2] > 230)).sum())
+
+    active = magenta(env.render())
+    while env.sim.t < 320:
+        env.step({})
+    cleared = magenta(env.render())  # the legend's sample is left
+    assert active > cleared + 1000

@@ -9,7 +9,9 @@ to_pickup / dwell / loaded) with its planned route (the autopilot's path to its 
 the twin's current weights, a translucent band in the CAV's colour); the waiting pickups
 and the drop-off targets; the background vehicles as small dots (the true traffic, so a
 stale jam shows as a dense edge without dots); and a clock with the traffic phase, the
-spatial mean AoI and the tasks done.
+spatial mean AoI and the tasks done. Disruptions drawn per episode (config ``disruptions``)
+show while active: a magenta halo under an incident's edges, a dashed ring around a volume
+surge's area, a red cross over an RSU that is out, and a count in the top right corner.
 
 The static artists (casings, RSUs, node labels, colour bar, legend) are drawn once; a
 frame restores that background and redraws only the changing artists (blitting), so a
@@ -47,6 +49,9 @@ CASING = "#dcdcdc"  # light grey road casing
 RSU_COLOR = "#4d4d4d"  # neutral, so that no phase colour is confused with coverage
 RSU_CASING = "#8a8a8a"  # dark casing: an edge an RSU covers
 VEHICLE_COLOR = "#303030"
+INCIDENT_COLOR = "#ff00ff"  # magenta halo under an edge with an active drawn incident
+SURGE_COLOR = "#0096c7"  # dashed ring: the area of an active volume surge
+OUTAGE_COLOR = "#d62728"  # cross over an RSU that is out
 
 # colour map, label and colour bar extension per render_color
 COLOR_MODES = {
@@ -245,6 +250,13 @@ class Renderer:
             Line2D([], [], ls="", marker="^", ms=9, mfc=RSU_COLOR, mec="white", label="RSU (range; dark casing = covered)"),
             Line2D([], [], ls="", marker=".", ms=6, color=VEHICLE_COLOR, label="background vehicle"),
         ]
+        self.disrupted = sim.disruptions.enabled
+        if self.disrupted:
+            handles += [
+                Line2D([], [], lw=6, color=INCIDENT_COLOR, label="incident (drawn)"),
+                Line2D([], [], lw=1.5, ls="--", color=SURGE_COLOR, label="volume surge area"),
+                Line2D([], [], ls="", marker="x", ms=9, mew=2.5, color=OUTAGE_COLOR, label="RSU out"),
+            ]
         fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8, frameon=False,
                    bbox_to_anchor=(0.45, 0.0), handletextpad=0.4, columnspacing=1.2)
 
@@ -310,6 +322,19 @@ class Renderer:
         self._static_key = None
         self._dynamic = [self.route_lc, self.edge_lc, self.veh_sc, self.pick_sc, self.drop_sc, self.cav_sc,
                          self.cav_num, *self.value_txt.values()]
+        if self.disrupted:  # active disruptions: under the edges (halo, rings), over the RSUs (crosses)
+            self.incident_lc = LineCollection([], colors=INCIDENT_COLOR, linewidths=self.lw_edges.max() + 4.0 * self.lw,
+                                              alpha=0.85, capstyle="round", zorder=3, animated=True)
+            self.surge_lc = LineCollection([], colors=SURGE_COLOR, linewidths=1.6, linestyles="--", zorder=3,
+                                           animated=True)
+            self.outage_sc = ax.scatter([], [], s=220, marker="x", c=OUTAGE_COLOR, linewidths=3.0, zorder=7,
+                                        animated=True)
+            ax.add_collection(self.incident_lc)
+            ax.add_collection(self.surge_lc)
+            self.disruption_txt = fig.text(0.985, 0.975, "", ha="right", va="top", fontsize=10, color=INCIDENT_COLOR,
+                                           family="monospace", animated=True)
+            self._dynamic = [self.incident_lc, self.surge_lc, *self._dynamic, self.outage_sc, self.disruption_txt]
+            self._rsu_xy = self._rsu_positions()
         self._built = True
 
     def _rsus(self) -> list[tuple[np.ndarray, float | None, str]]:
@@ -327,6 +352,41 @@ class Renderer:
                 continue
             out.append((np.asarray(xy, float), rsu.range_m, rsu.name))
         return out
+
+    def _rsu_positions(self) -> np.ndarray:
+        """(R, 2) where each RSU is drawn (NaN: an RSU without a drawn position)."""
+        out = np.full((len(self.sim.cfg.sensing.rsus), 2), np.nan)
+        by_name = {}
+        for xy, _, name in self._rsus():
+            by_name.setdefault(name, []).append(xy)
+        seen: dict[str, int] = {}
+        for i, rsu in enumerate(self.sim.cfg.sensing.rsus):
+            k = seen.get(rsu.name, 0)
+            if k < len(by_name.get(rsu.name, ())):
+                out[i] = by_name[rsu.name][k]
+                seen[rsu.name] = k + 1
+        return out
+
+    def _update_disruptions(self) -> None:
+        sim = self.sim
+        d, t = sim.disruptions, sim.t
+        incidents = [edges for start, end, edges, *_ in d.incidents() if start <= t < end]
+        edges = np.concatenate(incidents) if incidents else np.zeros(0, np.int64)
+        self.incident_lc.set_segments(self.segments[edges])
+        rings = []
+        angle = np.linspace(0.0, 2.0 * np.pi, 65)
+        ring = np.stack([np.cos(angle), np.sin(angle)], 1)
+        for j in range(d.n_surges):
+            if d.surge_start_s[j] <= t < d.surge_end_s[j]:
+                rings.append(sim.net.node_xy[d.surge_center[j]] + d.surge_radius_m[j] * ring)
+        self.surge_lc.set_segments(rings)
+        down = self._rsu_xy[sim.twin.rsus_down]
+        down = down[np.isfinite(down).all(1)]
+        self.outage_sc.set_offsets(down if len(down) else np.zeros((0, 2)))
+        n_out = int(sim.twin.rsus_down.sum())
+        parts = [f"{n} {name}" for n, name in ((len(incidents), "incident"), (len(rings), "surge"), (n_out, "RSU out"))
+                 if n]
+        self.disruption_txt.set_text("active: " + ", ".join(parts) if parts else "")
 
     # ------------------------------------------------------------------ per frame
     def edge_values(self) -> np.ndarray:
@@ -396,6 +456,8 @@ class Renderer:
         v["tasks"].set_text(str(len(sim.task_log)))
         for p in (IDLE, TO_PICKUP, DWELL, TO_DROPOFF):
             v[f"n{p}"].set_text(str(counts[p]))
+        if self.disrupted:
+            self._update_disruptions()
 
     def _route_betas(self, route_beta) -> np.ndarray:
         beta = self.sim.cfg.routing.beta if route_beta is None else route_beta
@@ -433,8 +495,8 @@ class Renderer:
                                    for a in self.rsu_labels]
         else:
             canvas.restore_region(self._background)
-        for k, art in enumerate(self._dynamic):
-            if k == 3:  # over roads and traffic, under targets and CAVs
+        for art in self._dynamic:
+            if art is self.pick_sc:  # over roads and traffic, under targets and CAVs
                 for region in self._label_regions:
                     canvas.restore_region(region)
             if art.axes is not None:

@@ -91,6 +91,7 @@ def write_csvs(out: Path, metrics: dict, results: Sequence[EpisodeResult]) -> No
             for r in with_requests:
                 for i in range(len(r.requests["request_id"])):
                     w.writerow([r.policy, r.seed, *(r.requests[c][i] for c in cols)])
+    write_disruptions_csv(out, results)
     with open(out / "tasks.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["policy", "seed", "cav", "start_s", "pickup_s", "dropoff_s", "phase"])
@@ -99,6 +100,27 @@ def write_csvs(out: Path, metrics: dict, results: Sequence[EpisodeResult]) -> No
             for i in range(len(t["cav"])):
                 w.writerow([r.policy, r.seed, t["cav"][i], t["start_s"][i], t["pickup_s"][i], t["dropoff_s"][i],
                             phases[t["phase"][i]]])
+
+
+DISRUPTION_COLUMNS = ("seed", "kind", "index", "start_s", "end_s", "edges", "jam_fraction", "speed_factor",
+                      "capacity_factor", "center", "radius_m", "vehicles", "rsu")
+
+
+def write_disruptions_csv(out: Path, results: Sequence[EpisodeResult]) -> None:
+    """disruptions.csv: what each seed drew (the same for every policy; edges as ``u>v`` joined
+    by spaces). Written only when something was drawn."""
+    seen: dict[int, list[dict]] = {}
+    for r in results:
+        seen.setdefault(r.seed, r.disruptions)
+    if not any(seen.values()):
+        return
+    with open(out / "disruptions.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(DISRUPTION_COLUMNS)
+        for seed in sorted(seen):
+            for rec in seen[seed]:
+                row = {**rec, "seed": seed, "edges": " ".join(f"{u}>{v}" for u, v in rec.get("edges", []))}
+                w.writerow([row.get(c, "") for c in DISRUPTION_COLUMNS])
 
 
 def _band(series: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

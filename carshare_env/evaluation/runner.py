@@ -32,6 +32,7 @@ class EpisodeResult:
     travel_times_s: list[float] = field(default_factory=list)  # pickup -> drop-off of the travel_time_cavs
     requests: dict[str, list] | None = None  # on demand: every request's fate (RequestBook.table())
     video: str | None = None  # the episode's video file (--video)
+    disruptions: list[dict] = field(default_factory=list)  # what the seed drew (Simulator.disruptions_table())
 
 
 def policy_assignment(cfg: CarShareConfig, policy: str) -> dict[str, str]:
@@ -98,7 +99,7 @@ class _Episode:
             tasks={k: v.tolist() for k, v in tasks.items()},
             travel_times_s=travel.tolist(),
             requests={k: v.tolist() for k, v in sim.service.book.table().items()} if sim.service is not None else None,
-            video=video,
+            video=video, disruptions=sim.disruptions_table(),
         )
 
 
