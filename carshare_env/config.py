@@ -400,10 +400,10 @@ class _DrawnWindow(_Strict):
         "congestion", description="drawn inside this traffic phase's window (null: the whole episode)"
     )
     start_s: tuple[float, float] | None = Field(
-        None, description="[s] [lo, hi] start after the window opens (null: uniform where the whole duration fits)"
+        None, description="[s] [lo, hi] start after the window opens, >= 0 (null: uniform where the whole duration fits)"
     )
     duration_s: tuple[float, float] = Field(
-        (120.0, 300.0), description="[s] [lo, hi] duration (cut at the window's end)"
+        (120.0, 300.0), description="[s] [lo, hi] duration, > 0 (cut at the window's end)"
     )
     placement: Literal["demand", "uniform"] = Field(
         "demand",
@@ -416,19 +416,19 @@ class _DrawnWindow(_Strict):
 
 
 class DrawnIncidents(_Strict):
-    count: tuple[int, int] = Field((0, 0), description="[-] [lo, hi] incidents per episode (0, 0: none)")
-    edges: tuple[int, int] = Field((1, 3), description="[-] [lo, hi] edges of each incident's connected stretch")
+    count: tuple[int, int] = Field((0, 0), description="[-] [lo, hi] incidents per episode, within [0, 64] (0, 0: none)")
+    edges: tuple[int, int] = Field((1, 3), description="[-] [lo, hi] edges of each incident's connected stretch, within [1, 32]")
     both_directions: float = Field(
         0.5, ge=0.0, le=1.0, description="[-] probability that the stretch's opposite direction is hit too"
     )
     jam_fraction: tuple[float, float] = Field(
-        (0.6, 0.8), description="[-] [lo, hi] standing queue, share of capacity (what sensing sees), in [0, 1)"
+        (0.6, 0.8), description="[-] [lo, hi] standing queue, share of capacity (what sensing sees), within [0, 0.99]"
     )
     speed_factor: tuple[float, float] = Field(
-        (1.0, 1.0), description="[-] [lo, hi] multiplies free speed, in (0, 1] (invisible to the twin by itself)"
+        (1.0, 1.0), description="[-] [lo, hi] multiplies free speed, within (0, 1] (invisible to the twin by itself)"
     )
     capacity_factor: tuple[float, float] = Field(
-        (1.0, 1.0), description="[-] [lo, hi] multiplies lanes, in (0, 1] (the twin sees only the queues it causes)"
+        (1.0, 1.0), description="[-] [lo, hi] multiplies lanes, within (0, 1] (the twin sees only the queues it causes)"
     )
     phase: str | None = _DrawnWindow.model_fields["phase"]
     start_s: tuple[float, float] | None = _DrawnWindow.model_fields["start_s"]
@@ -448,10 +448,10 @@ class DrawnIncidents(_Strict):
 
 
 class DrawnSurges(_Strict):
-    count: tuple[int, int] = Field((0, 0), description="[-] [lo, hi] volume surges per episode (0, 0: none)")
-    vehicles: tuple[int, int] = Field((20, 40), description="[-] [lo, hi] extra background vehicles of a surge")
+    count: tuple[int, int] = Field((0, 0), description="[-] [lo, hi] volume surges per episode, within [0, 64] (0, 0: none)")
+    vehicles: tuple[int, int] = Field((20, 40), description="[-] [lo, hi] extra background vehicles of a surge, within [1, 100000]")
     radius_m: tuple[float, float] = Field(
-        (150.0, 250.0), description="[m] [lo, hi] the surge's area: edges whose midpoint is this near its centre node"
+        (150.0, 250.0), description="[m] [lo, hi] the surge's area: edges whose midpoint is this near its centre node, within (0, 1e5]"
     )
     respawn_s: float = Field(
         60.0, gt=0.0, le=1e5,
@@ -474,7 +474,7 @@ class DrawnSurges(_Strict):
 
 class DrawnOutages(_Strict):
     count: tuple[int, int] = Field(
-        (0, 0), description="[-] [lo, hi] RSU outages per episode, each on a different RSU (0, 0: none)"
+        (0, 0), description="[-] [lo, hi] RSU outages per episode, each on a different RSU, at most the RSUs (0, 0: none)"
     )
     phase: str | None = _DrawnWindow.model_fields["phase"]
     start_s: tuple[float, float] | None = _DrawnWindow.model_fields["start_s"]
