@@ -381,3 +381,15 @@ def test_frame_shows_active_disruptions():
         env.step({})
     cleared = magenta(env.render())  # the legend's sample is left
     assert active > cleared + 1000
+
+
+def test_drawn_incidents_on_the_micro_backend():
+    pytest.importorskip("highway_env")
+    over = {"incidents": {"count": [1, 1], "edges": [2, 2], "phase": None, "start_s": [20, 20]}}
+    sim = Simulator(load_config("paper_campus", {"horizon_s": 60, "traffic": {"backend": "micro"}, "disruptions": over}))
+    sim.reset(0)
+    start, end, edges, *_ = sim.disruptions.incidents()[0]
+    sim.run(start + 1)
+    tr = sim.traffic
+    queued = tr._stalled[tr.veh.active[tr._stalled]]
+    assert len(queued) and np.isin(tr.veh.edge[queued], edges).all()

@@ -146,7 +146,6 @@ class Disruptions:
     # ------------------------------------------------------------------ drawing
     def draw(self, seed: np.random.SeedSequence) -> None:
         """Draw a fresh schedule; ``seed`` is the disruptions' child of the episode's SeedSequence."""
-        ss_inc, ss_sur, ss_out, ss_place = seed.spawn(4)
         e, i_max, s_max, o_max = self.net.num_edges, self.max_incidents, self.max_surges, self.max_outages
         # incidents
         self.n_incidents = 0
@@ -169,10 +168,12 @@ class Disruptions:
         self.outage_start_s = np.zeros(o_max)  # (O,) [s]
         self.outage_end_s = np.zeros(o_max)  # (O,) [s]
         self.outage_rsu = np.full(o_max, -1, np.int64)  # (O,) RSU index
-        self.rng_place = np.random.default_rng(ss_place)  # surge vehicles' places during the episode
+        self.rng_place = None  # surge vehicles' places during the episode
         if not self.enabled:
-            self.breakpoints = np.concatenate([self.static_points, np.full(self.n_points - len(self.static_points), np.inf)])
+            self.breakpoints = self.static_points.copy()
             return
+        ss_inc, ss_sur, ss_out, ss_place = seed.spawn(4)
+        self.rng_place = np.random.default_rng(ss_place)
         self._draw_incidents(np.random.default_rng(ss_inc))
         self._draw_surges(np.random.default_rng(ss_sur))
         self._draw_outages(np.random.default_rng(ss_out))
