@@ -199,8 +199,35 @@ def test_drawn_incident_holds_a_queue_sensors_see():
     sim.run(inc["start_s"] + 1)
     k = sim.traffic.density()[edges] / sim.net.k_max_vpm[edges]
     assert (k >= inc["jam_fraction"] - 0.2).all()
+    # a CAV on the first edge measures it
+    e0 = edges[:1]
+    xy = sim.net.node_xy[sim.net.edge_src[e0]]
+    sim.twin.sense(sim.t, sim.sensor_counts(), e0, xy)
+    assert sim.twin.k_hat[e0[0]] == sim.traffic.density()[e0[0]]
+    assert sim.twin.k_hat[e0[0]] / sim.net.k_max_vpm[e0[0]] >= inc["jam_fraction"] - 0.2
     sim.run(inc["end_s"] + 1)
     assert not sim.traffic.veh.active[sim.traffic._stalled].any()
+
+
+def test_a_speed_drop_alone_is_invisible_to_the_twin():
+    """Without traffic, a speed factor changes no count: every sensor reads what it would read
+    without the incident (so the README's defaults use jam_fraction, which sensors count)."""
+    over = {"incidents": {"count": [2, 2], "jam_fraction": [0.0, 0.0], "speed_factor": [0.2, 0.2],
+                          "phase": None, "start_s": [0, 0], "duration_s": [900, 900]}}
+    k_hat = []
+    for drawn in ({}, over):
+        sim = Simulator(load_config("paper_campus", {"traffic": {"n_vehicles": 0, "volume": [], "incidents": []},
+                                                     "fleet": {"n_cavs": 1}, "horizon_s": 900, "disruptions": drawn}))
+        sim.reset(0)
+        sim.run(60.0)
+        k_hat.append(sim.twin.k_hat.copy())
+        if drawn:
+            slow = sim.traffic.speed_factor < 1
+            assert slow.sum() >= 2  # the incident is there ...
+            counts = sim.sensor_counts()
+            assert counts[slow & (np.arange(len(counts)) != sim.cav_edge[0])].sum() == 0  # ... sensors count nothing on it
+    # ... and the twin holds one car (the CAV) at most, with or without the incident
+    assert np.count_nonzero(k_hat[0]) <= 1 and np.count_nonzero(k_hat[1]) <= 1
 
 
 def test_surge_adds_vehicles_in_its_area_and_removes_them_at_its_end():

@@ -2,7 +2,8 @@
 
 A tick of ``dt`` seconds:
 
-1. the traffic schedule (volume, incidents) is applied for the current time;
+1. the traffic schedule (volume, incidents, drawn disruptions; RSU outages in the twin) is
+   applied for the current time;
 2. every vehicle moves (:class:`~carshare_env.core.traffic.Traffic`); CAVs enter the edges
    they were given;
 3. the clock advances; RSUs and CAVs sense, and the twin updates (:class:`DigitalTwin`);
@@ -17,7 +18,8 @@ path under the AoI-weighted travel time (β = ``routing.beta``), loaded CAVs und
 
 Randomness: ``reset(seed)`` splits one ``SeedSequence`` into independent generators for
 traffic, demand, sensing and the fleet's start, so two policies run on the same seed see the
-same background traffic draws.
+same background traffic draws. A fifth child, appended after those four (which so stay as
+they were), draws the episode's disruptions (:mod:`~carshare_env.core.disruptions`).
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 Every vehicle, background or CAV, is a row of the struct-of-arrays :class:`Vehicles`. Rows
 ``0 … n_cavs-1`` are the CAVs; the rest are background vehicles that turn at random at every
-intersection, like AWSIM's RandomTrafficSimulator.
+intersection, like AWSIM's RandomTrafficSimulator: the scheduled volume's rows, then the rows
+of drawn volume surges (``disruptions.surges``), then the stopped vehicles of incident queues.
 
 Model (one tick of ``dt`` seconds)
 ----------------------------------

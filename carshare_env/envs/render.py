@@ -338,33 +338,22 @@ class Renderer:
         self._built = True
 
     def _rsus(self) -> list[tuple[np.ndarray, float | None, str]]:
-        net = self.sim.net
-        out = []
-        for rsu in self.sim.cfg.sensing.rsus:
-            if rsu.node is not None:
-                xy = net.node_xy[net.node_index(rsu.node)]
-            elif rsu.x_m is not None and rsu.y_m is not None:
-                xy = np.array([rsu.x_m, rsu.y_m], float)
-            elif rsu.edges:  # an edge-list RSU: at the middle of its first edge
-                e = net.edge_index(*rsu.edges[0])
-                xy = 0.5 * (net.node_xy[net.edge_src[e]] + net.node_xy[net.edge_dst[e]])
-            else:
-                continue
-            out.append((np.asarray(xy, float), rsu.range_m, rsu.name))
-        return out
+        return [(xy, rsu.range_m, rsu.name) for rsu, xy in zip(self.sim.cfg.sensing.rsus, self._rsu_positions())
+                if np.isfinite(xy).all()]
 
     def _rsu_positions(self) -> np.ndarray:
-        """(R, 2) where each RSU is drawn (NaN: an RSU without a drawn position)."""
+        """(R, 2) where each RSU is drawn: its node or position, an edge-list RSU at the middle
+        of its first edge (NaN: none of these)."""
+        net = self.sim.net
         out = np.full((len(self.sim.cfg.sensing.rsus), 2), np.nan)
-        by_name = {}
-        for xy, _, name in self._rsus():
-            by_name.setdefault(name, []).append(xy)
-        seen: dict[str, int] = {}
         for i, rsu in enumerate(self.sim.cfg.sensing.rsus):
-            k = seen.get(rsu.name, 0)
-            if k < len(by_name.get(rsu.name, ())):
-                out[i] = by_name[rsu.name][k]
-                seen[rsu.name] = k + 1
+            if rsu.node is not None:
+                out[i] = net.node_xy[net.node_index(rsu.node)]
+            elif rsu.x_m is not None and rsu.y_m is not None:
+                out[i] = rsu.x_m, rsu.y_m
+            elif rsu.edges:
+                e = net.edge_index(*rsu.edges[0])
+                out[i] = 0.5 * (net.node_xy[net.edge_src[e]] + net.node_xy[net.edge_dst[e]])
         return out
 
     def _update_disruptions(self) -> None:
