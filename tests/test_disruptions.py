@@ -420,3 +420,10 @@ def test_drawn_incidents_on_the_micro_backend():
     tr = sim.traffic
     queued = tr._stalled[tr.veh.active[tr._stalled]]
     assert len(queued) and np.isin(tr.veh.edge[queued], edges).all()
+
+
+def test_nothing_is_drawn_in_a_phase_past_the_horizon():
+    sim = Simulator(load_config("paper_campus", {"horizon_s": 240, "disruptions": ALL}))
+    sim.reset(0)
+    assert sim.disruptions_table() == []
+    sim.run()

@@ -201,6 +201,12 @@ class Disruptions:
         end = min(we, max(start + dt, round((start + dur) / dt) * dt))
         return float(start), float(end)
 
+    def _count(self, rng: np.random.Generator, sub) -> int:
+        """How many to draw: uniform in ``count``; none when the window lies past the horizon."""
+        n = int(rng.integers(sub.count[0], sub.count[1] + 1))
+        ws, we = self.windows[sub.phase]
+        return n if we - ws >= self.cfg.traffic.dt_s else 0
+
     def _pick(self, rng: np.random.Generator, weight: np.ndarray | None, n: int) -> int:
         if weight is None or weight.sum() <= 0:
             return int(rng.integers(n))
@@ -209,7 +215,7 @@ class Disruptions:
     def _draw_incidents(self, rng: np.random.Generator) -> None:
         cfg, net = self.cfg.disruptions.incidents, self.net
         weight = self.edge_weight if cfg.placement == "demand" else None
-        n = int(rng.integers(cfg.count[0], cfg.count[1] + 1))
+        n = self._count(rng, cfg)
         for i in range(n):
             start, end = self._interval(rng, cfg)
             stretch = [self._pick(rng, weight, net.num_edges)]
@@ -238,7 +244,7 @@ class Disruptions:
     def _draw_surges(self, rng: np.random.Generator) -> None:
         cfg, net = self.cfg.disruptions.surges, self.net
         weight = self.node_weight if cfg.placement == "demand" else None
-        n = int(rng.integers(cfg.count[0], cfg.count[1] + 1))
+        n = self._count(rng, cfg)
         for j in range(n):
             start, end = self._interval(rng, cfg)
             center = self._pick(rng, weight, net.num_nodes)
@@ -253,7 +259,7 @@ class Disruptions:
 
     def _draw_outages(self, rng: np.random.Generator) -> None:
         cfg = self.cfg.disruptions.rsu_outages
-        n = int(rng.integers(cfg.count[0], cfg.count[1] + 1))
+        n = self._count(rng, cfg)
         if n:
             self.outage_rsu[:n] = rng.choice(len(self.rsu_names), size=n, replace=False)
         for k in range(n):
