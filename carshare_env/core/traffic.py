@@ -226,16 +226,26 @@ class BackgroundPopulation:
         as there is room; they count in density, block space, and vanish when it clears."""
         veh, net = self.veh, self.net
         veh.active[self._stalled] = False
-        free_rows = iter(self._stalled)
+        used = 0  # rows of self._stalled taken so far, in order
         counts = self.count()
         for edges, frac in self.schedule.jams(t):
-            for e in edges:
-                n = int(min(np.floor(frac * self.capacity[e]), max(0, self.capacity[e] - counts[e])))
-                for k in range(n):
-                    r = next(free_rows)
-                    veh.edge[r], veh.pos_m[r], veh.active[r] = e, net.length_m[e] * (k + 0.5) / n, True
-                    veh.wait_s[r] = 0.0
-                counts[e] += n
+            if len(np.unique(edges)) < len(edges):  # an edge listed twice: one at a time
+                groups = [edges[i : i + 1] for i in range(len(edges))]
+            else:
+                groups = [edges]
+            for grp in groups:
+                cap = self.capacity[grp]
+                n = np.minimum(np.floor(frac * cap), np.maximum(0, cap - counts[grp])).astype(np.int64)
+                total = int(n.sum())
+                if not total:
+                    continue
+                rows = self._stalled[used : used + total]
+                used += total
+                e = np.repeat(grp, n)
+                k = np.arange(total) - np.repeat(np.cumsum(n) - n, n)  # index within its edge's queue
+                veh.edge[rows], veh.pos_m[rows], veh.active[rows] = e, net.length_m[e] * (k + 0.5) / n.repeat(n), True
+                veh.wait_s[rows] = 0.0
+                counts[grp] += n
 
     def _draw_exits(self, edges: np.ndarray, free: np.ndarray) -> np.ndarray:
         succ = self.turns.succ[edges]
