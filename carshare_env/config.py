@@ -393,26 +393,31 @@ def _check_range(owner: str, name: str, value: tuple | None, lo: float, hi: floa
         raise ValueError(f"{owner}.{name} = [{a}, {b}]: the low end is above the high end")
 
 
-class _DrawnWindow(_Strict):
-    """When a drawn disruption happens: inside a named traffic phase (or the whole episode)."""
+# when and where a drawn disruption happens: the fields every kind shares
+def _phase_field() -> Any:
+    return Field("congestion", description="drawn inside this traffic phase's window (null: the whole episode)")
 
-    phase: str | None = Field(
-        "congestion", description="drawn inside this traffic phase's window (null: the whole episode)"
-    )
-    start_s: tuple[float, float] | None = Field(
+
+def _start_field() -> Any:
+    return Field(
         None, description="[s] [lo, hi] start after the window opens, >= 0 (null: uniform where the whole duration fits)"
     )
-    duration_s: tuple[float, float] = Field(
-        (120.0, 300.0), description="[s] [lo, hi] duration, > 0 (cut at the window's end)"
-    )
-    placement: Literal["demand", "uniform"] = Field(
+
+
+def _duration_field() -> Any:
+    return Field((120.0, 300.0), description="[s] [lo, hi] duration, > 0 (cut at the window's end)")
+
+
+def _placement_field() -> Any:
+    return Field(
         "demand",
         description="where: weighted by the edges' use on free-flow fastest pickup <-> drop-off paths, or uniform",
     )
 
-    def _check_window(self, owner: str) -> None:
-        _check_range(owner, "start_s", self.start_s, 0.0, 1e7)
-        _check_range(owner, "duration_s", self.duration_s, 0.0, 1e7, open_lo=True)
+
+def _check_window(owner: str, sub: Any) -> None:
+    _check_range(owner, "start_s", sub.start_s, 0.0, 1e7)
+    _check_range(owner, "duration_s", sub.duration_s, 0.0, 1e7, open_lo=True)
 
 
 class DrawnIncidents(_Strict):
@@ -430,10 +435,10 @@ class DrawnIncidents(_Strict):
     capacity_factor: tuple[float, float] = Field(
         (1.0, 1.0), description="[-] [lo, hi] multiplies lanes, within (0, 1] (the twin sees only the queues it causes)"
     )
-    phase: str | None = _DrawnWindow.model_fields["phase"]
-    start_s: tuple[float, float] | None = _DrawnWindow.model_fields["start_s"]
-    duration_s: tuple[float, float] = _DrawnWindow.model_fields["duration_s"]
-    placement: Literal["demand", "uniform"] = _DrawnWindow.model_fields["placement"]
+    phase: str | None = _phase_field()
+    start_s: tuple[float, float] | None = _start_field()
+    duration_s: tuple[float, float] = _duration_field()
+    placement: Literal["demand", "uniform"] = _placement_field()
 
     @model_validator(mode="after")
     def _check(self) -> DrawnIncidents:
@@ -443,7 +448,7 @@ class DrawnIncidents(_Strict):
         _check_range(where, "jam_fraction", self.jam_fraction, 0.0, 0.99)
         _check_range(where, "speed_factor", self.speed_factor, 0.0, 1.0, open_lo=True)
         _check_range(where, "capacity_factor", self.capacity_factor, 0.0, 1.0, open_lo=True)
-        _DrawnWindow._check_window(self, where)
+        _check_window(where, self)
         return self
 
 
@@ -457,10 +462,10 @@ class DrawnSurges(_Strict):
         60.0, gt=0.0, le=1e5,
         description="[s] surge vehicles are trips that start in the area and leave the map after this long (then start again)",
     )
-    phase: str | None = _DrawnWindow.model_fields["phase"]
-    start_s: tuple[float, float] | None = _DrawnWindow.model_fields["start_s"]
-    duration_s: tuple[float, float] = _DrawnWindow.model_fields["duration_s"]
-    placement: Literal["demand", "uniform"] = _DrawnWindow.model_fields["placement"]
+    phase: str | None = _phase_field()
+    start_s: tuple[float, float] | None = _start_field()
+    duration_s: tuple[float, float] = _duration_field()
+    placement: Literal["demand", "uniform"] = _placement_field()
 
     @model_validator(mode="after")
     def _check(self) -> DrawnSurges:
@@ -468,7 +473,7 @@ class DrawnSurges(_Strict):
         _check_range(where, "count", self.count, 0, 64)
         _check_range(where, "vehicles", self.vehicles, 1, 100_000)
         _check_range(where, "radius_m", self.radius_m, 0.0, 1e5, open_lo=True)
-        _DrawnWindow._check_window(self, where)
+        _check_window(where, self)
         return self
 
 
@@ -476,14 +481,14 @@ class DrawnOutages(_Strict):
     count: tuple[int, int] = Field(
         (0, 0), description="[-] [lo, hi] RSU outages per episode, each on a different RSU, at most the RSUs (0, 0: none)"
     )
-    phase: str | None = _DrawnWindow.model_fields["phase"]
-    start_s: tuple[float, float] | None = _DrawnWindow.model_fields["start_s"]
-    duration_s: tuple[float, float] = _DrawnWindow.model_fields["duration_s"]
+    phase: str | None = _phase_field()
+    start_s: tuple[float, float] | None = _start_field()
+    duration_s: tuple[float, float] = _duration_field()
 
     @model_validator(mode="after")
     def _check(self) -> DrawnOutages:
         _check_range("disruptions.rsu_outages", "count", self.count, 0, 10_000)
-        _DrawnWindow._check_window(self, "disruptions.rsu_outages")
+        _check_window("disruptions.rsu_outages", self)
         return self
 
 

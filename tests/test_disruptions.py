@@ -427,3 +427,18 @@ def test_nothing_is_drawn_in_a_phase_past_the_horizon():
     sim.reset(0)
     assert sim.disruptions_table() == []
     sim.run()
+
+
+def test_pettingzoo_api_with_disruptions():
+    from pettingzoo.test import parallel_api_test
+
+    env = carshare_env.parallel_env("paper_campus", horizon_s=600, disruptions=ALL)
+    parallel_api_test(env, num_cycles=200)
+
+
+def test_single_agent_view_lists_the_disruptions():
+    from carshare_env.envs.single_agent import CarShareSingleAgentEnv
+
+    env = CarShareSingleAgentEnv(config=load_config("paper_campus", {"disruptions": ALL}))
+    env.reset(seed=3)
+    assert env.disruptions() == env.par.disruptions() and env.disruptions()

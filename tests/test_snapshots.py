@@ -35,6 +35,10 @@ CASES = [(name, {}) for name in scenario_names()] + [
         "incidents": {"count": [2, 3]}, "surges": {"count": [1, 2]},
         "rsu_outages": {"count": [1, 2], "phase": None, "start_s": [150, 250]},
     }, "observation": {"mode": "graph"}}),
+    ("grid_small", {"disruptions": {
+        "incidents": {"count": [1, 3], "placement": "uniform", "speed_factor": [0.5, 1.0]},
+        "surges": {"count": [1, 1], "phase": None}, "rsu_outages": {"count": [1, 2]},
+    }}),
 ]
 
 

@@ -71,6 +71,10 @@ class CarShareSingleAgentEnv(gym.Env):
         self._np_random_seed = state["np_random_seed"]
         return obs.get(self.agent), infos.get(self.agent, {})
 
+    def disruptions(self) -> list[dict]:
+        """The disruptions drawn for this episode (see :meth:`CarShareParallelEnv.disruptions`)."""
+        return self.par.disruptions()
+
     def action_masks(self) -> np.ndarray:
         return self.par._masks[0].astype(bool)
 
