@@ -103,7 +103,9 @@ class Schedule:
             )
         self.max_vehicles = int(max(self.volume_levels.max(), cfg.n_vehicles))
         # stopped vehicles of incidents with a jam_fraction: rows reserved after the background
-        self.max_stalled = int(sum(np.ceil(inc[5] * net.capacity[inc[2]]).sum() for inc in self.incidents))
+        self.max_stalled = self._fixed_stalled = int(
+            sum(np.ceil(inc[5] * net.capacity[inc[2]]).sum() for inc in self.incidents)
+        )
         self.max_surge = 0  # rows of drawn volume surges (between the background and the stopped rows)
         points = {0.0, *self.volume_times.tolist()}
         for start, end, *_ in self.incidents:
@@ -119,7 +121,7 @@ class Schedule:
             return
         jam_hi = drawn.cfg.disruptions.incidents.jam_fraction[1]
         per_edge = int(np.ceil(jam_hi * self._net_capacity_max))
-        self.max_stalled += drawn.max_incidents * drawn.max_inc_edges * per_edge
+        self.max_stalled = self._fixed_stalled + drawn.max_incidents * drawn.max_inc_edges * per_edge
         self.max_surge = drawn.max_surges * drawn.max_surge_vehicles
 
     @property
@@ -277,7 +279,8 @@ class Traffic(BackgroundPopulation):
         n_surge = self.schedule.max_surge
         self.veh = Vehicles.empty(n_cavs, n_bg + n_surge + self.schedule.max_stalled)
         self._surge_rows = np.arange(n_cavs + n_bg, n_cavs + n_bg + n_surge)  # rows of drawn surges' vehicles
-        self._surge_epoch = np.full(max(1, len(self._surge_rows)), -1, np.int64)  # batch of each surge on the map
+        drawn = self.schedule.drawn
+        self._surge_epoch = np.full(drawn.max_surges if drawn else 0, -1, np.int64)  # (S,) batch of each surge now
         self._stalled = np.arange(n_cavs + n_bg + n_surge, len(self.veh.edge))  # rows of stopped vehicles
         self.speed_factor = np.ones(net.num_edges)
         self.vfree_eff = net.speed_mps * self.speed_factor  # [m/s] free speed under incidents
