@@ -568,10 +568,12 @@ class Simulator:
         if m.n + ahead > len(m.time_s):
             m.reserve(int(min(max(1, ahead), 4096)))
         veh = tr.veh
+        n_live = tr.n_live  # rows past it are inactive until the next schedule change
         counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
         done, why, teleports = kernels.advance(
             self._ticks, self.dt, t0, max_after_s, stop_at_s, no_start_s,
-            veh.edge, veh.pos_m, veh.wait_s, veh.active, self.n_cavs, tr.stalled0, tr.capacity, tr.lanes_eff,
+            veh.edge[:n_live], veh.pos_m[:n_live], veh.wait_s[:n_live], veh.active[:n_live], self.n_cavs, tr.stalled0,
+            tr.capacity, tr.lanes_eff,
             tr.vfree_eff, net.length_m, net.k_max_vpm, tr.cfg.v_min_mps, tr.cfg.max_wait_s, tr.turns.succ,
             tr.turns.weight, tr.rng, counts, speed,
             f.next_edge, f.phase, f.pickup, f.dropoff, f.dwell_until_s, self.router.legal_by_edge,

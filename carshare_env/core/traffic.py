@@ -228,7 +228,7 @@ class BackgroundPopulation:
         as there is room; they count in density, block space, and vanish when it clears."""
         veh, net = self.veh, self.net
         veh.active[self._stalled] = False
-        used = 0  # rows of self._stalled taken so far, in order
+        used = 0  # rows of self._stalled taken so far, in order (the rest stay inactive)
         counts = self.count()
         for edges, frac in self.schedule.jams(t):
             if len(np.unique(edges)) < len(edges):  # an edge listed twice: one at a time
@@ -248,6 +248,9 @@ class BackgroundPopulation:
                 veh.edge[rows], veh.pos_m[rows], veh.active[rows] = e, net.length_m[e] * (k + 0.5) / n.repeat(n), True
                 veh.wait_s[rows] = 0.0
                 counts[grp] += n
+        # rows past the queues in use are inactive until the next schedule change: the compiled
+        # loops skip them (rows sized for the ranges' maxima cost nothing while unused)
+        self.n_live = len(veh.edge) - len(self._stalled) + used
 
     def _draw_exits(self, edges: np.ndarray, free: np.ndarray) -> np.ndarray:
         succ = self.turns.succ[edges]
@@ -295,6 +298,7 @@ class Traffic(BackgroundPopulation):
         self.stalled0 = n_cavs + n_bg + n_surge  # first row of the stopped vehicles
         v = len(self.veh.edge)
         self._scratch = (np.empty(v, np.int64), np.empty(v))  # for the compiled tick
+        self.n_live = self.stalled0  # rows the compiled loops visit (every row from n_live on is inactive)
 
     # ------------------------------------------------------------------ schedule
     def apply_schedule(self, t: float) -> None:
@@ -411,8 +415,10 @@ class Traffic(BackgroundPopulation):
         veh, net = self.veh, self.net
         counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
         entered = np.zeros(veh.n_cavs, dtype=bool)
+        n = self.n_live
         self.teleports += kernels.traffic_tick(
-            veh.edge, veh.pos_m, veh.wait_s, veh.active, veh.n_cavs, self.stalled0, cav_next_edge, cav_moving,
+            veh.edge[:n], veh.pos_m[:n], veh.wait_s[:n], veh.active[:n], veh.n_cavs, self.stalled0, cav_next_edge,
+            cav_moving,
             self.capacity, self.lanes_eff, self.vfree_eff, net.length_m, net.k_max_vpm, self.cfg.v_min_mps,
             self.cfg.dt_s, self.cfg.max_wait_s, self.turns.succ, self.turns.weight, self.rng, counts, speed,
             entered, *self._scratch,
