@@ -442,3 +442,37 @@ def test_single_agent_view_lists_the_disruptions():
     env = CarShareSingleAgentEnv(config=load_config("paper_campus", {"disruptions": ALL}))
     env.reset(seed=3)
     assert env.disruptions() == env.par.disruptions() and env.disruptions()
+
+
+def _range(lo, hi, integer=False):
+    from hypothesis import strategies as st
+
+    num = st.integers(lo, hi) if integer else st.floats(lo, hi, allow_nan=False)
+    return st.tuples(num, num).map(sorted)
+
+
+def test_draws_respect_any_ranges():
+    """Property: whatever the ranges, every drawn value lies inside them, and the schedule's
+    windows lie inside the phase (or the episode)."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(deadline=None, max_examples=25)
+    @given(count=_range(0, 4, True), edges=_range(1, 4, True), jam=_range(0.0, 0.9), speed=_range(0.1, 1.0),
+           dur=_range(1.0, 900.0), phase=st.sampled_from([None, "normal", "congestion", "post_congestion"]),
+           placement=st.sampled_from(["demand", "uniform"]), seed=st.integers(0, 2**32 - 1))
+    def check(count, edges, jam, speed, dur, phase, placement, seed):
+        over = {"incidents": {"count": count, "edges": edges, "jam_fraction": jam, "speed_factor": speed,
+                              "duration_s": dur, "phase": phase, "placement": placement}}
+        sim = campus(**over)
+        sim.reset(seed)
+        ws, we = sim.disruptions.windows[phase]
+        d = sim.disruptions
+        assert count[0] <= d.n_incidents <= count[1]
+        for start, end, e, sf, _cf, jf in d.incidents():
+            assert ws <= start < end <= we and end - start <= max(dur[1], 1.0) + 1.0
+            assert jam[0] <= jf <= jam[1] and speed[0] <= sf <= speed[1]
+            assert 1 <= len(e) <= 2 * edges[1]
+        assert (d.breakpoints[:-1] <= d.breakpoints[1:]).all()
+
+    check()
