@@ -476,3 +476,45 @@ def test_draws_respect_any_ranges():
         assert (d.breakpoints[:-1] <= d.breakpoints[1:]).all()
 
     check()
+
+
+def test_replay_on_a_graphml_map_is_bit_exact(tmp_path):
+    """Snapshot mid-episode (surges, outages and incidents active), restore into a fresh env,
+    replay the same actions: every output and the final state are the same bytes."""
+    cfg = load_config(None, {
+        "horizon_s": 400,
+        "network": {"source": "graphml", "graphml_path": _graphml_town(tmp_path / "town.graphml")},
+        "traffic": {"n_vehicles": 30, "phases": [{"name": "normal", "start_s": 0}, {"name": "congestion", "start_s": 100}]},
+        "sensing": {"rsus": [{"name": "a", "node": "n00", "range_m": 130}, {"name": "b", "node": "n33", "range_m": 130}]},
+        "fleet": {"n_cavs": 2},
+        "disruptions": {"incidents": {"count": [1, 2], "speed_factor": [0.5, 1.0]}, "surges": {"count": [1, 1]},
+                        "rsu_outages": {"count": [1, 2]}},
+    })
+    env = carshare_env.parallel_env(config=cfg)
+    obs, _ = env.reset(seed=8)
+    rng = np.random.default_rng(0)
+
+    def act(o):
+        return {a: int(rng.choice(np.flatnonzero(x["action_mask"]))) for a, x in o.items()}
+
+    while env.sim.t < 180:
+        obs = env.step(act(obs))[0]
+    snap = pickle.dumps(env.state_dict())
+    actions, outs = [], []
+    while env.agents:
+        actions.append(act(obs))
+        res = env.step(actions[-1])
+        obs = res[0]
+        outs.append(pickle.dumps(res))
+    fresh = carshare_env.parallel_env(config=cfg)
+    fresh.load_state_dict(pickle.loads(snap))
+    assert [pickle.dumps(fresh.step(a)) for a in actions] == outs
+
+    def final(sim):
+        veh = sim.traffic.veh
+        arrays = {**sim.metrics.as_dict(), **{f"task_{k}": v for k, v in sim.task_log.table().items()},
+                  "edge": veh.edge, "pos_m": veh.pos_m, "active": veh.active, "u_prime": sim.twin.u_prime,
+                  "k_hat": sim.twin.k_hat, "rsu_covered": sim.twin.rsu_covered}
+        return {k: np.ascontiguousarray(v).tobytes() for k, v in arrays.items()}
+
+    assert final(fresh.sim) == final(env.sim)
