@@ -518,3 +518,15 @@ def test_replay_on_a_graphml_map_is_bit_exact(tmp_path):
         return {k: np.ascontiguousarray(v).tobytes() for k, v in arrays.items()}
 
     assert final(fresh.sim) == final(env.sim)
+
+
+def test_breakpoints_have_room_for_the_longest_surges():
+    """Surges at their longest duration, a whole multiple of respawn_s: every start, respawn
+    and end fits the breakpoint array sized for the maxima."""
+    sim = campus(surges={"count": [3, 3], "duration_s": [300, 300], "respawn_s": 60, "phase": None})
+    for seed in range(20):
+        sim.reset(seed)
+        d = sim.disruptions
+        for j in range(3):
+            a, b = d.surge_start_s[j], d.surge_end_s[j]
+            assert np.isin(np.append(a + 60 * np.arange(int(np.ceil((b - a) / 60))), b), d.breakpoints).all()

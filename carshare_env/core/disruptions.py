@@ -139,7 +139,9 @@ class Disruptions:
             self.edge_weight = use  # (E,) [-]
             self.node_weight = np.bincount(net.edge_dst, weights=use, minlength=net.num_nodes)  # (N,)
         # breakpoints: the static ones, then every start, end and respawn (inf padded)
-        respawns = int(np.ceil(sur.duration_s[1] / sur.respawn_s)) if self.max_surges else 0
+        # (a surge lasts at most its longest duration plus the rounding to whole ticks)
+        longest = sur.duration_s[1] + 2 * cfg.traffic.dt_s
+        respawns = int(np.ceil(longest / sur.respawn_s)) + 1 if self.max_surges else 0
         self.n_points = len(self.static_points) + 2 * self.max_incidents + self.max_surges * (respawns + 1) + 2 * self.max_outages
         self.draw(np.random.SeedSequence(0))
 
