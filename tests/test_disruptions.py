@@ -429,6 +429,7 @@ def test_nothing_is_drawn_in_a_phase_past_the_horizon():
     sim.run()
 
 
+@pytest.mark.filterwarnings("ignore:reset\\(options=")  # the API test passes options the env has not
 def test_pettingzoo_api_with_disruptions():
     from pettingzoo.test import parallel_api_test
 
