@@ -9,6 +9,9 @@
   positions mapped onto the edge (:meth:`DigitalTwin.counts_from_positions`, micro backend). With ``miss_prob`` each vehicle is missed with that probability; with
   ``delay_s`` the twin receives the data that many seconds late (so AoI starts at the delay).
 - ``AoI_m(t) = t − u'_m``; at reset ``k_hat = 0`` (free flow) and ``u' = 0``.
+- RSU outages (:meth:`DigitalTwin.set_rsus_down`, drawn per episode): ``rsu_covered`` is the
+  coverage of the *working* RSUs, so an out RSU's edges lose the RSU flag, age, join the
+  ``uncovered`` AoI edge set and become ``aoi_patrol`` targets until it is back.
 """
 
 from __future__ import annotations
