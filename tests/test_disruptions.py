@@ -531,3 +531,21 @@ def test_breakpoints_have_room_for_the_longest_surges():
         for j in range(3):
             a, b = d.surge_start_s[j], d.surge_end_s[j]
             assert np.isin(np.append(a + 60 * np.arange(int(np.ceil((b - a) / 60))), b), d.breakpoints).all()
+
+
+def test_demand_usage_samples_many_weighted_origins():
+    """More origins than MAX_SOURCES, some of weight 0: a fixed sample of the weighted ones."""
+    from carshare_env.core.disruptions import MAX_SOURCES
+
+    sim = Simulator(load_config("grid_small"))
+    net = sim.net
+    n = net.num_nodes
+    assert n > MAX_SOURCES // 2
+    for copies, zeros in ((2, 20), (3, 10)):  # 52 weighted of 72 (no sample needed); 98 of 108 (a sample)
+        origins = np.tile(np.arange(n), copies)
+        w = np.ones(len(origins))
+        w[:zeros] = 0.0
+        a = demand_edge_usage(net, origins, w, np.arange(n), np.ones(n))
+        b = demand_edge_usage(net, origins, w, np.arange(n), np.ones(n))
+        np.testing.assert_array_equal(a, b)
+        assert (a > 0).sum() > net.num_edges // 2

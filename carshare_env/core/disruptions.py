@@ -68,7 +68,9 @@ def demand_edge_usage(
     each edge (origin weight x destination weight; at most :data:`MAX_SOURCES` origins, a fixed
     sample by weight beyond that). Parallel edges: the faster one carries the path."""
     usage = np.zeros(net.num_edges)
-    o_w = o_w / o_w.sum() if o_w.sum() > 0 else np.ones(len(origins)) / max(1, len(origins))
+    if o_w.sum() <= 0:
+        o_w = np.ones(len(origins))
+    origins, o_w = origins[o_w > 0], o_w[o_w > 0] / o_w.sum()
     if len(origins) > MAX_SOURCES:  # build-time sample, the same for every episode
         keep = np.random.default_rng(0).choice(len(origins), MAX_SOURCES, replace=False, p=o_w)
         origins, o_w = origins[keep], o_w[keep] / o_w[keep].sum()
