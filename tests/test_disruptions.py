@@ -549,3 +549,17 @@ def test_demand_usage_samples_many_weighted_origins():
         b = demand_edge_usage(net, origins, w, np.arange(n), np.ones(n))
         np.testing.assert_array_equal(a, b)
         assert (a > 0).sum() > net.num_edges // 2
+
+
+def test_evaluated_policies_meet_the_same_disruptions():
+    import carshare_baselines  # noqa: F401  fills the policy registry
+    from carshare_env.evaluation.runner import run_jobs
+
+    cfg = load_config("paper_campus", {"horizon_s": 600, "disruptions": ALL})
+    results = run_jobs(cfg, ["aoi_shortest_path", "shortest_path", "random"], [1, 2], workers=1)
+    by_seed: dict[int, list] = {}
+    for r in results:
+        by_seed.setdefault(r.seed, []).append(r.disruptions)
+    for seed, tables in by_seed.items():
+        assert len(tables) == 3 and tables[0] and all(t == tables[0] for t in tables), seed
+    assert by_seed[1] != by_seed[2]
