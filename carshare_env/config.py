@@ -426,6 +426,9 @@ class DrawnIncidents(_Strict):
     both_directions: float = Field(
         0.5, ge=0.0, le=1.0, description="[-] probability that the stretch's opposite direction is hit too"
     )
+    uncovered_only: bool = Field(
+        False, description="only on edges no RSU covers (where only a CAV that drives by sees the queue)"
+    )
     jam_fraction: tuple[float, float] = Field(
         (0.6, 0.8), description="[-] [lo, hi] standing queue, share of capacity (what sensing sees), within [0, 0.99]"
     )

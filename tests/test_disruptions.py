@@ -563,3 +563,15 @@ def test_evaluated_policies_meet_the_same_disruptions():
     for seed, tables in by_seed.items():
         assert len(tables) == 3 and tables[0] and all(t == tables[0] for t in tables), seed
     assert by_seed[1] != by_seed[2]
+
+
+@pytest.mark.parametrize("placement", ["demand", "uniform"])
+def test_uncovered_only_keeps_incidents_away_from_rsus(placement):
+    sim = campus(incidents={"count": [3, 3], "edges": [3, 3], "both_directions": 1.0, "uncovered_only": True,
+                            "placement": placement})
+    covered = sim.twin.rsu_table.any(0)
+    assert covered.any()
+    for seed in range(15):
+        sim.reset(seed)
+        edges = np.concatenate([e for *_, e, _a, _b, _c in sim.disruptions.incidents()])
+        assert len(edges) and not covered[edges].any()

@@ -113,12 +113,16 @@ class Disruptions:
     snapshots carry them (this is a container of the simulator)."""
 
     _snapshot_static = (
-        "cfg", "net", "edge_weight", "node_weight", "windows", "static_points", "edge_mid", "rsu_names",
+        "cfg", "net", "edge_weight", "node_weight", "windows", "static_points", "edge_mid", "rsu_names", "rsu_covered",
         "max_incidents", "max_inc_edges", "max_surges", "max_surge_vehicles", "max_outages", "n_points",
     )
 
-    def __init__(self, cfg: CarShareConfig, net: RoadNetwork, static_points: np.ndarray) -> None:
+    def __init__(
+        self, cfg: CarShareConfig, net: RoadNetwork, static_points: np.ndarray, rsu_covered: np.ndarray | None = None,
+    ) -> None:
         self.cfg, self.net = cfg, net
+        # (E,) bool: edges an RSU covers (by design, outages aside): incidents.uncovered_only avoids them
+        self.rsu_covered = np.zeros(net.num_edges, bool) if rsu_covered is None else np.asarray(rsu_covered, bool)
         d = cfg.disruptions
         inc, sur, out = d.incidents, d.surges, d.rsu_outages
         self.enabled = d.enabled
@@ -219,6 +223,14 @@ class Disruptions:
     def _draw_incidents(self, rng: np.random.Generator) -> None:
         cfg, net = self.cfg.disruptions.incidents, self.net
         weight = self.edge_weight if cfg.placement == "demand" else None
+        if cfg.uncovered_only:  # only where no RSU sees (none such: nothing is drawn)
+            allowed = ~self.rsu_covered
+            if not allowed.any():
+                self.n_incidents = 0
+                return
+            weight = allowed.astype(np.float64) if weight is None else np.where(allowed, weight, 0.0)
+            if weight.sum() <= 0:  # demand never uses an uncovered edge: uniform among them
+                weight = allowed.astype(np.float64)
         n = self._count(rng, cfg)
         for i in range(n):
             start, end = self._interval(rng, cfg)
@@ -230,6 +242,8 @@ class Disruptions:
                 nxt = net.out_edges[net.out_ptr[head] : net.out_ptr[head + 1]]
                 taken = stretch + [int(net.reverse_edge[x]) for x in stretch]
                 nxt = nxt[~np.isin(nxt, taken)]
+                if cfg.uncovered_only:
+                    nxt = nxt[~self.rsu_covered[nxt]]
                 if not len(nxt):
                     break
                 w = None if weight is None else weight[nxt] + 1e-12
@@ -237,7 +251,8 @@ class Disruptions:
             both = rng.random() < cfg.both_directions
             edges = list(stretch)
             if both:
-                edges += [int(net.reverse_edge[x]) for x in stretch if net.reverse_edge[x] >= 0]
+                edges += [int(r) for r in net.reverse_edge[stretch]
+                          if r >= 0 and not (cfg.uncovered_only and self.rsu_covered[r])]
             self.inc_start_s[i], self.inc_end_s[i] = start, end
             self.inc_jam_fraction[i] = rng.uniform(*cfg.jam_fraction)
             self.inc_speed_factor[i] = rng.uniform(*cfg.speed_factor)

@@ -110,7 +110,7 @@ class Simulator:
         self._meso = type(self.traffic) is Traffic  # the compiled loops know the mesoscopic model only
         self.twin = DigitalTwin(cfg.sensing, self.net, cfg.traffic.v_min_mps)
         # disruptions drawn per episode (config 'disruptions'): schedule entries the traffic reads
-        self.disruptions = Disruptions(cfg, self.net, self.traffic.schedule.static_breakpoints)
+        self.disruptions = Disruptions(cfg, self.net, self.traffic.schedule.static_breakpoints, self.twin.rsu_covered)
         self.traffic.schedule.attach_drawn(self.disruptions)
         self._outages = self.disruptions.max_outages > 0
         self.tasks_source = make_task_source(cfg.demand, self.net)
