@@ -2,7 +2,8 @@
 
 A tick of ``dt`` seconds:
 
-1. the traffic schedule (volume, incidents) is applied for the current time;
+1. the traffic schedule (volume, incidents, drawn disruptions; RSU outages in the twin) is
+   applied for the current time;
 2. every vehicle moves (:class:`~carshare_env.core.traffic.Traffic`); CAVs enter the edges
    they were given;
 3. the clock advances; RSUs and CAVs sense, and the twin updates (:class:`DigitalTwin`);
@@ -17,7 +18,8 @@ path under the AoI-weighted travel time (β = ``routing.beta``), loaded CAVs und
 
 Randomness: ``reset(seed)`` splits one ``SeedSequence`` into independent generators for
 traffic, demand, sensing and the fleet's start, so two policies run on the same seed see the
-same background traffic draws.
+same background traffic draws. A fifth child, appended after those four (which so stay as
+they were), draws the episode's disruptions (:mod:`~carshare_env.core.disruptions`).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from carshare_env.config import CarShareConfig, ConfigError, load_config
 from carshare_env.core import kernels, snapshot
 from carshare_env.core.backends import make_traffic
 from carshare_env.core.demand import ScriptedTrips, make_task_source
+from carshare_env.core.disruptions import Disruptions
 from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP, Fleet, TaskLog
 from carshare_env.core.network import RoadNetwork, build_network
 from carshare_env.core.routing import Router
@@ -106,6 +109,10 @@ class Simulator:
         self.traffic = make_traffic(cfg.traffic, self.net, self.n_cavs)
         self._meso = type(self.traffic) is Traffic  # the compiled loops know the mesoscopic model only
         self.twin = DigitalTwin(cfg.sensing, self.net, cfg.traffic.v_min_mps)
+        # disruptions drawn per episode (config 'disruptions'): schedule entries the traffic reads
+        self.disruptions = Disruptions(cfg, self.net, self.traffic.schedule.static_breakpoints, self.twin.rsu_covered)
+        self.traffic.schedule.attach_drawn(self.disruptions)
+        self._outages = self.disruptions.max_outages > 0
         self.tasks_source = make_task_source(cfg.demand, self.net)
         self.phase_names = self.traffic.schedule.phase_names
         self._phase_starts = self.traffic.schedule.phase_starts.astype(np.float64)
@@ -133,10 +140,13 @@ class Simulator:
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | np.random.SeedSequence | None = None) -> None:
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        rngs = dict(zip(SUBSYSTEMS, (np.random.default_rng(s) for s in ss.spawn(len(SUBSYSTEMS)))))
+        # the disruptions' child comes last, so the subsystems' draws are those of spawn(4)
+        *children, drawn_ss = ss.spawn(len(SUBSYSTEMS) + 1)
+        rngs = dict(zip(SUBSYSTEMS, (np.random.default_rng(s) for s in children)))
         self.rngs = rngs
         self._route_cache.clear()
         c = self.n_cavs
+        self.disruptions.draw(drawn_ss)
         self.traffic.reset(rngs["traffic"])
         self.twin.reset(rngs["sensing"])
         self.tasks_source.reset(rngs["demand"])
@@ -164,6 +174,7 @@ class Simulator:
             self.t = min(0.0, self.t + self.dt)
         self.t = 0.0
         self._ticks = 0
+        self._apply_outages()
         self._place_cavs(rngs["fleet"])
         self.twin.sense(0.0, self.sensor_counts(), self.cav_edge, self.cav_xy())
         self._start_tasks()
@@ -464,7 +475,7 @@ class Simulator:
         if f.pending.any():
             # an external controller did not decide: the autopilot does
             self._apply_autopilot(np.flatnonzero(f.pending))
-        self.traffic.apply_schedule(self.t)
+        self._apply_schedule()
         veh, c = self.traffic.veh, self.n_cavs
         veh.wait_s[:c][f.next_edge < 0] = 0.0  # waiting for a decision is not being stuck
         e0, p0 = veh.edge[:c].copy(), veh.pos_m[:c].copy()
@@ -547,7 +558,7 @@ class Simulator:
                 self._apply_autopilot(rows)
         if f.next_edge.max() >= net.num_edges:  # the compiled loop indexes with it unchecked
             raise ValueError(f"fleet.next_edge holds an edge >= {net.num_edges}; use set_next_edges()")
-        tr.apply_schedule(self.t)
+        self._apply_schedule()
         bp = tr.schedule.breakpoints
         nxt = tr._segment  # = searchsorted(bp, t, "right"): the next breakpoint's index
         no_start_s = float(bp[nxt]) if nxt < len(bp) else math.inf
@@ -557,10 +568,12 @@ class Simulator:
         if m.n + ahead > len(m.time_s):
             m.reserve(int(min(max(1, ahead), 4096)))
         veh = tr.veh
+        n_live = tr.n_live  # rows past it are inactive until the next schedule change
         counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
         done, why, teleports = kernels.advance(
             self._ticks, self.dt, t0, max_after_s, stop_at_s, no_start_s,
-            veh.edge, veh.pos_m, veh.wait_s, veh.active, self.n_cavs, tr.stalled0, tr.capacity, tr.lanes_eff,
+            veh.edge[:n_live], veh.pos_m[:n_live], veh.wait_s[:n_live], veh.active[:n_live], self.n_cavs, tr.stalled0,
+            tr.capacity, tr.lanes_eff,
             tr.vfree_eff, net.length_m, net.k_max_vpm, tr.cfg.v_min_mps, tr.cfg.max_wait_s, tr.turns.succ,
             tr.turns.weight, tr.rng, counts, speed,
             f.next_edge, f.phase, f.pickup, f.dropoff, f.dwell_until_s, self.router.legal_by_edge,
@@ -584,6 +597,23 @@ class Simulator:
             self._record()
         else:
             m.n += done
+
+    # ------------------------------------------------------------------ schedule
+    def _apply_schedule(self) -> None:
+        """The traffic schedule at the current time, and RSU outages when a segment begins."""
+        tr = self.traffic
+        seg = tr._segment
+        tr.apply_schedule(self.t)
+        if self._outages and tr._segment != seg:
+            self._apply_outages()
+
+    def _apply_outages(self) -> None:
+        if self._outages:
+            self.twin.set_rsus_down(self.disruptions.rsus_down(self.t))
+
+    def disruptions_table(self) -> list[dict]:
+        """The disruptions drawn for this episode (see :meth:`Disruptions.table`)."""
+        return self.disruptions.table()
 
     # ------------------------------------------------------------------ snapshots
     def state_dict(self) -> dict:
