@@ -2,7 +2,8 @@
 
 Every vehicle, background or CAV, is a row of the struct-of-arrays :class:`Vehicles`. Rows
 ``0 … n_cavs-1`` are the CAVs; the rest are background vehicles that turn at random at every
-intersection, like AWSIM's RandomTrafficSimulator.
+intersection, like AWSIM's RandomTrafficSimulator: the scheduled volume's rows, then the rows
+of drawn volume surges (``disruptions.surges``), then the stopped vehicles of incident queues.
 
 Model (one tick of ``dt`` seconds)
 ----------------------------------
@@ -91,6 +92,7 @@ class Schedule:
             [first[0] if first else cfg.n_vehicles] + [v.n_vehicles for v in cfg.volume if v.time_s > 0]
         )
         self.incidents = []
+        self._net_capacity_max = int(net.capacity.max(initial=1))
         for i, inc in enumerate(cfg.incidents):
             try:
                 edges = np.array([net.edge_index(u, v) for u, v in inc.edges], dtype=np.int64)
@@ -101,11 +103,34 @@ class Schedule:
             )
         self.max_vehicles = int(max(self.volume_levels.max(), cfg.n_vehicles))
         # stopped vehicles of incidents with a jam_fraction: rows reserved after the background
-        self.max_stalled = int(sum(np.ceil(inc[5] * net.capacity[inc[2]]).sum() for inc in self.incidents))
+        self.max_stalled = self._fixed_stalled = int(
+            sum(np.ceil(inc[5] * net.capacity[inc[2]]).sum() for inc in self.incidents)
+        )
+        self.max_surge = 0  # rows of drawn volume surges (between the background and the stopped rows)
         points = {0.0, *self.volume_times.tolist()}
         for start, end, *_ in self.incidents:
             points.update((start, end))
-        self.breakpoints = np.array(sorted(points))
+        self.static_breakpoints = np.array(sorted(points))
+        self.drawn = None  # the episode's drawn disruptions (attach_drawn), read at every query
+
+    def attach_drawn(self, drawn) -> None:
+        """Read the drawn disruptions (:class:`~carshare_env.core.disruptions.Disruptions`) too;
+        rows for their queues and surges are reserved for the config ranges' maxima."""
+        self.drawn = drawn if drawn.enabled else None
+        if self.drawn is None:
+            return
+        jam_hi = drawn.cfg.disruptions.incidents.jam_fraction[1]
+        per_edge = int(np.ceil(jam_hi * self._net_capacity_max))
+        self.max_stalled = self._fixed_stalled + drawn.max_incidents * drawn.max_inc_edges * per_edge
+        self.max_surge = drawn.max_surges * drawn.max_surge_vehicles
+
+    @property
+    def breakpoints(self) -> np.ndarray:
+        """[s] times at which anything changes (sorted; inf padded when disruptions are drawn)."""
+        return self.static_breakpoints if self.drawn is None else self.drawn.breakpoints
+
+    def all_incidents(self) -> list:
+        return self.incidents if self.drawn is None else self.incidents + self.drawn.incidents()
 
     def phase_index(self, t: float) -> int:
         return int(np.searchsorted(self.phase_starts, t, side="right") - 1) if t >= 0 else 0
@@ -116,7 +141,7 @@ class Schedule:
     def factors(self, t: float, num_edges: int) -> tuple[np.ndarray, np.ndarray]:
         speed = np.ones(num_edges)
         cap = np.ones(num_edges)
-        for start, end, edges, sf, cf, _ in self.incidents:
+        for start, end, edges, sf, cf, _ in self.all_incidents():
             if start <= t < end:
                 speed[edges] *= sf
                 cap[edges] *= cf
@@ -124,7 +149,7 @@ class Schedule:
 
     def jams(self, t: float) -> list[tuple[np.ndarray, float]]:
         """(edges, jam_fraction) of the incidents active at ``t`` that hold stopped vehicles."""
-        return [(inc[2], inc[5]) for inc in self.incidents if inc[5] > 0 and inc[0] <= t < inc[1]]
+        return [(inc[2], inc[5]) for inc in self.all_incidents() if inc[5] > 0 and inc[0] <= t < inc[1]]
 
     def segment(self, t: float) -> int:
         """Index of the schedule segment containing ``t`` (changes when anything changes)."""
@@ -203,16 +228,29 @@ class BackgroundPopulation:
         as there is room; they count in density, block space, and vanish when it clears."""
         veh, net = self.veh, self.net
         veh.active[self._stalled] = False
-        free_rows = iter(self._stalled)
+        used = 0  # rows of self._stalled taken so far, in order (the rest stay inactive)
         counts = self.count()
         for edges, frac in self.schedule.jams(t):
-            for e in edges:
-                n = int(min(np.floor(frac * self.capacity[e]), max(0, self.capacity[e] - counts[e])))
-                for k in range(n):
-                    r = next(free_rows)
-                    veh.edge[r], veh.pos_m[r], veh.active[r] = e, net.length_m[e] * (k + 0.5) / n, True
-                    veh.wait_s[r] = 0.0
-                counts[e] += n
+            if len(np.unique(edges)) < len(edges):  # an edge listed twice: one at a time
+                groups = [edges[i : i + 1] for i in range(len(edges))]
+            else:
+                groups = [edges]
+            for grp in groups:
+                cap = self.capacity[grp]
+                n = np.minimum(np.floor(frac * cap), np.maximum(0, cap - counts[grp])).astype(np.int64)
+                total = int(n.sum())
+                if not total:
+                    continue
+                rows = self._stalled[used : used + total]
+                used += total
+                e = np.repeat(grp, n)
+                k = np.arange(total) - np.repeat(np.cumsum(n) - n, n)  # index within its edge's queue
+                veh.edge[rows], veh.pos_m[rows], veh.active[rows] = e, net.length_m[e] * (k + 0.5) / n.repeat(n), True
+                veh.wait_s[rows] = 0.0
+                counts[grp] += n
+        # rows past the queues in use are inactive until the next schedule change: the compiled
+        # loops skip them (rows sized for the ranges' maxima cost nothing while unused)
+        self.n_live = len(veh.edge) - len(self._stalled) + used
 
     def _draw_exits(self, edges: np.ndarray, free: np.ndarray) -> np.ndarray:
         succ = self.turns.succ[edges]
@@ -241,8 +279,12 @@ class Traffic(BackgroundPopulation):
         net, n_cavs = self.net, self.n_cavs
         self.rng = rng
         n_bg = self.schedule.max_vehicles
-        self.veh = Vehicles.empty(n_cavs, n_bg + self.schedule.max_stalled)
-        self._stalled = np.arange(n_cavs + n_bg, len(self.veh.edge))  # rows of stopped vehicles
+        n_surge = self.schedule.max_surge
+        self.veh = Vehicles.empty(n_cavs, n_bg + n_surge + self.schedule.max_stalled)
+        self._surge_rows = np.arange(n_cavs + n_bg, n_cavs + n_bg + n_surge)  # rows of drawn surges' vehicles
+        drawn = self.schedule.drawn
+        self._surge_epoch = np.full(drawn.max_surges if drawn else 0, -1, np.int64)  # (S,) batch of each surge now
+        self._stalled = np.arange(n_cavs + n_bg + n_surge, len(self.veh.edge))  # rows of stopped vehicles
         self.speed_factor = np.ones(net.num_edges)
         self.vfree_eff = net.speed_mps * self.speed_factor  # [m/s] free speed under incidents
         self.capacity_factor = np.ones(net.num_edges)
@@ -253,9 +295,10 @@ class Traffic(BackgroundPopulation):
         self.speed_mps = net.speed_mps.copy()
         self.teleports = 0
         self._bg = np.arange(n_cavs, n_cavs + n_bg)
-        self.stalled0 = n_cavs + n_bg  # first row of the stopped vehicles
+        self.stalled0 = n_cavs + n_bg + n_surge  # first row of the stopped vehicles
         v = len(self.veh.edge)
         self._scratch = (np.empty(v, np.int64), np.empty(v))  # for the compiled tick
+        self.n_live = self.stalled0  # rows the compiled loops visit (every row from n_live on is inactive)
 
     # ------------------------------------------------------------------ schedule
     def apply_schedule(self, t: float) -> None:
@@ -276,7 +319,36 @@ class Traffic(BackgroundPopulation):
             jammed[edges] = True
         self.veh.active[self._stalled[~jammed[self.veh.edge[self._stalled]]]] = False
         self.set_background_volume(self.schedule.volume(t))
+        if self.schedule.drawn is not None and self.schedule.drawn.n_surges:
+            self._place_surges(t)
         self._place_jams(t)
+
+    def _place_surges(self, t: float) -> None:
+        """Drawn volume surges: a new batch of each active surge's vehicles starts on free
+        space in its area (the previous batch leaves the map); an ended surge's vehicles leave."""
+        drawn, veh, net = self.schedule.drawn, self.veh, self.net
+        per = drawn.max_surge_vehicles
+        for j in range(drawn.n_surges):
+            epoch = drawn.surge_epoch(j, t)
+            if epoch == self._surge_epoch[j]:
+                continue
+            self._surge_epoch[j] = epoch
+            rows = self._surge_rows[j * per : (j + 1) * per]
+            veh.active[rows] = False
+            if epoch < 0:
+                continue
+            rows = rows[: drawn.surge_vehicles[j]]
+            area = np.flatnonzero(drawn.surge_area[j])
+            free = np.maximum(0, self.capacity[area] - self.count()[area])
+            slots = np.repeat(area, free)
+            if not len(slots):
+                continue
+            rows = rows[: len(slots)]
+            chosen = drawn.rng_place.choice(slots, size=len(rows), replace=False)
+            veh.edge[rows] = chosen
+            veh.pos_m[rows] = drawn.rng_place.uniform(0.0, 1.0, len(rows)) * net.length_m[chosen]
+            veh.wait_s[rows] = 0.0
+            veh.active[rows] = True
 
     # ------------------------------------------------------------------ state
     def speeds(self, counts: np.ndarray) -> np.ndarray:
@@ -343,8 +415,10 @@ class Traffic(BackgroundPopulation):
         veh, net = self.veh, self.net
         counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
         entered = np.zeros(veh.n_cavs, dtype=bool)
+        n = self.n_live
         self.teleports += kernels.traffic_tick(
-            veh.edge, veh.pos_m, veh.wait_s, veh.active, veh.n_cavs, self.stalled0, cav_next_edge, cav_moving,
+            veh.edge[:n], veh.pos_m[:n], veh.wait_s[:n], veh.active[:n], veh.n_cavs, self.stalled0, cav_next_edge,
+            cav_moving,
             self.capacity, self.lanes_eff, self.vfree_eff, net.length_m, net.k_max_vpm, self.cfg.v_min_mps,
             self.cfg.dt_s, self.cfg.max_wait_s, self.turns.succ, self.turns.weight, self.rng, counts, speed,
             entered, *self._scratch,
