@@ -164,3 +164,36 @@ def test_train_resolves_a_config_built_in_code(tmp_path):
     result = train(cfg, tmp_path / "run")
     row = json.loads((result.run_dir / "evaluations.jsonl").read_text().splitlines()[-1])
     assert row["seeds"] == [500] and "paired" not in row  # no baseline: no paired block
+
+
+def test_rllib_wrapper_keeps_task_episodes_in_the_train_range():
+    """RLlib seeds an env once and resets it without a seed afterwards."""
+    from carshare_agents.rllib.env import RLlibObservationKeys
+
+    from carshare_env.envs.parallel import CarShareParallelEnv
+
+    def seeds(first):
+        env = CarShareParallelEnv(config=load_config("paper_campus", {**TASK_ENV, "horizon_s": 30}))
+        wrapper, drawn = RLlibObservationKeys(env), []
+        original = env.reset
+        env.reset = lambda seed=None, options=None: (drawn.append(seed), original(seed=seed, options=options))[1]
+        wrapper.reset(seed=first)
+        for _ in range(5):
+            wrapper.reset()
+        return drawn
+
+    drawn = seeds(11)
+    assert drawn == seeds(11) != seeds(12)
+    assert all(TRAIN[0] <= s < TRAIN[1] for s in drawn) and len(set(drawn)) == 6
+    plain = RLlibObservationKeys(CarShareParallelEnv(config=load_config("paper_campus", {"horizon_s": 30})))
+    assert plain._episode_seed(None) is None and plain._episode_seed(7) == 7  # no task: RLlib's own seeding
+
+
+def test_rllib_configs_on_a_task_take_validation_seeds_and_a_primary_metric():
+    from carshare_agents.rllib.training import load_rllib_config
+
+    base = {"scenario": "paper_campus", "env_overrides": TASK_ENV}
+    with pytest.raises(ConfigError, match="declare primary_metric"):
+        load_rllib_config(base)
+    cfg = load_rllib_config({**base, "primary_metric": "total_tasks", "evaluation": {"validation_seeds": 3}})
+    assert cfg.evaluation.seeds == (500, 501, 502) and cfg.evaluation.mode == "max"

@@ -9,6 +9,9 @@ and the simulator pass through. At the end of an episode it adds the episode sta
 the SB3 adapter (:func:`carshare_agents.episodes.episode_stats`) plus the fleet's invalid
 actions and the per-CAV episode sums of the reward components (averaged over the CAVs) to
 the first agent's info under ``carshare_episode``, which the training callback logs.
+On a benchmark task (``task:`` in the config) it keeps training in the train range: RLlib
+seeds an env once and resets it without a seed afterwards, so reset ``k`` after a seed
+``s`` resets the env with :func:`carshare_agents.seeds.range_seed` ``([s, k], *task.seeds.train)``.
 
 :func:`make_env` is the env creator registered with ``ray.tune.registry.register_env``
 under :data:`ENV_NAME`: it builds ``ParallelPettingZooEnv(RLlibObservationKeys(env))`` from
@@ -23,6 +26,7 @@ from typing import Any
 
 import numpy as np
 from carshare_agents.episodes import episode_stats
+from carshare_agents.seeds import range_seed, train_range
 from gymnasium import spaces
 
 from carshare_env.config import CarShareConfig
@@ -57,6 +61,18 @@ class RLlibObservationKeys:
         self.render_mode = env.render_mode
         self._spaces = {a: rllib_observation_space(env.observation_space(a)) for a in self.possible_agents}
         self._components: dict[str, float] = {}
+        self._train_range = train_range(env.config)  # a task's train seeds, or None
+        self._seed_base, self._resets = None, 0
+
+    def _episode_seed(self, seed: int | None) -> int | None:
+        """The env's reset seed: on a task, reset ``k`` after the last given seed, inside the train range."""
+        if self._train_range is None:
+            return seed
+        if seed is not None or self._seed_base is None:
+            self._seed_base = int(seed) if seed is not None else int(np.random.SeedSequence().generate_state(1)[0])
+            self._resets = 0
+        self._resets += 1
+        return range_seed([self._seed_base, self._resets - 1], *self._train_range)
 
     # the attributes RLlib and PettingZoo read
     @property
@@ -78,7 +94,7 @@ class RLlibObservationKeys:
         return self.env.action_space(agent)
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        obs, infos = self.env.reset(seed=seed, options=options)
+        obs, infos = self.env.reset(seed=self._episode_seed(seed), options=options)
         self._components: dict[str, float] = {}
         return {a: to_rllib_obs(o) for a, o in obs.items()}, infos
 

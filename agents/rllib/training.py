@@ -133,6 +133,10 @@ class RLlibTrainConfig(_Strict):
         "shared", description="shared: one module for all CAVs; independent: one module (own weights) per CAV"
     )
     hyperparameters: PPOHyperparameters = PPOHyperparameters()
+    primary_metric: str | None = Field(
+        None, description="the metric that selects checkpoints, declared before the run (sets evaluation.metric and"
+        " its mode); required on a benchmark task"
+    )
     evaluation: EvaluationSettings = EvaluationSettings()
     checkpoint_every_steps: int = Field(20_000, ge=0, description="[agent steps] checkpoint this often (0: end only)")
     progress_every_steps: int = Field(5_000, ge=0, description="[agent steps] progress line on stderr (0: quiet)")
@@ -155,8 +159,12 @@ def load_rllib_config(source: str | os.PathLike | Mapping[str, Any] | RLlibTrain
 
     Also validates the env config (``scenario`` + ``env_overrides``) and the evaluation metric.
     """
+    from carshare_agents.validation import resolve
+
     cfg = read_run_config(RLlibTrainConfig, source, overrides, "RLlib training config")
-    _check_metric(cfg, env_config(cfg))
+    env_cfg = env_config(cfg)
+    cfg = resolve(cfg, env_cfg)  # a task: validation seeds, the declared primary metric
+    _check_metric(cfg, env_cfg)
     return cfg
 
 
