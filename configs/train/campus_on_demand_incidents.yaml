@@ -6,8 +6,8 @@
 # evaluation.validation_seeds seeds of its validation range, paired against aoi_shortest_path
 # (the tuned rule) on the same seeds; best_model by primary_metric. Test seeds: evaluate.py --suite.
 # Budget: about 45 min on 2 cores. Measured on 2 cores shared with other jobs (load 10) by a run of
-# 18,432 steps (6 rollouts) of this config without evaluation: 306 agent-steps/s, plus about 1.4 s per
-# validation episode of the policy; so 600,000 steps ~ 33 min + 12 evaluations x 20 seeds
+# 18,432 steps (6 rollouts) of this config without evaluation: 306 agent-steps/s (353 after the task
+# dropped its RSU), plus about 1.4 s per validation episode of the policy; so 600,000 steps ~ 33 min + 12 evaluations x 20 seeds
 # ~ 6 min (+ the rule once, and ~20 s start-up). On idle cores it runs faster.
 scenario: campus_on_demand_incidents
 env_overrides: {}            # e.g. {observation: {features: route_aoi}}, {env: {transport_control: policy}}
