@@ -134,3 +134,28 @@ def test_step_durations_wrapper_keeps_masks_and_timing():
     np.testing.assert_array_equal(venv.last_step_s, [i["dt_s"] for i in infos])
     np.testing.assert_array_equal(venv.last_rewards, rewards)
     assert venv.unwrapped.env_step_time_s > 0
+
+
+def test_independent_models_train_with_gamma_per_s(tmp_path):
+    from carshare_agents.discount import PerSecondMaskableDictRolloutBuffer as Buffer
+
+    cfg = load_train_config({
+        "scenario": "paper_campus", "env_overrides": {"horizon_s": 200, "traffic": {"warmup_s": 0}}, "max_cycles": 5,
+        "n_envs": 1, "total_timesteps": 96, "policy_sharing": "independent",
+        "hyperparameters": {"n_steps": 16, "batch_size": 16, "n_epochs": 1, "gamma_per_s": 0.999},
+        "evaluation": {"seeds": [], "metric": "total_tasks", "mode": "max"}, "checkpoint_every_steps": 0,
+        "progress_every_steps": 0,
+    })
+    calls = []
+    original = Buffer.compute_returns_and_advantage
+
+    def spy(self, last_values, dones):
+        calls.append(self.durations is not None and np.all(self.step_gammas < 1.0))
+        return original(self, last_values, dones)
+
+    Buffer.compute_returns_and_advantage = spy
+    try:
+        train(cfg, tmp_path / "run")
+    finally:
+        Buffer.compute_returns_and_advantage = original
+    assert calls and all(calls)  # one rollout per round, each CAV model on its own wrapped view
