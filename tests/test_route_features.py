@@ -81,3 +81,17 @@ def test_route_features_follow_the_twins_jams_and_staleness():
 def test_route_features_are_refused_in_graph_mode():
     with pytest.raises(ConfigError, match="observation.features"):
         load_config("paper_campus", {"observation": {"mode": "graph", "features": "route_aoi"}})
+
+
+def test_the_papers_incident_shows_in_the_twins_jam_features():
+    """paper_campus jams its uncovered main road from 5 to 15 min: the twin sees it through the CAVs."""
+    env = CarShareParallelEnv(config=load_config("paper_campus", {"observation": {"features": "route_aoi"}}))
+    obs, _ = env.reset(seed=0)
+    peak = np.zeros(route_features_size(6))
+    while env.agents:
+        obs, *_ = env.step({a: 0 for a in obs})
+        for o in obs.values():
+            peak = np.maximum(peak, o["observation"][58:])
+    route_jam = peak[: 6 * len(ROUTE_SLOT_FEATURES)].reshape(6, -1)[:, 1]
+    assert peak[-2] > 0 and peak[-1] > 0  # jammed, then stale-jammed edges
+    assert route_jam.max() > 0.5
