@@ -216,7 +216,7 @@ def read_run_config(
     try:
         cfg = model.model_validate(data)
     except ValidationError as err:
-        raise wrap_validation_error(err, title=title, tags=tags) from None
+        raise wrap_validation_error(err, title=title, tags=tags, model=model) from None
     scen = cfg.scenario
     if scen.endswith((".yaml", ".yml")) or os.sep in scen:  # a file: make it absolute for the run folder
         p = Path(scen)

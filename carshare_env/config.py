@@ -13,48 +13,79 @@ unit (in its description) and a range; unknown keys and out-of-range values rais
 from __future__ import annotations
 
 import copy
+import difflib
 import importlib.resources
 import typing
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
+import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-
-NodeId = int | str
-EdgeRef = tuple[NodeId, NodeId]
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 
 class ConfigError(ValueError):
     """A scenario or override is malformed. The message names the offending field."""
 
 
+def _number(value: Any) -> Any:
+    """A number for a numeric field: ints, floats and numpy scalars pass (ints also for float
+    fields); booleans and strings are refused, so ``n_cavs: true`` or ``beta: "0.1"`` never
+    run as 1 or 0.1 (YAML's ``yes`` / ``on`` are booleans too)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError("expected a number, not a boolean")
+    if isinstance(value, (str, bytes)):
+        raise ValueError("expected a number, not a string")
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+# the numeric field types of every config model (pydantic alone would take True as 1 and "3" as 3)
+Int = Annotated[int, BeforeValidator(_number)]
+Float = Annotated[float, BeforeValidator(_number)]
+NodeId = Int | str
+EdgeRef = tuple[NodeId, NodeId]
+
+
+def check_seed(seed: Any, what: str = "seed") -> int | None:
+    """An episode seed as a Python int (``None`` passes): ints and numpy integers >= 0;
+    booleans, floats and strings are refused with a ``ValueError`` naming ``what``."""
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"{what} must be a non-negative int (or None), got {type(seed).__name__} {seed!r}")
+    if seed < 0:
+        raise ValueError(f"{what} must be a non-negative int (or None), got {seed!r}")
+    return int(seed)
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 # --------------------------------------------------------------------------- network
 
 
 class GridConfig(_Strict):
-    rows: int = Field(5, ge=2, le=1000, description="[-] rows of intersections")
-    cols: int = Field(5, ge=2, le=1000, description="[-] columns of intersections")
-    block_m: float = Field(100.0, gt=0.0, le=10_000.0, description="[m] block (edge) length")
-    lanes: int = Field(1, ge=1, le=8, description="[-] lanes per direction")
-    speed_mps: float = Field(13.9, gt=0.0, le=70.0, description="[m/s] free speed")
+    rows: Int = Field(5, ge=2, le=1000, description="[-] rows of intersections")
+    cols: Int = Field(5, ge=2, le=1000, description="[-] columns of intersections")
+    block_m: Float = Field(100.0, gt=0.0, le=10_000.0, description="[m] block (edge) length")
+    lanes: Int = Field(1, ge=1, le=8, description="[-] lanes per direction")
+    speed_mps: Float = Field(13.9, gt=0.0, le=70.0, description="[m/s] free speed")
     two_way: bool = Field(True, description="two-way streets; false gives alternating one-way streets")
 
 
 class PlanarConfig(_Strict):
-    n_nodes: int = Field(60, ge=4, le=200_000, description="[-] intersections")
-    area_m: float = Field(1500.0, gt=0.0, le=1e6, description="[m] side of the square city")
-    max_degree: int = Field(
+    n_nodes: Int = Field(60, ge=4, le=200_000, description="[-] intersections")
+    area_m: Float = Field(1500.0, gt=0.0, le=1e6, description="[m] side of the square city")
+    max_degree: Int = Field(
         4, ge=4, le=8, description="[-] max streets per intersection (4+: thinning keeps the map connected)"
     )
-    lanes: int = Field(1, ge=1, le=8, description="[-] lanes per direction")
-    speed_mps: float = Field(13.9, gt=0.0, le=70.0, description="[m/s] free speed")
-    map_seed: int = Field(0, ge=0, description="[-] seed of the map itself (not of the episode)")
+    lanes: Int = Field(1, ge=1, le=8, description="[-] lanes per direction")
+    speed_mps: Float = Field(13.9, gt=0.0, le=70.0, description="[m/s] free speed")
+    map_seed: Int = Field(0, ge=0, description="[-] seed of the map itself (not of the episode)")
 
 
 class NetworkConfig(_Strict):
@@ -64,11 +95,11 @@ class NetworkConfig(_Strict):
     grid: GridConfig = GridConfig()
     planar: PlanarConfig = PlanarConfig()
     graphml_path: str | None = Field(None, description="GraphML file in OSMnx conventions (source: graphml)")
-    k_max_vpm: float = Field(
+    k_max_vpm: Float = Field(
         0.15, gt=0.0, le=1.0, description="[veh/m per lane] jam density k_max (0.15 = 6.7 m per car)"
     )
-    default_lanes: int = Field(1, ge=1, le=8, description="[-] lanes where a loaded edge has none")
-    default_speed_mps: float = Field(
+    default_lanes: Int = Field(1, ge=1, le=8, description="[-] lanes where a loaded edge has none")
+    default_speed_mps: Float = Field(
         13.9, gt=0.0, le=70.0, description="[m/s] free speed where a loaded edge has none"
     )
     disconnected: Literal["largest_scc", "error"] = Field(
@@ -80,24 +111,24 @@ class NetworkConfig(_Strict):
 
 
 class TurnWeights(_Strict):
-    straight: float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of going straight (|turn| < 45 deg)")
-    left: float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of a left turn")
-    right: float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of a right turn")
+    straight: Float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of going straight (|turn| < 45 deg)")
+    left: Float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of a left turn")
+    right: Float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of a right turn")
 
 
 class VolumeStep(_Strict):
-    time_s: float = Field(ge=0.0, le=1e7, description="[s] from this time on ...")
-    n_vehicles: int = Field(ge=0, le=10_000_000, description="[-] ... this many background vehicles")
+    time_s: Float = Field(ge=0.0, le=1e7, description="[s] from this time on ...")
+    n_vehicles: Int = Field(ge=0, le=10_000_000, description="[-] ... this many background vehicles")
 
 
 class IncidentConfig(_Strict):
     name: str = Field("incident", description="label in logs")
     edges: tuple[EdgeRef, ...] = Field(min_length=1, description="edges as [from_node, to_node]")
-    start_s: float = Field(ge=0.0, le=1e7, description="[s] incident begins")
-    end_s: float = Field(ge=0.0, le=1e7, description="[s] incident clears")
-    speed_factor: float = Field(1.0, gt=0.0, le=1.0, description="[-] multiplies free speed")
-    capacity_factor: float = Field(1.0, gt=0.0, le=1.0, description="[-] multiplies lanes (jam capacity)")
-    jam_fraction: float = Field(
+    start_s: Float = Field(ge=0.0, le=1e7, description="[s] incident begins")
+    end_s: Float = Field(ge=0.0, le=1e7, description="[s] incident clears")
+    speed_factor: Float = Field(1.0, gt=0.0, le=1.0, description="[-] multiplies free speed")
+    capacity_factor: Float = Field(1.0, gt=0.0, le=1.0, description="[-] multiplies lanes (jam capacity)")
+    jam_fraction: Float = Field(
         0.0, ge=0.0, lt=1.0,
         description="[-] share of each edge's capacity held by stopped vehicles (a queue sensors see)",
     )
@@ -111,11 +142,11 @@ class IncidentConfig(_Strict):
 
 class PhaseConfig(_Strict):
     name: str = Field(min_length=1, description="phase name, e.g. normal / congestion / post_congestion")
-    start_s: float = Field(ge=0.0, le=1e7, description="[s] phase begins")
+    start_s: Float = Field(ge=0.0, le=1e7, description="[s] phase begins")
 
 
 class MicroConfig(_Strict):
-    step_s: float = Field(
+    step_s: Float = Field(
         0.2, gt=0.0, le=1.0,
         description="[s] micro backend: highway-env integration step (dt_s is split into round(dt_s / step_s) steps)",
     )
@@ -127,17 +158,17 @@ class TrafficConfig(_Strict):
         "meso", description="mesoscopic queues (numpy), or microscopic IDM vehicles on highway-env (extra 'micro')"
     )
     micro: MicroConfig = MicroConfig()
-    dt_s: float = Field(1.0, gt=0.0, le=10.0, description="[s] simulation tick")
-    v_min_mps: float = Field(0.5, gt=0.0, le=10.0, description="[m/s] Greenshields speed floor v_min")
-    n_vehicles: int = Field(40, ge=0, le=10_000_000, description="[-] background vehicles at t = 0")
+    dt_s: Float = Field(1.0, gt=0.0, le=10.0, description="[s] simulation tick")
+    v_min_mps: Float = Field(0.5, gt=0.0, le=10.0, description="[m/s] Greenshields speed floor v_min")
+    n_vehicles: Int = Field(40, ge=0, le=10_000_000, description="[-] background vehicles at t = 0")
     volume: tuple[VolumeStep, ...] = Field((), description="changes of background volume over time")
     incidents: tuple[IncidentConfig, ...] = Field((), description="speed / capacity drops on named edges")
     phases: tuple[PhaseConfig, ...] = Field(
         (PhaseConfig(name="normal", start_s=0.0),), min_length=1, description="named traffic phases"
     )
     turn_weights: TurnWeights = TurnWeights()
-    max_wait_s: float = Field(60.0, gt=0.0, le=1e5, description="[s] stuck this long at a full exit: teleport")
-    warmup_s: float = Field(120.0, ge=0.0, le=1e5, description="[s] traffic runs before t = 0")
+    max_wait_s: Float = Field(60.0, gt=0.0, le=1e5, description="[s] stuck this long at a full exit: teleport")
+    warmup_s: Float = Field(120.0, ge=0.0, le=1e5, description="[s] traffic runs before t = 0")
 
     @model_validator(mode="after")
     def _check(self) -> TrafficConfig:
@@ -161,9 +192,9 @@ class TrafficConfig(_Strict):
 class RSUConfig(_Strict):
     name: str = Field("rsu", description="label")
     node: NodeId | None = Field(None, description="place at this node (or give x_m, y_m)")
-    x_m: float | None = Field(None, allow_inf_nan=False, description="[m] position x")
-    y_m: float | None = Field(None, allow_inf_nan=False, description="[m] position y")
-    range_m: float | None = Field(None, gt=0.0, le=1e5, description="[m] covers every edge within this range")
+    x_m: Float | None = Field(None, allow_inf_nan=False, description="[m] position x")
+    y_m: Float | None = Field(None, allow_inf_nan=False, description="[m] position y")
+    range_m: Float | None = Field(None, gt=0.0, le=1e5, description="[m] covers every edge within this range")
     edges: tuple[EdgeRef, ...] | None = Field(None, description="or: an explicit list of covered edges")
 
     @model_validator(mode="after")
@@ -178,9 +209,9 @@ class RSUConfig(_Strict):
 
 class SensingConfig(_Strict):
     rsus: tuple[RSUConfig, ...] = Field((), description="roadside units")
-    cav_radius_m: float = Field(150.0, ge=0.0, le=1e5, description="[m] a CAV sees every edge within this radius")
-    miss_prob: float = Field(0.0, ge=0.0, lt=1.0, description="[-] probability that a detector misses a vehicle")
-    delay_s: float = Field(0.0, ge=0.0, le=1e4, description="[s] V2N latency before the twin gets data")
+    cav_radius_m: Float = Field(150.0, ge=0.0, le=1e5, description="[m] a CAV sees every edge within this radius")
+    miss_prob: Float = Field(0.0, ge=0.0, lt=1.0, description="[-] probability that a detector misses a vehicle")
+    delay_s: Float = Field(0.0, ge=0.0, le=1e4, description="[s] V2N latency before the twin gets data")
     aoi_edges: Literal["all", "uncovered"] | tuple[EdgeRef, ...] = Field(
         "all", description="edges of the spatial mean AoI: all, those no RSU covers, or a list"
     )
@@ -190,25 +221,25 @@ class SensingConfig(_Strict):
 
 
 class FleetConfig(_Strict):
-    n_cavs: int = Field(3, ge=1, le=100_000, description="[-] connected autonomous vehicles (agents)")
+    n_cavs: Int = Field(3, ge=1, le=100_000, description="[-] connected autonomous vehicles (agents)")
     start_nodes: tuple[NodeId, ...] | None = Field(
         None, description="start node per CAV (default: drawn from the pickup nodes)"
     )
-    dwell_s: float = Field(10.0, ge=0.0, le=3600.0, description="[s] boarding time at a pickup")
+    dwell_s: Float = Field(10.0, ge=0.0, le=3600.0, description="[s] boarding time at a pickup")
 
 
 class TripConfig(_Strict):
-    cav: int = Field(ge=0, description="index of the CAV")
+    cav: Int = Field(ge=0, description="index of the CAV")
     pickup: NodeId
     dropoff: NodeId
-    start_s: float = Field(0.0, ge=0.0, le=1e7, description="[s] the CAV starts toward the pickup")
+    start_s: Float = Field(0.0, ge=0.0, le=1e7, description="[s] the CAV starts toward the pickup")
     start_loaded: bool = Field(False, description="the CAV starts at the pickup, already loaded")
 
 
 class ZoneConfig(_Strict):
     name: str = Field("zone", description="label")
     nodes: tuple[NodeId, ...] = Field(min_length=1, description="origin nodes of the zone")
-    rate_per_min: float = Field(ge=0.0, le=1e6, description="[1/min] requests from the zone, split evenly over its nodes")
+    rate_per_min: Float = Field(ge=0.0, le=1e6, description="[1/min] requests from the zone, split evenly over its nodes")
 
 
 class DemandConfig(_Strict):
@@ -217,27 +248,27 @@ class DemandConfig(_Strict):
         description="repeated: a new task when one ends (the paper); scripted: a trip list; on_demand: Poisson requests",
     )
     pickup_nodes: tuple[NodeId, ...] | None = Field(None, description="pickup node set (default: all nodes)")
-    pickup_weights: tuple[float, ...] | None = Field(None, description="[-] weights of pickup_nodes")
+    pickup_weights: tuple[Float, ...] | None = Field(None, description="[-] weights of pickup_nodes")
     dropoff_nodes: tuple[NodeId, ...] | None = Field(None, description="drop-off node set (default: all nodes)")
-    dropoff_weights: tuple[float, ...] | None = Field(None, description="[-] weights of dropoff_nodes")
+    dropoff_weights: tuple[Float, ...] | None = Field(None, description="[-] weights of dropoff_nodes")
     trips: tuple[TripConfig, ...] = Field((), description="scripted trips")
-    rate_per_min: float = Field(
+    rate_per_min: Float = Field(
         1.0, ge=0.0, le=1e6, description="[1/min] on_demand: requests from pickup_nodes, split by pickup_weights"
     )
     zones: tuple[ZoneConfig, ...] = Field((), description="on_demand: per-zone rates (replace rate_per_min)")
-    rate_profile: dict[str, float] = Field(
+    rate_profile: dict[str, Float] = Field(
         {}, description="[-] on_demand: rate multiplier per traffic phase name (default 1)"
     )
-    max_wait_s: float = Field(300.0, gt=0.0, le=1e6, description="[s] a request not picked up this long is dropped")
+    max_wait_s: Float = Field(300.0, gt=0.0, le=1e6, description="[s] a request not picked up this long is dropped")
     dispatcher: Literal["greedy_nearest", "optimal"] = Field(
         "greedy_nearest", description="on_demand: oldest request to nearest CAV, or min total pickup time"
     )
-    dispatch_interval_s: float = Field(10.0, gt=0.0, le=1e5, description="[s] on_demand: time between dispatch batches")
+    dispatch_interval_s: Float = Field(10.0, gt=0.0, le=1e5, description="[s] on_demand: time between dispatch batches")
     allow_reassign: bool = Field(False, description="on_demand: a CAV on its way to a pickup may be re-assigned")
     idle_policy: Literal["stay", "aoi_patrol"] = Field(
         "stay", description="idle CAVs: wait at the node, or drive to the stalest edge (AoI-weighted cost)"
     )
-    idle_decision_interval_s: float = Field(
+    idle_decision_interval_s: Float = Field(
         30.0, gt=0.0, le=1e5, description="[s] a waiting idle CAV decides again after this long"
     )
 
@@ -260,36 +291,36 @@ class DemandConfig(_Strict):
 
 
 class RoutingConfig(_Strict):
-    beta: float = Field(
+    beta: Float = Field(
         0.02, ge=0.0, le=10.0, description="[1/s] AoI decay of eq. 2 for empty CAVs (0 = ignore AoI)"
     )
 
 
 class RewardConfig(_Strict):
-    delivery: float = Field(1.0, ge=-1e6, le=1e6, description="[1/task] per drop-off of this CAV")
-    pickup: float = Field(0.2, ge=-1e6, le=1e6, description="[1/pickup] per pickup of this CAV")
-    time_cost: float = Field(0.001, ge=0.0, le=1e6, description="[1/s] cost per simulated second")
-    info_gain: float = Field(
+    delivery: Float = Field(1.0, ge=-1e6, le=1e6, description="[1/task] per drop-off of this CAV")
+    pickup: Float = Field(0.2, ge=-1e6, le=1e6, description="[1/pickup] per pickup of this CAV")
+    time_cost: Float = Field(0.001, ge=0.0, le=1e6, description="[1/s] cost per simulated second")
+    info_gain: Float = Field(
         0.0005, ge=-1e6, le=1e6, description="[1/s] per second of AoI this CAV's sensing reset (shared)"
     )
-    team_aoi: float = Field(
+    team_aoi: Float = Field(
         0.0, ge=0.0, le=1e6, description="[1/s^2] team penalty: spatial mean AoI integrated over the step"
     )
 
 
 class EnvConfig(_Strict):
-    max_slots: int = Field(
+    max_slots: Int = Field(
         6, ge=1, le=64, description="[-] exit slots per decision (action = 1 + max_slots); max out-degree of a map"
     )
-    max_step_s: float = Field(60.0, gt=0.0, le=1e5, description="[s] longest simulated time of one env step")
+    max_step_s: Float = Field(60.0, gt=0.0, le=1e5, description="[s] longest simulated time of one env step")
     invalid_action: Literal["noop", "raise"] = Field(
         "noop", description="a masked or out-of-range action: treated as no-op and counted, or ValueError"
     )
     transport_control: Literal["autopilot", "policy"] = Field(
         "autopilot", description="loaded CAVs: fastest route (β = 0, the paper) or the policy decides"
     )
-    stale_threshold_s: float = Field(60.0, gt=0.0, le=1e6, description="[s] AoI above which an edge counts as stale")
-    time_scale_s: float = Field(
+    stale_threshold_s: Float = Field(60.0, gt=0.0, le=1e6, description="[s] AoI above which an edge counts as stale")
+    time_scale_s: Float = Field(
         60.0, gt=0.0, le=1e6, description="[s] scale s of time features, observed as x / (x + s) in [0, 1)"
     )
     render_color: Literal["aoi", "density", "speed"] = Field(
@@ -309,14 +340,14 @@ class EvaluationConfig(_Strict):
     policy_map: dict[str, str] = Field(
         {}, description="agent -> policy for CAVs that follow a fixed policy (e.g. cav_0: free_flow_shortest_path)"
     )
-    travel_time_cavs: tuple[int, ...] | None = Field(
+    travel_time_cavs: tuple[Int, ...] | None = Field(
         None, description="CAVs whose trips make mean_travel_time_s (default: every CAV)"
     )
 
 
 class SeedRange(_Strict):
-    start: int = Field(ge=0, le=2**63 - 1, description="[-] first seed of the range")
-    stop: int = Field(ge=1, le=2**63, description="[-] one past the last seed of the range")
+    start: Int = Field(ge=0, le=2**63 - 1, description="[-] first seed of the range")
+    stop: Int = Field(ge=1, le=2**63, description="[-] one past the last seed of the range")
 
     @model_validator(mode="after")
     def _check(self) -> SeedRange:
@@ -359,12 +390,12 @@ class TaskConfig(_Strict):
     generator ranges, seed ranges or tuned beta bumps ``version``."""
 
     id: str = Field(min_length=1, description="registry id, e.g. carshare_env/Campus-Incidents-v0")
-    version: int = Field(0, ge=0, le=10_000, description="[-] task version (the id's -vN suffix)")
+    version: Int = Field(0, ge=0, le=10_000, description="[-] task version (the id's -vN suffix)")
     seeds: TaskSeeds = TaskSeeds()
-    tuned_beta: float | None = Field(
+    tuned_beta: Float | None = Field(
         None, ge=0.0, le=10.0, description="[1/s] beta of aoi_shortest_path, tuned by the evaluator on train seeds"
     )
-    test_episodes: int = Field(100, ge=1, le=100_000, description="[-] test seeds the suite reports on")
+    test_episodes: Int = Field(100, ge=1, le=100_000, description="[-] test seeds the suite reports on")
     held_out: bool = Field(False, description="a map no shipped policy was trained on (generalisation)")
     description: str = Field("", description="one line: what the task tests")
 
@@ -380,7 +411,7 @@ class TaskConfig(_Strict):
 
 class CarShareConfig(_Strict):
     name: str = Field("custom", description="scenario name")
-    horizon_s: float = Field(1500.0, gt=0.0, le=1e7, description="[s] simulated episode length")
+    horizon_s: Float = Field(1500.0, gt=0.0, le=1e7, description="[s] simulated episode length")
     network: NetworkConfig = NetworkConfig()
     traffic: TrafficConfig = TrafficConfig()
     sensing: SensingConfig = SensingConfig()
@@ -442,13 +473,39 @@ def _format_loc(loc: tuple, tags: tuple[str, ...] = ()) -> str:
     return out or "<root>"
 
 
+def _model_at(model: type[BaseModel] | None, loc: tuple) -> type[BaseModel] | None:
+    """The config model that holds the field at ``loc`` (list indices and union tags skipped)."""
+    for part in loc:
+        if model is None:
+            return None
+        field = model.model_fields.get(part) if isinstance(part, str) else None
+        if field is None:
+            continue  # an index into a tuple, or a union member's tag
+        ann = field.annotation
+        model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else _item_model(ann)
+    return model
+
+
+def _suggestion(model: type[BaseModel] | None, loc: tuple, parent: str) -> str:
+    """``; did you mean 'routing.beta'?`` for an unknown key close to a valid one, else ''."""
+    holder = _model_at(model, loc[:-1])
+    if holder is None:
+        return ""
+    close = difflib.get_close_matches(str(loc[-1]), list(holder.model_fields), n=1, cutoff=0.6)
+    if not close:
+        return ""
+    return f"; did you mean '{close[0] if parent == '<root>' else f'{parent}.{close[0]}'}'?"
+
+
 def wrap_validation_error(
-    err: ValidationError, prefix: str = "", title: str = "carshare-env config", tags: tuple[str, ...] = ()
+    err: ValidationError, prefix: str = "", title: str = "carshare-env config", tags: tuple[str, ...] = (),
+    model: type[BaseModel] | None = None,
 ) -> ConfigError:
-    """One :class:`ConfigError` listing every problem of ``err`` with its field's full path."""
+    """One :class:`ConfigError` listing every problem of ``err`` with its field's full path
+    (and, given the validated ``model``, the nearest valid name of an unknown key)."""
     lines = []
     for e in err.errors():
-        loc = tuple(e["loc"])
+        loc, hint = tuple(e["loc"]), ""
         if not loc and e["type"] == "value_error":  # a check across fields of the whole config
             lines.append(str(e["msg"]).removeprefix("Value error, "))
             continue
@@ -456,17 +513,20 @@ def wrap_validation_error(
             # the unknown key verbatim: it may look like a union tag ('int', 'a[b]') or be ''
             parent = _format_loc(loc[:-1], tags)
             path = str(loc[-1]) if parent == "<root>" else f"{parent}.{loc[-1]}"
+            if prefix:
+                parent = prefix if parent == "<root>" else f"{prefix}.{parent}"
+            hint = _suggestion(model, loc, parent)
         else:
             path = _format_loc(loc, tags)
         if prefix:
             path = prefix if path == "<root>" else f"{prefix}.{path}"
         if e["type"] == "extra_forbidden":
-            lines.append(f"unknown key '{path}'")
+            lines.append(f"unknown key '{path}'{hint}")
         else:
             shown = repr(e.get("input"))
             if len(shown) > 60:
                 shown = shown[:57] + "..."
-            lines.append(f"field '{path}': {e['msg']} (got {shown})")
+            lines.append(f"field '{path}': {str(e['msg']).removeprefix('Value error, ')} (got {shown})")
     return ConfigError(f"invalid {title}:\n  " + "\n  ".join(dict.fromkeys(lines)))
 
 
@@ -532,7 +592,17 @@ def build_config(data: Any) -> CarShareConfig:
     try:
         return CarShareConfig.model_validate(dict(data))
     except ValidationError as err:
-        raise _wrap(err) from None
+        raise _wrap(err, model=CarShareConfig) from None
+
+
+def validated(cfg: CarShareConfig) -> CarShareConfig:
+    """``cfg`` itself if it passes validation again, else its validated copy or a
+    :class:`ConfigError`: a config changed after validation (``model_copy(update=...)``
+    skips every check) is never trusted as it is."""
+    if not isinstance(cfg, CarShareConfig):
+        raise ConfigError(f"expected a CarShareConfig, got {type(cfg).__name__}")
+    fresh = build_config(cfg.model_dump(mode="python", round_trip=True, warnings=False))
+    return cfg if fresh == cfg else fresh
 
 
 def _check_override_keys(override: Any, path: str = "") -> None:
@@ -549,6 +619,11 @@ def load_config(
     overrides: Mapping[str, Any] | None = None,
 ) -> CarShareConfig:
     """Load a scenario (name, YAML path, mapping or config) and deep-merge ``overrides``."""
+    if not isinstance(scenario, (str, Path, Mapping, CarShareConfig, type(None))):
+        raise ConfigError(
+            "a scenario must be a shipped name, a YAML path, a mapping or a CarShareConfig,"
+            f" got {type(scenario).__name__} {scenario!r}"[:200]
+        )
     if isinstance(scenario, CarShareConfig):
         base = scenario.model_dump(mode="python")
     elif isinstance(scenario, Mapping):

@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from carshare_env.config import CarShareConfig, ConfigError, load_config
-from carshare_env.core import kernels, snapshot
+from carshare_env.config import CarShareConfig, ConfigError, check_seed, load_config, validated
+from carshare_env.core import kernels, limits, snapshot
 from carshare_env.core.backends import make_traffic
 from carshare_env.core.demand import ScriptedTrips, make_task_source
 from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP, Fleet, TaskLog
@@ -90,9 +90,12 @@ class Simulator:
         self, config: CarShareConfig | str | None = None, network: RoadNetwork | None = None,
         controlled_phases: tuple[int, ...] = (), controlled_cavs: np.ndarray | None = None,
     ) -> None:
-        cfg = config if isinstance(config, CarShareConfig) else load_config(config or "paper_campus")
+        # a config object is validated again: one changed by model_copy(update=...) is not trusted
+        cfg = validated(config) if isinstance(config, CarShareConfig) else load_config(
+            "paper_campus" if config is None else config)
         self.cfg = cfg
         self.net = network if network is not None else build_network(cfg.network, cfg.env.max_slots)
+        limits.check_limits(cfg, self.net)
         self.n_cavs = cfg.fleet.n_cavs
         self.dt = cfg.traffic.dt_s
         self.horizon_s = cfg.horizon_s
@@ -124,6 +127,10 @@ class Simulator:
                 self._start_nodes = np.array([self.net.node_index(x) for x in cfg.fleet.start_nodes])
             except ConfigError as exc:
                 raise ConfigError(f"fleet.start_nodes: {exc}") from None
+        limits.check_fleet_fits(
+            cfg, self.net, self._start_nodes,
+            None if isinstance(self.tasks_source, ScriptedTrips) else self._start_pool(),
+        )
         self._n_ticks = int(np.ceil(self.horizon_s / self.dt - 1e-9))
         self.t = 0.0
         self._route_cache: dict = {}
@@ -132,6 +139,8 @@ class Simulator:
 
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | np.random.SeedSequence | None = None) -> None:
+        if not isinstance(seed, np.random.SeedSequence):
+            seed = check_seed(seed)
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         rngs = dict(zip(SUBSYSTEMS, (np.random.default_rng(s) for s in ss.spawn(len(SUBSYSTEMS)))))
         self.rngs = rngs
@@ -177,12 +186,24 @@ class Simulator:
         elif isinstance(self.tasks_source, ScriptedTrips):
             nodes = np.array([self._scripted_start(i, rng) for i in range(c)])
         else:
-            pool = getattr(self.tasks_source, "pickups", np.arange(net.num_nodes))
+            pool = self._start_pool()
             nodes = rng.choice(pool, size=c, replace=len(pool) < c)
         counts = self.traffic.count()
+        cavs_in = np.zeros(net.num_edges, np.int64)  # CAVs placed so far per edge
         for i, node in enumerate(nodes):
             ins = net.in_edges[net.in_ptr[node] : net.in_ptr[node + 1]]
-            room = ins[counts[ins] < self.traffic.capacity[ins]]
+            if self._start_nodes is None and not (cavs_in[ins] < self.traffic.capacity[ins]).any():
+                # a node drawn again whose edges CAVs fill: the nearest pool node in index order with room
+                # (fits: check_fleet_fits bounds n_cavs by the pool's capacity)
+                pool = np.unique(self._start_pool())
+                ok = [v for v in pool if (cavs_in[net.in_edges[net.in_ptr[v]: net.in_ptr[v + 1]]]
+                                          < self.traffic.capacity[net.in_edges[net.in_ptr[v]: net.in_ptr[v + 1]]]).any()]
+                node = ok[int(np.searchsorted(ok, node)) % len(ok)]
+                ins = net.in_edges[net.in_ptr[node] : net.in_ptr[node + 1]]
+            room = ins[(counts[ins] < self.traffic.capacity[ins]) & (cavs_in[ins] < self.traffic.capacity[ins])]
+            if not len(room):
+                room = ins[cavs_in[ins] < self.traffic.capacity[ins]]  # full of background: one gives way
+                room = room if len(room) else ins
             e = int(rng.choice(room if len(room) else ins))
             if counts[e] >= self.traffic.capacity[e]:
                 bg = np.flatnonzero(veh.active & (veh.edge == e))
@@ -191,7 +212,12 @@ class Simulator:
                     self.traffic._relocate(int(bg[0]))
             veh.edge[i], veh.pos_m[i], veh.wait_s[i], veh.active[i] = e, net.length_m[e], 0.0, True
             counts[e] += 1
+            cavs_in[e] += 1
         self.traffic.counts = self.traffic.count()
+
+    def _start_pool(self) -> np.ndarray:
+        """Nodes a CAV's start is drawn from: the pickup nodes (default: every node)."""
+        return np.asarray(getattr(self.tasks_source, "pickups", np.arange(self.net.num_nodes)))
 
     def _scripted_start(self, cav: int, rng: np.random.Generator) -> int:
         trip = self.tasks_source.first_trip(cav)

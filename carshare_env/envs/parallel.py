@@ -10,7 +10,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from carshare_env.config import CarShareConfig, load_config
+from carshare_env.config import CarShareConfig, check_seed, load_config
 from carshare_env.core import snapshot
 from carshare_env.core.fleet import IDLE, PHASE_NAMES, TO_DROPOFF, TO_PICKUP
 from carshare_env.core.simulator import Simulator
@@ -240,6 +240,7 @@ class CarShareParallelEnv(ParallelEnv):
                 warnings.warn(f"reset(options=...) expects a dict, got {type(options).__name__}; ignored", stacklevel=2)
             elif options:
                 warnings.warn(f"reset(options=...) has no options; ignoring {sorted(map(str, options))}", stacklevel=2)
+        seed = check_seed(seed)  # ints and numpy integers >= 0; never a bool (True is not seed 1)
         if seed is not None:
             self._np_random, self._np_random_seed = seeding.np_random(seed)
             episode_seed = int(seed)

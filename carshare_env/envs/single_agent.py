@@ -7,7 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from carshare_env.config import CarShareConfig
+from carshare_env.config import CarShareConfig, check_seed
 from carshare_env.core import snapshot
 from carshare_env.envs.parallel import CarShareParallelEnv
 
@@ -44,6 +44,7 @@ class CarShareSingleAgentEnv(gym.Env):
         self.render_mode = render_mode
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        seed = check_seed(seed)
         super().reset(seed=seed)
         episode_seed = seed if seed is not None else int(self.np_random.integers(0, 2**63 - 1))
         obs, infos = self.par.reset(seed=episode_seed, options=options)

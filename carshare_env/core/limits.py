@@ -1,0 +1,122 @@
+"""What a config may ask of the simulator: sizes checked against a memory budget.
+
+Every field has a range (:mod:`carshare_env.config`), but some combinations inside those
+ranges ask for more than a machine holds or than an episode can get through: a tick of
+``1e-6`` s over a 1500 s horizon is 1.5e9 ticks of per-tick records, and ``rate_per_min:
+1e6`` books millions of requests. :func:`check_limits` derives the sizes the simulator
+preallocates (or grows to) from the config and the built network, and refuses a config whose
+sizes exceed :data:`MEMORY_BUDGET_BYTES` with a :class:`ConfigError` naming the fields and the
+computed size. It also refuses more CAVs than the roads at their start nodes can hold.
+
+The budget is 2 GiB by default; ``CARSHARE_ENV_MEMORY_BUDGET_GIB`` in the environment sets
+another (e.g. ``8`` on a big machine).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from carshare_env.config import CarShareConfig, ConfigError
+from carshare_env.core.network import RoadNetwork
+
+#: bytes the simulator may preallocate for one episode's arrays (CARSHARE_ENV_MEMORY_BUDGET_GIB overrides)
+DEFAULT_BUDGET_GIB = 2.0
+# bytes per item of what grows with a config's sizes
+TICK_BYTES = 6 * 8  # per tick: 5 metric records + one exp-table entry of eq. 2 (float64 / int64)
+VEHICLE_BYTES = 5 * 8 + 1  # per vehicle: edge, position, wait, two scratch values, active flag
+REQUEST_BYTES = 2 * 12 * 8  # per booked request: 12 columns, up to twice that while the book grows
+
+
+def memory_budget_bytes() -> int:
+    """The budget [bytes]: ``CARSHARE_ENV_MEMORY_BUDGET_GIB`` [GiB] or 2 GiB."""
+    raw = os.environ.get("CARSHARE_ENV_MEMORY_BUDGET_GIB", "").strip()
+    try:
+        gib = float(raw) if raw else DEFAULT_BUDGET_GIB
+    except ValueError:
+        raise ConfigError(f"CARSHARE_ENV_MEMORY_BUDGET_GIB must be a number of GiB, got {raw!r}") from None
+    if not (gib > 0 and math.isfinite(gib)):
+        raise ConfigError(f"CARSHARE_ENV_MEMORY_BUDGET_GIB must be > 0, got {raw!r}")
+    return int(gib * 2**30)
+
+
+def _gib(n_bytes: float) -> str:
+    return f"{n_bytes / 2**30:.3g} GiB"
+
+
+def requests_rate_per_s(cfg: CarShareConfig) -> float:
+    """[1/s] the highest total request rate of an on-demand config (0 otherwise)."""
+    d = cfg.demand
+    if d.mode != "on_demand":
+        return 0.0
+    base = sum(z.rate_per_min for z in d.zones) if d.zones else d.rate_per_min
+    mult = max([d.rate_profile.get(p.name, 1.0) for p in cfg.traffic.phases])
+    return base * mult / 60.0
+
+
+def episode_sizes(cfg: CarShareConfig, net: RoadNetwork) -> dict[str, float]:
+    """What one episode of ``cfg`` on ``net`` allocates: ticks, vehicles, requests, and the
+    bytes of each (see the module docstring)."""
+    t = cfg.traffic
+    ticks = math.ceil((cfg.horizon_s + t.warmup_s) / t.dt_s) + 2
+    vehicles = max([t.n_vehicles] + [v.n_vehicles for v in t.volume]) + cfg.fleet.n_cavs
+    rate = requests_rate_per_s(cfg)
+    requests = rate * cfg.horizon_s
+    waiting = rate * (cfg.demand.max_wait_s + cfg.demand.dispatch_interval_s)  # held by one dispatch
+    return {
+        "ticks": ticks, "tick_bytes": ticks * TICK_BYTES,
+        "vehicles": vehicles, "vehicle_bytes": vehicles * VEHICLE_BYTES,
+        "requests": requests, "request_bytes": requests * REQUEST_BYTES,
+        "waiting": waiting, "dispatch_bytes": waiting * (net.num_nodes + cfg.fleet.n_cavs) * 8,
+    }
+
+
+def check_limits(cfg: CarShareConfig, net: RoadNetwork) -> None:
+    """Raise :class:`ConfigError` if an episode of ``cfg`` on ``net`` exceeds the memory budget."""
+    budget = memory_budget_bytes()
+    s = episode_sizes(cfg, net)
+    t, d = cfg.traffic, cfg.demand
+    checks = [
+        ("tick_bytes", f"horizon_s = {cfg.horizon_s:g} and traffic.warmup_s = {t.warmup_s:g} at traffic.dt_s ="
+                       f" {t.dt_s:g} make {s['ticks']:,.0f} ticks, whose per-tick records need"),
+        ("vehicle_bytes", f"traffic.n_vehicles / traffic.volume and fleet.n_cavs make {s['vehicles']:,.0f} vehicles,"
+                          " whose arrays need"),
+        ("request_bytes", f"demand.rate_per_min / demand.zones (peak {s['requests'] / cfg.horizon_s * 60:g} per min)"
+                          f" over horizon_s = {cfg.horizon_s:g} book about {s['requests']:,.0f} requests, which need"),
+        ("dispatch_bytes", f"demand.rate_per_min / demand.zones with demand.max_wait_s = {d.max_wait_s:g} keep about"
+                           f" {s['waiting']:,.0f} requests waiting, whose dispatch cost matrix needs"),
+    ]
+    for key, text in checks:
+        if s[key] > budget:
+            raise ConfigError(
+                f"{text} {_gib(s[key])}, over the memory budget of {_gib(budget)}"
+                " (set CARSHARE_ENV_MEMORY_BUDGET_GIB to allow more)"
+            )
+
+
+def check_fleet_fits(cfg: CarShareConfig, net: RoadNetwork, start_nodes: np.ndarray | None,
+                     pool: np.ndarray | None) -> None:
+    """Raise :class:`ConfigError` if the CAVs cannot stand on the edges into their start nodes
+    (explicit ``start_nodes``, or nodes drawn from ``pool``) without exceeding their capacity."""
+    cap_in = np.zeros(net.num_nodes, np.int64)
+    np.add.at(cap_in, net.edge_dst, net.capacity)
+    n = cfg.fleet.n_cavs
+    if start_nodes is not None:
+        nodes, counts = np.unique(start_nodes, return_counts=True)
+        over = np.flatnonzero(counts > cap_in[nodes])
+        if len(over):
+            v = int(nodes[over[0]])
+            raise ConfigError(
+                f"fleet.start_nodes puts {int(counts[over[0]])} CAVs at node '{net.node_ids[v]}', whose incoming"
+                f" edges hold {int(cap_in[v])} vehicles"
+            )
+        return
+    if pool is not None:
+        room = int(cap_in[np.unique(pool)].sum())
+        if n > room:
+            raise ConfigError(
+                f"fleet.n_cavs = {n}: the edges into the {len(np.unique(pool))} start nodes (demand.pickup_nodes)"
+                f" hold only {room} vehicles"
+            )

@@ -1,0 +1,132 @@
+"""Bad input: one clear error naming the field and the value, never a silently different run.
+
+One test per kind of malformed input (config values, config objects, seeds, sizes)."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+import carshare_env
+from carshare_env.config import ConfigError, check_seed, load_config
+from carshare_env.core.simulator import Simulator
+
+
+@pytest.mark.parametrize("override, field", [
+    ({"fleet": {"n_cavs": True}}, "fleet.n_cavs"),
+    ({"routing": {"beta": True}}, "routing.beta"),
+    ({"traffic": {"n_vehicles": "yes"}}, "traffic.n_vehicles"),
+    ({"routing": {"beta": "0.1"}}, "routing.beta"),
+    ({"demand": {"pickup_weights": [1, True]}}, "demand.pickup_weights[1]"),
+])
+def test_booleans_and_strings_are_not_numbers(override, field):
+    with pytest.raises(ConfigError, match=re.escape(f"field '{field}': expected a number, not a")):
+        load_config("paper_campus", override)
+
+
+def test_ints_and_numpy_scalars_are_numbers():
+    cfg = load_config("paper_campus", {"routing": {"beta": 1}, "fleet": {"n_cavs": np.int64(2)},
+                                       "traffic": {"dt_s": np.float64(0.5)}})
+    assert (cfg.routing.beta, cfg.fleet.n_cavs, cfg.traffic.dt_s) == (1.0, 2, 0.5)
+    assert type(cfg.fleet.n_cavs) is int
+
+
+def test_non_finite_numbers_are_refused():
+    with pytest.raises(ConfigError, match="fleet.dwell_s"):
+        load_config("paper_campus", {"fleet": {"dwell_s": float("nan")}})
+
+
+@pytest.mark.parametrize("key, expect", [
+    ({"routing": {"bta": 0.1}}, "unknown key 'routing.bta'; did you mean 'routing.beta'?"),
+    ({"horizon": 10}, "unknown key 'horizon'; did you mean 'horizon_s'?"),
+    ({"traffic": {"phases": [{"name": "a", "strt_s": 0}]}},
+     "unknown key 'traffic.phases[0].strt_s'; did you mean 'traffic.phases[0].start_s'?"),
+])
+def test_unknown_key_suggests_the_nearest(key, expect):
+    with pytest.raises(ConfigError) as err:
+        load_config("paper_campus", key)
+    assert expect in str(err.value)
+
+
+def test_unknown_key_far_from_any_has_no_suggestion():
+    with pytest.raises(ConfigError) as err:
+        load_config("paper_campus", {"routing": {"zzzzzz": 1}})
+    assert "unknown key 'routing.zzzzzz'" in str(err.value) and "did you mean" not in str(err.value)
+
+
+@pytest.mark.parametrize("bad", [123, [1, 2], 1.5])
+def test_a_scenario_of_the_wrong_type_is_one_clear_error(bad):
+    with pytest.raises(ConfigError, match="a scenario must be a shipped name, a YAML path, a mapping or a CarShareConfig"):
+        Simulator(bad)
+    with pytest.raises(ConfigError, match="got list" if isinstance(bad, list) else "got"):
+        carshare_env.parallel_env(config=bad)
+
+
+def test_a_config_changed_after_validation_is_validated_again():
+    cfg = load_config("paper_campus")
+    bad = cfg.model_copy(update={"routing": cfg.routing.model_copy(update={"beta": -1.0})})
+    with pytest.raises(ConfigError, match="routing.beta"):
+        Simulator(bad)
+    with pytest.raises(ConfigError, match="fleet.start_nodes has 3 entries for 2 CAVs"):
+        Simulator(cfg.model_copy(update={"fleet": cfg.fleet.model_copy(update={"n_cavs": 2, "start_nodes": ("W00",) * 3})}))
+    ok = cfg.model_copy(update={"routing": cfg.routing.model_copy(update={"beta": 0.05})})
+    assert Simulator(ok).cfg.routing.beta == 0.05
+
+
+@pytest.mark.parametrize("seed", [True, False, -1, 1.5, "3", np.bool_(True)])
+def test_bad_seeds_are_refused(seed):
+    with pytest.raises(ValueError, match="seed must be a non-negative int"):
+        check_seed(seed)
+
+
+def test_numpy_seeds_are_seeds():
+    env = carshare_env.parallel_env("grid_small")
+    a, _ = env.reset(seed=np.int64(3))
+    b, _ = env.reset(seed=3)
+    assert all(np.array_equal(a[k]["observation"], b[k]["observation"]) for k in a)
+    with pytest.raises(ValueError, match="got bool True"):
+        env.reset(seed=True)
+
+
+def test_single_agent_view_takes_numpy_seeds_and_refuses_booleans():
+    import gymnasium
+
+    env = gymnasium.make("carshare_env/CarShare-v0", scenario="grid_small")
+    env.reset(seed=np.int64(3))
+    with pytest.raises(ValueError, match="got bool True"):
+        env.reset(seed=True)
+
+
+@pytest.mark.parametrize("override, words", [
+    ({"traffic": {"dt_s": 1e-6}}, ["traffic.dt_s", "ticks", "GiB"]),
+    ({"demand": {"mode": "on_demand", "rate_per_min": 1e6}}, ["demand.rate_per_min", "requests", "GiB"]),
+])
+def test_sizes_over_the_memory_budget_are_refused(override, words):
+    with pytest.raises(ConfigError) as err:
+        Simulator(load_config("paper_campus", override))
+    assert all(w in str(err.value) for w in words), str(err.value)
+
+
+def test_the_memory_budget_is_set_by_the_environment(monkeypatch):
+    monkeypatch.setenv("CARSHARE_ENV_MEMORY_BUDGET_GIB", "0.00001")
+    with pytest.raises(ConfigError, match="ticks, whose per-tick records need .* over the memory budget of 1e-05 GiB"):
+        Simulator("paper_campus")
+    monkeypatch.setenv("CARSHARE_ENV_MEMORY_BUDGET_GIB", "lots")
+    with pytest.raises(ConfigError, match="CARSHARE_ENV_MEMORY_BUDGET_GIB must be a number"):
+        Simulator("paper_campus")
+
+
+def test_more_cavs_than_the_start_roads_hold_are_refused():
+    with pytest.raises(ConfigError, match=r"fleet.n_cavs = 300: the edges into the 6 start nodes"):
+        Simulator(load_config("paper_campus", {"fleet": {"n_cavs": 300}}))
+    with pytest.raises(ConfigError, match=r"fleet.start_nodes puts 40 CAVs at node 'W00'"):
+        Simulator(load_config("paper_campus", {"fleet": {"n_cavs": 40, "start_nodes": ["W00"] * 40}}))
+
+
+def test_drawn_starts_never_overfill_an_edge():
+    sim = Simulator(load_config("paper_campus", {"fleet": {"n_cavs": 60}}))
+    edges = sim.cav_edge
+    per_edge = np.bincount(edges, minlength=sim.net.num_edges)
+    assert (per_edge <= sim.traffic.capacity).all()
