@@ -29,7 +29,13 @@ list of fields to keep up to date:
 A snapshot is a plain ``dict`` (arrays, numbers, small token objects) that pickles. It
 carries the config (and its fingerprint) and a fingerprint of the network; :func:`restore`
 rejects a snapshot of another config or network with a ``ValueError`` naming the
-differences. An attribute that can be neither copied nor pickled raises a ``TypeError``
+differences. Before it writes anything, :func:`restore` checks every value against the
+per-array schema of :mod:`~carshare_env.core.snapshot_schema` (dtype, shape, range,
+finiteness), so a failed restore leaves the simulator as it was. It rebuilds objects of the
+package's own classes only (``carshare_env.*``), and numpy bit generators by name.
+
+**Trust.** A *pickled* snapshot runs code while it unpickles, before any of these checks, as
+``pickle`` itself warns: load pickles only from a source you trust. An attribute that can be neither copied nor pickled raises a ``TypeError``
 naming it: declare it static (``_snapshot_static``) or make it copyable.
 """
 
@@ -48,6 +54,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from carshare_env.core.network import RoadNetwork
+from carshare_env.core import snapshot_schema
 from carshare_env.core.routing import Router
 from carshare_env.core.traffic import Schedule, TurnTable
 
@@ -85,6 +92,35 @@ DERIVED_ATTRS: dict[str, frozenset[str]] = {"Simulator": frozenset({"_route_cach
 
 _IMMUTABLE = (type(None), bool, int, float, complex, str, bytes, np.generic, range, type(Ellipsis))
 _CORE = "carshare_env.core."
+_OWN = "carshare_env."  # the only modules whose classes a restore rebuilds
+# the numpy bit generators a snapshot may name
+BIT_GENERATORS = {name: getattr(np.random, name) for name in ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")}
+# the top-level keys of a simulator snapshot
+REQUIRED_KEYS = ("format", "version", "config_name", "config", "config_fingerprint", "network_fingerprint",
+                 "controlled_phases", "controlled_cavs", "sim_time_s", "objects")
+
+
+def bit_generator(name: Any) -> type:
+    """The numpy bit-generator class a snapshot names (only numpy's own)."""
+    klass = BIT_GENERATORS.get(name) if isinstance(name, str) else None
+    if klass is None:
+        raise ValueError(f"snapshot: unknown bit generator {name!r} (one of {', '.join(BIT_GENERATORS)})")
+    return klass
+
+
+def own_class(name: Any, where: str) -> type:
+    """The class ``module.Qualname`` of this package that a snapshot names; any other is refused
+    (the loader never imports a module the data names outside ``carshare_env``)."""
+    if not isinstance(name, str) or not name.startswith(_OWN) or "." not in name:
+        raise ValueError(f"snapshot: {where} names class {name!r}, which is not one of carshare_env's")
+    module, _, qual = name.rpartition(".")
+    try:
+        klass = getattr(importlib.import_module(module), qual)
+    except (ImportError, AttributeError):
+        raise ValueError(f"snapshot: {where} names class {name!r}, which this version does not have") from None
+    if not isinstance(klass, type):
+        raise ValueError(f"snapshot: {where} names {name!r}, which is not a class")
+    return klass
 
 
 @dataclass(frozen=True, eq=False)
@@ -184,7 +220,11 @@ def _walk(sim: Any) -> tuple[dict[int, str], dict[int, str], list[tuple[str, Any
 
 def _resolve(sim: Any, path: str) -> Any:
     obj = sim
+    if not isinstance(path, str):
+        raise ValueError(f"snapshot: an object path must be a string, got {path!r}")
     for part in path.split(".") if path else ():
+        if not part.isidentifier() or part.startswith("__"):
+            raise ValueError(f"snapshot: malformed object path {path!r}")
         obj = getattr(obj, part, None)
         if obj is None:
             return None
@@ -275,6 +315,8 @@ class _Importer:
         if i in self.memo:
             return self.memo[i]
         if isinstance(v, ContainerRef):
+            if v.path not in self.containers:
+                raise ValueError(f"snapshot: a reference names the object '{v.path}', which the snapshot does not hold")
             out: Any = self.containers[v.path]
         elif isinstance(v, StaticRef):
             out = _resolve(self.sim, v.path)
@@ -286,7 +328,7 @@ class _Importer:
             base = self(v.base)
             out = np.ndarray(v.shape, v.dtype, buffer=base, offset=v.offset, strides=v.strides)
         elif isinstance(v, RngState):
-            out = np.random.Generator(getattr(np.random, v.bit_generator)())
+            out = np.random.Generator(bit_generator(v.bit_generator)())
             out.bit_generator.state = copy.deepcopy(v.state)
         elif type(v) is list:
             out = []
@@ -304,6 +346,9 @@ class _Importer:
         elif type(v) in (set, frozenset):
             out = type(v)(self(x) for x in v)
         elif isinstance(v, ObjectState):
+            if not (isinstance(v.cls, type) and v.cls.__module__.startswith(_OWN)):
+                raise ValueError(f"snapshot: an object of class {getattr(v.cls, '__module__', '?')}."
+                                 f"{getattr(v.cls, '__qualname__', v.cls)!r} is not one of carshare_env's")
             out = object.__new__(v.cls)
             self.memo[i] = out
             out.__dict__.update({k: self(x) for k, x in v.state.items()})
@@ -359,8 +404,13 @@ def rng_state(gen: np.random.Generator) -> dict[str, Any]:
 
 def rng_from_state(state: dict[str, Any]) -> np.random.Generator:
     """A new ``Generator`` in the state :func:`rng_state` recorded."""
-    gen = np.random.Generator(getattr(np.random, state["bit_generator"])())
-    gen.bit_generator.state = copy.deepcopy(state["state"])
+    if not isinstance(state, dict) or "bit_generator" not in state or "state" not in state:
+        raise ValueError(f"snapshot: a generator state must be a dict with 'bit_generator' and 'state', got {state!r}"[:200])
+    gen = np.random.Generator(bit_generator(state["bit_generator"])())
+    try:
+        gen.bit_generator.state = copy.deepcopy(state["state"])
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ValueError(f"snapshot: a malformed {state['bit_generator']} state ({exc})") from None
     return gen
 
 
@@ -396,6 +446,12 @@ def check(sim: Simulator, snap: Any) -> None:
         raise ValueError(f"not a carshare-env simulator snapshot (got {got}); make one with state_dict()")
     if snap.get("version") != VERSION:
         raise ValueError(f"snapshot format version {snap.get('version')!r} is not supported (this version reads {VERSION})")
+    missing = [k for k in REQUIRED_KEYS if k not in snap]
+    if missing:
+        raise ValueError(f"snapshot is missing key(s) {missing} (a truncated or edited snapshot?); make one with"
+                         " state_dict()")
+    if not isinstance(snap["objects"], dict) or "" not in snap["objects"]:
+        raise ValueError("snapshot: 'objects' must be a dict holding the simulator ('')")
     ident = _identity(sim)
     if snap["config_fingerprint"] != ident["config_fingerprint"]:
         mine, theirs = _flat(sim.cfg.model_dump(mode="json")), _flat(snap.get("config", {}))
@@ -424,23 +480,30 @@ def check(sim: Simulator, snap: Any) -> None:
 
 
 def restore(sim: Simulator, snap: dict[str, Any]) -> None:
-    """Write a snapshot of :func:`capture` back into ``sim`` (a simulator of the same config)."""
+    """Write a snapshot of :func:`capture` back into ``sim`` (a simulator of the same config).
+
+    Atomic: every value is read and checked (:mod:`~carshare_env.core.snapshot_schema`)
+    before the first is written, so a ``ValueError`` leaves ``sim`` unchanged."""
     check(sim, snap)
     objects = snap["objects"]
     targets: dict[str, Any] = {}
-    for path in sorted(objects, key=lambda p: (p.count(".") + bool(p), p)):
+    for path in sorted(objects, key=lambda p: (str(p).count(".") + bool(p), str(p))):
         rec = objects[path]
+        if not isinstance(rec, dict) or not isinstance(rec.get("state"), dict) or "class" not in rec:
+            raise ValueError(f"snapshot: object '{path}' must be a dict with 'class' and 'state'")
         obj = _resolve(sim, path)
         cls_name = f"{type(obj).__module__}.{type(obj).__qualname__}" if obj is not None else None
         if obj is None or cls_name != rec["class"]:
             if obj is not None and not _is_container(obj):
                 raise ValueError(f"snapshot: '{path}' is a {cls_name} here, a {rec['class']} in the snapshot")
-            module, _, qual = rec["class"].rpartition(".")
-            klass = getattr(importlib.import_module(module), qual)
+            klass = own_class(rec["class"], f"object '{path}'")
             obj = object.__new__(klass)  # a container this simulator does not have (yet): rebuilt from state
+        else:
+            _check_names(obj, path, rec["state"])
         targets[path] = obj
     load = _Importer(targets, sim)
     states = {path: {name: load(v) for name, v in rec["state"].items()} for path, rec in objects.items()}
+    snapshot_schema.validate(sim, targets, states)  # nothing is written before this passes
     for path, state in states.items():
         obj = targets[path]
         obj.__dict__.update(state)
@@ -448,3 +511,17 @@ def restore(sim: Simulator, snap: dict[str, Any]) -> None:
             cache = obj.__dict__.get(name)
             if hasattr(cache, "clear"):
                 cache.clear()
+
+
+def _check_names(obj: Any, path: str, state: dict[str, Any]) -> None:
+    """The snapshot holds exactly the attributes a capture of ``obj`` would (none missing, none foreign)."""
+    static_names = _names(STATIC_ATTRS, "_snapshot_static", obj)
+    derived = _names(DERIVED_ATTRS, "_snapshot_derived", obj)
+    want = {n for n, v in vars(obj).items() if n not in static_names and n not in derived and not _skipped(v)}
+    missing, extra = sorted(want - set(state)), sorted(set(state) - want - static_names - derived)
+    where = f"'{path}'" if path else "the simulator"
+    if missing:
+        raise ValueError(f"snapshot: {where} lacks attribute(s) {missing} (a truncated or edited snapshot?)")
+    foreign = extra  # e.g. a name that would shadow a method, or an attribute of another version
+    if foreign:
+        raise ValueError(f"snapshot: {where} holds attribute(s) {foreign} that this version does not have")

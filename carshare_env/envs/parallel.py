@@ -14,6 +14,7 @@ from carshare_env.config import CarShareConfig, check_seed, load_config
 from carshare_env.core import snapshot
 from carshare_env.core.fleet import IDLE, PHASE_NAMES, TO_DROPOFF, TO_PICKUP
 from carshare_env.core.simulator import Simulator
+from carshare_env.core.snapshot_schema import ArraySpec, check_value
 from carshare_env.envs.observations import (
     GraphObservation,
     SlotObservation,
@@ -21,6 +22,8 @@ from carshare_env.envs.observations import (
 from carshare_env.envs.rewards import COMPONENTS, reward_components
 
 ENV_SNAPSHOT_FORMAT = "carshare_env.env_snapshot"
+ENV_SNAPSHOT_KEYS = ("sim", "agents", "steps", "invalid_actions", "np_random", "np_random_seed", "deciding", "masks",
+                     "exits", "obs_matrix")
 INFO_KEYS = (
     "action_mask", "reward_components", "dt_s", "sim_time_s", "phase", "tasks_completed", "mean_aoi_s",
     "twin_error", "invalid_actions", "cav_phase", "cav_tasks_completed", "requests_served",
@@ -421,17 +424,14 @@ class CarShareParallelEnv(ParallelEnv):
             raise ValueError(f"not a carshare-env env snapshot{hint}; make one with env.state_dict()")
         if state.get("version") != 1:
             raise ValueError(f"env snapshot version {state.get('version')!r} is not supported (this version reads 1)")
-        unknown = [a for a in state["agents"] if a not in self._index]
-        if unknown:
-            raise ValueError(f"snapshot names unknown agents {unknown}; agents are {self.possible_agents}")
-        self.sim.load_state_dict(state["sim"])
+        rng, deciding = self._check_env_snapshot(state)  # everything checked before anything is written
+        self.sim.load_state_dict(state["sim"])  # atomic itself: checked, then written
         self.agents = list(state["agents"])
         self._steps = int(state["steps"])
         self._invalid[:] = state["invalid_actions"]
-        rng = state["np_random"]
-        self._np_random = None if rng is None else snapshot.rng_from_state(rng)
+        self._np_random = rng
         self._np_random_seed = state["np_random_seed"]
-        self._deciding = np.array(state["deciding"], np.int64)
+        self._deciding = deciding
         self._masks[:] = state["masks"]
         self._exits[:] = state["exits"]
         if self.observation_mode == "graph":
@@ -439,6 +439,36 @@ class CarShareParallelEnv(ParallelEnv):
         else:
             self._obs_matrix = np.array(state["obs_matrix"], np.float32)
         return self._obs_dict(), self._infos(None, 0.0)
+
+    def _check_env_snapshot(self, state: dict[str, Any]) -> tuple[np.random.Generator | None, np.ndarray]:
+        """``ValueError`` naming the first key or value of an env snapshot that does not fit this
+        env; returns its generator of unseeded resets and its deciding CAVs."""
+        missing = [k for k in ENV_SNAPSHOT_KEYS if k not in state]
+        if missing:
+            raise ValueError(f"env snapshot is missing key(s) {missing} (a truncated or edited snapshot?)")
+        snapshot.check(self.sim, state["sim"])  # of this config and network, first
+        agents = state["agents"]
+        if not isinstance(agents, list) or not all(isinstance(a, str) for a in agents):
+            raise ValueError(f"env snapshot: agents must be a list of agent names, got {agents!r}"[:200])
+        unknown = [a for a in agents if a not in self._index]
+        if unknown:
+            raise ValueError(f"snapshot names unknown agents {unknown}; agents are {self.possible_agents}")
+        sizes = {"E": self.sim.net.num_edges, "C": len(self.possible_agents)}
+        for name, now, spec in (
+            ("steps", self._steps, ArraySpec(0)), ("invalid_actions", self._invalid, ArraySpec(0)),
+            ("masks", self._masks, ArraySpec(0, 2)), ("exits", self._exits, ArraySpec(-1, "E")),
+            ("obs_matrix", self._obs_matrix, ArraySpec(0.0, 1.0)),
+        ):
+            check_value(f"env.{name}", state[name], now, spec, sizes)
+        deciding = state["deciding"]
+        if not isinstance(deciding, np.ndarray) or deciding.ndim != 1 or deciding.dtype.kind not in "iu":
+            raise ValueError(f"snapshot: env.deciding must be a 1-d int array, got {deciding!r}"[:200])
+        check_value("env.deciding", deciding.astype(np.int64), deciding.astype(np.int64), ArraySpec(0, "C"), sizes)
+        seed = state["np_random_seed"]
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+            raise ValueError(f"snapshot: env.np_random_seed must be an int or None, got {seed!r}")
+        rng = None if state["np_random"] is None else snapshot.rng_from_state(state["np_random"])
+        return rng, deciding.astype(np.int64)
 
     # ------------------------------------------------------------------ misc API
     def state(self) -> np.ndarray | dict[str, np.ndarray]:

@@ -66,9 +66,12 @@ class CarShareSingleAgentEnv(gym.Env):
         the episode's end). ``ValueError`` if the snapshot does not fit."""
         if not isinstance(state, dict) or state.get("format") != SINGLE_SNAPSHOT_FORMAT:
             raise ValueError("not a carshare-env single-agent snapshot; make one with env.state_dict()")
+        missing = [k for k in ("par", "np_random", "np_random_seed") if k not in state]
+        if missing:
+            raise ValueError(f"single-agent snapshot is missing key(s) {missing} (a truncated or edited snapshot?)")
+        rng = None if state["np_random"] is None else snapshot.rng_from_state(state["np_random"])  # before any write
         obs, infos = self.par.load_state_dict(state["par"])
-        rng = state["np_random"]
-        self._np_random = None if rng is None else snapshot.rng_from_state(rng)
+        self._np_random = rng
         self._np_random_seed = state["np_random_seed"]
         return obs.get(self.agent), infos.get(self.agent, {})
 
