@@ -53,8 +53,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import BaseModel
 
-from carshare_env.core.network import RoadNetwork
 from carshare_env.core import snapshot_schema
+from carshare_env.core.network import RoadNetwork
 from carshare_env.core.routing import Router
 from carshare_env.core.traffic import Schedule, TurnTable
 
