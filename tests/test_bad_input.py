@@ -130,3 +130,61 @@ def test_drawn_starts_never_overfill_an_edge():
     edges = sim.cav_edge
     per_edge = np.bincount(edges, minlength=sim.net.num_edges)
     assert (per_edge <= sim.traffic.capacity).all()
+
+
+# --------------------------------------------------------------------------- booking API
+
+
+def _on_demand(**overrides):
+    return carshare_env.parallel_env("campus_on_demand", demand={"rate_per_min": 0.0}, **overrides)
+
+
+def test_booking_before_reset_is_refused():
+    from carshare_env.core.requests import BookingError
+
+    env = _on_demand()
+    with pytest.raises(BookingError, match=r"book\(\) needs a running episode: call reset\(\) first"):
+        env.book("W11", "E11")
+
+
+def test_booking_after_the_episode_ended_is_refused():
+    from carshare_env.core.requests import BookingError
+
+    env = _on_demand(horizon_s=60.0)
+    env.reset(seed=0)
+    while env.agents:
+        env.step({})
+    with pytest.raises(BookingError, match="needs a running episode"):
+        env.book("W11", "E11")
+    with pytest.raises(BookingError, match="the episode has ended"):
+        env.sim.service.book_ride("W11", "E11")
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    ({"earliest_s": 1e9}, "is at or after the episode's end (horizon_s = 1500 s)"),
+    ({"earliest_s": 1500.0}, "at or after the episode's end"),
+    ({"earliest_s": "soon"}, "earliest_s must be a number of seconds, got str 'soon'"),
+    ({"earliest_s": True}, "earliest_s must be a number of seconds, got bool True"),
+    ({"earliest_s": float("nan")}, "earliest_s must be finite"),
+    ({"max_wait_s": "long"}, "max_wait_s must be a number of seconds"),
+    ({"max_wait_s": 0}, "max_wait_s must be > 0"),
+])
+def test_bad_booking_times_are_refused(kwargs, words):
+    from carshare_env.core.requests import BookingError
+
+    env = _on_demand()
+    env.reset(seed=0)
+    with pytest.raises(BookingError) as err:
+        env.book("W11", "E11", **kwargs)
+    assert words in str(err.value)
+    assert len(env.requests_table()["request_id"]) == 0
+
+
+def test_requests_table_shows_node_names():
+    env = _on_demand()
+    env.reset(seed=0)
+    rid = env.book("W11", "E12", earliest_s=np.float64(30.0))
+    table = env.requests_table()
+    assert (table["pickup_node"][rid], table["dropoff_node"][rid]) == ("W11", "E12")
+    names = env.sim.net.node_ids
+    assert (names[table["pickup_index"][rid]], names[table["dropoff_index"][rid]]) == ("W11", "E12")

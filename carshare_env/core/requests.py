@@ -7,6 +7,8 @@ maximum wait. Its status moves ``waiting → assigned → picked_up → delivere
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -66,10 +68,17 @@ class RequestBook:
     def set(self, name: str, ids, value) -> None:
         self._cols[name][ids] = value
 
-    def table(self) -> dict[str, np.ndarray]:
-        """Every request, one row each (status as names in ``status_name``)."""
+    def table(self, node_ids: Sequence | None = None) -> dict[str, np.ndarray]:
+        """Every request, one row each (status as names in ``status_name``). Given the
+        network's ``node_ids``, ``pickup_node`` / ``dropoff_node`` hold the node labels a
+        booking uses, and ``pickup_index`` / ``dropoff_index`` the node indices."""
         out = {c: self._cols[c][: self.n].copy() for c in self.COLUMNS}
         out["status_name"] = np.array([STATUS_NAMES[s] for s in out["status"]], dtype=object)
+        if node_ids is not None:
+            for end in ("pickup", "dropoff"):
+                idx = out[f"{end}_node"]
+                out[f"{end}_node"] = np.array([node_ids[i] for i in idx], dtype=object)
+                out[f"{end}_index"] = idx
         return out
 
     def counts(self) -> dict[str, int]:

@@ -49,21 +49,32 @@ class Service:
     # ------------------------------------------------------------------ booking
     def book_ride(self, pickup: Any, dropoff: Any, earliest_s: float | None = None,
                   max_wait_s: float | None = None) -> int:
-        """Book a ride (node labels); returns the request id. Raises :class:`BookingError`."""
+        """Book a ride (node labels); returns the request id. Raises :class:`BookingError`:
+        an unknown node, pickup equal to drop-off, a time that is not a number, in the past or
+        at or after the episode's end, or a booking into an episode that has ended."""
         sim = self.sim
+        if sim.done:
+            raise BookingError(f"booking: the episode has ended (t = {sim.t:g} s = horizon_s); call reset() first")
         try:
             p, d = sim.net.node_index(pickup), sim.net.node_index(dropoff)
         except ConfigError as exc:
             raise BookingError(f"booking: {exc}") from None
         if p == d:
             raise BookingError(f"booking: pickup and drop-off are the same node '{pickup}'")
-        earliest = sim.t if earliest_s is None else float(earliest_s)
-        if not np.isfinite(earliest) or earliest < sim.t - 1e-9:
-            raise BookingError(f"booking: earliest_s = {earliest_s} is in the past (now t = {sim.t:g} s)")
-        wait = self.cfg.max_wait_s if max_wait_s is None else float(max_wait_s)
-        if not np.isfinite(wait) or wait <= 0:
-            raise BookingError(f"booking: max_wait_s must be > 0, got {max_wait_s}")
+        earliest = sim.t if earliest_s is None else _seconds("earliest_s", earliest_s)
+        if earliest < sim.t - 1e-9:
+            raise BookingError(f"booking: earliest_s = {earliest_s!r} is in the past (now t = {sim.t:g} s)")
+        if earliest >= sim.horizon_s - 1e-9:
+            raise BookingError(f"booking: earliest_s = {earliest_s!r} is at or after the episode's end"
+                               f" (horizon_s = {sim.horizon_s:g} s); nobody could pick it up")
+        wait = self.cfg.max_wait_s if max_wait_s is None else _seconds("max_wait_s", max_wait_s)
+        if wait <= 0:
+            raise BookingError(f"booking: max_wait_s must be > 0, got {max_wait_s!r}")
         return int(self.book.add(np.array([p]), np.array([d]), sim.t, np.array([earliest]), wait)[0])
+
+    def table(self) -> dict[str, np.ndarray]:
+        """Every request of the episode, one row each, with node labels (see :meth:`RequestBook.table`)."""
+        return self.book.table(self.sim.net.node_ids)
 
     # ------------------------------------------------------------------ per tick
     def tick(self) -> None:
@@ -179,3 +190,12 @@ class Service:
             "in_vehicle_mean_s": stat(ride, np.mean),
             "in_vehicle_p95_s": stat(ride, lambda x: np.percentile(x, 95)),
         }
+
+
+def _seconds(name: str, value: Any) -> float:
+    """A finite time [s] given to the booking API (ints, floats, numpy numbers; not bools or strings)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise BookingError(f"booking: {name} must be a number of seconds, got {type(value).__name__} {value!r}")
+    if not np.isfinite(value):
+        raise BookingError(f"booking: {name} must be finite, got {value!r}")
+    return float(value)

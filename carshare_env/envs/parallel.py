@@ -388,13 +388,21 @@ class CarShareParallelEnv(ParallelEnv):
                 f"book() needs demand.mode: on_demand (this env has '{self.config.demand.mode}');"
                 " try the 'campus_on_demand' scenario"
             )
+        if not self.agents:
+            from carshare_env.core.requests import BookingError
+
+            raise BookingError(
+                "book() needs a running episode: call reset() first (a booking made before reset() or after the"
+                " episode's end would never be served)"
+            )
         return self.sim.service.book_ride(pickup, dropoff, earliest_s, max_wait_s)
 
     def requests_table(self) -> dict[str, np.ndarray]:
-        """Every request so far, one row each: ids, nodes, times and status (on demand)."""
+        """Every request so far, one row each: ids, node labels (``pickup_node`` / ``dropoff_node``;
+        their indices in ``pickup_index`` / ``dropoff_index``), times and status (on demand)."""
         if self.sim.service is None:
             raise ValueError("requests_table() needs demand.mode: on_demand")
-        return self.sim.service.book.table()
+        return self.sim.service.table()
 
     # ------------------------------------------------------------------ snapshots
     def state_dict(self) -> dict[str, Any]:

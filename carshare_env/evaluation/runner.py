@@ -97,7 +97,7 @@ class _Episode:
             timeseries={k: v.tolist() for k, v in m.items()},
             tasks={k: v.tolist() for k, v in tasks.items()},
             travel_times_s=travel.tolist(),
-            requests={k: v.tolist() for k, v in sim.service.book.table().items()} if sim.service is not None else None,
+            requests={k: v.tolist() for k, v in sim.service.table().items()} if sim.service is not None else None,
             video=video,
         )
 
