@@ -188,3 +188,47 @@ def test_requests_table_shows_node_names():
     assert (table["pickup_node"][rid], table["dropoff_node"][rid]) == ("W11", "E12")
     names = env.sim.net.node_ids
     assert (names[table["pickup_index"][rid]], names[table["dropoff_index"][rid]]) == ("W11", "E12")
+
+
+# --------------------------------------------------------------------------- GraphML attributes
+
+
+def _messy_graphml(tmp_path, **edge_attrs):
+    import networkx as nx
+
+    g = nx.MultiDiGraph(crs="+proj=utm +zone=33 +datum=WGS84 +units=m")
+    for n, (x, y) in {"1": (0, 0), "2": (100, 0), "3": (100, 100)}.items():
+        g.add_node(n, x=str(float(x)), y=str(float(y)))
+    g.add_edge("1", "2", length="100.0", **edge_attrs)
+    for u, v in (("2", "1"), ("2", "3"), ("3", "2"), ("3", "1"), ("1", "3")):
+        g.add_edge(u, v, length="100.0", speed_kph="36", lanes="1")
+    path = tmp_path / "messy.graphml"
+    nx.write_graphml(g, path)
+    return path
+
+
+@pytest.mark.parametrize("attrs, words, speed, lanes", [
+    ({"speed_kph": "fast", "lanes": "1"}, "edge ('1', '2') has an unusable 'speed_kph' 'fast'", 13.9, 1.0),
+    ({"speed_kph": "36", "lanes": "many"}, "edge ('1', '2') has an unusable 'lanes' 'many'", 10.0, 2.0),
+    ({"speed_kph": "36", "lanes": "0"}, "edge ('1', '2') has an unusable 'lanes' '0'", 10.0, 2.0),
+    ({"maxspeed": "walk", "lanes": "1"}, "unusable 'maxspeed' 'walk'", 13.9, 1.0),
+])
+def test_unusable_graphml_attributes_warn_naming_edge_and_attribute(tmp_path, attrs, words, speed, lanes):
+    from carshare_env.core.graphml import load_graphml
+
+    with pytest.warns(UserWarning, match=re.escape(words)):
+        net = load_graphml(_messy_graphml(tmp_path, **attrs), default_lanes=2)
+    e = net.edge_index("1", "2")
+    assert (net.speed_mps[e], net.lanes[e]) == pytest.approx((speed, lanes))
+
+
+def test_osmnx_list_strings_are_read_without_warning(tmp_path):
+    import warnings
+
+    from carshare_env.core.graphml import load_graphml
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        net = load_graphml(_messy_graphml(tmp_path, speed_kph="['36', '50']", lanes="['2', '3']"))
+    e = net.edge_index("1", "2")
+    assert (net.speed_mps[e], net.lanes[e]) == pytest.approx((10.0, 2.0))

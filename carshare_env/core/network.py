@@ -203,13 +203,21 @@ def from_networkx(
 
     best: dict[tuple, dict] = {}
     self_loops = 0
+    unreadable: dict[str, list] = {}  # attribute -> (u, v, value, what was used instead) of messy edges
     for u, v, data in g.edges(data=True):
         if u == v:
             self_loops += 1
             continue
-        attrs = _edge_attrs(u, v, data, default_lanes, default_speed_mps, k_max_vpm)
+        attrs = _edge_attrs(u, v, data, default_lanes, default_speed_mps, k_max_vpm, unreadable)
         if (u, v) not in best or attrs["length"] < best[(u, v)]["length"]:
             best[(u, v)] = attrs
+    for attr, cases in unreadable.items():
+        u, v, value, used = cases[0]
+        more = f" (and {len(cases) - 1} more edge(s))" if len(cases) > 1 else ""
+        warnings.warn(
+            f"network '{name}': edge ({u!r}, {v!r}) has an unusable '{attr}' {value!r}{more}; {used}",
+            UserWarning, stacklevel=2,
+        )
     if self_loops:
         warnings.warn(f"network '{name}': dropped {self_loops} self-loop edge(s)", stacklevel=2)
     if not best:
@@ -280,23 +288,48 @@ def _first_number(value: Any) -> float | None:
     return min(nums) if nums else None
 
 
-def _edge_attrs(u, v, data: dict, default_lanes: int, default_speed: float, k_max: float) -> dict:
+def _given(value: Any) -> bool:
+    """An attribute is there (not missing, not an empty string or list)."""
+    return value is not None and str(value).strip().strip("[]").strip() != ""
+
+
+def _edge_attrs(u, v, data: dict, default_lanes: int, default_speed: float, k_max: float,
+                unreadable: dict[str, list] | None = None) -> dict:
+    """One edge's attributes. Missing speeds, lanes and jam densities take the defaults;
+    present but unusable ones (``speed_kph="fast"``, ``lanes="many"``, ``lanes="0"``) do too,
+    and are listed in ``unreadable`` (attribute -> edges) for one warning per attribute."""
+    bad = unreadable if unreadable is not None else {}
     length = _first_number(data.get("length"))
     if length is None:
         raise NetworkError(f"edge ({u!r}, {v!r}) has no numeric 'length'")
     if not math.isfinite(length) or length <= 0:
         raise NetworkError(f"edge ({u!r}, {v!r}) has length {length}; lengths must be > 0 [m]")
-    speed = _first_number(data.get("speed_mps"))
-    if speed is None:
-        kph = _first_number(data.get("speed_kph"))
-        if kph is None:
-            kph = _first_number(data.get("maxspeed"))
-        speed = kph / 3.6 if kph is not None else default_speed
+    speed = None
+    for attr, scale in (("speed_mps", 1.0), ("speed_kph", 1 / 3.6), ("maxspeed", 1 / 3.6)):
+        raw = data.get(attr)
+        if not _given(raw):
+            continue
+        num = _first_number(raw)
+        if num is None:
+            bad.setdefault(attr, []).append((u, v, raw, "the next speed attribute or the default speed is used"))
+            continue
+        speed = num * scale
+        break
+    speed = default_speed if speed is None else speed
     if not math.isfinite(speed) or speed <= 0:
         raise NetworkError(f"edge ({u!r}, {v!r}) has speed {speed} m/s; speeds must be > 0")
-    lanes = _first_number(data.get("lanes"))
-    lanes = float(default_lanes) if lanes is None or not math.isfinite(lanes) else float(max(1, round(lanes)))
-    kmax = _first_number(data.get("k_max_vpm"))
+    raw = data.get("lanes")
+    lanes = _first_number(raw)
+    if lanes is None or not math.isfinite(lanes) or round(lanes) < 1:
+        if _given(raw):
+            bad.setdefault("lanes", []).append((u, v, raw, f"network.default_lanes ({default_lanes}) is used"))
+        lanes = float(default_lanes)
+    else:
+        lanes = float(round(lanes))
+    raw = data.get("k_max_vpm")
+    kmax = _first_number(raw)
+    if kmax is None and _given(raw):
+        bad.setdefault("k_max_vpm", []).append((u, v, raw, f"network.k_max_vpm ({k_max}) is used"))
     kmax = k_max if kmax is None else kmax
     if not math.isfinite(kmax) or kmax <= 0:
         raise NetworkError(f"edge ({u!r}, {v!r}) has k_max_vpm {kmax}; it must be > 0")
