@@ -387,8 +387,12 @@ def test_scenarios_are_package_resources():
 
 def test_pyproject_ships_the_scenarios():
     data = tomllib.loads((REPO / "pyproject.toml").read_text())
-    pkg_data = data["tool"]["setuptools"]["package-data"]["carshare_env"]
-    assert "scenarios/*.yaml" in pkg_data and "py.typed" in pkg_data
+    pkg_data = data["tool"]["setuptools"]["package-data"]
+    assert "py.typed" in pkg_data["carshare_env"] and "*.yaml" in pkg_data["carshare_env.scenarios"]
+    # data folders are packages of their own (setuptools warns about data in unlisted packages)
+    assert {"carshare_env.scenarios", "carshare_agents.pretrained"} <= set(data["tool"]["setuptools"]["packages"])
+    assert data["project"]["license"] == "MIT"  # an SPDX string, which needs setuptools >= 77
+    assert any(r.startswith("setuptools>=77") for r in data["build-system"]["requires"])
 
 
 def test_wheel_contains_scenarios_and_no_tests(tmp_path):
@@ -401,10 +405,12 @@ def test_wheel_contains_scenarios_and_no_tests(tmp_path):
     )
     out = tmp_path / "wheel"
     proc = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "--no-build-isolation", "-q", "-w", str(out)],
+        [sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "--no-build-isolation", "-v", "-w", str(out)],
         cwd=src, capture_output=True, text=True, timeout=120,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
+    log = proc.stdout + proc.stderr
+    assert "SetuptoolsDeprecationWarning" not in log and "Package would be ignored" not in log, log[-3000:]
     (wheel,) = glob.glob(str(out / "carshare_env-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     for n in SHIPPED:

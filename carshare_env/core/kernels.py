@@ -21,20 +21,65 @@ algorithm, so that means match to the last bit.
 from __future__ import annotations
 
 import os
+import sys
+import tempfile
 
 import numpy as np
 
 from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP
+
+
+def user_cache_dir() -> str:
+    """Where numba caches the compiled loops: ``NUMBA_CACHE_DIR`` if set, else a per-user
+    folder (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux, ``~/Library/Caches`` on macOS,
+    ``%LOCALAPPDATA%`` on Windows, then ``carshare-env/numba``). Never the installed package:
+    files written there outlive ``pip uninstall`` and can shadow a later editable install."""
+    given = os.environ.get("NUMBA_CACHE_DIR", "").strip()
+    if given:
+        return given
+    if sys.platform == "win32":
+        base = os.environ.get("LOCALAPPDATA") or os.path.join(os.path.expanduser("~"), "AppData", "Local")
+    elif sys.platform == "darwin":
+        base = os.path.join(os.path.expanduser("~"), "Library", "Caches")
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "carshare-env", "numba")
+
+
+def _writable(folder: str) -> bool:
+    try:
+        os.makedirs(folder, exist_ok=True)
+        tempfile.TemporaryFile(dir=folder).close()
+        return True
+    except OSError:
+        return False
+
 
 try:  # pragma: no cover - exercised by the import itself
     if os.environ.get("CARSHARE_ENV_NUMBA", "1").strip().lower() in ("0", "false", "no", "off"):
         raise ImportError("disabled by CARSHARE_ENV_NUMBA")
     import numba
 
-    jit = numba.njit(cache=True, nogil=True)
+    CACHE_DIR: str | None = user_cache_dir()
+    if not _writable(CACHE_DIR):
+        CACHE_DIR = None  # no cache at all rather than one inside the package
+
+    def jit(f):
+        """``numba.njit`` (nogil), cached in :data:`CACHE_DIR`: numba's cache locator reads
+        ``numba.config.CACHE_DIR`` when a function is decorated, so it is set for just that."""
+        if CACHE_DIR is None:
+            return numba.njit(nogil=True)(f)
+        before = numba.config.CACHE_DIR
+        numba.config.CACHE_DIR = CACHE_DIR
+        try:
+            return numba.njit(cache=True, nogil=True)(f)
+        finally:
+            numba.config.CACHE_DIR = before
+
     AVAILABLE = True
 except ImportError:  # numba missing (or disabled): the numpy reference code runs
     numba = None
+    CACHE_DIR = None
     AVAILABLE = False
 
     def jit(f):
@@ -746,3 +791,45 @@ def decision_costs(
             if targets[b] == g:
                 done[b] = True
     return True
+
+
+# ---------------------------------------------------------------------- first run
+
+#: the modules whose loops are compiled (and cached)
+COMPILED_MODULES = ("carshare_env.core.kernels", "carshare_env.envs.observations")
+#: [s] about how long compiling takes on one core, once per install (measured, see the README)
+COMPILE_S = 40
+
+
+def cache_is_warm() -> bool:
+    """Whether numba's cache holds the compiled loops of every module (a cold cache means the
+    first episode compiles them first). Unknown (False) when numba's cache layout cannot be read."""
+    if not AVAILABLE or CACHE_DIR is None:
+        return not AVAILABLE
+    import importlib.util
+
+    try:
+        from numba.core.caching import _CacheLocator
+    except ImportError:  # pragma: no cover - another numba layout
+        return False
+    for name in COMPILED_MODULES:
+        spec = importlib.util.find_spec(name)
+        if spec is None or not spec.origin:
+            return False
+        folder = os.path.join(CACHE_DIR, _CacheLocator.get_suitable_cache_subpath(spec.origin))
+        stem = os.path.splitext(os.path.basename(spec.origin))[0]
+        try:
+            if not any(f.startswith(stem + ".") and f.endswith(".nbi") for f in os.listdir(folder)):
+                return False
+        except OSError:
+            return False
+    return True
+
+
+def compile_notice() -> str | None:
+    """One line for a first run whose loops still compile (None when the cache is warm)."""
+    if cache_is_warm():
+        return None
+    where = CACHE_DIR or "nowhere (no writable cache folder: every run compiles)"
+    return (f"carshare-env: compiling the simulator's loops (numba) once, about {COMPILE_S} s per worker;"
+            f" later runs load them from the cache in {where}")

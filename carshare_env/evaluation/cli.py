@@ -19,21 +19,33 @@ from pathlib import Path
 
 import yaml
 
-from carshare_env.config import ConfigError, deep_merge, load_config, parse_set
+from carshare_env.config import ConfigError, check_seed, deep_merge, load_config, parse_set
 from carshare_env.evaluation.outputs import plot_sweep, side_by_side_stem, video_stem, write_all
-from carshare_env.evaluation.policy import PolicyError, load_plugins, policy_names
-from carshare_env.evaluation.runner import aggregate, run_jobs, run_side_by_side_jobs
+from carshare_env.evaluation.policy import PolicyError, load_plugins, policy_label, policy_names
+from carshare_env.evaluation.run_folder import EpisodeStore, prepare_out_dir
+from carshare_env.evaluation.runner import EpisodeResult, aggregate, run_jobs, run_side_by_side_jobs
 
 DEFAULT_PLUGINS = ("carshare_baselines", "carshare_agents")
 
 
 def _progress(done: int, total: int) -> None:
-    try:
-        from tqdm import tqdm  # noqa: F401  (the eval extra; a plain counter otherwise)
-    except ImportError:
-        pass
-    bar = "#" * int(30 * done / total)
-    print(f"\r[{bar:<30}] {done}/{total} episodes", end="\n" if done == total else "", file=sys.stderr, flush=True)
+    """Episodes done, on stderr: a bar redrawn in place on a terminal, one line per episode
+    when stderr is a pipe or a file (so a log shows progress as it happens)."""
+    stream = sys.stderr
+    if getattr(stream, "isatty", lambda: False)():
+        bar = "#" * int(30 * done / total)
+        print(f"\r[{bar:<30}] {done}/{total} episodes", end="\n" if done == total else "", file=stream, flush=True)
+    else:
+        print(f"carshare-evaluate: {done}/{total} episodes done", file=stream, flush=True)
+
+
+def _first_run_notice() -> None:
+    """Say once, before the first episode, that the loops compile and about how long it takes."""
+    from carshare_env.core import kernels
+
+    notice = kernels.compile_notice()
+    if notice:
+        print(notice, file=sys.stderr, flush=True)
 
 
 def _policy_map(arg: str | None) -> dict[str, str]:
@@ -55,7 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="comma-separated registry names or checkpoint paths")
     ap.add_argument("--seeds", type=int, default=5, help="number of seeds")
     ap.add_argument("--seed-offset", type=int, default=0, help="first seed")
-    ap.add_argument("--out", default="runs/eval", help="output folder")
+    ap.add_argument("--out", default="runs/eval", help="output folder (refused if it holds results, unless"
+                    " --overwrite or --resume)")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="--out holds results: remove them (metrics, CSVs, figures, videos) and start clean")
+    ap.add_argument("--resume", action="store_true",
+                    help="--out holds results: keep its finished episodes and run only the missing ones")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field")
     ap.add_argument("--policy-map", default=None, help="cav_0=NAME,... (overrides evaluation.policy_map)")
     ap.add_argument("--sweep", default=None, metavar="KEY=V1,V2,...", help="evaluate once per value of a field")
@@ -77,14 +94,27 @@ def build_parser() -> argparse.ArgumentParser:
 def evaluate(scenario: str, policies: Sequence[str], seeds: Sequence[int], out: Path, overrides: dict | None = None,
              workers: int | None = None, plots: bool = True, argv: Sequence[str] | None = None,
              plugins: Sequence[str] = DEFAULT_PLUGINS, progress=_progress, video: int = 0,
-             side_by_side: bool = False, engine: str = "process", address: str | None = None) -> dict:
+             side_by_side: bool = False, engine: str = "process", address: str | None = None,
+             resume: bool = False) -> dict:
     """Run and write one evaluation; returns the metrics.json document.
 
     ``video``: record the first ``video`` seeds of each policy to ``<out>/videos/<policy>_seed<k>.mp4``;
     ``side_by_side`` (exactly two policies): also ``<out>/videos/side_by_side_seed<k>.mp4``.
     ``engine``: ``"process"`` (a local process pool) or ``"ray"`` (Ray tasks, locally or on the
     cluster at ``address``), with the same outputs.
+    ``resume``: episodes already finished in ``<out>/episodes/`` (each is saved there as it
+    ends) are read instead of run again; the folder must have been started with the same config.
     """
+    policies, seeds = list(policies), list(seeds)
+    if not policies:
+        raise ConfigError("no policy to evaluate (--policies names none)")
+    if not seeds:
+        raise ConfigError("no seed to evaluate (--seeds must be >= 1)")
+    for s in seeds:
+        try:
+            check_seed(s, "a seed")
+        except ValueError as exc:
+            raise ConfigError(f"{exc} (--seeds / --seed-offset)") from None
     if video < 0:
         raise ConfigError(f"--video expects a number of seeds >= 0, got {video}")
     if side_by_side and (video <= 0 or len(policies) != 2):
@@ -95,8 +125,19 @@ def evaluate(scenario: str, policies: Sequence[str], seeds: Sequence[int], out: 
     out = Path(out)
     recorded = list(seeds)[:video]
     videos = {(p, s): str(video_stem(out, p, s)) for p in policies for s in recorded}
+    store = EpisodeStore(out, cfg)
+    store.start(resume)
+    finished = {}
+    if resume:
+        for p in policies:
+            for s in seeds:
+                if (p, s) in videos:
+                    continue  # a recorded episode runs again for its video
+                data = store.load(policy_label(p), s)
+                if data is not None:
+                    finished[(p, s)] = EpisodeResult(**data)
     results = run_jobs(cfg, policies, seeds, workers=workers, plugins=plugins, progress=progress, videos=videos,
-                       engine=engine, address=address)
+                       engine=engine, address=address, finished=finished, on_result=store.save)
     if side_by_side:
         run_side_by_side_jobs(cfg, policies, {s: str(side_by_side_stem(out, s)) for s in recorded}, workers,
                               plugins, engine=engine, address=address)
@@ -116,6 +157,18 @@ def _importable(plugins: Sequence[str]) -> tuple[str, ...]:
     return tuple(ok)
 
 
+def _check_args(args: argparse.Namespace) -> None:
+    """Flag values that argparse's types let through; ConfigError names the flag."""
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1 (the number of seeds), got {args.seeds}")
+    if args.seed_offset < 0:
+        raise ConfigError(f"--seed-offset must be >= 0 (seeds are non-negative), got {args.seed_offset}")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if not [p for p in args.policies.split(",") if p.strip()]:
+        raise ConfigError(f"--policies names no policy (got {args.policies!r}); e.g. --policies aoi_shortest_path")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     full_argv = ["carshare-evaluate", *(argv if argv is not None else sys.argv[1:])]
@@ -125,13 +178,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("\n".join(policy_names()))
         return 0
     try:
+        _check_args(args)
         overrides = parse_set(args.set)
         pmap = _policy_map(args.policy_map)
         if pmap:
             overrides = deep_merge(overrides, {"evaluation": {"policy_map": pmap}})
         policies = [p.strip() for p in args.policies.split(",") if p.strip()]
         seeds = list(range(args.seed_offset, args.seed_offset + args.seeds))
-        out = Path(args.out)
+        load_config(args.scenario, overrides)  # a bad scenario or --set fails before the folder is touched
+        out = prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume)
+        _first_run_notice()
         if args.sweep:
             key, _, raw = args.sweep.partition("=")
             values = [yaml.safe_load(v) for v in raw.split(",") if v.strip()]
@@ -142,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 sub = deep_merge(overrides, parse_set([f"{key}={v}"]))
                 m = evaluate(args.scenario, policies, seeds, out / f"{key}={v}", sub, args.workers,
                              not args.no_plots, full_argv, video=args.video, side_by_side=args.side_by_side,
-                             engine=args.engine, address=args.address)
+                             engine=args.engine, address=args.address, resume=args.resume)
                 entries.append({"value": v, **m})
             (out / "sweep.json").write_text(json.dumps({"key": key, "values": values, "entries": entries}, indent=2))
             if not args.no_plots:
@@ -150,7 +206,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"sweep of {key} over {values}: {out / 'sweep.json'}")
         else:
             evaluate(args.scenario, policies, seeds, out, overrides, args.workers, not args.no_plots, full_argv,
-                     video=args.video, side_by_side=args.side_by_side, engine=args.engine, address=args.address)
+                     video=args.video, side_by_side=args.side_by_side, engine=args.engine, address=args.address,
+                     resume=args.resume)
             print((out / "summary.md").read_text())
             if args.video:
                 print("videos:", *sorted(str(p) for p in (out / "videos").glob("*") if p.suffix in (".mp4", ".gif")),

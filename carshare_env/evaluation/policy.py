@@ -98,9 +98,27 @@ def make_policy(spec: str) -> Policy:
         return _POLICIES[spec]()
     if is_checkpoint(spec):
         path = Path(spec)
-        for _, accepts, load in _LOADERS:
+        for name, accepts, load in _LOADERS:
             if accepts(path):
-                return load(path)
-        raise PolicyError(f"no checkpoint loader accepts '{spec}' (is the training extra installed?)")
+                try:
+                    return load(path)
+                except Exception as exc:  # a broken file: say which, and why, in one line
+                    detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                    raise PolicyError(f"checkpoint '{spec}' could not be loaded ({name} loader):"
+                                      f" {type(exc).__name__}: {detail}") from None
+        if not _LOADERS:
+            raise PolicyError(f"no checkpoint loader is installed for '{spec}' (pip install '.[train]' for SB3"
+                              " checkpoints, '.[rllib]' for RLlib ones)")
+        raise PolicyError(
+            f"no checkpoint loader ({', '.join(n for n, _, _ in _LOADERS)}) accepts '{spec}': not a checkpoint"
+            " they know, or a corrupt or truncated file"
+        )
+    if looks_like_path(spec):
+        raise PolicyError(f"checkpoint '{spec}' not found (no such file or folder)")
     raise PolicyError(f"unknown policy '{spec}'; registered: {', '.join(sorted(_POLICIES)) or 'none'}"
                       " (or give a checkpoint path)")
+
+
+def looks_like_path(spec: str) -> bool:
+    """A policy spec that names a file or folder (a separator or a file suffix), not a registry name."""
+    return "/" in spec or "\\" in spec or Path(spec).suffix.lower() in (".zip", ".pt", ".pth", ".pkl", ".ckpt")

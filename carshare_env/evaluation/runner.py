@@ -199,17 +199,25 @@ def _check_engine(engine: str, address: str | None) -> None:
 
 
 def _map(fn: Callable, jobs: list, workers: int | None, engine: str, address: str | None,
-         progress: Callable[[int, int], None] | None = None) -> list:
-    """``fn`` over ``jobs`` in order: in process, in a spawned process pool, or as Ray tasks."""
+         progress: Callable[[int, int], None] | None = None, on_result: Callable[[Any], None] | None = None) -> list:
+    """``fn`` over ``jobs`` in order: in process, in a spawned process pool, or as Ray tasks
+    (``on_result`` sees each result as it is collected)."""
+    if not jobs:
+        return []
     if engine == "ray":
         from carshare_env.evaluation.ray_engine import ray_map
 
-        return ray_map(fn, jobs, address=address, num_cpus=None if address else workers, progress=progress)
+        results = ray_map(fn, jobs, address=address, num_cpus=None if address else workers, progress=progress)
+        for res in results if on_result else ():
+            on_result(res)
+        return results
     workers = min(len(jobs), workers or os.cpu_count() or 1)
     results = []
     if workers <= 1:
         for i, job in enumerate(jobs):
             results.append(fn(job))
+            if on_result:
+                on_result(results[-1])
             if progress:
                 progress(i + 1, len(jobs))
         return results
@@ -218,6 +226,8 @@ def _map(fn: Callable, jobs: list, workers: int | None, engine: str, address: st
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         for i, res in enumerate(pool.map(fn, jobs)):
             results.append(res)
+            if on_result:
+                on_result(res)
             if progress:
                 progress(i + 1, len(jobs))
     return results
@@ -227,8 +237,13 @@ def run_jobs(
     cfg: CarShareConfig, policies: Sequence[str], seeds: Sequence[int], workers: int | None = None,
     plugins: Sequence[str] = (), progress: Callable[[int, int], None] | None = None,
     videos: dict[tuple[str, int], str] | None = None, engine: str = "process", address: str | None = None,
+    finished: dict[tuple[str, int], EpisodeResult] | None = None,
+    on_result: Callable[[EpisodeResult], None] | None = None,
 ) -> list[EpisodeResult]:
     """Every (policy, seed) pair, in parallel worker processes (``workers=1``: in process).
+
+    ``finished`` maps (policy spec, seed) to results already at hand (a resumed run): those
+    pairs do not run again. ``on_result`` sees each new result as it is collected.
 
     ``videos`` maps (policy spec, seed) to a video path (without suffix) for the episodes to record.
     ``engine="ray"`` runs every pair as a Ray task instead (a local Ray on ``workers`` CPUs, by
@@ -241,9 +256,11 @@ def run_jobs(
         raise PolicyError(f"duplicate policy name(s) {dup}: each policy may appear once")
     for p in policies:  # fail early, in this process, on unknown names
         make_policy(p)
-    videos = videos or {}
-    jobs = [(cfg, p, s, tuple(plugins), videos.get((p, s))) for p in policies for s in seeds]
-    return _map(_run_job, jobs, workers, engine, address, progress)
+    videos, finished = videos or {}, finished or {}
+    pairs = [(p, s) for p in policies for s in seeds]
+    jobs = [(cfg, p, s, tuple(plugins), videos.get((p, s))) for p, s in pairs if (p, s) not in finished]
+    new = iter(_map(_run_job, jobs, workers, engine, address, progress, on_result))
+    return [finished[pair] if pair in finished else next(new) for pair in pairs]
 
 
 def _run_side_by_side_job(args: tuple) -> str:

@@ -1,0 +1,169 @@
+"""The evaluator's command line on bad input, its output folder, and its first-run messages."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from carshare_env.core import kernels
+from carshare_env.evaluation.cli import main
+from carshare_env.evaluation.run_folder import prepare_out_dir, results_in
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = ["--scenario", "grid_small", "--set", "horizon_s=120", "--no-plots", "--workers", "1"]
+
+
+def _run(capsys, *args):
+    rc = main([*TINY, *args])
+    return rc, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--policies", ","], "--policies names no policy (got ',')"),
+    (["--policies", " , "], "--policies names no policy"),
+    (["--seeds", "0"], "--seeds must be >= 1 (the number of seeds), got 0"),
+    (["--seeds", "-2"], "--seeds must be >= 1 (the number of seeds), got -2"),
+    (["--seed-offset", "-5"], "--seed-offset must be >= 0 (seeds are non-negative), got -5"),
+    (["--workers", "0"], "--workers must be >= 1, got 0"),
+    (["--set", "routing.bta=0.1"], "did you mean 'routing.beta'?"),
+    (["--overwrite", "--resume"], "--overwrite and --resume exclude each other"),
+])
+def test_bad_arguments_are_one_line_and_write_nothing(tmp_path, capsys, args, words):
+    out = tmp_path / "out"
+    rc, err = _run(capsys, "--out", str(out), *args)
+    assert rc == 2
+    assert words in err and "Traceback" not in err
+    assert not results_in(out)
+
+
+def test_a_missing_checkpoint_is_not_found_not_unknown(tmp_path, capsys):
+    rc, err = _run(capsys, "--out", str(tmp_path / "o"), "--policies", str(tmp_path / "runs" / "nope.zip"))
+    assert rc == 2 and "not found (no such file or folder)" in err and "unknown policy" not in err
+
+
+def test_a_corrupt_checkpoint_is_named(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    junk = tmp_path / "junk.zip"
+    junk.write_bytes(os.urandom(300))
+    rc, err = _run(capsys, "--out", str(tmp_path / "o1"), "--policies", str(junk))
+    assert rc == 2 and "a corrupt or truncated file" in err and "training extra" not in err
+    broken = tmp_path / "broken.zip"
+    with zipfile.ZipFile(broken, "w") as z:
+        z.writestr("data", "{not json")
+        z.writestr("policy.pth", b"x")
+    rc, err = _run(capsys, "--out", str(tmp_path / "o2"), "--policies", str(broken))
+    assert rc == 2 and f"checkpoint '{broken}' could not be loaded (sb3 loader): JSONDecodeError" in err
+    assert "Traceback" not in err
+
+
+# --------------------------------------------------------------------------- --out
+
+
+def test_a_folder_with_results_is_refused(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert prepare_out_dir(out) == out  # other files are no results
+    (out / "metrics.json").write_text("{}")
+    with pytest.raises(Exception, match=r"already holds results \(metrics.json\); pass --overwrite"):
+        prepare_out_dir(out)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(Exception, match="is a file, not a folder"):
+        prepare_out_dir(tmp_path / "file")
+
+
+def test_overwrite_starts_clean_and_keeps_other_files(tmp_path):
+    out = tmp_path / "run"
+    (out / "videos").mkdir(parents=True)
+    (out / "metrics.json").write_text("{}")
+    (out / "aoi.png").write_bytes(b"stale")
+    (out / "routing.beta=0.1").mkdir()
+    (out / "routing.beta=0.1" / "summary.md").write_text("old")
+    (out / "notes.txt").write_text("mine")
+    prepare_out_dir(out, overwrite=True)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_resume_keeps_finished_episodes_and_gives_the_same_results(tmp_path, capsys):
+    out = tmp_path / "run"
+    base = ["--out", str(out), "--policies", "shortest_path", "--seeds", "2"]
+    assert _run(capsys, *base)[0] == 0
+    first = (out / "metrics.json").read_text()
+    rc, err = _run(capsys, *base)
+    assert rc == 2 and "already holds results" in err
+    (out / "episodes" / "shortest_path_seed1.json").unlink()
+    (out / "aoi.png").write_bytes(b"stale")
+    rc, err = _run(capsys, *base, "--resume")
+    assert rc == 0 and "1/1 episodes done" in err  # only the missing episode ran
+    assert (out / "metrics.json").read_text() == first
+    rc, err = _run(capsys, *base, "--resume", "--set", "horizon_s=60")
+    assert rc == 2 and "--resume: " in err and "horizon_s (120.0 there, 60.0 now)" in err
+    rc, _ = _run(capsys, *base, "--overwrite")
+    assert rc == 0 and not (out / "aoi.png").exists()
+    assert json.loads((out / "metrics.json").read_text()) == json.loads(first)
+
+
+# --------------------------------------------------------------------------- first run
+
+
+def test_progress_is_one_line_per_episode_when_piped(tmp_path, capsys):
+    rc, err = _run(capsys, "--out", str(tmp_path / "o"), "--policies", "shortest_path,aoi_shortest_path",
+                   "--seeds", "1")
+    assert rc == 0
+    lines = [x for x in err.splitlines() if "episodes done" in x]
+    assert lines == ["carshare-evaluate: 1/2 episodes done", "carshare-evaluate: 2/2 episodes done"]
+    assert "\r" not in err
+
+
+def test_compile_notice_only_while_the_cache_is_cold(tmp_path, monkeypatch):
+    if not kernels.AVAILABLE:
+        pytest.skip("numba is not installed: nothing compiles")
+    monkeypatch.setattr(kernels, "CACHE_DIR", str(tmp_path))
+    assert not kernels.cache_is_warm()
+    assert f"compiling the simulator's loops (numba) once, about {kernels.COMPILE_S} s" in kernels.compile_notice()
+    from numba.core.caching import _CacheLocator
+
+    for name in kernels.COMPILED_MODULES:
+        origin = __import__("importlib").util.find_spec(name).origin
+        folder = tmp_path / _CacheLocator.get_suitable_cache_subpath(origin)
+        folder.mkdir(parents=True)
+        (folder / f"{Path(origin).stem}.advance-1.py311.nbi").write_bytes(b"")
+    assert kernels.cache_is_warm() and kernels.compile_notice() is None
+
+
+def test_user_cache_dir_defaults_per_user_and_numba_cache_dir_wins(monkeypatch, tmp_path):
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    if sys.platform.startswith("linux"):
+        assert kernels.user_cache_dir() == str(tmp_path / "xdg" / "carshare-env" / "numba")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
+    assert kernels.user_cache_dir() == str(tmp_path / "mine")
+    assert "site-packages" not in kernels.user_cache_dir()
+
+
+def test_a_first_run_says_it_compiles_and_writes_no_cache_into_the_package(tmp_path):
+    """A cold cache (NUMBA_CACHE_DIR: an empty folder): the notice and line-by-line progress
+    appear on a piped stderr, and the compiled files land in that folder, none beside the code."""
+    if not kernels.AVAILABLE:
+        pytest.skip("numba is not installed: nothing compiles")
+    cache = tmp_path / "numba_cache"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "evaluate.py"), *TINY, "--policies", "shortest_path", "--seeds", "1",
+         "--out", str(tmp_path / "out")],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    err = proc.stderr.splitlines()
+    notice = [i for i, x in enumerate(err) if "compiling the simulator's loops" in x]
+    done = [i for i, x in enumerate(err) if x == "carshare-evaluate: 1/1 episodes done"]
+    assert notice and done and notice[0] < done[0]
+    assert list(cache.rglob("kernels.*.nbi"))
+    package = Path(kernels.__file__).resolve().parents[1]
+    assert not [p for p in package.rglob("*.nb[ic]") if p.stat().st_mtime >= cache.stat().st_mtime]
