@@ -1,23 +1,25 @@
 #!/usr/bin/env bash
 # The test command (what CI runs): the main suite in the current Python environment, then the
 # RLlib suite in a venv of its own, because ray[rllib] pins gymnasium 1.2.2 and the main
-# environment runs gymnasium 1.4.
+# environment runs gymnasium 1.4, then the install-order test (scripts/test_install.sh: the
+# README's pip install ".[eval]", a run, pip install -e . in a fresh venv; a few minutes).
 #
-#   bash scripts/test.sh            # both suites
+#   bash scripts/test.sh            # all three
 #   bash scripts/test.sh main       # the main suite only
 #   bash scripts/test.sh rllib      # the RLlib suite only
+#   bash scripts/test.sh install    # the install-order test only
 #
 # PYTHON (default: python) is the interpreter of the main environment and creates the RLlib
 # venv; RLLIB_VENV (default: .venv-rllib in the repo, git-ignored) is that venv's folder.
-# Both environments install torch==2.13.0 first: on these machines that exact version is a
-# local CPU build, and any other torch request downloads a multi-GB CUDA build.
+# Both environments install torch==2.13.0 first (a CPU build works; any torch >= 2.1, CPU or
+# CUDA, runs the project): without a pin, pip may pick a multi-GB CUDA build.
 # pytest's exit code 5 (no test collected) counts as a failure for either suite.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python}
 RLLIB_VENV=${RLLIB_VENV:-.venv-rllib}
 WHICH=${1:-all}
-case "$WHICH" in all | main | rllib) ;; *) echo "usage: bash scripts/test.sh [all|main|rllib]" >&2; exit 2 ;; esac
+case "$WHICH" in all | main | rllib | install) ;; *) echo "usage: bash scripts/test.sh [all|main|rllib|install]" >&2; exit 2 ;; esac
 
 # run_suite NAME PYTHON PYTEST_ARGS...: echoes the outcome, returns pytest's code (5 -> 1)
 run_suite() {
@@ -36,7 +38,8 @@ run_suite() {
 
 main_rc=0
 rllib_rc=0
-if [ "$WHICH" != rllib ]; then
+install_rc=0
+if [ "$WHICH" = all ] || [ "$WHICH" = main ]; then
   set -e
   "$PYTHON" -m pip install --quiet torch==2.13.0
   "$PYTHON" -m pip install --quiet -e ".[dev,train,eval,render,micro]"
@@ -44,7 +47,7 @@ if [ "$WHICH" != rllib ]; then
   run_suite main "$PYTHON" -q
   main_rc=$?
 fi
-if [ "$WHICH" != main ]; then
+if [ "$WHICH" = all ] || [ "$WHICH" = rllib ]; then
   set -e
   if [ ! -x "$RLLIB_VENV/bin/python" ]; then
     "$PYTHON" -m venv "$RLLIB_VENV"
@@ -57,7 +60,13 @@ if [ "$WHICH" != main ]; then
   run_suite rllib "$RLLIB_VENV/bin/python" -q tests/rllib tests/test_env_api.py
   rllib_rc=$?
 fi
-if [ "$main_rc" -ne 0 ] || [ "$rllib_rc" -ne 0 ]; then
-  echo "tests failed: main suite exit $main_rc, rllib suite exit $rllib_rc" >&2
+if [ "$WHICH" = all ] || [ "$WHICH" = install ]; then
+  echo "== install suite: bash scripts/test_install.sh"
+  PYTHON="$PYTHON" bash scripts/test_install.sh
+  install_rc=$?
+  echo "== install suite: exit $install_rc"
+fi
+if [ "$main_rc" -ne 0 ] || [ "$rllib_rc" -ne 0 ] || [ "$install_rc" -ne 0 ]; then
+  echo "tests failed: main suite exit $main_rc, rllib suite exit $rllib_rc, install suite exit $install_rc" >&2
   exit 1
 fi

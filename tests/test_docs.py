@@ -27,6 +27,9 @@ def test_readme_gives_the_test_command_ci_runs():
     script = (README.parent / "scripts" / "test.sh").read_text()
     assert "bash scripts/test.sh" in text and "bash scripts/test.sh" in ci
     assert '-m pytest "$@"' in script and "tests/rllib" in script and '"$rc" -eq 5' in script
+    # the install-order test runs in CI as a suite of its own (no skip can hide it)
+    assert 'bash scripts/test_install.sh' in script and '[ "$WHICH" = all ] || [ "$WHICH" = install ]' in script
+    assert (README.parent / "scripts" / "test_install.sh").is_file()
 
 
 def test_campus_alternative_is_1_3_to_1_5_times_longer():

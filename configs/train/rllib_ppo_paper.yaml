@@ -34,7 +34,7 @@ hyperparameters:
   vf_share_layers: false     # separate policy and value nets, as SB3's MultiInputPolicy
 evaluation:
   every_steps: 20000
-  seeds: [100, 101, 102]     # held out: the README reports seeds 0-9, the scenario was tuned on 1000-1019
+  seeds: [100, 101, 102]     # held out: the README reports seeds 0-4, the scenario was tuned on 1000-1019
   metric: congestion.peak_mean_aoi_s
   mode: min
 checkpoint_every_steps: 20000
