@@ -25,6 +25,7 @@ for its new arrays; arrays it does not declare still get the generic rules.
 from __future__ import annotations
 
 import math
+import warnings
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -121,18 +122,21 @@ def _check_values(where: str, v: Any, spec: ArraySpec, sizes: dict[str, int]) ->
     if v.size == 0 or v.dtype.kind not in "iuf":
         return
     is_int = v.dtype.kind in "iu"
+    has_nan = False
     if not is_int and not np.isfinite(v).all():
         bad = np.isinf(v) | (np.isnan(v) if not spec.nan else False)
         if bad.any():
             i = np.argwhere(bad)[0]
             raise ValueError(f"snapshot: {where}{_at(i)} is {_shown(v[tuple(i)])}; it must be finite"
                              + ("" if spec.nan else " (NaN is not allowed)"))
+        has_nan = True  # allowed NaNs: the range test skips them
     if lo is None and hi is None:
         return
-    with np.errstate(invalid="ignore"):
-        low = lo is not None and np.nanmin(v) < lo if not is_int else lo is not None and v.min() < lo
-        mx = (v.max() if is_int else np.nanmax(v)) if hi is not None and not np.isnan(v).all() else None
-        high = mx is not None and (mx >= hi if is_int else mx > hi)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN array has no min
+        vmin, vmax = (np.nanmin(v), np.nanmax(v)) if has_nan else (v.min(), v.max())
+        low = lo is not None and vmin < lo
+        high = hi is not None and (vmax >= hi if is_int else vmax > hi)
         if not (low or high):
             return
         bad = (v < lo if lo is not None else False) | ((v >= hi if is_int else v > hi) if hi is not None else False)
