@@ -798,7 +798,7 @@ def decision_costs(
 #: the modules whose loops are compiled (and cached)
 COMPILED_MODULES = ("carshare_env.core.kernels", "carshare_env.envs.observations")
 #: [s] about how long compiling takes on one core, once per install (measured, see the README)
-COMPILE_S = 40
+COMPILE_S = 30
 
 
 def cache_is_warm() -> bool:
@@ -831,5 +831,5 @@ def compile_notice() -> str | None:
     if cache_is_warm():
         return None
     where = CACHE_DIR or "nowhere (no writable cache folder: every run compiles)"
-    return (f"carshare-env: compiling the simulator's loops (numba) once, about {COMPILE_S} s per worker;"
+    return (f"carshare-env: compiling the simulator's loops (numba) once, about {COMPILE_S} s (longer on a busy machine);"
             f" later runs load them from the cache in {where}")
