@@ -232,3 +232,23 @@ def test_osmnx_list_strings_are_read_without_warning(tmp_path):
         net = load_graphml(_messy_graphml(tmp_path, speed_kph="['36', '50']", lanes="['2', '3']"))
     e = net.edge_index("1", "2")
     assert (net.speed_mps[e], net.lanes[e]) == pytest.approx((10.0, 2.0))
+
+
+def test_simulator_run_arguments_are_checked():
+    sim = Simulator("grid_small")
+    for bad, words in ((float("nan"), "until_s must be finite"), ("10", "until_s must be a number of seconds")):
+        with pytest.raises(ValueError, match=words):
+            sim.run(bad)
+    with pytest.raises(ValueError, match="max_duration_s must be a number, not NaN"):
+        sim.run_until_decision(float("nan"))
+    with pytest.raises(ValueError, match=r"CAV indices must be in \[0, 4\)"):
+        sim.set_next_edges([99], [0])
+
+
+def test_an_unhashable_node_label_is_an_unknown_node():
+    from carshare_env.core.requests import BookingError
+
+    env = _on_demand()
+    env.reset(seed=0)
+    with pytest.raises(BookingError, match=r"unknown node '\['W11'\]'"):
+        env.book(["W11"], "E11")

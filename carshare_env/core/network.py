@@ -103,8 +103,11 @@ class RoadNetwork:
     def node_index(self, label: Any) -> int:
         """Index of a node label (labels from YAML may come as int or str)."""
         for cand in (label, str(label)):
-            if cand in self._node_index:
-                return self._node_index[cand]
+            try:
+                if cand in self._node_index:
+                    return self._node_index[cand]
+            except TypeError:  # unhashable (a list, a dict): no node label
+                continue
         if isinstance(label, str) and label.lstrip("-").isdigit() and int(label) in self._node_index:
             return self._node_index[int(label)]
         sample = ", ".join(map(str, self.node_ids[:8]))

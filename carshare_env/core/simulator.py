@@ -464,6 +464,10 @@ class Simulator:
         skips the test for callers that picked ``edges`` from :meth:`legal_exits` themselves)."""
         cavs = np.atleast_1d(np.asarray(cavs, dtype=np.int64))
         edges = np.atleast_1d(np.asarray(edges, dtype=np.int64))
+        if len(cavs) and (cavs.min() < 0 or cavs.max() >= self.n_cavs):
+            raise ValueError(f"set_next_edges: CAV indices must be in [0, {self.n_cavs}), got {cavs.tolist()}")
+        if len(cavs) != len(edges):
+            raise ValueError(f"set_next_edges: {len(cavs)} CAVs but {len(edges)} edges")
         if not check:
             self.fleet.next_edge[cavs] = edges
             self.fleet.pending[cavs] = False
@@ -515,6 +519,7 @@ class Simulator:
     def run_until_decision(self, max_duration_s: float = np.inf) -> float:
         """Tick until some CAV waits for an external decision, ``max_duration_s`` passed, or
         the horizon; returns the simulated time advanced [s]."""
+        max_duration_s = _time_arg("max_duration_s", max_duration_s, allow_inf=True)
         t0 = self.t
         while not self.done:
             # never past max_duration_s: stop when one more tick would exceed it (one tick at least)
@@ -528,7 +533,7 @@ class Simulator:
 
     def run(self, until_s: float | None = None) -> None:
         """Run under the autopilot until ``until_s`` (default: the horizon)."""
-        end = self.horizon_s if until_s is None else until_s
+        end = self.horizon_s if until_s is None else _time_arg("until_s", until_s)
         while self.t < end - 1e-9:
             if self.fused:
                 self._advance(self.t, np.inf, end - 1e-9)
@@ -666,3 +671,12 @@ class Simulator:
                 "mean_aoi_s": float(m["mean_aoi_s"][sel].mean()) if sel.any() else float("nan"),
             }
         return out
+
+
+def _time_arg(name: str, value: object, allow_inf: bool = False) -> float:
+    """A time [s] given to the run methods: a real number (not a bool or a string), not NaN."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number of seconds, got {type(value).__name__} {value!r}")
+    if value != value or (not allow_inf and not math.isfinite(value)):
+        raise ValueError(f"{name} must be {'a number, not NaN' if allow_inf else 'finite'}, got {value!r}")
+    return float(value)
