@@ -167,3 +167,15 @@ def test_a_first_run_says_it_compiles_and_writes_no_cache_into_the_package(tmp_p
     assert list(cache.rglob("kernels.*.nbi"))
     package = Path(kernels.__file__).resolve().parents[1]
     assert not [p for p in package.rglob("*.nb[ic]") if p.stat().st_mtime >= cache.stat().st_mtime]
+
+
+def test_a_sweep_folder_is_refused_and_resumed_like_one_run(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    args = ["--out", str(out), "--policies", "shortest_path", "--seeds", "1", "--sweep", "routing.beta=0,0.1"]
+    assert _run(capsys, *args)[0] == 0
+    first = (out / "sweep.json").read_text()
+    rc, err = _run(capsys, *args)
+    assert rc == 2 and "routing.beta=0" in err and "already holds results" in err
+    rc, err = _run(capsys, *args, "--resume")
+    assert rc == 0 and "episodes done" not in err  # every episode was finished
+    assert (out / "sweep.json").read_text() == first

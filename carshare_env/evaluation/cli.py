@@ -22,7 +22,7 @@ import yaml
 from carshare_env.config import ConfigError, check_seed, deep_merge, load_config, parse_set
 from carshare_env.evaluation.outputs import plot_sweep, side_by_side_stem, video_stem, write_all
 from carshare_env.evaluation.policy import PolicyError, load_plugins, policy_label, policy_names
-from carshare_env.evaluation.run_folder import EpisodeStore, prepare_out_dir
+from carshare_env.evaluation.run_folder import EpisodeStore, add_out_arguments, prepare_out_dir
 from carshare_env.evaluation.runner import EpisodeResult, aggregate, run_jobs, run_side_by_side_jobs
 
 DEFAULT_PLUGINS = ("carshare_baselines", "carshare_agents")
@@ -67,12 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="comma-separated registry names or checkpoint paths")
     ap.add_argument("--seeds", type=int, default=5, help="number of seeds")
     ap.add_argument("--seed-offset", type=int, default=0, help="first seed")
-    ap.add_argument("--out", default="runs/eval", help="output folder (refused if it holds results, unless"
-                    " --overwrite or --resume)")
-    ap.add_argument("--overwrite", action="store_true",
-                    help="--out holds results: remove them (metrics, CSVs, figures, videos) and start clean")
-    ap.add_argument("--resume", action="store_true",
-                    help="--out holds results: keep its finished episodes and run only the missing ones")
+    add_out_arguments(ap, default="runs/eval")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field")
     ap.add_argument("--policy-map", default=None, help="cav_0=NAME,... (overrides evaluation.policy_map)")
     ap.add_argument("--sweep", default=None, metavar="KEY=V1,V2,...", help="evaluate once per value of a field")

@@ -12,11 +12,13 @@
     seed, written as each episode ends) and run only the missing ones; the resolved config
     must be the one the folder was started with.
 
-:class:`EpisodeStore` reads and writes those finished episodes.
+:func:`add_out_arguments` adds the three flags to a parser; :class:`EpisodeStore` reads and
+writes the finished episodes.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import shutil
 from dataclasses import asdict
@@ -31,6 +33,17 @@ RESULT_FILES = ("metrics.json", "metrics.csv", "timeseries.csv", "tasks.csv", "r
 RESULT_GLOBS = ("*.png",)
 RESULT_DIRS = ("videos", "episodes")
 EPISODES = "episodes"
+
+
+def add_out_arguments(ap: argparse.ArgumentParser, default: str) -> None:
+    """``--out``, ``--overwrite`` and ``--resume``, with the same names and help in every command
+    that writes results (pass the parsed values to :func:`prepare_out_dir`)."""
+    ap.add_argument("--out", default=default, help="output folder (refused if it holds results, unless"
+                    " --overwrite or --resume)")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="--out holds results: remove them (metrics, CSVs, figures, videos) and start clean")
+    ap.add_argument("--resume", action="store_true",
+                    help="--out holds results: keep its finished episodes and run only the missing ones")
 
 
 def _is_sub_run(p: Path) -> bool:
