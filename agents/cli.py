@@ -86,6 +86,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ImportError as exc:  # the train extra is missing
         print(f"carshare-train: error: training needs the train extra (pip install -e '.[train]'): {exc}", file=sys.stderr)
         return 2
+    from carshare_env.core import kernels
+
+    notice = kernels.compile_notice()  # a first run compiles the simulator's loops: say so once
+    if notice:
+        print(notice, file=sys.stderr, flush=True)
     try:
         overrides = parse_set(args.set)
         if args.resume:
