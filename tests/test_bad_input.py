@@ -252,3 +252,39 @@ def test_an_unhashable_node_label_is_an_unknown_node():
     env.reset(seed=0)
     with pytest.raises(BookingError, match=r"unknown node '\['W11'\]'"):
         env.book(["W11"], "E11")
+
+
+def test_every_numeric_config_field_uses_the_strict_number_types():
+    """A field added later as plain ``int`` / ``float`` would take True as 1: use Int / Float."""
+    import typing
+
+    from pydantic import BaseModel, BeforeValidator
+
+    from carshare_env import config as C
+
+    def strict(tp, meta=()) -> bool:
+        if tp in (int, float):
+            return any(isinstance(m, BeforeValidator) and m.func is C._number for m in meta)
+        origin = typing.get_origin(tp)
+        if origin is typing.Annotated:
+            base, *extra = typing.get_args(tp)
+            return strict(base, (*meta, *extra))
+        if origin is typing.Literal or (isinstance(tp, type) and issubclass(tp, BaseModel)):
+            return True
+        return all(strict(a) for a in typing.get_args(tp) if a is not Ellipsis)
+
+    seen, todo, loose = set(), [C.CarShareConfig], []
+    while todo:
+        model = todo.pop()
+        if model in seen:
+            continue
+        seen.add(model)
+        for name, field in model.model_fields.items():
+            if not strict(field.annotation, tuple(field.metadata)):
+                loose.append(f"{model.__name__}.{name}")
+            sub = C._item_model(field.annotation) or (
+                field.annotation if isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel) else None)
+            if sub is not None:
+                todo.append(sub)
+    assert not loose, f"numeric fields without the strict types: {loose}"
+    assert len(seen) > 15
