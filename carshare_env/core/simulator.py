@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from carshare_env.config import CarShareConfig, ConfigError, load_config
-from carshare_env.core import kernels, snapshot
+from carshare_env.config import CarShareConfig, ConfigError, check_seed, load_config, validated
+from carshare_env.core import kernels, limits, snapshot
 from carshare_env.core.backends import make_traffic
 from carshare_env.core.demand import ScriptedTrips, make_task_source
 from carshare_env.core.disruptions import Disruptions
@@ -93,9 +93,12 @@ class Simulator:
         self, config: CarShareConfig | str | None = None, network: RoadNetwork | None = None,
         controlled_phases: tuple[int, ...] = (), controlled_cavs: np.ndarray | None = None,
     ) -> None:
-        cfg = config if isinstance(config, CarShareConfig) else load_config(config or "paper_campus")
+        # a config object is validated again: one changed by model_copy(update=...) is not trusted
+        cfg = validated(config) if isinstance(config, CarShareConfig) else load_config(
+            "paper_campus" if config is None else config)
         self.cfg = cfg
         self.net = network if network is not None else build_network(cfg.network, cfg.env.max_slots)
+        limits.check_limits(cfg, self.net)
         self.n_cavs = cfg.fleet.n_cavs
         self.dt = cfg.traffic.dt_s
         self.horizon_s = cfg.horizon_s
@@ -131,6 +134,10 @@ class Simulator:
                 self._start_nodes = np.array([self.net.node_index(x) for x in cfg.fleet.start_nodes])
             except ConfigError as exc:
                 raise ConfigError(f"fleet.start_nodes: {exc}") from None
+        limits.check_fleet_fits(
+            cfg, self.net, self._start_nodes,
+            None if isinstance(self.tasks_source, ScriptedTrips) else self._start_pool(),
+        )
         self._n_ticks = int(np.ceil(self.horizon_s / self.dt - 1e-9))
         self.t = 0.0
         self._route_cache: dict = {}
@@ -139,6 +146,8 @@ class Simulator:
 
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | np.random.SeedSequence | None = None) -> None:
+        if not isinstance(seed, np.random.SeedSequence):
+            seed = check_seed(seed)
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         # the disruptions' child comes last, so the subsystems' draws are those of spawn(4)
         *children, drawn_ss = ss.spawn(len(SUBSYSTEMS) + 1)
@@ -188,12 +197,24 @@ class Simulator:
         elif isinstance(self.tasks_source, ScriptedTrips):
             nodes = np.array([self._scripted_start(i, rng) for i in range(c)])
         else:
-            pool = getattr(self.tasks_source, "pickups", np.arange(net.num_nodes))
+            pool = self._start_pool()
             nodes = rng.choice(pool, size=c, replace=len(pool) < c)
         counts = self.traffic.count()
+        cavs_in = np.zeros(net.num_edges, np.int64)  # CAVs placed so far per edge
         for i, node in enumerate(nodes):
             ins = net.in_edges[net.in_ptr[node] : net.in_ptr[node + 1]]
-            room = ins[counts[ins] < self.traffic.capacity[ins]]
+            if self._start_nodes is None and not (cavs_in[ins] < self.traffic.capacity[ins]).any():
+                # a node drawn again whose edges CAVs fill: the nearest pool node in index order with room
+                # (fits: check_fleet_fits bounds n_cavs by the pool's capacity)
+                pool = np.unique(self._start_pool())
+                ok = [v for v in pool if (cavs_in[net.in_edges[net.in_ptr[v]: net.in_ptr[v + 1]]]
+                                          < self.traffic.capacity[net.in_edges[net.in_ptr[v]: net.in_ptr[v + 1]]]).any()]
+                node = ok[int(np.searchsorted(ok, node)) % len(ok)]
+                ins = net.in_edges[net.in_ptr[node] : net.in_ptr[node + 1]]
+            room = ins[(counts[ins] < self.traffic.capacity[ins]) & (cavs_in[ins] < self.traffic.capacity[ins])]
+            if not len(room):
+                room = ins[cavs_in[ins] < self.traffic.capacity[ins]]  # full of background: one gives way
+                room = room if len(room) else ins
             e = int(rng.choice(room if len(room) else ins))
             if counts[e] >= self.traffic.capacity[e]:
                 bg = np.flatnonzero(veh.active & (veh.edge == e))
@@ -202,7 +223,12 @@ class Simulator:
                     self.traffic._relocate(int(bg[0]))
             veh.edge[i], veh.pos_m[i], veh.wait_s[i], veh.active[i] = e, net.length_m[e], 0.0, True
             counts[e] += 1
+            cavs_in[e] += 1
         self.traffic.counts = self.traffic.count()
+
+    def _start_pool(self) -> np.ndarray:
+        """Nodes a CAV's start is drawn from: the pickup nodes (default: every node)."""
+        return np.asarray(getattr(self.tasks_source, "pickups", np.arange(self.net.num_nodes)))
 
     def _scripted_start(self, cav: int, rng: np.random.Generator) -> int:
         trip = self.tasks_source.first_trip(cav)
@@ -449,6 +475,10 @@ class Simulator:
         skips the test for callers that picked ``edges`` from :meth:`legal_exits` themselves)."""
         cavs = np.atleast_1d(np.asarray(cavs, dtype=np.int64))
         edges = np.atleast_1d(np.asarray(edges, dtype=np.int64))
+        if len(cavs) and (cavs.min() < 0 or cavs.max() >= self.n_cavs):
+            raise ValueError(f"set_next_edges: CAV indices must be in [0, {self.n_cavs}), got {cavs.tolist()}")
+        if len(cavs) != len(edges):
+            raise ValueError(f"set_next_edges: {len(cavs)} CAVs but {len(edges)} edges")
         if not check:
             self.fleet.next_edge[cavs] = edges
             self.fleet.pending[cavs] = False
@@ -500,6 +530,7 @@ class Simulator:
     def run_until_decision(self, max_duration_s: float = np.inf) -> float:
         """Tick until some CAV waits for an external decision, ``max_duration_s`` passed, or
         the horizon; returns the simulated time advanced [s]."""
+        max_duration_s = _time_arg("max_duration_s", max_duration_s, allow_inf=True)
         t0 = self.t
         while not self.done:
             # never past max_duration_s: stop when one more tick would exceed it (one tick at least)
@@ -513,7 +544,7 @@ class Simulator:
 
     def run(self, until_s: float | None = None) -> None:
         """Run under the autopilot until ``until_s`` (default: the horizon)."""
-        end = self.horizon_s if until_s is None else until_s
+        end = self.horizon_s if until_s is None else _time_arg("until_s", until_s)
         while self.t < end - 1e-9:
             if self.fused:
                 self._advance(self.t, np.inf, end - 1e-9)
@@ -670,3 +701,12 @@ class Simulator:
                 "mean_aoi_s": float(m["mean_aoi_s"][sel].mean()) if sel.any() else float("nan"),
             }
         return out
+
+
+def _time_arg(name: str, value: object, allow_inf: bool = False) -> float:
+    """A time [s] given to the run methods: a real number (not a bool or a string), not NaN."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number of seconds, got {type(value).__name__} {value!r}")
+    if value != value or (not allow_inf and not math.isfinite(value)):
+        raise ValueError(f"{name} must be {'a number, not NaN' if allow_inf else 'finite'}, got {value!r}")
+    return float(value)
