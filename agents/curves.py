@@ -4,8 +4,10 @@
 the run's ``evaluations.jsonl`` and writes ``learning_curve.png`` into the run folder: the
 evaluated metric (``evaluation.metric``, the primary metric) at every evaluation, the best
 checkpoint marked, and the rule it was paired with (``evaluation.baseline``) on the same
-seeds as a horizontal line. The trainer writes it at the end of every run (when matplotlib
-is installed). Independent per-CAV runs are read the same way.
+seeds as a horizontal line; below it, when the rows hold one, the paired difference
+policy − rule per evaluation with its 95 % bootstrap interval over the seeds. The trainer
+writes it at the end of every run (when matplotlib is installed). Independent per-CAV runs
+are read the same way.
 """
 
 from __future__ import annotations
@@ -49,7 +51,13 @@ def learning_curve(run_dir: str | Path, out: str | Path | None = None) -> Path:
     steps = [int(r["step"]) for r in rows]
     values = [float("nan") if r.get("value") is None else float(r["value"]) for r in rows]
     seeds = rows[-1].get("seeds") or []
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
+    paired = [r.get("paired") or {} for r in rows]
+    has_paired = any(p.get("mean_diff") is not None for p in paired)
+    if has_paired:
+        fig, (ax, ax2) = plt.subplots(2, 1, figsize=(6.4, 5.6), dpi=100, sharex=True,
+                                      gridspec_kw={"height_ratios": [2, 1]})
+    else:
+        fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
     ax.plot(steps, values, marker="o", ms=3, lw=1.2, label="policy")
     best = [(s, v) for s, v, r in zip(steps, values, rows) if r.get("improved")]
     if best:
@@ -58,8 +66,21 @@ def learning_curve(run_dir: str | Path, out: str | Path | None = None) -> Path:
     if rule:
         ax.axhline(float(rule[-1]), color="0.3", ls="--", lw=1.0, label=f"{rows[-1].get('baseline')} (same seeds)")
     span = f"seeds, {min(seeds)}–{max(seeds)}" if seeds else "seeds"
-    ax.set_xlabel("training steps (agent-steps)")
-    ax.set_ylabel(f"{metric} (mean over {len(seeds)} {span})")
+    ax.set_ylabel(f"{metric}\n(mean over {len(seeds)} {span})", fontsize=9)
+    if has_paired:
+        nan = float("nan")
+        diff = [nan if p.get("mean_diff") is None else float(p["mean_diff"]) for p in paired]
+        lo = [nan if not p.get("ci95") else float(p["ci95"][0]) for p in paired]
+        hi = [nan if not p.get("ci95") else float(p["ci95"][1]) for p in paired]
+        ax2.axhline(0.0, color="0.3", ls="--", lw=1.0)
+        ax2.fill_between(steps, lo, hi, color="tab:blue", alpha=0.2, lw=0, label="95 % bootstrap interval")
+        ax2.plot(steps, diff, marker="o", ms=3, lw=1.2)
+        ax2.set_ylabel(f"policy − {rows[-1].get('baseline')}\n(paired, same seeds)", fontsize=9)
+        ax2.grid(alpha=0.3)
+        ax2.legend(fontsize=8)
+        ax2.set_xlabel("training steps (agent-steps)")
+    else:
+        ax.set_xlabel("training steps (agent-steps)")
     ax.set_title(f"{run_dir.resolve().name}: validation {metric}", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
