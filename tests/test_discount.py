@@ -14,9 +14,9 @@ from carshare_agents.discount import (  # noqa: E402
 )
 from carshare_agents.training import load_train_config, train  # noqa: E402
 from gymnasium import spaces  # noqa: E402
+from sb3_contrib.common.maskable.buffers import MaskableDictRolloutBuffer  # noqa: E402
 
 from carshare_env.config import load_config  # noqa: E402
-from sb3_contrib.common.maskable.buffers import MaskableDictRolloutBuffer  # noqa: E402
 
 OBS = spaces.Dict({"observation": spaces.Box(0.0, 1.0, (2,), np.float32)})
 ACT = spaces.Discrete(3)

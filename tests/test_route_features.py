@@ -6,7 +6,11 @@ import pytest
 from carshare_env.config import ConfigError, load_config
 from carshare_env.envs.observations import obs_size
 from carshare_env.envs.parallel import CarShareParallelEnv
-from carshare_env.envs.route_features import ROUTE_GLOBAL_FEATURES, ROUTE_SLOT_FEATURES, route_features_size
+from carshare_env.envs.route_features import (
+    ROUTE_GLOBAL_FEATURES,
+    ROUTE_SLOT_FEATURES,
+    route_features_size,
+)
 
 SHORT = {"horizon_s": 400, "traffic": {"warmup_s": 0}}
 
