@@ -10,7 +10,7 @@ import pytest
 
 import carshare_env
 from carshare_env.config import ConfigError, load_config
-from carshare_env.core.disruptions import demand_edge_usage, demand_nodes
+from carshare_env.core.disruptions import demand_edge_usage
 from carshare_env.core.simulator import SUBSYSTEMS, Simulator
 
 ALL = {"incidents": {"count": [1, 3]}, "surges": {"count": [1, 2]}, "rsu_outages": {"count": [1, 2]}}
@@ -377,6 +377,7 @@ def test_evaluator_writes_what_each_seed_drew(tmp_path):
     import csv
 
     import carshare_baselines  # noqa: F401  fills the policy registry
+
     from carshare_env.evaluation.cli import main
 
     out = tmp_path / "eval"
@@ -553,6 +554,7 @@ def test_demand_usage_samples_many_weighted_origins():
 
 def test_evaluated_policies_meet_the_same_disruptions():
     import carshare_baselines  # noqa: F401  fills the policy registry
+
     from carshare_env.evaluation.runner import run_jobs
 
     cfg = load_config("paper_campus", {"horizon_s": 600, "disruptions": ALL})

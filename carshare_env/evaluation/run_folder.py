@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -64,21 +65,24 @@ def results_in(out: Path) -> list[Path]:
     return found
 
 
-def prepare_out_dir(out: str | Path, overwrite: bool = False, resume: bool = False) -> Path:
+def prepare_out_dir(out: str | Path, overwrite: bool = False, resume: bool = False,
+                    results: Callable[[Path], list[Path]] = results_in, what: str = "results") -> Path:
     """Check (and with ``overwrite`` clean) the output folder; returns it, created.
 
-    Raises :class:`ConfigError` for a folder that holds results when neither flag is given,
-    for both flags at once, or for an ``out`` that is a file."""
+    ``results`` lists the outputs a command writes into the folder (the evaluator's by default;
+    the suite passes its own), ``what`` names them in the error. Raises :class:`ConfigError` for
+    a folder that holds such outputs when neither flag is given, for both flags at once, or for
+    an ``out`` that is a file. ``overwrite`` removes only those outputs."""
     out = Path(out)
     if overwrite and resume:
         raise ConfigError("--overwrite and --resume exclude each other: start clean, or keep finished results")
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out '{out}' is a file, not a folder")
-    found = results_in(out)
+    found = results(out)
     if found and not (overwrite or resume):
         shown = ", ".join(p.name for p in found[:4]) + (f" and {len(found) - 4} more" if len(found) > 4 else "")
         raise ConfigError(
-            f"--out '{out}' already holds results ({shown}); pass --overwrite to start clean (removes them),"
+            f"--out '{out}' already holds {what} ({shown}); pass --overwrite to start clean (removes them),"
             " --resume to keep the finished episodes and run the rest, or choose another folder"
         )
     if overwrite:

@@ -34,7 +34,6 @@ import hashlib
 import json
 import multiprocessing
 import os
-import shutil
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -48,6 +47,7 @@ from carshare_env.config import CarShareConfig, ConfigError
 from carshare_env.evaluation import stats
 from carshare_env.evaluation.outputs import summary_markdown
 from carshare_env.evaluation.policy import PolicyError, make_policy, policy_label
+from carshare_env.evaluation.run_folder import prepare_out_dir
 from carshare_env.evaluation.runner import EpisodeResult, aggregate, run_jobs
 
 LAYOUT_VERSION = 1
@@ -58,22 +58,16 @@ QUICK_SEEDS = 2  # --quick: the first seeds of each task's test range (2: the fe
 SUITE_OUTPUTS = ("suite.json", "leaderboard.md", "leaderboard.json", "results", "tasks")
 
 
+def suite_results_in(out: Path) -> list[Path]:
+    """The suite outputs in ``out`` (what ``--overwrite`` removes; nothing else is touched)."""
+    return [out / name for name in SUITE_OUTPUTS if (out / name).exists()] if out.is_dir() else []
+
+
 def check_out_folder(out: Path, overwrite: bool, resume: bool) -> None:
-    """A folder that holds suite outputs needs ``overwrite`` (start clean: those outputs are
-    removed first, other files stay) or ``resume`` (keep its finished episodes); both at once
-    is an error. The same flags and meaning as the evaluator's ``--out`` check."""
-    if overwrite and resume:
-        raise ConfigError("--overwrite and --resume exclude each other: start clean, or keep finished results")
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out '{out}' is a file, not a folder")
-    found = [out / name for name in SUITE_OUTPUTS if (out / name).exists()]
-    if found and not (overwrite or resume):
-        raise ConfigError(f"--out '{out}' already holds suite results ({', '.join(p.name for p in found)}); pass"
-                          " --resume to keep the finished episodes and run the rest, --overwrite to start clean"
-                          " (removes them), or choose another folder")
-    if overwrite:
-        for p in found:
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    """The evaluator's ``--out`` check (:func:`~carshare_env.evaluation.run_folder.prepare_out_dir`)
+    on the suite's own outputs: a folder that holds them needs ``overwrite`` (start clean: those
+    outputs are removed first, other files stay) or ``resume`` (keep its finished episodes)."""
+    prepare_out_dir(out, overwrite, resume, results=suite_results_in, what="suite results")
 
 
 def _task_dir(cfg: CarShareConfig) -> str:
