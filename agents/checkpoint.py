@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from carshare_env.envs.masks import action_mask
 from carshare_env.evaluation.policy import PolicyError
 
 RUN_FILES = ("best_model.zip", "final_model.zip")
@@ -235,7 +236,7 @@ class SB3Policy:
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True, **kwargs):
         obs = np.asarray(observation["observation"], np.float32)
-        masks_raw = np.asarray(observation["action_mask"])
+        masks_raw = action_mask(observation)
         if obs.ndim == 1:
             obs, masks_raw = obs[None], masks_raw[None]
         self._check(obs, masks_raw)
@@ -282,7 +283,7 @@ class IndependentPolicy:
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True, **kwargs):
         obs = np.asarray(observation["observation"])
-        masks = np.asarray(observation["action_mask"])
+        masks = action_mask(observation)
         if obs.ndim == 1:
             obs, masks = obs[None], masks[None]
         agents = kwargs.get("agents")

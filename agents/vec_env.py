@@ -40,6 +40,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from carshare_env.config import CarShareConfig, load_config
+from carshare_env.envs.masks import with_mask
 from carshare_env.envs.parallel import CarShareParallelEnv
 from carshare_env.envs.rewards import COMPONENTS
 
@@ -73,7 +74,7 @@ class CarShareVecEnv(VecEnv):
         self.agents = list(self.envs[0].possible_agents)
         self.n_agents = len(self.agents)
         self.role_features = bool(role_features)
-        base = self.envs[0].observation_space(self.agents[0])
+        base = self.envs[0].policy_observation_space  # with the mask, whatever env.action_mask says
         keys = dict(base.spaces)
         if self.role_features:
             keys[ROLE_KEY] = spaces.Box(0.0, 1.0, (self.n_agents,), np.float32)
@@ -100,10 +101,10 @@ class CarShareVecEnv(VecEnv):
     def _rows(self, c: int) -> slice:
         return slice(c * self.n_agents, (c + 1) * self.n_agents)
 
-    def _write_obs(self, c: int, obs: Mapping[str, Mapping[str, np.ndarray]]) -> None:
+    def _write_obs(self, c: int, obs: Mapping[str, Any], infos: Mapping[str, Mapping[str, Any]]) -> None:
         base = c * self.n_agents
         for k, agent in enumerate(self.agents):
-            o = obs[agent]
+            o = with_mask(obs[agent], infos[agent])
             for key in self._keys:
                 self._buf[key][base + k] = o[key]
 
@@ -114,7 +115,7 @@ class CarShareVecEnv(VecEnv):
         t0 = time.perf_counter()
         obs, infos = self.envs[c].reset(seed=seed)
         self.env_step_time_s += time.perf_counter() - t0
-        self._write_obs(c, obs)
+        self._write_obs(c, obs, infos)
         rows = self._rows(c)
         self._ep_return[rows] = 0.0
         self._ep_components[rows] = 0.0
@@ -152,22 +153,22 @@ class CarShareVecEnv(VecEnv):
             t0 = time.perf_counter()
             obs, rew, term, trunc, inf = env.step(action_dict)
             self.env_step_time_s += time.perf_counter() - t0
-            self._write_obs(c, obs)
+            self._write_obs(c, obs, inf)
             self._ep_len[c] += 1
+            comps = env.last_reward_components  # whatever env.infos says
             for k, agent in enumerate(self.agents):
                 i = base + k
                 r = float(rew[agent])
                 rewards[i] = r
                 self._ep_return[i] += r
-                comps = inf[agent]["reward_components"]
-                self._ep_components[i] += [comps[name] for name in COMPONENTS]
+                self._ep_components[i] += [comps[name][k] for name in COMPONENTS]
                 infos[i] = inf[agent]
             done = not env.agents or any(trunc.values()) or any(term.values())
             if not done:
                 continue
             truncated = not any(term.values())
             stats = episode_stats(env)
-            stats["invalid_actions"] = int(sum(inf[a]["invalid_actions"] for a in self.agents))
+            stats["invalid_actions"] = int(env.invalid_actions.sum())
             stats["episode_seed"] = int(self._current_seed[c])
             elapsed = time.time() - self._ep_start[c]
             for k in range(self.n_agents):

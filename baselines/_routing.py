@@ -8,6 +8,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from carshare_env.core.fleet import TO_DROPOFF, TO_PICKUP
+from carshare_env.envs.masks import action_mask
 from carshare_env.evaluation.policy import PolicyError
 
 
@@ -22,7 +23,7 @@ class RoutingPolicy(ABC):
         """Called by the evaluator at each episode start."""
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True, *, env=None, agents=None):
-        masks = np.asarray(observation["action_mask"])
+        masks = action_mask(observation)
         actions = np.zeros(len(masks), dtype=np.int64)
         if env is None or agents is None:
             raise PolicyError(f"{type(self).__name__} reads the twin: call predict(..., env=env, agents=agents)")

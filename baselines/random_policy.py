@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from carshare_env.envs.masks import action_mask
+
 
 class RandomPolicy:
     def __init__(self, seed: int = 0) -> None:
@@ -13,7 +15,7 @@ class RandomPolicy:
         self.rng = np.random.default_rng(seed)
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True, **kwargs):
-        masks = np.asarray(observation["action_mask"])
+        masks = action_mask(observation)
         actions = np.zeros(len(masks), dtype=np.int64)
         for i, mask in enumerate(masks):
             exits = np.flatnonzero(mask[1:]) + 1

@@ -3,21 +3,31 @@
     import carshare_env
     env = carshare_env.parallel_env()            # PettingZoo parallel API, one agent per CAV
     aec = carshare_env.env()                     # the AEC view
-    single = gymnasium.make("carshare_env/CarShare-v0")   # cav_0 learns, others autopilot
+    single = gymnasium.make("carshare_env/CarShare-v1")   # cav_0 learns, others autopilot
 
-Importing the package registers ``carshare_env/CarShare-v0`` in Gymnasium's registry (the
-single-agent view) and in PettingZoo's (parallel and AEC), idempotently.
+Importing the package registers every id of :data:`ENV_IDS` in Gymnasium's registry (the
+single-agent view) and in PettingZoo's (parallel and AEC), idempotently. ``CarShare-v1``
+(:data:`ENV_ID`) takes today's defaults; ``CarShare-v0`` keeps the v0 infos and mask
+placement (``env.infos: full``, ``env.action_mask: both``). PettingZoo < 1.27 has no
+registry: then only Gymnasium's ids exist, and a warning says so once.
 """
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 from carshare_env.config import CarShareConfig, ConfigError, load_config
 
 __version__ = "0.1.0"
 
-ENV_ID = "carshare_env/CarShare-v0"
+ENV_ID = "carshare_env/CarShare-v1"  # the newest id
+# registered id -> keyword arguments of parallel_env() / env() / the single-agent view, deep-merged
+# under the caller's (a scenario name goes under "scenario"); add ids here
+ENV_IDS: dict[str, dict[str, Any]] = {
+    "carshare_env/CarShare-v0": {"env": {"infos": "full", "action_mask": "both"}},
+    ENV_ID: {},
+}
 
 
 def parallel_env(
@@ -40,24 +50,45 @@ def env(
     return parallel_to_aec(parallel_env(scenario, config, render_mode, max_cycles, **overrides))
 
 
+def _make(kind: str, preset: dict[str, Any], *args: Any, **kwargs: Any):
+    """A registered id's entry point (as a ``functools.partial``, so specs pickle): builds ``kind``
+    (parallel, aec, single) with the id's ``preset`` deep-merged under the caller's kwargs."""
+    from carshare_env.config import deep_merge
+
+    kw = deep_merge(preset, kwargs)
+    if kind == "parallel":
+        return parallel_env(*args, **kw)
+    if kind == "aec":
+        return env(*args, **kw)
+    from carshare_env.envs.single_agent import CarShareSingleAgentEnv
+
+    return CarShareSingleAgentEnv(*args, **kw)
+
+
 def _register() -> None:
     import gymnasium
+    import pettingzoo
 
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="carshare_env.envs.single_agent:CarShareSingleAgentEnv")
-    try:
-        import pettingzoo
-    except ImportError:  # pragma: no cover - pettingzoo is a core dependency
-        return
     reg = getattr(pettingzoo, "register", None)
-    if reg is None:  # pettingzoo < 1.27 has no registry
-        return
-    if ENV_ID not in pettingzoo.parallel_registry:
-        reg("parallel", ENV_ID, entry_point="carshare_env:parallel_env")
-    if ENV_ID not in pettingzoo.aec_registry:
-        reg("aec", ENV_ID, entry_point="carshare_env:env")
+    if reg is None:  # pettingzoo < 1.27 (e.g. under AgileRL) has no registry
+        import warnings
+
+        warnings.warn(
+            f"pettingzoo {getattr(pettingzoo, '__version__', '?')} has no registry (it came in 1.27): the ids"
+            f" {', '.join(ENV_IDS)} are registered in Gymnasium only; use carshare_env.parallel_env()",
+            stacklevel=3,
+        )
+    for env_id, preset in ENV_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=partial(_make, "single", preset))
+        if reg is None:
+            continue
+        if env_id not in pettingzoo.parallel_registry:
+            reg("parallel", env_id, entry_point=partial(_make, "parallel", preset))
+        if env_id not in pettingzoo.aec_registry:
+            reg("aec", env_id, entry_point=partial(_make, "aec", preset))
 
 
 _register()
 
-__all__ = ["CarShareConfig", "ConfigError", "ENV_ID", "env", "load_config", "parallel_env", "__version__"]
+__all__ = ["CarShareConfig", "ConfigError", "ENV_ID", "ENV_IDS", "env", "load_config", "parallel_env", "__version__"]

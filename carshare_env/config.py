@@ -295,6 +295,14 @@ class EnvConfig(_Strict):
     render_color: Literal["aoi", "density", "speed"] = Field(
         "aoi", description="rendered frames colour edges by the twin's AoI, density estimate k_hat, or speed estimate / free speed"
     )
+    infos: Literal["full", "flat", "lean"] = Field(
+        "flat", description="per-agent infos: full (nested reward_components, phase names; v0), flat (numbers and"
+        " fixed-shape arrays only: reward_<name>, phase indices) or lean (only what a trainer needs)"
+    )
+    action_mask: Literal["both", "obs", "info"] = Field(
+        "obs", description="where the action mask goes: obs[agent]['action_mask'], infos[agent]['action_mask'] with a"
+        " bare observation (no action_mask key), or both (v0)"
+    )
     rewards: RewardConfig = RewardConfig()
 
 

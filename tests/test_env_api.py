@@ -233,7 +233,7 @@ def test_single_agent_obs_in_space_and_truncation():
     while True:
         assert obs in env.observation_space
         np.testing.assert_array_equal(env.action_masks(), obs["action_mask"].astype(bool))
-        np.testing.assert_array_equal(info["action_mask"], obs["action_mask"])
+        assert "action_mask" not in info  # env.action_mask: obs (v1's default)
         a = int(rng.choice(np.flatnonzero(obs["action_mask"])))
         obs, r, term, trunc, info = env.step(a)
         n += 1

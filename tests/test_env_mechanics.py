@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import carshare_env
-from carshare_env.config import ConfigError
+from carshare_env.config import ConfigError, deep_merge
 from carshare_env.core.fleet import DWELL, TO_DROPOFF
 from carshare_env.envs.observations import OWN_FEATURES, SLOT_FEATURES
 from carshare_env.envs.parallel import INFO_KEYS, CarShareParallelEnv
@@ -36,7 +36,12 @@ SLOT0 = len(OWN_FEATURES)
 AT_DECISION = OWN_FEATURES.index("at_decision")
 
 
+# these tests read the full infos and both masks (v0's layout); tests/test_library_api.py pins the others
+V0_LAYOUT = {"infos": "full", "action_mask": "both"}
+
+
 def make(scenario="grid_small", max_cycles=60, **overrides):
+    overrides = deep_merge({"env": V0_LAYOUT}, overrides)
     return carshare_env.parallel_env(scenario, max_cycles=max_cycles, **overrides)
 
 

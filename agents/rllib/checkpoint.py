@@ -31,6 +31,7 @@ import numpy as np
 import yaml
 from carshare_agents.checkpoint import steps_in
 
+from carshare_env.envs.masks import action_mask
 from carshare_env.evaluation.policy import PolicyError
 
 ALGO_MARKER = "rllib_checkpoint.json"
@@ -151,7 +152,7 @@ class RLlibPolicy:
         import torch
 
         obs = np.asarray(observation["observation"], np.float32)
-        masks_raw = np.asarray(observation["action_mask"])
+        masks_raw = action_mask(observation)
         if obs.ndim == 1:
             obs, masks_raw = obs[None], masks_raw[None]
         self._check(obs, masks_raw)

@@ -26,6 +26,7 @@ from carshare_agents.episodes import episode_stats
 from gymnasium import spaces
 
 from carshare_env.config import CarShareConfig
+from carshare_env.envs.masks import with_mask
 from carshare_env.envs.parallel import CarShareParallelEnv
 
 ENV_NAME = "carshare_env_rllib"
@@ -42,9 +43,11 @@ def rllib_observation_space(space: spaces.Dict) -> spaces.Dict:
     })
 
 
-def to_rllib_obs(obs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """One agent's observation with RLlib's keys (the mask as float32 0/1)."""
-    return {OBS_KEY: obs["observation"], MASK_KEY: np.asarray(obs["action_mask"], np.float32)}
+def to_rllib_obs(obs: Any, info: Mapping[str, Any] | None = None) -> dict[str, np.ndarray]:
+    """One agent's observation with RLlib's keys (the mask as float32 0/1), wherever
+    ``env.action_mask`` puts the mask (the info is needed under ``info``)."""
+    o = with_mask(obs, info)
+    return {OBS_KEY: o["observation"], MASK_KEY: np.asarray(o["action_mask"], np.float32)}
 
 
 class RLlibObservationKeys:
@@ -55,7 +58,8 @@ class RLlibObservationKeys:
         self.metadata = env.metadata
         self.possible_agents = list(env.possible_agents)
         self.render_mode = env.render_mode
-        self._spaces = {a: rllib_observation_space(env.observation_space(a)) for a in self.possible_agents}
+        space = rllib_observation_space(env.policy_observation_space)  # the same object on every call
+        self._spaces = {a: space for a in self.possible_agents}
         self._components: dict[str, float] = {}
 
     # the attributes RLlib and PettingZoo read
@@ -80,21 +84,20 @@ class RLlibObservationKeys:
     def reset(self, seed: int | None = None, options: dict | None = None):
         obs, infos = self.env.reset(seed=seed, options=options)
         self._components: dict[str, float] = {}
-        return {a: to_rllib_obs(o) for a, o in obs.items()}, infos
+        return {a: to_rllib_obs(o, infos.get(a)) for a, o in obs.items()}, infos
 
     def step(self, actions: Mapping[str, Any]):
         obs, rewards, terms, truncs, infos = self.env.step({a: _plain_action(x) for a, x in actions.items()})
-        for info in infos.values():
-            for comp, value in (info.get("reward_components") or {}).items():
-                self._components[comp] = self._components.get(comp, 0.0) + float(value)
+        for comp, values in self.env.last_reward_components.items():  # whatever env.infos says
+            self._components[comp] = self._components.get(comp, 0.0) + float(np.sum(values))
         if not self.env.agents and infos:  # the episode ended: statistics for the training logs
             stats = episode_stats(self.env)
-            stats["invalid_actions"] = int(sum(int(info.get("invalid_actions", 0)) for info in infos.values()))
-            n = max(len(infos), 1)  # per-CAV episode sums of the reward components, averaged over the CAVs
+            stats["invalid_actions"] = int(self.env.invalid_actions.sum())
+            n = max(len(self.env.possible_agents), 1)  # per-CAV episode sums of the reward components, averaged over the CAVs
             stats["reward_components"] = {comp: total / n for comp, total in self._components.items()}
             first = next(iter(infos))
             infos[first] = dict(infos[first], carshare_episode=stats)
-        return {a: to_rllib_obs(o) for a, o in obs.items()}, rewards, terms, truncs, infos
+        return {a: to_rllib_obs(o, infos.get(a)) for a, o in obs.items()}, rewards, terms, truncs, infos
 
     def render(self, *args, **kwargs):
         return self.env.render(*args, **kwargs)

@@ -14,6 +14,7 @@ from carshare_env.config import CarShareConfig, load_config
 from carshare_env.core import snapshot
 from carshare_env.core.fleet import IDLE, PHASE_NAMES, TO_DROPOFF, TO_PICKUP
 from carshare_env.core.simulator import Simulator
+from carshare_env.envs.masks import MASK_KEY, without_mask
 from carshare_env.envs.observations import (
     GraphObservation,
     SlotObservation,
@@ -21,11 +22,18 @@ from carshare_env.envs.observations import (
 from carshare_env.envs.rewards import COMPONENTS, reward_components
 
 ENV_SNAPSHOT_FORMAT = "carshare_env.env_snapshot"
-INFO_KEYS = (
+# the info keys of each env.infos mode (action_mask only where env.action_mask puts it in infos)
+INFO_KEYS = (  # full (v0): nested reward components, phase names
     "action_mask", "reward_components", "dt_s", "sim_time_s", "phase", "tasks_completed", "mean_aoi_s",
     "twin_error", "invalid_actions", "cav_phase", "cav_tasks_completed", "requests_served",
     "requests_dropped", "requests_waiting",
 )
+FLAT_INFO_KEYS = (  # flat: numbers only; phases as indices into traffic_phase_names / cav_phase_names
+    "action_mask", *(f"reward_{c}" for c in COMPONENTS), "dt_s", "sim_time_s", "traffic_phase", "tasks_completed",
+    "mean_aoi_s", "twin_error", "invalid_actions", "cav_phase", "cav_tasks_completed", "requests_served",
+    "requests_dropped", "requests_waiting",
+)
+LEAN_INFO_KEYS = ("action_mask", "dt_s", "invalid_actions")  # lean: what a trainer needs
 
 
 class CarShareParallelEnv(ParallelEnv):
@@ -195,8 +203,20 @@ class CarShareParallelEnv(ParallelEnv):
                 "action_mask": spaces.Box(0, 1, (1 + self.max_slots,), np.int8),
             })
             self.state_space = spaces.Box(0.0, 1.0, (n * self.obs_builder.size,), np.float32)
-        self._obs_spaces = {a: obs_space for a in self.possible_agents}
-        self._act_spaces = {a: spaces.Discrete(1 + self.max_slots) for a in self.possible_agents}
+        self.infos_mode = cfg.env.infos
+        self.mask_placement = cfg.env.action_mask
+        self._mask_in_obs = self.mask_placement in ("both", "obs")
+        self._mask_in_info = self.mask_placement in ("both", "info")
+        # the Dict form with the mask, whatever the placement: what the policies' predict() reads
+        self.policy_observation_space = obs_space
+        if not self._mask_in_obs:
+            obs_space = without_mask(obs_space)
+        # PettingZoo's space dicts: the same cached objects as observation_space(a) / action_space(a)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: spaces.Discrete(1 + self.max_slots) for a in self.possible_agents}
+        self.traffic_phase_names = tuple(self.sim.phase_names)  # infos' traffic_phase indexes these (flat)
+        self.cav_phase_names = tuple(PHASE_NAMES)  # infos' cav_phase indexes these (flat)
+        self.last_reward_components = {c: np.zeros(n) for c in COMPONENTS}  # per CAV, of the last step
         self._np_random: np.random.Generator | None = None
         self._np_random_seed: int | None = None
         self._obs_matrix = np.zeros((n, 0 if self.observation_mode == "graph" else self.obs_builder.size), np.float32)
@@ -217,10 +237,10 @@ class CarShareParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Space:
-        return self._obs_spaces[self._check_agent(agent)]
+        return self.observation_spaces[self._check_agent(agent)]
 
     def action_space(self, agent: str) -> spaces.Space:
-        return self._act_spaces[self._check_agent(agent)]
+        return self.action_spaces[self._check_agent(agent)]
 
     def _check_agent(self, agent: str) -> str:
         if agent not in self._index:
@@ -250,7 +270,17 @@ class CarShareParallelEnv(ParallelEnv):
         self._invalid[:] = 0
         self._steps = 0
         self._observe()
+        self.last_reward_components = {c: np.zeros(len(self.possible_agents)) for c in COMPONENTS}
         return self._obs_dict(), self._infos(None, 0.0)
+
+    @property
+    def invalid_actions(self) -> np.ndarray:
+        """(n_cavs,) masked or out-of-range actions of each CAV this episode (the infos' counts)."""
+        return self._invalid.copy()
+
+    def action_masks(self) -> dict[str, np.ndarray]:
+        """The current ``np.int8`` mask of every live agent, whatever ``env.action_mask`` says."""
+        return {a: self._masks[self._index[a]].copy() for a in self.agents}
 
     def step(self, actions: dict):
         if not self.agents:
@@ -273,6 +303,7 @@ class CarShareParallelEnv(ParallelEnv):
         sim.pickups_acc[:] = 0
         sim.dropoffs_acc[:] = 0
         reward = sum(comps.values())
+        self.last_reward_components = comps
         truncated = sim.done or (self.max_cycles is not None and self._steps >= self.max_cycles)
         self._observe()
         obs = self._obs_dict()
@@ -330,20 +361,40 @@ class CarShareParallelEnv(ParallelEnv):
     def _obs_dict(self) -> dict:
         if self.observation_mode == "graph":
             b = self.obs_builder
-            return {a: b.agent_obs(self._graph, i, self._exits[i], self._masks[i]) for i, a in enumerate(self.agents)}
+            out = {a: b.agent_obs(self._graph, i, self._exits[i], self._masks[i]) for i, a in enumerate(self.agents)}
+            if not self._mask_in_obs:
+                for o in out.values():
+                    del o[MASK_KEY]
+            return out
+        if not self._mask_in_obs:
+            return {a: self._obs_matrix[i].copy() for i, a in enumerate(self.agents)}
         return {
             a: {"observation": self._obs_matrix[i].copy(), "action_mask": self._masks[i].copy()}
             for i, a in enumerate(self.agents)
         }
 
     def _infos(self, components: dict[str, np.ndarray] | None, dt: float) -> dict[str, dict]:
-        """Per-agent infos; the fleet-wide entries are computed once per step."""
+        """Per-agent infos of ``env.infos`` (full / flat / lean); fleet-wide entries computed once per step."""
+        if self.infos_mode == "lean":
+            invalid = self._invalid.tolist()
+            out = {a: {"dt_s": float(dt), "invalid_actions": invalid[self._index[a]]} for a in self.agents}
+        elif self.infos_mode == "flat":
+            out = self._full_infos(components, dt, flat=True)
+        else:
+            out = self._full_infos(components, dt, flat=False)
+        if self._mask_in_info:
+            for a, info in out.items():
+                info[MASK_KEY] = self._masks[self._index[a]].copy()
+        return out
+
+    def _full_infos(self, components: dict[str, np.ndarray] | None, dt: float, flat: bool) -> dict[str, dict]:
         sim = self.sim
         t, f, n = sim.t, sim.fleet, sim.metrics.n
+        traffic_phase = sim.traffic.schedule.phase_index(t)
         shared = {
             "dt_s": float(dt),
             "sim_time_s": float(t),
-            "phase": sim.phase_names[sim.traffic.schedule.phase_index(t)],
+            **({"traffic_phase": int(traffic_phase)} if flat else {"phase": sim.phase_names[traffic_phase]}),
             "tasks_completed": len(sim.task_log),
             "mean_aoi_s": float(sim.metrics.mean_aoi_s[n - 1]),
             "twin_error": float(sim.metrics.twin_error[n - 1]),
@@ -360,13 +411,14 @@ class CarShareParallelEnv(ParallelEnv):
         comps = {k: np.asarray(v, dtype=np.float64).tolist() for k, v in components.items()} if components else None
         invalid, phases, tasks = self._invalid.tolist(), f.phase.tolist(), sim.cav_tasks.tolist()
         out = {}
-        for i, a in enumerate(self.agents):
+        for a in self.agents:
+            i = self._index[a]
+            rc = {k: v[i] for k, v in comps.items()} if comps else dict.fromkeys(COMPONENTS, 0.0)
             out[a] = {
-                "action_mask": self._masks[i].copy(),
-                "reward_components": {k: v[i] for k, v in comps.items()} if comps else dict.fromkeys(COMPONENTS, 0.0),
+                **({f"reward_{k}": v for k, v in rc.items()} if flat else {"reward_components": rc}),
                 **shared,
                 "invalid_actions": invalid[i],
-                "cav_phase": PHASE_NAMES[phases[i]],
+                "cav_phase": phases[i] if flat else PHASE_NAMES[phases[i]],
                 "cav_tasks_completed": tasks[i],
             }
         return out

@@ -18,6 +18,7 @@ import numpy as np
 from scipy import stats
 
 from carshare_env.config import CarShareConfig, ConfigError
+from carshare_env.envs.masks import with_mask
 from carshare_env.envs.parallel import CarShareParallelEnv
 from carshare_env.evaluation.policy import PolicyError, make_policy, policy_label
 
@@ -60,7 +61,7 @@ class _Episode:
         for agent, spec in assignment.items():
             self.groups.setdefault(spec, []).append(agent)
         self.env, self.cfg, self.policy, self.seed = env, cfg, policy, seed
-        self.obs, _ = env.reset(seed=seed)
+        self.obs, self.infos = env.reset(seed=seed)
         for p in self.instances.values():
             if hasattr(p, "reset"):
                 p.reset(seed)
@@ -71,7 +72,8 @@ class _Episode:
                                               for a in env.possible_agents])
 
     def step(self) -> None:
-        env, obs = self.env, self.obs
+        env = self.env
+        obs = {a: with_mask(o, self.infos.get(a)) for a, o in self.obs.items()}  # wherever env.action_mask puts it
         actions = {}
         for spec, agents in self.groups.items():
             deciding = [a for a in agents if obs[a]["action_mask"][1:].any()]
@@ -83,7 +85,7 @@ class _Episode:
             )
             actions.update({a: int(x) for a, x in zip(deciding, np.asarray(acts).reshape(-1))})
         self.first = False
-        self.obs, _, _, _, _ = env.step(actions)
+        self.obs, _, _, _, self.infos = env.step(actions)
 
     def result(self, video: str | None = None) -> EpisodeResult:
         cfg, sim = self.cfg, self.env.sim
