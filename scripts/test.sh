@@ -1,14 +1,20 @@
 #!/usr/bin/env bash
 # The test command (what CI runs): the main suite in the current Python environment, then the
 # RLlib suite in a venv of its own, because ray[rllib] pins gymnasium 1.2.2 and the main
-# environment runs gymnasium 1.4.
+# environment runs gymnasium 1.4, then the integration suites (examples/ trained by each MARL
+# library, tests/integrations) in three venvs: TorchRL + skrl + Tianshou together, BenchMARL
+# (pins torchrl < 0.12) and AgileRL (pins pettingzoo < 1.27) each alone. The integration suites
+# run with CARSHARE_REQUIRE_INTEGRATIONS=1: a library that does not import fails, never skips.
 #
-#   bash scripts/test.sh            # both suites
-#   bash scripts/test.sh main       # the main suite only
-#   bash scripts/test.sh rllib      # the RLlib suite only
+#   bash scripts/test.sh                # every suite
+#   bash scripts/test.sh main           # the main suite only
+#   bash scripts/test.sh rllib          # the RLlib suite only
+#   bash scripts/test.sh integrations   # the integration suites only
 #
 # PYTHON (default: python) is the interpreter of the main environment and creates the RLlib
-# venv; RLLIB_VENV (default: .venv-rllib in the repo, git-ignored) is that venv's folder.
+# venv; RLLIB_VENV (default: .venv-rllib in the repo, git-ignored) is that venv's folder, and
+# INT_VENV (default: .venv-int) the prefix of the integration venvs (-main, -benchmarl, -agilerl).
+# Venvs are kept between runs and pip uses its cache, so a second run installs little.
 # Both environments install torch==2.13.0 first: on these machines that exact version is a
 # local CPU build, and any other torch request downloads a multi-GB CUDA build.
 # pytest's exit code 5 (no test collected) counts as a failure for either suite.
@@ -16,8 +22,10 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python}
 RLLIB_VENV=${RLLIB_VENV:-.venv-rllib}
+INT_VENV=${INT_VENV:-.venv-int}
 WHICH=${1:-all}
-case "$WHICH" in all | main | rllib) ;; *) echo "usage: bash scripts/test.sh [all|main|rllib]" >&2; exit 2 ;; esac
+case "$WHICH" in all | main | rllib | integrations) ;;
+  *) echo "usage: bash scripts/test.sh [all|main|rllib|integrations]" >&2; exit 2 ;; esac
 
 # run_suite NAME PYTHON PYTEST_ARGS...: echoes the outcome, returns pytest's code (5 -> 1)
 run_suite() {
@@ -34,9 +42,21 @@ run_suite() {
   return "$rc"
 }
 
+# venv_with DIR EXTRAS: creates the venv DIR if missing and installs torch==2.13.0, then the repo's EXTRAS
+venv_with() {
+  local dir=$1 extras=$2
+  if [ ! -x "$dir/bin/python" ]; then
+    "$PYTHON" -m venv "$dir"
+  fi
+  "$dir/bin/python" -m pip install --quiet --upgrade pip
+  "$dir/bin/python" -m pip install --quiet torch==2.13.0
+  "$dir/bin/python" -m pip install --quiet -e ".[$extras]"
+}
+
 main_rc=0
 rllib_rc=0
-if [ "$WHICH" != rllib ]; then
+int_rc=0
+if [ "$WHICH" = all ] || [ "$WHICH" = main ]; then
   set -e
   "$PYTHON" -m pip install --quiet torch==2.13.0
   "$PYTHON" -m pip install --quiet -e ".[dev,train,eval,render,micro]"
@@ -44,7 +64,7 @@ if [ "$WHICH" != rllib ]; then
   run_suite main "$PYTHON" -q
   main_rc=$?
 fi
-if [ "$WHICH" != main ]; then
+if [ "$WHICH" = all ] || [ "$WHICH" = rllib ]; then
   set -e
   if [ ! -x "$RLLIB_VENV/bin/python" ]; then
     "$PYTHON" -m venv "$RLLIB_VENV"
@@ -57,7 +77,23 @@ if [ "$WHICH" != main ]; then
   run_suite rllib "$RLLIB_VENV/bin/python" -q tests/rllib tests/test_env_api.py
   rllib_rc=$?
 fi
-if [ "$main_rc" -ne 0 ] || [ "$rllib_rc" -ne 0 ]; then
-  echo "tests failed: main suite exit $main_rc, rllib suite exit $rllib_rc" >&2
+if [ "$WHICH" = all ] || [ "$WHICH" = integrations ]; then
+  t0=$SECONDS
+  # venv suffix : extras : test files (tests/integrations/test_<library>.py)
+  for suite in "main:torchrl,skrl,tianshou,dev:torchrl skrl tianshou" "benchmarl:benchmarl,dev:benchmarl" \
+               "agilerl:agilerl,dev:agilerl"; do
+    IFS=: read -r suffix extras libs <<<"$suite"
+    files=()
+    for lib in $libs; do files+=("tests/integrations/test_$lib.py"); done
+    set -e
+    venv_with "$INT_VENV-$suffix" "$extras"
+    set +e
+    CARSHARE_REQUIRE_INTEGRATIONS=1 run_suite "integrations ($libs)" "$INT_VENV-$suffix/bin/python" -q -p no:cacheprovider "${files[@]}" \
+      || int_rc=1
+  done
+  echo "== integration suites: $((SECONDS - t0)) s including installs"
+fi
+if [ "$main_rc" -ne 0 ] || [ "$rllib_rc" -ne 0 ] || [ "$int_rc" -ne 0 ]; then
+  echo "tests failed: main suite exit $main_rc, rllib suite exit $rllib_rc, integration suites $int_rc" >&2
   exit 1
 fi
