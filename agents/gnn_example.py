@@ -35,6 +35,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from carshare_env.config import deep_merge
+from carshare_env.envs.masks import with_mask
 
 GRAPH_MODE = {"observation": {"mode": "graph"}}
 
@@ -109,11 +110,12 @@ def greedy_episode(model, scenario: str, overrides: Mapping[str, Any], seed: int
     import carshare_env
 
     env = carshare_env.parallel_env(scenario, **deep_merge(dict(overrides), GRAPH_MODE))
-    obs, _ = env.reset(seed=seed)
+    obs, infos = env.reset(seed=seed)
     invalid = 0
     while env.agents:
         agents = list(obs)
-        batch = {k: np.stack([obs[a][k] for a in agents]) for k in obs[agents[0]]}
+        views = [with_mask(obs[a], infos[a]) for a in agents]  # wherever env.action_mask puts the mask
+        batch = {k: np.stack([v[k] for v in views]) for k in views[0]}
         acts, _ = model.predict(batch, deterministic=True, action_masks=batch["action_mask"].astype(bool))
         obs, _, _, _, infos = env.step({a: int(x) for a, x in zip(agents, acts)})
         invalid = sum(i["invalid_actions"] for i in infos.values())

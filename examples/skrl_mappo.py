@@ -15,7 +15,6 @@ import argparse
 import dataclasses
 import time
 
-import torch
 from skrl.envs.wrappers.torch import wrap_env
 from skrl.memories.torch import RandomMemory
 from skrl.models.torch import CategoricalMixin, DeterministicMixin, Model
@@ -26,7 +25,6 @@ from skrl.utils.spaces.torch import unflatten_tensorized_space
 from torch import nn
 
 import carshare_env
-
 
 DICT_FIELDS = [f.name for f in dataclasses.fields(MAPPO_CFG) if f.default_factory is dict]
 

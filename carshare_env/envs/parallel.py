@@ -52,16 +52,23 @@ class CarShareParallelEnv(ParallelEnv):
     **Action.** ``Discrete(1 + max_slots)``. ``0`` is the no-op: at a decision it means "the
     autopilot's next hop" (the paper's AoI-weighted shortest path); elsewhere it does
     nothing. ``1 + j`` takes exit slot ``j`` of the current intersection; slots are the
-    node's exits ordered by compass bearing (0° = north, clockwise). The mask (``np.int8``,
-    in ``obs[agent]["action_mask"]`` and ``infos[agent]["action_mask"]``) allows the no-op
-    always, and the legal exits at a decision: no U-turn, except at a dead end. A CAV
-    without a decision gets the no-op-only mask. A masked or out-of-range action is a no-op,
+    node's exits ordered by compass bearing (0° = north, clockwise). The mask (``np.int8``)
+    allows the no-op always, and the legal exits at a decision: no U-turn, except at a dead
+    end. A CAV without a decision gets the no-op-only mask. ``env.action_mask`` says where it
+    goes: ``obs`` (default) in ``obs[agent]["action_mask"]``; ``info`` in
+    ``infos[agent]["action_mask"]`` with a bare observation (the ``Box`` below, or in graph
+    mode the ``Dict`` without ``action_mask``); ``both`` (v0) in both. :meth:`action_masks`
+    returns it whatever the placement, and :func:`carshare_env.envs.masks.action_mask` reads
+    it from an observation and info. A masked or out-of-range action is a no-op,
     counted in ``infos[agent]["invalid_actions"]`` (``env.invalid_action: raise`` raises
     ``ValueError`` instead).
 
     **Observation.** ``Dict(observation=Box(0, 1, (D,), float32), action_mask=Box(0, 1,
-    (1 + max_slots,), int8))`` with ``D = 6 + 8·max_slots + 4`` (58 for 6 slots); no shape
-    depends on the map. Times, AoIs and costs are squashed ``x / (x + s)``,
+    (1 + max_slots,), int8))`` with ``D = 6 + 8·max_slots + 4`` (58 for 6 slots), or the bare
+    ``Box`` under ``env.action_mask: info``; no shape depends on the map.
+    ``observation_spaces`` / ``action_spaces`` map every agent to the cached space objects
+    that :meth:`observation_space` / :meth:`action_space` return; ``policy_observation_space``
+    is the Dict with the mask whatever the placement (what the policies' ``predict`` reads). Times, AoIs and costs are squashed ``x / (x + s)``,
     ``s = env.time_scale_s`` (inf → 1).
 
     ============================  =======  ==================================================
@@ -126,6 +133,14 @@ class CarShareParallelEnv(ParallelEnv):
     agent's count), plus ``cav_phase``, ``cav_tasks_completed`` and the on-demand service's
     ``requests_served``, ``requests_dropped``, ``requests_waiting`` (0 in other demand modes).
 
+    These are the ``env.infos: full`` infos (v0); ``action_mask`` is there only where
+    ``env.action_mask`` puts it. ``flat`` (default) keeps only numbers, so tensor libraries
+    stack them: ``reward_components`` becomes ``reward_<name>`` per component, ``phase``
+    becomes ``traffic_phase`` (an index into ``traffic_phase_names``) and ``cav_phase`` an
+    index into ``cav_phase_names``. ``lean`` keeps ``dt_s``, ``invalid_actions`` (and the mask
+    if placed there). Whatever the mode, ``last_reward_components`` (component -> (n_cavs,))
+    and ``invalid_actions`` are on the env.
+
     **On demand** (``demand.mode: on_demand``): idle CAVs are agents too. An idle CAV
     decides at every node it drives through, and while it waits, every
     ``demand.idle_decision_interval_s`` or when it is dispatched; its no-op follows
@@ -157,12 +172,15 @@ class CarShareParallelEnv(ParallelEnv):
     exists; without one it warns once and draws nothing. Needs matplotlib
     (``pip install carshare-env[render]``); see :mod:`carshare_env.envs.render`.
 
-    **Version history.** v0: initial release; graph observations (``observation.mode``);
-    state snapshots.
+    **Version history.** v1 (``carshare_env/CarShare-v1``): the defaults work in TorchRL,
+    BenchMARL, skrl and Tianshou as shipped: ``env.infos: flat`` and ``env.action_mask: obs``
+    (the mask no longer in infos); ``observation_spaces`` / ``action_spaces``. v0
+    (``carshare_env/CarShare-v0``, or ``env: {infos: full, action_mask: both}``): initial
+    release; graph observations (``observation.mode``); state snapshots.
     """
 
     metadata = {
-        "name": "carshare_env_v0", "render_modes": ["human", "rgb_array"], "render_fps": 10, "is_parallelizable": True,
+        "name": "carshare_env_v1", "render_modes": ["human", "rgb_array"], "render_fps": 10, "is_parallelizable": True,
     }
 
     def __init__(

@@ -21,11 +21,11 @@ class CarShareSingleAgentEnv(gym.Env):
     the other CAVs follow the core's autopilot (the paper's analytic routing). A step lasts
     until ``cav_0`` faces its next route choice (or ``env.max_step_s``). The episode is
     truncated at the horizon (or ``max_cycles`` steps), never terminated. The action mask is
-    in ``obs["action_mask"]`` and ``info["action_mask"]``; :meth:`action_masks` returns it
-    for sb3-contrib's MaskablePPO.
+    where ``env.action_mask`` puts it (``obs["action_mask"]`` by default, ``info["action_mask"]``
+    under ``info``); :meth:`action_masks` returns it for sb3-contrib's MaskablePPO either way.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10, "name": "CarShare-v0"}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10, "name": "CarShare-v1"}
 
     def __init__(
         self, scenario: str = "paper_campus", config: CarShareConfig | dict | None = None,
