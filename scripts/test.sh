@@ -42,15 +42,14 @@ run_suite() {
   return "$rc"
 }
 
-# venv_with DIR EXTRAS: creates the venv DIR if missing and installs torch==2.13.0, then the repo's EXTRAS
+# venv_with DIR PIP_ARGS...: creates the venv DIR if missing, installs torch==2.13.0, then PIP_ARGS
 venv_with() {
-  local dir=$1 extras=$2
-  if [ ! -x "$dir/bin/python" ]; then
-    "$PYTHON" -m venv "$dir"
-  fi
-  "$dir/bin/python" -m pip install --quiet --upgrade pip
-  "$dir/bin/python" -m pip install --quiet torch==2.13.0
-  "$dir/bin/python" -m pip install --quiet -e ".[$extras]"
+  local dir=$1
+  shift
+  { [ -x "$dir/bin/python" ] || "$PYTHON" -m venv "$dir"; } \
+    && "$dir/bin/python" -m pip install --quiet --upgrade pip \
+    && "$dir/bin/python" -m pip install --quiet torch==2.13.0 \
+    && "$dir/bin/python" -m pip install --quiet "$@"
 }
 
 main_rc=0
@@ -79,15 +78,32 @@ if [ "$WHICH" = all ] || [ "$WHICH" = rllib ]; then
 fi
 if [ "$WHICH" = all ] || [ "$WHICH" = integrations ]; then
   t0=$SECONDS
-  # venv suffix : extras : test files (tests/integrations/test_<library>.py)
-  for suite in "main:torchrl,skrl,tianshou,dev:torchrl skrl tianshou" "benchmarl:benchmarl,dev:benchmarl" \
-               "agilerl:agilerl,dev:agilerl"; do
-    IFS=: read -r suffix extras libs <<<"$suite"
+  # venv suffix : extras : libraries (tests/integrations/test_<library>.py)
+  suites=("main:torchrl,skrl,tianshou,dev:torchrl skrl tianshou" "benchmarl:benchmarl,dev:benchmarl"
+          "agilerl:agilerl,dev:agilerl")
+  # the three installs run side by side (mostly downloads and unpacking), from one wheel of the
+  # repo (parallel builds in the source tree would race), then the suites one by one; the tests
+  # run from the repo, so they import its carshare_env and examples/
+  wheel_dir=$(mktemp -d)
+  "$PYTHON" -m pip wheel --quiet --no-deps -w "$wheel_dir" . || exit 1
+  wheel=$(ls "$wheel_dir"/carshare_env-*.whl)
+  pids=()
+  for suite in "${suites[@]}"; do
+    IFS=: read -r suffix extras _ <<<"$suite"
+    venv_with "$INT_VENV-$suffix" "carshare-env[$extras] @ file://$wheel" &
+    pids+=($!)
+  done
+  for k in "${!pids[@]}"; do
+    if ! wait "${pids[$k]}"; then
+      echo "== installing the integration venv of '${suites[$k]}' failed" >&2
+      exit 1
+    fi
+  done
+  echo "== integration venvs installed: $((SECONDS - t0)) s"
+  for suite in "${suites[@]}"; do
+    IFS=: read -r suffix _ libs <<<"$suite"
     files=()
     for lib in $libs; do files+=("tests/integrations/test_$lib.py"); done
-    set -e
-    venv_with "$INT_VENV-$suffix" "$extras"
-    set +e
     CARSHARE_REQUIRE_INTEGRATIONS=1 run_suite "integrations ($libs)" "$INT_VENV-$suffix/bin/python" -q -p no:cacheprovider "${files[@]}" \
       || int_rc=1
   done
