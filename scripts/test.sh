@@ -81,29 +81,11 @@ if [ "$WHICH" = all ] || [ "$WHICH" = integrations ]; then
   # venv suffix : extras : libraries (tests/integrations/test_<library>.py)
   suites=("main:torchrl,skrl,tianshou,dev:torchrl skrl tianshou" "benchmarl:benchmarl,dev:benchmarl"
           "agilerl:agilerl,dev:agilerl")
-  # the three installs run side by side (mostly downloads and unpacking), from one wheel of the
-  # repo (parallel builds in the source tree would race), then the suites one by one; the tests
-  # run from the repo, so they import its carshare_env and examples/
-  wheel_dir=$(mktemp -d)
-  "$PYTHON" -m pip wheel --quiet --no-deps -w "$wheel_dir" . || exit 1
-  wheel=$(ls "$wheel_dir"/carshare_env-*.whl)
-  pids=()
   for suite in "${suites[@]}"; do
-    IFS=: read -r suffix extras _ <<<"$suite"
-    venv_with "$INT_VENV-$suffix" "carshare-env[$extras] @ file://$wheel" &
-    pids+=($!)
-  done
-  for k in "${!pids[@]}"; do
-    if ! wait "${pids[$k]}"; then
-      echo "== installing the integration venv of '${suites[$k]}' failed" >&2
-      exit 1
-    fi
-  done
-  echo "== integration venvs installed: $((SECONDS - t0)) s"
-  for suite in "${suites[@]}"; do
-    IFS=: read -r suffix _ libs <<<"$suite"
+    IFS=: read -r suffix extras libs <<<"$suite"
     files=()
     for lib in $libs; do files+=("tests/integrations/test_$lib.py"); done
+    venv_with "$INT_VENV-$suffix" -e ".[$extras]" || exit 1
     CARSHARE_REQUIRE_INTEGRATIONS=1 run_suite "integrations ($libs)" "$INT_VENV-$suffix/bin/python" -q -p no:cacheprovider "${files[@]}" \
       || int_rc=1
   done

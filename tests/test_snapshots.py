@@ -216,7 +216,7 @@ def test_single_agent_view_snapshot():
         first.append(canon(env.step(actions[-1])))
     fresh = CarShareSingleAgentEnv("grid_small", horizon_s=300)
     o, info = fresh.load_state_dict(snap)
-    assert canon(o) == canon(obs) and "action_mask" in info
+    assert canon(o) == canon(obs) and "invalid_actions" in info
     assert [canon(fresh.step(a)) for a in actions] == first
     with pytest.raises(ValueError, match="another controller setting"):
         make("grid_small", horizon_s=300).load_state_dict(snap["par"])  # every CAV controlled there, only cav_0 here
