@@ -2,24 +2,33 @@
 # The test command (what CI runs): the main suite in the current Python environment, then the
 # RLlib suite in a venv of its own, because ray[rllib] pins gymnasium 1.2.2 and the main
 # environment runs gymnasium 1.4, then the install-order test (scripts/test_install.sh: the
-# README's pip install ".[eval]", a run, pip install -e . in a fresh venv; a few minutes).
+# README's pip install ".[eval]", a run, pip install -e . in a fresh venv; a few minutes), then
+# the integration suites (examples/ trained by each MARL library, tests/integrations) in three
+# venvs: TorchRL + skrl + Tianshou together, BenchMARL (pins torchrl < 0.12) and AgileRL (pins
+# pettingzoo < 1.27) each alone. The integration suites run with CARSHARE_REQUIRE_INTEGRATIONS=1:
+# a library that does not import fails, never skips.
 #
-#   bash scripts/test.sh            # all three
-#   bash scripts/test.sh main       # the main suite only
-#   bash scripts/test.sh rllib      # the RLlib suite only
-#   bash scripts/test.sh install    # the install-order test only
+#   bash scripts/test.sh                # every suite
+#   bash scripts/test.sh main           # the main suite only
+#   bash scripts/test.sh rllib          # the RLlib suite only
+#   bash scripts/test.sh install        # the install-order test only
+#   bash scripts/test.sh integrations   # the integration suites only
 #
 # PYTHON (default: python) is the interpreter of the main environment and creates the RLlib
-# venv; RLLIB_VENV (default: .venv-rllib in the repo, git-ignored) is that venv's folder.
-# Both environments install torch==2.13.0 first (a CPU build works; any torch >= 2.1, CPU or
+# venv; RLLIB_VENV (default: .venv-rllib in the repo, git-ignored) is that venv's folder, and
+# INT_VENV (default: .venv-int) the prefix of the integration venvs (-main, -benchmarl, -agilerl).
+# Venvs are kept between runs and pip uses its cache, so a second run installs little.
+# Every environment installs torch==2.13.0 first (a CPU build works; any torch >= 2.1, CPU or
 # CUDA, runs the project): without a pin, pip may pick a multi-GB CUDA build.
 # pytest's exit code 5 (no test collected) counts as a failure for either suite.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python}
 RLLIB_VENV=${RLLIB_VENV:-.venv-rllib}
+INT_VENV=${INT_VENV:-.venv-int}
 WHICH=${1:-all}
-case "$WHICH" in all | main | rllib | install) ;; *) echo "usage: bash scripts/test.sh [all|main|rllib|install]" >&2; exit 2 ;; esac
+case "$WHICH" in all | main | rllib | install | integrations) ;;
+  *) echo "usage: bash scripts/test.sh [all|main|rllib|install|integrations]" >&2; exit 2 ;; esac
 
 # run_suite NAME PYTHON PYTEST_ARGS...: echoes the outcome, returns pytest's code (5 -> 1)
 run_suite() {
@@ -36,9 +45,20 @@ run_suite() {
   return "$rc"
 }
 
+# venv_with DIR PIP_ARGS...: creates the venv DIR if missing, installs torch==2.13.0, then PIP_ARGS
+venv_with() {
+  local dir=$1
+  shift
+  { [ -x "$dir/bin/python" ] || "$PYTHON" -m venv "$dir"; } \
+    && "$dir/bin/python" -m pip install --quiet --upgrade pip \
+    && "$dir/bin/python" -m pip install --quiet torch==2.13.0 \
+    && "$dir/bin/python" -m pip install --quiet "$@"
+}
+
 main_rc=0
 rllib_rc=0
 install_rc=0
+int_rc=0
 if [ "$WHICH" = all ] || [ "$WHICH" = main ]; then
   set -e
   "$PYTHON" -m pip install --quiet torch==2.13.0
@@ -66,7 +86,22 @@ if [ "$WHICH" = all ] || [ "$WHICH" = install ]; then
   install_rc=$?
   echo "== install suite: exit $install_rc"
 fi
-if [ "$main_rc" -ne 0 ] || [ "$rllib_rc" -ne 0 ] || [ "$install_rc" -ne 0 ]; then
-  echo "tests failed: main suite exit $main_rc, rllib suite exit $rllib_rc, install suite exit $install_rc" >&2
+if [ "$WHICH" = all ] || [ "$WHICH" = integrations ]; then
+  t0=$SECONDS
+  # venv suffix : extras : libraries (tests/integrations/test_<library>.py)
+  suites=("main:torchrl,skrl,tianshou,dev:torchrl skrl tianshou" "benchmarl:benchmarl,dev:benchmarl"
+          "agilerl:agilerl,dev:agilerl")
+  for suite in "${suites[@]}"; do
+    IFS=: read -r suffix extras libs <<<"$suite"
+    files=()
+    for lib in $libs; do files+=("tests/integrations/test_$lib.py"); done
+    venv_with "$INT_VENV-$suffix" -e ".[$extras]" || exit 1
+    CARSHARE_REQUIRE_INTEGRATIONS=1 run_suite "integrations ($libs)" "$INT_VENV-$suffix/bin/python" -q -p no:cacheprovider "${files[@]}" \
+      || int_rc=1
+  done
+  echo "== integration suites: $((SECONDS - t0)) s including installs"
+fi
+if [ "$main_rc" -ne 0 ] || [ "$rllib_rc" -ne 0 ] || [ "$install_rc" -ne 0 ] || [ "$int_rc" -ne 0 ]; then
+  echo "tests failed: main suite exit $main_rc, rllib suite exit $rllib_rc, install suite exit $install_rc, integration suites $int_rc" >&2
   exit 1
 fi
