@@ -7,6 +7,13 @@ steps, i.e. agent-steps: one env step of one copy counts ``n_cavs``), the seed, 
 ``hyperparameters`` (a closed set of keys, nothing evaluated), periodic ``evaluation`` on
 held-out seeds through the evaluator, ``checkpoint_every_steps`` and ``policy_sharing``.
 
+**Benchmark tasks** (a scenario with a ``task:`` section): episode seeds come only from
+``task.seeds.train`` (:mod:`carshare_agents.seeds`), evaluations use validation seeds, the
+declared ``primary_metric`` selects ``best_model``, and every evaluation is paired against
+``evaluation.baseline`` on the same seeds (:mod:`carshare_agents.validation`);
+``learning_curve.png`` plots it (:mod:`carshare_agents.curves`). ``hyperparameters.gamma_per_s``
+discounts per simulated second (:mod:`carshare_agents.discount`).
+
 **Policy sharing.** ``shared`` (default): one network acts for every CAV
 (:class:`CarShareVecEnv`: one VecEnv slot per (copy, CAV)). ``role_conditioned``
 (``independent: true`` in older configs is an alias): still one network, but the
@@ -21,7 +28,8 @@ round-robin. On a map with more CAVs than at training, roles / models repeat
 resolved env config), ``command.txt`` (one line per start / resume), ``versions.json``,
 ``tb/`` (TensorBoard events), ``progress.csv``, ``checkpoints/step_<N>.zip`` (written
 atomically: tmp file + ``os.replace``), ``evaluations.jsonl``, ``best_model.zip`` (best
-evaluation by ``evaluation.metric``), ``final_model.zip``, ``summary.json``.
+evaluation by ``evaluation.metric``), ``final_model.zip``, ``summary.json``,
+``learning_curve.png``.
 
 **Interruptions.** The first SIGINT / SIGTERM asks training to stop after the current env
 step (the model is then in a consistent state); a second one raises ``KeyboardInterrupt``
@@ -107,6 +115,10 @@ class Hyperparameters(_Strict):
     batch_size: int = Field(256, ge=2, le=10_000_000, description="[samples] minibatch size")
     n_epochs: int = Field(10, ge=1, le=1000, description="passes over each rollout")
     gamma: float = Field(0.99, gt=0.0, le=1.0, description="discount per env step (event-driven, ~15 s)")
+    gamma_per_s: float | None = Field(
+        None, gt=0.0, le=1.0, description="[1/s] discount per simulated second: step t counts gamma_per_s ** dt_s(t)"
+        " in GAE and returns instead of gamma (carshare_agents.discount); null: gamma per env step"
+    )
     gae_lambda: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda")
     ent_coef: float = Field(0.0, ge=0.0, le=10.0, description="entropy bonus")
     vf_coef: float = Field(0.5, ge=0.0, le=100.0, description="value loss weight")
@@ -114,8 +126,13 @@ class Hyperparameters(_Strict):
     clip_range: float = Field(0.2, gt=0.0, le=10.0, description="PPO clip range")
     policy_kwargs: PolicyKwargs = PolicyKwargs()
 
-    def sb3_kwargs(self) -> dict[str, Any]:
-        kw = self.model_dump(exclude={"policy_kwargs"})
+    def sb3_kwargs(self, algorithm: str = "maskable_ppo") -> dict[str, Any]:
+        kw = self.model_dump(exclude={"policy_kwargs", "gamma_per_s"})
+        if self.gamma_per_s is not None:  # SB3's own hooks: our rollout buffer reads each step's dt_s
+            from carshare_agents.discount import buffer_class
+
+            kw["rollout_buffer_class"] = buffer_class(algorithm)
+            kw["rollout_buffer_kwargs"] = {"gamma_per_s": self.gamma_per_s}
         arch = self.policy_kwargs.net_arch
         kw["policy_kwargs"] = {
             "net_arch": dict(pi=list(arch.pi), vf=list(arch.vf)) if isinstance(arch, NetArch) else list(arch)
@@ -138,6 +155,14 @@ class EvaluationSettings(_Strict):
         " mean_travel_time_s, empty_km or service.KEY (mean over the seeds)",
     )
     mode: Literal["min", "max"] = Field("min", description="whether a lower or a higher metric is better")
+    validation_seeds: int = Field(
+        10, ge=1, le=100_000, description="on a task: evaluate on the first N seeds of task.seeds.validation"
+        " (unless seeds is given, which must then lie in that range)"
+    )
+    baseline: str | None = Field(
+        "aoi_shortest_path", description="rule paired against every evaluation on the same seeds (its mean and the"
+        " paired difference of the metric in evaluations.jsonl); null: none"
+    )
 
 
 class TrainConfig(_Strict):
@@ -149,6 +174,10 @@ class TrainConfig(_Strict):
     total_timesteps: int = Field(150_000, ge=1, le=10**12, description="[SB3 steps] training budget")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="run seed (weights, episode seeds)")
     hyperparameters: Hyperparameters = Hyperparameters()
+    primary_metric: str | None = Field(
+        None, description="the metric that selects checkpoints, declared before the run (sets evaluation.metric and"
+        " its mode from the metric's direction); required on a benchmark task"
+    )
     evaluation: EvaluationSettings = EvaluationSettings()
     checkpoint_every_steps: int = Field(20_000, ge=0, description="[steps] checkpoint this often (0: end only)")
     policy_sharing: Literal["shared", "role_conditioned", "independent"] = Field(
@@ -234,8 +263,11 @@ def load_train_config(
     Also validates the env config (``scenario`` + ``env_overrides``), the evaluation metric
     against the scenario's phases, and the batch size against the rollout size.
     """
+    from carshare_agents.validation import resolve
+
     cfg = read_run_config(TrainConfig, source, overrides, "training config", tags=("NetArch",))
     env_cfg = env_config(cfg)
+    cfg = resolve(cfg, env_cfg)
     _check_metric(cfg, env_cfg)
     independent = cfg.policy_sharing == "independent"
     rollout = cfg.hyperparameters.n_steps * cfg.n_envs * (1 if independent else env_cfg.fleet.n_cavs)
@@ -729,6 +761,27 @@ def make_vec_env(cfg: TrainConfig, env_cfg: CarShareConfig | None = None, seed: 
                           role_features=cfg.policy_sharing == "role_conditioned")
 
 
+def _model_env(cfg: TrainConfig, venv):
+    """The VecEnv the model trains on: with ``gamma_per_s``, wrapped to record each step's ``dt_s``."""
+    if cfg.hyperparameters.gamma_per_s is None:
+        return venv
+    from carshare_agents.discount import StepDurations
+
+    return StepDurations(venv)
+
+
+def _attach(model, venv) -> None:
+    if model_gamma_per_s(model) is not None:
+        from carshare_agents.discount import attach
+
+        attach(model, venv)
+
+
+def model_gamma_per_s(model) -> float | None:
+    """The model's per-second discount (None: per env step)."""
+    return (getattr(model, "rollout_buffer_kwargs", None) or {}).get("gamma_per_s")
+
+
 def resume_seed(seed: int, num_timesteps: int) -> int:
     """The seed of a run resumed at ``num_timesteps`` (torch, and the base of the episode seeds)."""
     return int(np.random.SeedSequence([int(seed), int(num_timesteps)]).generate_state(1)[0])
@@ -740,6 +793,7 @@ class _Run:
     def __init__(self, cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path) -> None:
         self.cfg, self.env_cfg, self.run_dir = cfg, env_cfg, run_dir
         self.best: float | None = None
+        self._baseline_results: list | None = None  # the rule's episodes on the evaluation seeds (run once)
         self.history_path = run_dir / "evaluations.jsonl"
         if self.history_path.is_file():
             for line in self.history_path.read_text().splitlines():
@@ -762,9 +816,22 @@ class _Run:
         else:
             copy_atomic(cand, self.run_dir / "best_model.zip")
 
+    def baseline_results(self) -> list:
+        """The rule's (``evaluation.baseline``) episodes on the evaluation seeds, run once per session."""
+        from carshare_env.evaluation.runner import run_jobs
+
+        ev = self.cfg.evaluation
+        if ev.baseline is None:
+            return []
+        if self._baseline_results is None:
+            self._baseline_results = run_jobs(self.env_cfg, [ev.baseline], list(ev.seeds), workers=1)
+        return self._baseline_results
+
     def evaluate(self, model, logger=None) -> dict:
-        """The model (or the list of per-CAV models) through the evaluator (``run_jobs``, in process) on the held-out seeds."""
+        """The model (or the list of per-CAV models) through the evaluator (``run_jobs``, in process) on the
+        held-out seeds, paired against ``evaluation.baseline`` on the same seeds."""
         import torch as th
+        from carshare_agents.validation import paired_entry
 
         from carshare_env.evaluation.policy import policy_label
         from carshare_env.evaluation.runner import aggregate, run_jobs
@@ -774,12 +841,15 @@ class _Run:
         rng = (th.get_rng_state(), np.random.get_state(), random.getstate())
         try:
             results = run_jobs(self.env_cfg, [str(cand)], list(ev.seeds), workers=1)
+            rule = self.baseline_results()
         finally:
             th.set_rng_state(rng[0])
             np.random.set_state(rng[1])
             random.setstate(rng[2])
-        metrics = aggregate(self.env_cfg, self.env_cfg.name, list(ev.seeds), results)
-        entry = metrics["policies"][policy_label(str(cand))]
+        label = policy_label(str(cand))
+        metrics = aggregate(self.env_cfg, self.env_cfg.name, list(ev.seeds), rule + results,
+                            baseline=ev.baseline if rule else None)
+        entry = metrics["policies"][label]
         value = metric_value(entry, ev.metric)
         improved = is_better(value, self.best, ev.mode)
         if improved:
@@ -790,6 +860,12 @@ class _Run:
             "improved": improved, "seeds": list(ev.seeds), "total_tasks": metric_value(entry, "total_tasks"),
             "phases": {p: {k: v["mean"] for k, v in d.items()} for p, d in entry["phases"].items()},
         }
+        if rule:
+            pair = paired_entry(metrics.get("paired"), label, ev.metric) or {}
+            row["baseline"] = ev.baseline
+            row["baseline_value"] = _finite(metric_value(metrics["policies"][ev.baseline], ev.metric))
+            row["paired"] = {k: pair.get(k) for k in ("n", "mean_diff", "ci95", "relative_change", "relative_ci95",
+                                                      "wins", "ties", "losses", "prob_improvement", "note")}
         with self.history_path.open("a") as f:
             f.write(json.dumps(row) + "\n")
         if logger is not None:
@@ -797,6 +873,12 @@ class _Run:
             if self.best is not None:
                 logger.record(f"eval/best_{ev.metric}", self.best)
             logger.record("eval/total_tasks", row["total_tasks"])
+            if rule:
+                logger.record(f"eval/{ev.baseline}/{ev.metric}", _nan(row["baseline_value"]))
+                logger.record(f"eval/paired_diff/{ev.metric}", _nan(row["paired"]["mean_diff"]))
+                ci = row["paired"]["ci95"] or (None, None)
+                logger.record(f"eval/paired_diff_lo/{ev.metric}", _nan(ci[0]))
+                logger.record(f"eval/paired_diff_hi/{ev.metric}", _nan(ci[1]))
             for p, d in row["phases"].items():
                 for k, v in d.items():
                     logger.record(f"eval/{p}/{k}", float("nan") if v is None else v)
@@ -805,6 +887,20 @@ class _Run:
 
 def _finite(x: float | None) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
+
+
+def _write_learning_curve(run_dir: Path) -> None:
+    """``learning_curve.png`` from ``evaluations.jsonl`` (skipped without evaluations or matplotlib)."""
+    from carshare_agents.curves import CurveError, learning_curve
+
+    try:
+        learning_curve(run_dir)
+    except (ImportError, CurveError):
+        pass
+
+
+def _nan(x: float | None) -> float:
+    return float("nan") if x is None else float(x)
 
 
 def _write_run_files(run_dir: Path, cfg: TrainConfig, env_cfg: CarShareConfig, argv, resumed: bool) -> None:
@@ -827,13 +923,17 @@ def train(cfg: TrainConfig, out: str | os.PathLike, argv: Sequence[str] | None =
         raise TrainingError(f"run folder '{run_dir}' already exists; continue it with --resume {run_dir},"
                             " or choose another --out")
     env_cfg = env_config(cfg)
+    from carshare_agents.validation import resolve
+
+    cfg = resolve(cfg, env_cfg)  # a config built in code: the task's validation seeds, the primary metric
     _set_threads(cfg)
     if cfg.policy_sharing == "independent":
         return _train_independent(cfg, env_cfg, run_dir, argv)
-    venv = make_vec_env(cfg, env_cfg)
+    venv = _model_env(cfg, make_vec_env(cfg, env_cfg))
     cls = algorithm_class(cfg.algorithm)
     model = cls("MultiInputPolicy", venv, seed=cfg.seed, device="cpu", verbose=0,
-                **cfg.hyperparameters.sb3_kwargs())
+                **cfg.hyperparameters.sb3_kwargs(cfg.algorithm))
+    _attach(model, venv)
     run_dir.mkdir(parents=True, exist_ok=True)
     _write_run_files(run_dir, cfg, env_cfg, argv, resumed=False)
     return _learn(cfg, env_cfg, run_dir, model, resumed=False)
@@ -870,7 +970,7 @@ def resume(run_dir: str | os.PathLike, total_timesteps: int | None = None, overr
         raise CheckpointError(f"checkpoint '{ckpt}' is {meta['algorithm']}, but the run config says {cfg.algorithm}")
     seed = resume_seed(cfg.seed, meta["num_timesteps"])
     _set_threads(cfg)
-    venv = make_vec_env(cfg, env_cfg, seed=seed)
+    venv = _model_env(cfg, make_vec_env(cfg, env_cfg, seed=seed))
     check_spaces(meta, venv.observation_space, venv.action_space, "the env of this run config")
     if meta["num_timesteps"] >= cfg.total_timesteps and (run_dir / "final_model.zip").is_file():
         print(f"[carshare-train] '{run_dir}' is complete ({meta['num_timesteps']:,} >= total_timesteps"
@@ -880,9 +980,10 @@ def resume(run_dir: str | os.PathLike, total_timesteps: int | None = None, overr
                            final_model=run_dir / "final_model.zip", best_model=best if best.is_file() else None,
                            best_value=_Run(cfg, env_cfg, run_dir).best)
     cls = algorithm_class(cfg.algorithm)
-    hp = cfg.hyperparameters.sb3_kwargs()
+    hp = cfg.hyperparameters.sb3_kwargs(cfg.algorithm)
     arch = hp.pop("policy_kwargs")
     model = cls.load(str(ckpt), env=venv, device="cpu", custom_objects=hp)  # config.yaml's hyperparameters apply
+    _attach(model, venv)
     saved_arch = (model.policy_kwargs or {}).get("net_arch")
     if saved_arch is not None and saved_arch != arch["net_arch"]:
         raise CheckpointError(f"checkpoint '{ckpt}' has net_arch {saved_arch}, but the run config says {arch['net_arch']}")
@@ -972,8 +1073,10 @@ def _learn(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, model, resu
         result.best_model = best if best.is_file() else None
         result.best_value = run.best
         summary = {"num_timesteps": result.num_timesteps, "interrupted": interrupted, "best_metric": cfg.evaluation.metric,
+                   "primary_metric": cfg.primary_metric,
                    "best_value": _finite(run.best) if run.best is not None else None, "last_session": result.timing}
         _atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+        _write_learning_curve(run_dir)
     if not interrupted:
         print(f"[carshare-train] done: {model.num_timesteps:,} steps in {wall:.0f} s"
               f" ({result.timing['steps_per_s']:.0f} steps/s); outputs in {run_dir}/", file=sys.stderr, flush=True)
@@ -1012,8 +1115,10 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
         models, views = [], []
         for k in range(n):
             view = SingleCavVecEnv(base, k, {})
-            model = cls("MultiInputPolicy", view, seed=(cfg.seed + k) % 2**32, device="cpu", verbose=0,
-                        **cfg.hyperparameters.sb3_kwargs())
+            env = _model_env(cfg, view)
+            model = cls("MultiInputPolicy", env, seed=(cfg.seed + k) % 2**32, device="cpu", verbose=0,
+                        **cfg.hyperparameters.sb3_kwargs(cfg.algorithm))
+            _attach(model, env)
             models.append(model)
             views.append(view)
     else:
@@ -1044,13 +1149,15 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
             best = run_dir / "best_model"
             return TrainResult(run_dir=run_dir, num_timesteps=done, last_checkpoint=resume_from, final_model=final,
                                best_model=best if best.is_dir() else None, best_value=_Run(cfg, env_cfg, run_dir).best)
-        hp = cfg.hyperparameters.sb3_kwargs()
+        hp = cfg.hyperparameters.sb3_kwargs(cfg.algorithm)
         arch = hp.pop("policy_kwargs")
         models, views = [], []
         for k, (f, meta) in enumerate(zip(files, metas)):
             view = SingleCavVecEnv(base, k, {})
             check_spaces(meta, view.observation_space, view.action_space, "the env of this run config")
-            model = cls.load(str(f), env=view, device="cpu", custom_objects=hp)  # config.yaml's hyperparameters apply
+            env = _model_env(cfg, view)
+            model = cls.load(str(f), env=env, device="cpu", custom_objects=hp)  # config.yaml's hyperparameters apply
+            _attach(model, env)
             saved_arch = (model.policy_kwargs or {}).get("net_arch")
             if saved_arch is not None and saved_arch != arch["net_arch"]:
                 raise CheckpointError(f"checkpoint '{f}' has net_arch {saved_arch}, but the run config says"
@@ -1169,6 +1276,7 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
                    "policy_sharing": "independent", "interrupted": interrupted, "best_metric": cfg.evaluation.metric,
                    "best_value": _finite(run.best) if run.best is not None else None, "last_session": result.timing}
         _atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+        _write_learning_curve(run_dir)
     if not interrupted:
         print(f"[carshare-train] done: {total():,} steps ({n} CAV models, {r} rounds) in {wall:.0f} s"
               f" ({result.timing['steps_per_s']:.0f} steps/s); outputs in {run_dir}/", file=sys.stderr, flush=True)
