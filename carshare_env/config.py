@@ -473,7 +473,15 @@ def _check_window(owner: str, sub: Any) -> None:
     _check_range(owner, "duration_s", sub.duration_s, 0.0, 1e7, open_lo=True)
 
 
-class DrawnIncidents(_Strict):
+class _DrawnWindow(_Strict):
+    """When a drawn disruption happens: inside a traffic phase's window, for a drawn duration."""
+
+    phase: str | None = _phase_field()
+    start_s: tuple[Float, Float] | None = _start_field()
+    duration_s: tuple[Float, Float] = _duration_field()
+
+
+class DrawnIncidents(_DrawnWindow):
     count: tuple[Int, Int] = Field((0, 0), description="[-] [lo, hi] incidents per episode, within [0, 64] (0, 0: none)")
     edges: tuple[Int, Int] = Field((1, 3), description="[-] [lo, hi] edges of each incident's connected stretch, within [1, 32]")
     both_directions: Float = Field(
@@ -491,9 +499,6 @@ class DrawnIncidents(_Strict):
     capacity_factor: tuple[Float, Float] = Field(
         (1.0, 1.0), description="[-] [lo, hi] multiplies lanes, within (0, 1] (the twin sees only the queues it causes)"
     )
-    phase: str | None = _phase_field()
-    start_s: tuple[Float, Float] | None = _start_field()
-    duration_s: tuple[Float, Float] = _duration_field()
     placement: Literal["demand", "uniform"] = _placement_field()
 
     @model_validator(mode="after")
@@ -508,7 +513,7 @@ class DrawnIncidents(_Strict):
         return self
 
 
-class DrawnSurges(_Strict):
+class DrawnSurges(_DrawnWindow):
     count: tuple[Int, Int] = Field((0, 0), description="[-] [lo, hi] volume surges per episode, within [0, 64] (0, 0: none)")
     vehicles: tuple[Int, Int] = Field((20, 40), description="[-] [lo, hi] extra background vehicles of a surge, within [1, 100000]")
     radius_m: tuple[Float, Float] = Field(
@@ -518,9 +523,6 @@ class DrawnSurges(_Strict):
         60.0, gt=0.0, le=1e5,
         description="[s] surge vehicles are trips that start in the area and leave the map after this long (then start again)",
     )
-    phase: str | None = _phase_field()
-    start_s: tuple[Float, Float] | None = _start_field()
-    duration_s: tuple[Float, Float] = _duration_field()
     placement: Literal["demand", "uniform"] = _placement_field()
 
     @model_validator(mode="after")
@@ -533,13 +535,10 @@ class DrawnSurges(_Strict):
         return self
 
 
-class DrawnOutages(_Strict):
+class DrawnOutages(_DrawnWindow):
     count: tuple[Int, Int] = Field(
         (0, 0), description="[-] [lo, hi] RSU outages per episode, each on a different RSU, at most the RSUs (0, 0: none)"
     )
-    phase: str | None = _phase_field()
-    start_s: tuple[Float, Float] | None = _start_field()
-    duration_s: tuple[Float, Float] = _duration_field()
 
     @model_validator(mode="after")
     def _check(self) -> DrawnOutages:
@@ -714,6 +713,16 @@ def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str
         else:
             out[key] = copy.deepcopy(value)
     return out
+
+
+def dotted_items(d: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested mapping (a dumped config) as ``{dotted.path: leaf}``, for field-by-field comparisons."""
+    if isinstance(d, Mapping):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(dotted_items(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: d}
 
 
 def scenario_names() -> list[str]:

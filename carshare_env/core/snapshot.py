@@ -53,6 +53,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import BaseModel
 
+from carshare_env.config import dotted_items
 from carshare_env.core import snapshot_schema
 from carshare_env.core.network import RoadNetwork
 from carshare_env.core.routing import Router
@@ -385,15 +386,6 @@ def _identity(sim: Simulator) -> dict[str, Any]:
     return {"config_fingerprint": got[2], "network_fingerprint": got[3]}
 
 
-def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(d, dict):
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
-        return out
-    return {prefix: d}
-
-
 # ---------------------------------------------------------------------- API
 
 
@@ -454,7 +446,7 @@ def check(sim: Simulator, snap: Any) -> None:
         raise ValueError("snapshot: 'objects' must be a dict holding the simulator ('')")
     ident = _identity(sim)
     if snap["config_fingerprint"] != ident["config_fingerprint"]:
-        mine, theirs = _flat(sim.cfg.model_dump(mode="json")), _flat(snap.get("config", {}))
+        mine, theirs = dotted_items(sim.cfg.model_dump(mode="json")), dotted_items(snap.get("config", {}))
         diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k, "<unset>") != theirs.get(k, "<unset>"))
         shown = ", ".join(f"{k} ({theirs.get(k, '<unset>')!r} in the snapshot, {mine.get(k, '<unset>')!r} here)"
                           for k in diff[:5])

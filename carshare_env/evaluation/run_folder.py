@@ -26,7 +26,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from carshare_env.config import CarShareConfig, ConfigError
+from carshare_env.config import CarShareConfig, ConfigError, dotted_items
 
 # what the evaluator writes into an output folder (files, globs and folders)
 RESULT_FILES = ("metrics.json", "metrics.csv", "timeseries.csv", "tasks.csv", "requests.csv", "summary.md",
@@ -92,15 +92,6 @@ def prepare_out_dir(out: str | Path, overwrite: bool = False, resume: bool = Fal
     return out
 
 
-def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(d, dict):
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
-        return out
-    return {prefix: d}
-
-
 class EpisodeStore:
     """Finished episodes of a run folder, ``<out>/episodes/<n>.json`` (see the module docstring)."""
 
@@ -112,8 +103,8 @@ class EpisodeStore:
         """Create the store; on ``resume`` check that it was made with the same config."""
         path = self.root / "config.json"
         if resume and path.is_file():
-            theirs = _flat(json.loads(path.read_text()))
-            mine = _flat(self.cfg_json)
+            theirs = dotted_items(json.loads(path.read_text()))
+            mine = dotted_items(self.cfg_json)
             diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k, "<unset>") != theirs.get(k, "<unset>"))
             if diff:
                 shown = ", ".join(f"{k} ({theirs.get(k, '<unset>')!r} there, {mine.get(k, '<unset>')!r} now)"
