@@ -3,14 +3,18 @@
 Importing this package registers them in ``carshare_env``'s policy registry:
 ``aoi_shortest_path`` (the paper's proposal), ``shortest_path`` (the conventional method),
 ``free_flow_shortest_path`` (PoC 2's ego decision), ``oracle_shortest_path`` (true travel
-times; an upper bound) and ``random``.
+times; an upper bound), ``random``, and the benchmark's references
+``perfect_info_aoi_shortest_path`` (the rule on a twin that sees every edge every tick) and
+``aoi_patrol`` (AoI-greedy exploration in slack and idle time).
 """
 
 from carshare_env.evaluation.policy import register_policy
 
+from .aoi_patrol import AoIPatrol
 from .aoi_shortest_path import AoIShortestPath
 from .free_flow_shortest_path import FreeFlowShortestPath
 from .oracle_shortest_path import OracleShortestPath
+from .perfect_info_aoi_shortest_path import PerfectInfoAoIShortestPath
 from .random_policy import RandomPolicy
 from .shortest_path import ShortestPath
 
@@ -20,6 +24,8 @@ BASELINES = {
     "free_flow_shortest_path": FreeFlowShortestPath,
     "oracle_shortest_path": OracleShortestPath,
     "random": RandomPolicy,
+    "perfect_info_aoi_shortest_path": PerfectInfoAoIShortestPath,
+    "aoi_patrol": AoIPatrol,
 }
 
 
@@ -30,5 +36,5 @@ def register() -> None:
 
 register()
 
-__all__ = ["AoIShortestPath", "BASELINES", "FreeFlowShortestPath", "OracleShortestPath", "RandomPolicy",
-           "ShortestPath", "register"]
+__all__ = ["AoIPatrol", "AoIShortestPath", "BASELINES", "FreeFlowShortestPath", "OracleShortestPath",
+           "PerfectInfoAoIShortestPath", "RandomPolicy", "ShortestPath", "register"]

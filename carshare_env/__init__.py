@@ -60,4 +60,13 @@ def _register() -> None:
 
 _register()
 
+
+def _register_tasks() -> None:  # the benchmark's task ids (carshare_env.benchmark.TASKS)
+    from carshare_env.benchmark import register_tasks
+
+    register_tasks()
+
+
+_register_tasks()
+
 __all__ = ["CarShareConfig", "ConfigError", "ENV_ID", "env", "load_config", "parallel_env", "__version__"]

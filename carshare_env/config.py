@@ -184,6 +184,10 @@ class SensingConfig(_Strict):
     aoi_edges: Literal["all", "uncovered"] | tuple[EdgeRef, ...] = Field(
         "all", description="edges of the spatial mean AoI: all, those no RSU covers, or a list"
     )
+    full_information: bool = Field(
+        False,
+        description="the twin observes every edge every tick (AoI 0; the perfect-information reference), RSU flags unchanged",
+    )
 
 
 # --------------------------------------------------------------------------- fleet and demand
@@ -419,6 +423,11 @@ class CarShareConfig(_Strict):
         for i, trip in enumerate(self.demand.trips):
             if trip.cav >= self.fleet.n_cavs:
                 raise ValueError(f"demand.trips[{i}].cav = {trip.cav}, but there are {self.fleet.n_cavs} CAVs")
+        if self.task is not None and self.task.tuned_beta is not None and self.task.tuned_beta != self.routing.beta:
+            raise ValueError(
+                f"task.tuned_beta ({self.task.tuned_beta}) must equal routing.beta ({self.routing.beta}), so that"
+                " aoi_shortest_path on a task is the tuned rule; to try another beta also set task.tuned_beta=null"
+            )
         return self
 
 

@@ -21,7 +21,8 @@ from carshare_env.core.fleet import TO_DROPOFF, TO_PICKUP
 from carshare_env.envs import CarShareParallelEnv
 from carshare_env.evaluation.policy import Policy, PolicyError, make_policy, policy_names
 
-BASELINE_NAMES = ("aoi_shortest_path", "shortest_path", "free_flow_shortest_path", "oracle_shortest_path", "random")
+BASELINE_NAMES = ("aoi_shortest_path", "shortest_path", "free_flow_shortest_path", "oracle_shortest_path", "random",
+                  "perfect_info_aoi_shortest_path", "aoi_patrol")
 ANALYTIC = ("aoi_shortest_path", "shortest_path", "free_flow_shortest_path", "oracle_shortest_path")
 BETA = 0.02
 

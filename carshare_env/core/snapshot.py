@@ -71,7 +71,7 @@ STATIC_ATTRS: dict[str, frozenset[str]] = {
         "controlled_phases", "controlled_cavs", "_controlled_phase", "_phase_starts", "_record_buf",
     }),
     "DigitalTwin": frozenset({
-        "rsu_covered", "_rsu_edges", "candidates", "candidate_table", "aoi_mask", "_aoi_edges", "compiled",
+        "rsu_covered", "_always_seen", "_rsu_edges", "candidates", "candidate_table", "aoi_mask", "_aoi_edges", "compiled",
         "_n_sensors",  # scratch of the compiled sensing, zero between calls
     }),
     "Traffic": frozenset({"_scratch"}),  # scratch of the compiled tick

@@ -101,7 +101,10 @@ class DigitalTwin:
     def __init__(self, cfg: SensingConfig, net: RoadNetwork, v_min_mps: float) -> None:
         self.cfg, self.net, self.v_min_mps = cfg, net, v_min_mps
         self.rsu_covered = rsu_coverage(cfg, net)  # (E,) bool
-        self._rsu_edges = np.flatnonzero(self.rsu_covered)
+        # edges observed every tick: the RSUs' (full_information: every edge, while rsu_covered
+        # keeps the physical RSUs for the observation's flag and the 'uncovered' AoI set)
+        self._always_seen = np.ones(net.num_edges, bool) if cfg.full_information else self.rsu_covered
+        self._rsu_edges = np.flatnonzero(self._always_seen)
         self.candidates = sensing_candidates(net, cfg.cav_radius_m) if cfg.cav_radius_m > 0 else None
         if isinstance(cfg.aoi_edges, str):
             mask = np.ones(net.num_edges, bool) if cfg.aoi_edges == "all" else ~self.rsu_covered
@@ -165,7 +168,7 @@ class DigitalTwin:
             edges = safe[seen]
         else:
             cav_idx, edges = np.arange(c), cav_edge.copy()
-        n_sensors = np.bincount(edges, minlength=net.num_edges) + self.rsu_covered
+        n_sensors = np.bincount(edges, minlength=net.num_edges) + self._always_seen
         # the AoI this observation resets when it arrives: the age since the newest observation
         # (equal to ``t - u'`` without delay; with delay, data in flight is not counted twice)
         aoi_before = np.maximum(0.0, t - self._u_obs)

@@ -7,6 +7,8 @@
     python evaluate.py --scenario paper_campus --policies aoi_shortest_path,shortest_path \
         --seeds 1 --video 1 --side-by-side --out runs/video     # MP4s in runs/video/videos/
     python evaluate.py --engine ray [--address HOST:PORT | ray://HOST:PORT] ...   # (policy, seed) jobs as Ray tasks
+    python evaluate.py --scenario campus_incidents --tune routing.beta=0,0.01,0.02,0.05,0.1 --out runs/tune
+        # aoi_shortest_path on >= 20 TRAIN seeds of the task; most deliveries, ties: lower peak AoI
 """
 
 from __future__ import annotations
@@ -17,14 +19,17 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 import yaml
 
-from carshare_env.config import ConfigError, deep_merge, load_config, parse_set
+from carshare_env.config import ConfigError, SeedRange, deep_merge, load_config, parse_set
 from carshare_env.evaluation.outputs import plot_sweep, side_by_side_stem, video_stem, write_all
 from carshare_env.evaluation.policy import PolicyError, load_plugins, policy_names
 from carshare_env.evaluation.runner import aggregate, run_jobs, run_side_by_side_jobs
 
 DEFAULT_PLUGINS = ("carshare_baselines", "carshare_agents")
+MIN_TUNE_SEEDS = 20  # the benchmark's rule: beta is tuned on at least this many train seeds
+DEFAULT_TRAIN_START = 1000  # train seeds of a scenario without a task section (TaskSeeds' default)
 
 
 def _progress(done: int, total: int) -> None:
@@ -59,6 +64,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field")
     ap.add_argument("--policy-map", default=None, help="cav_0=NAME,... (overrides evaluation.policy_map)")
     ap.add_argument("--sweep", default=None, metavar="KEY=V1,V2,...", help="evaluate once per value of a field")
+    ap.add_argument("--tune", default=None, metavar="KEY=V1,V2,...",
+                    help="tune a field of aoi_shortest_path (or of the one policy of --policies) on train seeds:"
+                         " most total deliveries, ties broken by lower peak mean AoI; writes <out>/tune.json")
+    ap.add_argument("--tune-seeds", type=int, default=MIN_TUNE_SEEDS,
+                    help=f"train seeds of --tune (at least {MIN_TUNE_SEEDS}), from the task's train range"
+                         " (seeds 1000+ for a scenario without a task section)")
     ap.add_argument("--workers", type=int, default=None,
                     help="worker processes, or the CPUs of a local Ray with --engine ray (default: all cores)")
     ap.add_argument("--engine", choices=("process", "ray"), default="process",
@@ -105,6 +116,36 @@ def evaluate(scenario: str, policies: Sequence[str], seeds: Sequence[int], out: 
     return metrics
 
 
+def tune(scenario: str, key: str, values: Sequence, n_seeds: int = MIN_TUNE_SEEDS, policy: str = "aoi_shortest_path",
+         overrides: dict | None = None, workers: int | None = None, plugins: Sequence[str] = DEFAULT_PLUGINS,
+         progress=_progress) -> dict:
+    """Evaluate ``policy`` once per value of ``key`` on the first ``n_seeds`` train seeds and
+    choose the value with the most mean total deliveries; ties (equal means) go to the lower
+    mean peak spatial mean AoI (the largest per-phase peak of an episode), then to the earlier
+    value. Only the task's train range is drawn (``task.seeds.train``; 1000+ without a task)."""
+    if not values:
+        raise ConfigError(f"--tune {key}: no values")
+    overrides = dict(overrides or {})
+    base = load_config(scenario, overrides)
+    train = base.task.seeds.train if base.task is not None else SeedRange(start=DEFAULT_TRAIN_START, stop=2**31)
+    seeds = list(train.seeds(n_seeds))
+    if base.task is not None and key == "routing.beta":  # the task pins its tuned beta; free it while tuning
+        overrides = deep_merge(overrides, {"task": {"tuned_beta": None}})
+    plugins = _importable(plugins)
+    rows = []
+    for v in values:
+        cfg = load_config(scenario, deep_merge(overrides, parse_set([f"{key}={v}"])))
+        results = run_jobs(cfg, [policy], seeds, workers=workers, plugins=plugins, progress=progress)
+        totals = [float(r.summary["total_tasks"]) for r in results]
+        peaks = [max((ph["peak_mean_aoi_s"] for ph in r.summary["phases"].values()), default=0.0) for r in results]
+        rows.append({"value": v, "total_tasks": float(np.mean(totals)), "peak_mean_aoi_s": float(np.mean(peaks)),
+                     "per_seed_total_tasks": totals})
+    best = min(range(len(rows)), key=lambda i: (-round(rows[i]["total_tasks"], 9), round(rows[i]["peak_mean_aoi_s"], 9), i))
+    return {"key": key, "policy": policy, "seed_range": "train", "seeds": seeds, "values": list(values),
+            "objective": "max mean total_tasks, ties: min mean peak spatial mean AoI [s]", "results": rows,
+            "chosen": rows[best]["value"]}
+
+
 def _importable(plugins: Sequence[str]) -> tuple[str, ...]:
     ok = []
     for name in plugins:
@@ -132,6 +173,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         policies = [p.strip() for p in args.policies.split(",") if p.strip()]
         seeds = list(range(args.seed_offset, args.seed_offset + args.seeds))
         out = Path(args.out)
+        if args.tune:
+            key, _, raw = args.tune.partition("=")
+            values = [yaml.safe_load(v) for v in raw.split(",") if v.strip()]
+            if not key or not values:
+                raise ConfigError(f"--tune expects dotted.key=v1,v2,..., got '{args.tune}'")
+            if args.tune_seeds < MIN_TUNE_SEEDS:
+                raise ConfigError(f"--tune-seeds must be at least {MIN_TUNE_SEEDS}, got {args.tune_seeds}")
+            given = "--policies" in full_argv or any(a.startswith("--policies=") for a in full_argv)
+            if given and len(policies) != 1:
+                raise ConfigError(f"--tune tunes one policy, got --policies {args.policies}")
+            doc = tune(args.scenario, key, values, args.tune_seeds, policies[0] if given else "aoi_shortest_path",
+                       overrides, args.workers)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "tune.json").write_text(json.dumps(doc, indent=2))
+            for row in doc["results"]:
+                print(f"{key}={row['value']}: total tasks {row['total_tasks']:.2f},"
+                      f" peak mean AoI {row['peak_mean_aoi_s']:.1f} s")
+            print(f"chosen on train seeds {doc['seeds'][0]}..{doc['seeds'][-1]}: {key}={doc['chosen']}"
+                  f" ({out / 'tune.json'})")
+            return 0
         if args.sweep:
             key, _, raw = args.sweep.partition("=")
             values = [yaml.safe_load(v) for v in raw.split(",") if v.strip()]

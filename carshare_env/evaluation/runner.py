@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from carshare_env.config import CarShareConfig, ConfigError
+from carshare_env.config import CarShareConfig, ConfigError, deep_merge
 from carshare_env.envs.parallel import CarShareParallelEnv
 from carshare_env.evaluation.policy import PolicyError, make_policy, policy_label
 
@@ -40,6 +40,21 @@ def policy_assignment(cfg: CarShareConfig, policy: str) -> dict[str, str]:
     return {a: cfg.evaluation.policy_map.get(a, policy) for a in agents}
 
 
+def with_policy_overrides(cfg: CarShareConfig, instances: dict[str, Any]) -> CarShareConfig:
+    """``cfg`` with the env overrides the policies declare (an ``env_overrides`` attribute, a
+    nested dict, e.g. ``{"sensing": {"full_information": True}}`` for the perfect-information
+    reference), applied for that policy's episodes only. Policies of one episode (through the
+    policy map) that declare different overrides are an error. The seed's draws are untouched."""
+    declared = {spec: getattr(p, "env_overrides", None) or {} for spec, p in instances.items()}
+    distinct = {repr(sorted(d.items())) for d in declared.values()}
+    if len(distinct) > 1:
+        raise PolicyError(f"policies of one episode declare different env overrides: {declared}")
+    overrides = next(iter(declared.values()), {})
+    if not overrides:
+        return cfg
+    return CarShareConfig.model_validate(deep_merge(cfg.model_dump(), overrides))
+
+
 # Videos: at most VIDEO_MAX_FRAMES frames per episode (a frame after an env step, once a
 # horizon / VIDEO_MAX_FRAMES of simulated time has passed since the last one), VIDEO_FPS.
 VIDEO_MAX_FRAMES = 300
@@ -53,9 +68,10 @@ class _Episode:
     """One policy driving one env through an episode, step by step."""
 
     def __init__(self, cfg: CarShareConfig, policy: str, seed: int, render_mode: str | None = None) -> None:
-        env = CarShareParallelEnv(config=cfg, render_mode=render_mode)
         assignment = policy_assignment(cfg, policy)
         self.instances = {spec: make_policy(spec) for spec in set(assignment.values())}
+        cfg = with_policy_overrides(cfg, self.instances)
+        env = CarShareParallelEnv(config=cfg, render_mode=render_mode)
         self.groups: dict[str, list[str]] = {}
         for agent, spec in assignment.items():
             self.groups.setdefault(spec, []).append(agent)

@@ -1,0 +1,143 @@
+"""The benchmark's references and tasks (issue "a benchmark that separates policies",
+sections 2-3): the perfect-information twin, the exploration reference ``aoi_patrol``,
+``--tune`` on train seeds, the task scenarios and their registry ids."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+try:  # installable as carshare_baselines; the repo's top-level folder otherwise (PYTHONPATH=.)
+    import carshare_baselines  # noqa: F401
+except ImportError:
+    import baselines  # noqa: F401
+
+from carshare_env.config import ConfigError, load_config
+from carshare_env.evaluation import cli
+from carshare_env.evaluation.runner import EpisodeResult, _Episode, run_episode, with_policy_overrides
+
+SHORT = {"horizon_s": 400.0}
+
+
+# ---------------------------------------------------------------------- perfect information
+
+
+def test_full_information_twin_sees_every_edge_every_tick():
+    ep = _Episode(load_config("paper_campus", SHORT), "perfect_info_aoi_shortest_path", seed=3)
+    sim = ep.env.sim
+    assert sim.cfg.sensing.full_information
+    steps = 0
+    while ep.env.agents:
+        ep.step()
+        steps += 1
+        assert np.all(sim.twin.aoi(sim.t) == 0.0)
+        np.testing.assert_array_equal(sim.twin.k_hat, sim.sensor_counts() / (sim.net.length_m * sim.net.lanes))
+    assert steps > 10
+    # the physical RSUs still mark the observation's RSU flag
+    assert 0 < sim.twin.rsu_covered.sum() < sim.net.num_edges
+
+
+def test_perfect_info_keeps_common_random_numbers():
+    base = load_config("paper_campus", SHORT)
+    a, b = _Episode(base, "aoi_shortest_path", seed=7), _Episode(base, "perfect_info_aoi_shortest_path", seed=7)
+    assert not a.cfg.sensing.full_information and b.cfg.sensing.full_information
+    ta, tb = a.env.sim.traffic, b.env.sim.traffic
+    np.testing.assert_array_equal(ta.veh.edge, tb.veh.edge)
+    np.testing.assert_array_equal(ta.veh.pos_m, tb.veh.pos_m)
+    np.testing.assert_array_equal(a.env.sim.fleet.pickup, b.env.sim.fleet.pickup)
+    # the traffic's own generator is in the same state: the twin draws nothing from it
+    assert ta.rng.bit_generator.state == tb.rng.bit_generator.state
+
+
+def test_policy_env_overrides_apply_to_that_policy_only_and_must_agree():
+    cfg = load_config("paper_campus")
+
+    class Plain:
+        pass
+
+    class Full:
+        env_overrides = {"sensing": {"full_information": True}}
+
+    assert with_policy_overrides(cfg, {"a": Plain()}) is cfg
+    assert with_policy_overrides(cfg, {"a": Full()}).sensing.full_information
+    with pytest.raises(ValueError, match="different env overrides"):
+        with_policy_overrides(cfg, {"a": Plain(), "b": Full()})
+
+
+# ---------------------------------------------------------------------- aoi_patrol
+
+
+@pytest.mark.parametrize("scenario", ["paper_campus", "campus_on_demand"])
+def test_aoi_patrol_runs_without_invalid_actions(scenario):
+    cfg = load_config(scenario, {"horizon_s": 600.0, "env": {"invalid_action": "raise"}})
+    ep = _Episode(cfg, "aoi_patrol", seed=1)
+    while ep.env.agents:
+        ep.step()
+    assert int(ep.env._invalid.sum()) == 0
+    assert ep.result().summary["total_tasks"] > 0
+
+
+def test_aoi_patrol_explores_in_slack():
+    cfg = load_config("paper_campus")
+    rule = run_episode(cfg, "aoi_shortest_path", 1000)
+    patrol = run_episode(cfg, "aoi_patrol", 1000)
+    # it patrols: a fresher twin after the congestion, at no more than a small cost in deliveries
+    assert patrol.summary["phases"]["post_congestion"]["peak_mean_aoi_s"] < rule.summary["phases"]["post_congestion"]["peak_mean_aoi_s"]
+    assert patrol.summary["total_tasks"] >= rule.summary["total_tasks"] - 1
+
+
+# ---------------------------------------------------------------------- --tune
+
+
+def _fake_runs(calls):
+    # total tasks per beta: 0 -> 10, 0.05 -> 12, 0.1 -> 12 (a tie, broken by a lower peak AoI), 0.2 -> 11
+    table = {0.0: (10, 50.0), 0.05: (12, 40.0), 0.1: (12, 30.0), 0.2: (11, 20.0)}
+
+    def run_jobs(cfg, policies, seeds, **kwargs):
+        calls.append((cfg.routing.beta, list(seeds), list(policies)))
+        tasks, peak = table[cfg.routing.beta]
+        return [EpisodeResult(policies[0], s, {"total_tasks": tasks, "phases": {"x": {"peak_mean_aoi_s": peak}}}, {}, {})
+                for s in seeds]
+
+    return run_jobs
+
+
+def test_tune_picks_most_deliveries_then_lower_peak_aoi_on_train_seeds(monkeypatch):
+    calls = []
+    monkeypatch.setattr(cli, "run_jobs", _fake_runs(calls))
+    doc = cli.tune("paper_campus", "routing.beta", [0, 0.05, 0.1, 0.2], n_seeds=3, progress=None)
+    assert doc["chosen"] == 0.1  # 12 tasks like 0.05, lower peak AoI
+    assert doc["seed_range"] == "train"
+    for beta, seeds, policies in calls:
+        assert seeds == [1000, 1001, 1002] and policies == ["aoi_shortest_path"]
+
+
+def test_tune_draws_only_the_task_train_range(monkeypatch):
+    calls = []
+    monkeypatch.setattr(cli, "run_jobs", _fake_runs(calls))
+    task = {"task": {"id": "carshare_env/T-v0", "seeds": {"train": {"start": 5000, "stop": 6000}}}}
+    from carshare_env.config import deep_merge
+
+    doc = cli.tune("paper_campus", "routing.beta", [0, 0.05], n_seeds=20, overrides=deep_merge(task, {}), progress=None)
+    assert all(s in range(5000, 6000) for _, seeds, _ in calls for s in seeds) and len(calls[0][1]) == 20
+    assert doc["chosen"] == 0.05
+
+
+def test_tune_cli_real_run(tmp_path):
+    out = tmp_path / "tune"
+    with pytest.raises(SystemExit):  # fewer than 20 seeds is refused
+        raise SystemExit(cli.main(["--scenario", "paper_campus", "--tune", "routing.beta=0,0.05", "--tune-seeds", "2",
+                                   "--out", str(out)]))
+    assert cli.main(["--scenario", "paper_campus", "--tune", "routing.beta=0,0.05", "--set", "horizon_s=600",
+                     "--workers", "1", "--out", str(out)]) == 0
+    doc = json.loads((out / "tune.json").read_text())
+    assert doc["seeds"] == list(range(1000, 1020)) and doc["chosen"] in (0, 0.05)
+
+
+def test_task_tuned_beta_must_equal_routing_beta():
+    task = {"id": "carshare_env/T-v0", "tuned_beta": 0.05}
+    assert load_config("paper_campus", {"task": task}).routing.beta == 0.05
+    with pytest.raises(ConfigError, match="tuned_beta"):
+        load_config("paper_campus", {"task": task, "routing": {"beta": 0.1}})
