@@ -10,7 +10,12 @@ from __future__ import annotations
 from carshare_env.config import CarShareConfig, ConfigError, load_config
 
 # suite name -> task scenario names (each a shipped scenario with a `task:` section)
-SUITES: dict[str, tuple[str, ...]] = {}
+SUITES: dict[str, tuple[str, ...]] = {
+    # the tasks whose headroom was confirmed on test seeds (README, "The benchmark"), then the
+    # held-out map; large_city_incidents is a registered candidate, not in the suite yet
+    "carshare-v0": ("campus_incidents", "grid_incidents", "city_incidents", "campus_on_demand_incidents",
+                    "city_incidents_heldout"),
+}
 
 # task id -> scenario name, of every shipped task (registered on import; see register_tasks)
 TASKS: dict[str, str] = {}

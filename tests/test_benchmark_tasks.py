@@ -141,3 +141,56 @@ def test_task_tuned_beta_must_equal_routing_beta():
     assert load_config("paper_campus", {"task": task}).routing.beta == 0.05
     with pytest.raises(ConfigError, match="tuned_beta"):
         load_config("paper_campus", {"task": task, "routing": {"beta": 0.1}})
+
+
+# ---------------------------------------------------------------------- tasks and their ids
+
+
+def _tasks():
+    from carshare_env.benchmark import task_scenarios
+
+    return sorted(task_scenarios().items())
+
+
+def test_suite_tasks_and_a_held_out_map():
+    from carshare_env.benchmark import SUITES, suite_tasks
+
+    tasks = suite_tasks("carshare-v0")
+    assert len(tasks) >= 5 and any(c.task.held_out for _, c in tasks)
+    assert set(SUITES["carshare-v0"]) <= {name for _, name in _tasks()}
+    for _, cfg in tasks:  # a suite task carries its tuned beta
+        assert cfg.task.tuned_beta is not None and cfg.task.tuned_beta == cfg.routing.beta
+
+
+@pytest.mark.parametrize("task_id,scenario", _tasks())
+def test_task_loads_validates_and_pins_its_tuned_beta(task_id, scenario):
+    cfg = load_config(scenario)
+    t = cfg.task
+    assert t.id == task_id and task_id.startswith("carshare_env/") and task_id.endswith(f"-v{t.version}")
+    assert t.tuned_beta is None or t.tuned_beta == cfg.routing.beta
+    assert t.seeds.train.start >= 1000 and t.seeds.test.start == 0
+    assert t.test_episodes >= (10 if "Large" in task_id else 50)
+    assert t.description
+
+
+@pytest.mark.parametrize("task_id,scenario", _tasks())
+def test_task_ids_are_registered_and_makeable(task_id, scenario):
+    import gymnasium
+    import pettingzoo
+
+    import carshare_env  # noqa: F401  registers on import
+
+    assert task_id in gymnasium.registry
+    assert task_id in pettingzoo.parallel_registry and task_id in pettingzoo.aec_registry
+    if "Large" in task_id:  # building the 10,000-node city takes seconds; the spec is enough
+        assert gymnasium.registry[task_id].kwargs == {"scenario": scenario}
+        return
+    par = pettingzoo.make("parallel", task_id)
+    assert par.config.name == load_config(scenario).name
+    obs, _ = par.reset(seed=0)
+    assert set(obs) == set(par.possible_agents)
+    single = gymnasium.make(task_id)
+    single.reset(seed=0)
+    single.close()
+    aec = pettingzoo.make("aec", task_id)
+    aec.reset(seed=0)
