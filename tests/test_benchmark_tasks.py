@@ -51,6 +51,16 @@ def test_perfect_info_keeps_common_random_numbers():
     assert ta.rng.bit_generator.state == tb.rng.bit_generator.state
 
 
+def test_perfect_info_meets_the_same_disruptions_on_a_task():
+    cfg = load_config("campus_incidents", SHORT)
+    a, b = _Episode(cfg, "aoi_shortest_path", seed=1001), _Episode(cfg, "perfect_info_aoi_shortest_path", seed=1001)
+    drawn = a.env.disruptions()
+    assert drawn and drawn == b.env.disruptions()
+    while b.env.agents:  # full information on a task: AoI 0 on every edge at every step
+        b.step()
+        assert np.all(b.env.sim.twin.aoi(b.env.sim.t) == 0.0)
+
+
 def test_policy_env_overrides_apply_to_that_policy_only_and_must_agree():
     cfg = load_config("paper_campus")
 

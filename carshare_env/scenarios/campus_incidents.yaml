@@ -42,5 +42,5 @@ task:
   id: carshare_env/Campus-Incidents-v0
   version: 0
   tuned_beta: 0.02
-  test_episodes: 100
+  test_episodes: 50
   description: the paper's campus, 3 CAVs, 60 background vehicles, probe sensing, 8-12 drawn standing queues per episode

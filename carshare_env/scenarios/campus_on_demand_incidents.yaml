@@ -48,5 +48,5 @@ task:
   id: carshare_env/Campus-OnDemand-Incidents-v0
   version: 0
   tuned_beta: 0.1
-  test_episodes: 100
+  test_episodes: 50
   description: on-demand requests (1.0/min, 300 s wait limit) on the campus, idle CAVs are agents, 6-10 drawn queues

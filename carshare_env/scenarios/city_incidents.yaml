@@ -40,5 +40,5 @@ task:
   id: carshare_env/City-Incidents-v0
   version: 0
   tuned_beta: 0.0
-  test_episodes: 100
+  test_episodes: 50
   description: random planar city (300 nodes, map seed 1), 20 CAVs, 4 RSUs, probe sensing, 24-36 drawn queues

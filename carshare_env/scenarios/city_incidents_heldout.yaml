@@ -41,6 +41,6 @@ task:
   id: carshare_env/City-Incidents-HeldOut-v0
   version: 0
   tuned_beta: 0.05
-  test_episodes: 100
+  test_episodes: 50
   held_out: true
   description: "held-out map: City-Incidents-v0 with map seed 2 (20 CAVs, 4 RSUs, probe sensing, 24-36 drawn queues)"

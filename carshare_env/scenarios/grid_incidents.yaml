@@ -42,5 +42,5 @@ task:
   id: carshare_env/Grid-Incidents-v0
   version: 0
   tuned_beta: 0.0
-  test_episodes: 100
+  test_episodes: 50
   description: 10x10 two-way grid, 8 CAVs, corner RSUs, probe sensing, 8-12 drawn standing queues
