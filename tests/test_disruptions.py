@@ -199,8 +199,35 @@ def test_drawn_incident_holds_a_queue_sensors_see():
     sim.run(inc["start_s"] + 1)
     k = sim.traffic.density()[edges] / sim.net.k_max_vpm[edges]
     assert (k >= inc["jam_fraction"] - 0.2).all()
+    # a CAV on the first edge measures it
+    e0 = edges[:1]
+    xy = sim.net.node_xy[sim.net.edge_src[e0]]
+    sim.twin.sense(sim.t, sim.sensor_counts(), e0, xy)
+    assert sim.twin.k_hat[e0[0]] == sim.traffic.density()[e0[0]]
+    assert sim.twin.k_hat[e0[0]] / sim.net.k_max_vpm[e0[0]] >= inc["jam_fraction"] - 0.2
     sim.run(inc["end_s"] + 1)
     assert not sim.traffic.veh.active[sim.traffic._stalled].any()
+
+
+def test_a_speed_drop_alone_is_invisible_to_the_twin():
+    """Without traffic, a speed factor changes no count: every sensor reads what it would read
+    without the incident (so the README's defaults use jam_fraction, which sensors count)."""
+    over = {"incidents": {"count": [2, 2], "jam_fraction": [0.0, 0.0], "speed_factor": [0.2, 0.2],
+                          "phase": None, "start_s": [0, 0], "duration_s": [900, 900]}}
+    k_hat = []
+    for drawn in ({}, over):
+        sim = Simulator(load_config("paper_campus", {"traffic": {"n_vehicles": 0, "volume": [], "incidents": []},
+                                                     "fleet": {"n_cavs": 1}, "horizon_s": 900, "disruptions": drawn}))
+        sim.reset(0)
+        sim.run(60.0)
+        k_hat.append(sim.twin.k_hat.copy())
+        if drawn:
+            slow = sim.traffic.speed_factor < 1
+            assert slow.sum() >= 2  # the incident is there ...
+            counts = sim.sensor_counts()
+            assert counts[slow & (np.arange(len(counts)) != sim.cav_edge[0])].sum() == 0  # ... sensors count nothing on it
+    # ... and the twin holds one car (the CAV) at most, with or without the incident
+    assert np.count_nonzero(k_hat[0]) <= 1 and np.count_nonzero(k_hat[1]) <= 1
 
 
 def test_surge_adds_vehicles_in_its_area_and_removes_them_at_its_end():
@@ -393,3 +420,158 @@ def test_drawn_incidents_on_the_micro_backend():
     tr = sim.traffic
     queued = tr._stalled[tr.veh.active[tr._stalled]]
     assert len(queued) and np.isin(tr.veh.edge[queued], edges).all()
+
+
+def test_nothing_is_drawn_in_a_phase_past_the_horizon():
+    sim = Simulator(load_config("paper_campus", {"horizon_s": 240, "disruptions": ALL}))
+    sim.reset(0)
+    assert sim.disruptions_table() == []
+    sim.run()
+
+
+@pytest.mark.filterwarnings("ignore:reset\\(options=")  # the API test passes options the env has not
+def test_pettingzoo_api_with_disruptions():
+    from pettingzoo.test import parallel_api_test
+
+    env = carshare_env.parallel_env("paper_campus", horizon_s=600, disruptions=ALL)
+    parallel_api_test(env, num_cycles=200)
+
+
+def test_single_agent_view_lists_the_disruptions():
+    from carshare_env.envs.single_agent import CarShareSingleAgentEnv
+
+    env = CarShareSingleAgentEnv(config=load_config("paper_campus", {"disruptions": ALL}))
+    env.reset(seed=3)
+    assert env.disruptions() == env.par.disruptions() and env.disruptions()
+
+
+def _range(lo, hi, integer=False):
+    from hypothesis import strategies as st
+
+    num = st.integers(lo, hi) if integer else st.floats(lo, hi, allow_nan=False)
+    return st.tuples(num, num).map(sorted)
+
+
+def test_draws_respect_any_ranges():
+    """Property: whatever the ranges, every drawn value lies inside them, and the schedule's
+    windows lie inside the phase (or the episode)."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(deadline=None, max_examples=25)
+    @given(count=_range(0, 4, True), edges=_range(1, 4, True), jam=_range(0.0, 0.9), speed=_range(0.1, 1.0),
+           dur=_range(1.0, 900.0), phase=st.sampled_from([None, "normal", "congestion", "post_congestion"]),
+           placement=st.sampled_from(["demand", "uniform"]), seed=st.integers(0, 2**32 - 1))
+    def check(count, edges, jam, speed, dur, phase, placement, seed):
+        over = {"incidents": {"count": count, "edges": edges, "jam_fraction": jam, "speed_factor": speed,
+                              "duration_s": dur, "phase": phase, "placement": placement}}
+        sim = campus(**over)
+        sim.reset(seed)
+        ws, we = sim.disruptions.windows[phase]
+        d = sim.disruptions
+        assert count[0] <= d.n_incidents <= count[1]
+        for start, end, e, sf, _cf, jf in d.incidents():
+            assert ws <= start < end <= we and end - start <= max(dur[1], 1.0) + 1.0
+            assert jam[0] <= jf <= jam[1] and speed[0] <= sf <= speed[1]
+            assert 1 <= len(e) <= 2 * edges[1]
+        assert (d.breakpoints[:-1] <= d.breakpoints[1:]).all()
+
+    check()
+
+
+def test_replay_on_a_graphml_map_is_bit_exact(tmp_path):
+    """Snapshot mid-episode (surges, outages and incidents active), restore into a fresh env,
+    replay the same actions: every output and the final state are the same bytes."""
+    cfg = load_config(None, {
+        "horizon_s": 400,
+        "network": {"source": "graphml", "graphml_path": _graphml_town(tmp_path / "town.graphml")},
+        "traffic": {"n_vehicles": 30, "phases": [{"name": "normal", "start_s": 0}, {"name": "congestion", "start_s": 100}]},
+        "sensing": {"rsus": [{"name": "a", "node": "n00", "range_m": 130}, {"name": "b", "node": "n33", "range_m": 130}]},
+        "fleet": {"n_cavs": 2},
+        "disruptions": {"incidents": {"count": [1, 2], "speed_factor": [0.5, 1.0]}, "surges": {"count": [1, 1]},
+                        "rsu_outages": {"count": [1, 2]}},
+    })
+    env = carshare_env.parallel_env(config=cfg)
+    obs, _ = env.reset(seed=8)
+    rng = np.random.default_rng(0)
+
+    def act(o):
+        return {a: int(rng.choice(np.flatnonzero(x["action_mask"]))) for a, x in o.items()}
+
+    while env.sim.t < 180:
+        obs = env.step(act(obs))[0]
+    snap = pickle.dumps(env.state_dict())
+    actions, outs = [], []
+    while env.agents:
+        actions.append(act(obs))
+        res = env.step(actions[-1])
+        obs = res[0]
+        outs.append(pickle.dumps(res))
+    fresh = carshare_env.parallel_env(config=cfg)
+    fresh.load_state_dict(pickle.loads(snap))
+    assert [pickle.dumps(fresh.step(a)) for a in actions] == outs
+
+    def final(sim):
+        veh = sim.traffic.veh
+        arrays = {**sim.metrics.as_dict(), **{f"task_{k}": v for k, v in sim.task_log.table().items()},
+                  "edge": veh.edge, "pos_m": veh.pos_m, "active": veh.active, "u_prime": sim.twin.u_prime,
+                  "k_hat": sim.twin.k_hat, "rsu_covered": sim.twin.rsu_covered}
+        return {k: np.ascontiguousarray(v).tobytes() for k, v in arrays.items()}
+
+    assert final(fresh.sim) == final(env.sim)
+
+
+def test_breakpoints_have_room_for_the_longest_surges():
+    """Surges at their longest duration, a whole multiple of respawn_s: every start, respawn
+    and end fits the breakpoint array sized for the maxima."""
+    sim = campus(surges={"count": [3, 3], "duration_s": [300, 300], "respawn_s": 60, "phase": None})
+    for seed in range(20):
+        sim.reset(seed)
+        d = sim.disruptions
+        for j in range(3):
+            a, b = d.surge_start_s[j], d.surge_end_s[j]
+            assert np.isin(np.append(a + 60 * np.arange(int(np.ceil((b - a) / 60))), b), d.breakpoints).all()
+
+
+def test_demand_usage_samples_many_weighted_origins():
+    """More origins than MAX_SOURCES, some of weight 0: a fixed sample of the weighted ones."""
+    from carshare_env.core.disruptions import MAX_SOURCES
+
+    sim = Simulator(load_config("grid_small"))
+    net = sim.net
+    n = net.num_nodes
+    assert n > MAX_SOURCES // 2
+    for copies, zeros in ((2, 20), (3, 10)):  # 52 weighted of 72 (no sample needed); 98 of 108 (a sample)
+        origins = np.tile(np.arange(n), copies)
+        w = np.ones(len(origins))
+        w[:zeros] = 0.0
+        a = demand_edge_usage(net, origins, w, np.arange(n), np.ones(n))
+        b = demand_edge_usage(net, origins, w, np.arange(n), np.ones(n))
+        np.testing.assert_array_equal(a, b)
+        assert (a > 0).sum() > net.num_edges // 2
+
+
+def test_evaluated_policies_meet_the_same_disruptions():
+    import carshare_baselines  # noqa: F401  fills the policy registry
+    from carshare_env.evaluation.runner import run_jobs
+
+    cfg = load_config("paper_campus", {"horizon_s": 600, "disruptions": ALL})
+    results = run_jobs(cfg, ["aoi_shortest_path", "shortest_path", "random"], [1, 2], workers=1)
+    by_seed: dict[int, list] = {}
+    for r in results:
+        by_seed.setdefault(r.seed, []).append(r.disruptions)
+    for seed, tables in by_seed.items():
+        assert len(tables) == 3 and tables[0] and all(t == tables[0] for t in tables), seed
+    assert by_seed[1] != by_seed[2]
+
+
+@pytest.mark.parametrize("placement", ["demand", "uniform"])
+def test_uncovered_only_keeps_incidents_away_from_rsus(placement):
+    sim = campus(incidents={"count": [3, 3], "edges": [3, 3], "both_directions": 1.0, "uncovered_only": True,
+                            "placement": placement})
+    covered = sim.twin.rsu_table.any(0)
+    assert covered.any()
+    for seed in range(15):
+        sim.reset(seed)
+        edges = np.concatenate([e for *_, e, _a, _b, _c in sim.disruptions.incidents()])
+        assert len(edges) and not covered[edges].any()

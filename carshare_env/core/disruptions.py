@@ -68,7 +68,9 @@ def demand_edge_usage(
     each edge (origin weight x destination weight; at most :data:`MAX_SOURCES` origins, a fixed
     sample by weight beyond that). Parallel edges: the faster one carries the path."""
     usage = np.zeros(net.num_edges)
-    o_w = o_w / o_w.sum() if o_w.sum() > 0 else np.ones(len(origins)) / max(1, len(origins))
+    if o_w.sum() <= 0:
+        o_w = np.ones(len(origins))
+    origins, o_w = origins[o_w > 0], o_w[o_w > 0] / o_w.sum()
     if len(origins) > MAX_SOURCES:  # build-time sample, the same for every episode
         keep = np.random.default_rng(0).choice(len(origins), MAX_SOURCES, replace=False, p=o_w)
         origins, o_w = origins[keep], o_w[keep] / o_w[keep].sum()
@@ -111,12 +113,16 @@ class Disruptions:
     snapshots carry them (this is a container of the simulator)."""
 
     _snapshot_static = (
-        "cfg", "net", "edge_weight", "node_weight", "windows", "static_points", "edge_mid", "rsu_names",
+        "cfg", "net", "edge_weight", "node_weight", "windows", "static_points", "edge_mid", "rsu_names", "rsu_covered",
         "max_incidents", "max_inc_edges", "max_surges", "max_surge_vehicles", "max_outages", "n_points",
     )
 
-    def __init__(self, cfg: CarShareConfig, net: RoadNetwork, static_points: np.ndarray) -> None:
+    def __init__(
+        self, cfg: CarShareConfig, net: RoadNetwork, static_points: np.ndarray, rsu_covered: np.ndarray | None = None,
+    ) -> None:
         self.cfg, self.net = cfg, net
+        # (E,) bool: edges an RSU covers (by design, outages aside): incidents.uncovered_only avoids them
+        self.rsu_covered = np.zeros(net.num_edges, bool) if rsu_covered is None else np.asarray(rsu_covered, bool)
         d = cfg.disruptions
         inc, sur, out = d.incidents, d.surges, d.rsu_outages
         self.enabled = d.enabled
@@ -139,7 +145,9 @@ class Disruptions:
             self.edge_weight = use  # (E,) [-]
             self.node_weight = np.bincount(net.edge_dst, weights=use, minlength=net.num_nodes)  # (N,)
         # breakpoints: the static ones, then every start, end and respawn (inf padded)
-        respawns = int(np.ceil(sur.duration_s[1] / sur.respawn_s)) if self.max_surges else 0
+        # (a surge lasts at most its longest duration plus the rounding to whole ticks)
+        longest = sur.duration_s[1] + 2 * cfg.traffic.dt_s
+        respawns = int(np.ceil(longest / sur.respawn_s)) + 1 if self.max_surges else 0
         self.n_points = len(self.static_points) + 2 * self.max_incidents + self.max_surges * (respawns + 1) + 2 * self.max_outages
         self.draw(np.random.SeedSequence(0))
 
@@ -201,6 +209,12 @@ class Disruptions:
         end = min(we, max(start + dt, round((start + dur) / dt) * dt))
         return float(start), float(end)
 
+    def _count(self, rng: np.random.Generator, sub) -> int:
+        """How many to draw: uniform in ``count``; none when the window lies past the horizon."""
+        n = int(rng.integers(sub.count[0], sub.count[1] + 1))
+        ws, we = self.windows[sub.phase]
+        return n if we - ws >= self.cfg.traffic.dt_s else 0
+
     def _pick(self, rng: np.random.Generator, weight: np.ndarray | None, n: int) -> int:
         if weight is None or weight.sum() <= 0:
             return int(rng.integers(n))
@@ -209,7 +223,15 @@ class Disruptions:
     def _draw_incidents(self, rng: np.random.Generator) -> None:
         cfg, net = self.cfg.disruptions.incidents, self.net
         weight = self.edge_weight if cfg.placement == "demand" else None
-        n = int(rng.integers(cfg.count[0], cfg.count[1] + 1))
+        if cfg.uncovered_only:  # only where no RSU sees (none such: nothing is drawn)
+            allowed = ~self.rsu_covered
+            if not allowed.any():
+                self.n_incidents = 0
+                return
+            weight = allowed.astype(np.float64) if weight is None else np.where(allowed, weight, 0.0)
+            if weight.sum() <= 0:  # demand never uses an uncovered edge: uniform among them
+                weight = allowed.astype(np.float64)
+        n = self._count(rng, cfg)
         for i in range(n):
             start, end = self._interval(rng, cfg)
             stretch = [self._pick(rng, weight, net.num_edges)]
@@ -220,6 +242,8 @@ class Disruptions:
                 nxt = net.out_edges[net.out_ptr[head] : net.out_ptr[head + 1]]
                 taken = stretch + [int(net.reverse_edge[x]) for x in stretch]
                 nxt = nxt[~np.isin(nxt, taken)]
+                if cfg.uncovered_only:
+                    nxt = nxt[~self.rsu_covered[nxt]]
                 if not len(nxt):
                     break
                 w = None if weight is None else weight[nxt] + 1e-12
@@ -227,7 +251,8 @@ class Disruptions:
             both = rng.random() < cfg.both_directions
             edges = list(stretch)
             if both:
-                edges += [int(net.reverse_edge[x]) for x in stretch if net.reverse_edge[x] >= 0]
+                edges += [int(r) for r in net.reverse_edge[stretch]
+                          if r >= 0 and not (cfg.uncovered_only and self.rsu_covered[r])]
             self.inc_start_s[i], self.inc_end_s[i] = start, end
             self.inc_jam_fraction[i] = rng.uniform(*cfg.jam_fraction)
             self.inc_speed_factor[i] = rng.uniform(*cfg.speed_factor)
@@ -238,7 +263,7 @@ class Disruptions:
     def _draw_surges(self, rng: np.random.Generator) -> None:
         cfg, net = self.cfg.disruptions.surges, self.net
         weight = self.node_weight if cfg.placement == "demand" else None
-        n = int(rng.integers(cfg.count[0], cfg.count[1] + 1))
+        n = self._count(rng, cfg)
         for j in range(n):
             start, end = self._interval(rng, cfg)
             center = self._pick(rng, weight, net.num_nodes)
@@ -253,7 +278,7 @@ class Disruptions:
 
     def _draw_outages(self, rng: np.random.Generator) -> None:
         cfg = self.cfg.disruptions.rsu_outages
-        n = int(rng.integers(cfg.count[0], cfg.count[1] + 1))
+        n = self._count(rng, cfg)
         if n:
             self.outage_rsu[:n] = rng.choice(len(self.rsu_names), size=n, replace=False)
         for k in range(n):

@@ -2,7 +2,8 @@
 
 A tick of ``dt`` seconds:
 
-1. the traffic schedule (volume, incidents) is applied for the current time;
+1. the traffic schedule (volume, incidents, drawn disruptions; RSU outages in the twin) is
+   applied for the current time;
 2. every vehicle moves (:class:`~carshare_env.core.traffic.Traffic`); CAVs enter the edges
    they were given;
 3. the clock advances; RSUs and CAVs sense, and the twin updates (:class:`DigitalTwin`);
@@ -17,7 +18,8 @@ path under the AoI-weighted travel time (β = ``routing.beta``), loaded CAVs und
 
 Randomness: ``reset(seed)`` splits one ``SeedSequence`` into independent generators for
 traffic, demand, sensing and the fleet's start, so two policies run on the same seed see the
-same background traffic draws.
+same background traffic draws. A fifth child, appended after those four (which so stay as
+they were), draws the episode's disruptions (:mod:`~carshare_env.core.disruptions`).
 """
 
 from __future__ import annotations
@@ -108,7 +110,7 @@ class Simulator:
         self._meso = type(self.traffic) is Traffic  # the compiled loops know the mesoscopic model only
         self.twin = DigitalTwin(cfg.sensing, self.net, cfg.traffic.v_min_mps)
         # disruptions drawn per episode (config 'disruptions'): schedule entries the traffic reads
-        self.disruptions = Disruptions(cfg, self.net, self.traffic.schedule.static_breakpoints)
+        self.disruptions = Disruptions(cfg, self.net, self.traffic.schedule.static_breakpoints, self.twin.rsu_covered)
         self.traffic.schedule.attach_drawn(self.disruptions)
         self._outages = self.disruptions.max_outages > 0
         self.tasks_source = make_task_source(cfg.demand, self.net)
@@ -566,10 +568,12 @@ class Simulator:
         if m.n + ahead > len(m.time_s):
             m.reserve(int(min(max(1, ahead), 4096)))
         veh = tr.veh
+        n_live = tr.n_live  # rows past it are inactive until the next schedule change
         counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
         done, why, teleports = kernels.advance(
             self._ticks, self.dt, t0, max_after_s, stop_at_s, no_start_s,
-            veh.edge, veh.pos_m, veh.wait_s, veh.active, self.n_cavs, tr.stalled0, tr.capacity, tr.lanes_eff,
+            veh.edge[:n_live], veh.pos_m[:n_live], veh.wait_s[:n_live], veh.active[:n_live], self.n_cavs, tr.stalled0,
+            tr.capacity, tr.lanes_eff,
             tr.vfree_eff, net.length_m, net.k_max_vpm, tr.cfg.v_min_mps, tr.cfg.max_wait_s, tr.turns.succ,
             tr.turns.weight, tr.rng, counts, speed,
             f.next_edge, f.phase, f.pickup, f.dropoff, f.dwell_until_s, self.router.legal_by_edge,

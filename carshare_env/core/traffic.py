@@ -2,7 +2,8 @@
 
 Every vehicle, background or CAV, is a row of the struct-of-arrays :class:`Vehicles`. Rows
 ``0 … n_cavs-1`` are the CAVs; the rest are background vehicles that turn at random at every
-intersection, like AWSIM's RandomTrafficSimulator.
+intersection, like AWSIM's RandomTrafficSimulator: the scheduled volume's rows, then the rows
+of drawn volume surges (``disruptions.surges``), then the stopped vehicles of incident queues.
 
 Model (one tick of ``dt`` seconds)
 ----------------------------------
@@ -102,7 +103,9 @@ class Schedule:
             )
         self.max_vehicles = int(max(self.volume_levels.max(), cfg.n_vehicles))
         # stopped vehicles of incidents with a jam_fraction: rows reserved after the background
-        self.max_stalled = int(sum(np.ceil(inc[5] * net.capacity[inc[2]]).sum() for inc in self.incidents))
+        self.max_stalled = self._fixed_stalled = int(
+            sum(np.ceil(inc[5] * net.capacity[inc[2]]).sum() for inc in self.incidents)
+        )
         self.max_surge = 0  # rows of drawn volume surges (between the background and the stopped rows)
         points = {0.0, *self.volume_times.tolist()}
         for start, end, *_ in self.incidents:
@@ -118,7 +121,7 @@ class Schedule:
             return
         jam_hi = drawn.cfg.disruptions.incidents.jam_fraction[1]
         per_edge = int(np.ceil(jam_hi * self._net_capacity_max))
-        self.max_stalled += drawn.max_incidents * drawn.max_inc_edges * per_edge
+        self.max_stalled = self._fixed_stalled + drawn.max_incidents * drawn.max_inc_edges * per_edge
         self.max_surge = drawn.max_surges * drawn.max_surge_vehicles
 
     @property
@@ -225,16 +228,29 @@ class BackgroundPopulation:
         as there is room; they count in density, block space, and vanish when it clears."""
         veh, net = self.veh, self.net
         veh.active[self._stalled] = False
-        free_rows = iter(self._stalled)
+        used = 0  # rows of self._stalled taken so far, in order (the rest stay inactive)
         counts = self.count()
         for edges, frac in self.schedule.jams(t):
-            for e in edges:
-                n = int(min(np.floor(frac * self.capacity[e]), max(0, self.capacity[e] - counts[e])))
-                for k in range(n):
-                    r = next(free_rows)
-                    veh.edge[r], veh.pos_m[r], veh.active[r] = e, net.length_m[e] * (k + 0.5) / n, True
-                    veh.wait_s[r] = 0.0
-                counts[e] += n
+            if len(np.unique(edges)) < len(edges):  # an edge listed twice: one at a time
+                groups = [edges[i : i + 1] for i in range(len(edges))]
+            else:
+                groups = [edges]
+            for grp in groups:
+                cap = self.capacity[grp]
+                n = np.minimum(np.floor(frac * cap), np.maximum(0, cap - counts[grp])).astype(np.int64)
+                total = int(n.sum())
+                if not total:
+                    continue
+                rows = self._stalled[used : used + total]
+                used += total
+                e = np.repeat(grp, n)
+                k = np.arange(total) - np.repeat(np.cumsum(n) - n, n)  # index within its edge's queue
+                veh.edge[rows], veh.pos_m[rows], veh.active[rows] = e, net.length_m[e] * (k + 0.5) / n.repeat(n), True
+                veh.wait_s[rows] = 0.0
+                counts[grp] += n
+        # rows past the queues in use are inactive until the next schedule change: the compiled
+        # loops skip them (rows sized for the ranges' maxima cost nothing while unused)
+        self.n_live = len(veh.edge) - len(self._stalled) + used
 
     def _draw_exits(self, edges: np.ndarray, free: np.ndarray) -> np.ndarray:
         succ = self.turns.succ[edges]
@@ -266,7 +282,8 @@ class Traffic(BackgroundPopulation):
         n_surge = self.schedule.max_surge
         self.veh = Vehicles.empty(n_cavs, n_bg + n_surge + self.schedule.max_stalled)
         self._surge_rows = np.arange(n_cavs + n_bg, n_cavs + n_bg + n_surge)  # rows of drawn surges' vehicles
-        self._surge_epoch = np.full(max(1, len(self._surge_rows)), -1, np.int64)  # batch of each surge on the map
+        drawn = self.schedule.drawn
+        self._surge_epoch = np.full(drawn.max_surges if drawn else 0, -1, np.int64)  # (S,) batch of each surge now
         self._stalled = np.arange(n_cavs + n_bg + n_surge, len(self.veh.edge))  # rows of stopped vehicles
         self.speed_factor = np.ones(net.num_edges)
         self.vfree_eff = net.speed_mps * self.speed_factor  # [m/s] free speed under incidents
@@ -281,6 +298,7 @@ class Traffic(BackgroundPopulation):
         self.stalled0 = n_cavs + n_bg + n_surge  # first row of the stopped vehicles
         v = len(self.veh.edge)
         self._scratch = (np.empty(v, np.int64), np.empty(v))  # for the compiled tick
+        self.n_live = self.stalled0  # rows the compiled loops visit (every row from n_live on is inactive)
 
     # ------------------------------------------------------------------ schedule
     def apply_schedule(self, t: float) -> None:
@@ -397,8 +415,10 @@ class Traffic(BackgroundPopulation):
         veh, net = self.veh, self.net
         counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
         entered = np.zeros(veh.n_cavs, dtype=bool)
+        n = self.n_live
         self.teleports += kernels.traffic_tick(
-            veh.edge, veh.pos_m, veh.wait_s, veh.active, veh.n_cavs, self.stalled0, cav_next_edge, cav_moving,
+            veh.edge[:n], veh.pos_m[:n], veh.wait_s[:n], veh.active[:n], veh.n_cavs, self.stalled0, cav_next_edge,
+            cav_moving,
             self.capacity, self.lanes_eff, self.vfree_eff, net.length_m, net.k_max_vpm, self.cfg.v_min_mps,
             self.cfg.dt_s, self.cfg.max_wait_s, self.turns.succ, self.turns.weight, self.rng, counts, speed,
             entered, *self._scratch,
