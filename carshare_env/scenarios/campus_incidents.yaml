@@ -36,6 +36,8 @@ disruptions:
     phase: disrupted
     duration_s: [120, 300]   # [s]
     jam_fraction: [0.8, 0.95]
+  surges: {phase: null}       # none drawn (count 0)
+  rsu_outages: {phase: null}  # none drawn (count 0)
 routing:
   beta: 0.02               # [1/s] tuned: evaluate.py --tune (train seeds), see task.tuned_beta
 task:

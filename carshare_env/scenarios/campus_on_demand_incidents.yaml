@@ -3,8 +3,9 @@
 # minute a CAV saves is a request served), a request not picked up within 300 s is dropped,
 # and the optimal dispatcher matches them on the twin's travel times. Idle CAVs are agents
 # too: they decide at every node and every 30 s while waiting (the no-op waits), so
-# exploration competes with readiness. Probe sensing (cav_radius_m: 0), one RSU at the west
-# gate, 6-10 standing queues drawn per episode. Designed on train seeds 1000+ only.
+# exploration competes with readiness. Probe sensing (cav_radius_m: 0), no RSU, 6-10
+# standing queues drawn per episode. Designed on train seeds 1000+ only (with the west-gate
+# RSU the headroom on train seeds was +11.2 % [8.6, 13.9], without it +16.1 % [12.8, 20.1]).
 name: campus_on_demand_incidents
 horizon_s: 1500            # [s] 25 min
 network:
@@ -18,8 +19,7 @@ traffic:
     - {name: disrupted, start_s: 120}
 sensing:
   cav_radius_m: 0          # [m] a CAV reports its own edge only
-  rsus:
-    - {name: west_gate, node: W12, range_m: 60}
+  rsus: []                 # no RSU: the twin knows only what the CAVs drive
 fleet:
   n_cavs: 3
   dwell_s: 10              # [s]
@@ -42,11 +42,13 @@ disruptions:
     phase: disrupted
     duration_s: [120, 300]   # [s]
     jam_fraction: [0.8, 0.95]
+  surges: {phase: null}       # none drawn (count 0)
+  rsu_outages: {phase: null}  # none drawn (count 0)
 routing:
-  beta: 0.1               # [1/s] tuned: evaluate.py --tune (train seeds), see task.tuned_beta
+  beta: 0.05               # [1/s] tuned: evaluate.py --tune (train seeds), see task.tuned_beta
 task:
   id: carshare_env/Campus-OnDemand-Incidents-v0
   version: 0
-  tuned_beta: 0.1
+  tuned_beta: 0.05
   test_episodes: 50
-  description: on-demand requests (1.0/min, 300 s wait limit) on the campus, idle CAVs are agents, 6-10 drawn queues
+  description: on-demand requests (1.0/min, 300 s wait limit) on the campus, no RSU, idle CAVs are agents, 6-10 drawn queues

@@ -43,6 +43,8 @@ disruptions:
     phase: disrupted
     duration_s: [120, 300]   # [s]
     jam_fraction: [0.8, 0.95]
+  surges: {phase: null}       # none drawn (count 0)
+  rsu_outages: {phase: null}  # none drawn (count 0)
 routing:
   beta: 0.02               # [1/s] not tuned yet (evaluate.py --tune routing.beta=... on >= 20 train seeds)
 task:
