@@ -179,7 +179,7 @@ def test_task_loads_validates_and_pins_its_tuned_beta(task_id, scenario):
     assert t.id == task_id and task_id.startswith("carshare_env/") and task_id.endswith(f"-v{t.version}")
     assert t.tuned_beta is None or t.tuned_beta == cfg.routing.beta
     assert t.seeds.train.start >= 1000 and t.seeds.test.start == 0
-    assert t.test_episodes >= (10 if "Large" in task_id else 50)
+    assert t.test_episodes >= 50
     assert t.description
 
 
@@ -192,9 +192,7 @@ def test_task_ids_are_registered_and_makeable(task_id, scenario):
 
     assert task_id in gymnasium.registry
     assert task_id in pettingzoo.parallel_registry and task_id in pettingzoo.aec_registry
-    if "Large" in task_id:  # building the 10,000-node city takes seconds; the spec is enough
-        assert gymnasium.registry[task_id].kwargs == {"scenario": scenario}
-        return
+    assert gymnasium.registry[task_id].kwargs == {"scenario": scenario}
     par = pettingzoo.make("parallel", task_id)
     assert par.config.name == load_config(scenario).name
     obs, _ = par.reset(seed=0)
@@ -204,3 +202,12 @@ def test_task_ids_are_registered_and_makeable(task_id, scenario):
     single.close()
     aec = pettingzoo.make("aec", task_id)
     aec.reset(seed=0)
+
+
+def test_large_city_candidate_validates():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "benchmark" / "large_city_incidents.yaml"
+    cfg = load_config(str(path))
+    assert cfg.task.id == "carshare_env/LargeCity-Incidents-v0" and cfg.task.tuned_beta is None
+    assert cfg.task.test_episodes == 10 and cfg.fleet.n_cavs == 200

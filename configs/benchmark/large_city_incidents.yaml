@@ -4,7 +4,8 @@
 # standing queues (stretches of 2-5 edges) drawn per episode where the fleet drives. An
 # episode costs 40-80 s per policy on 2 shared cores, so the task runs 10 minutes and
 # reports 10 test seeds. Designed on train seeds 1000+ only (README, "The benchmark").
-# Not (yet) in the suite carshare-v0: at 1-2 min per policy-episode on the shared machine,
+# A candidate, so not shipped as package data nor registered (evaluate.py --scenario
+# configs/benchmark/large_city_incidents.yaml): at 1-2 min per policy-episode on the shared machine,
 # beta was not tuned (task.tuned_beta: null; routing.beta is the default 0.02) and the
 # headroom is measured on train seeds only, never confirmed on the test seeds.
 name: large_city_incidents
