@@ -12,7 +12,7 @@ from carshare_env.config import CarShareConfig, ConfigError, load_config
 # suite name -> task scenario names (each a shipped scenario with a `task:` section)
 SUITES: dict[str, tuple[str, ...]] = {
     # the tasks whose headroom was confirmed on test seeds (README, "The benchmark"), then the
-    # held-out map (the large-city candidate is configs/benchmark/large_city_incidents.yaml)
+    # held-out map (the large city is configs/benchmark/large_city_incidents.yaml, run by path)
     "carshare-v0": ("campus_incidents", "grid_incidents", "city_incidents", "campus_on_demand_incidents",
                     "city_incidents_heldout"),
 }

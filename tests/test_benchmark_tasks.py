@@ -209,5 +209,5 @@ def test_large_city_candidate_validates():
 
     path = Path(__file__).resolve().parents[1] / "configs" / "benchmark" / "large_city_incidents.yaml"
     cfg = load_config(str(path))
-    assert cfg.task.id == "carshare_env/LargeCity-Incidents-v0" and cfg.task.tuned_beta is None
+    assert cfg.task.id == "carshare_env/LargeCity-Incidents-v0" and cfg.task.tuned_beta == cfg.routing.beta
     assert cfg.task.test_episodes == 10 and cfg.fleet.n_cavs == 200

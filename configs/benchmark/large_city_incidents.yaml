@@ -4,10 +4,11 @@
 # standing queues (stretches of 2-5 edges) drawn per episode where the fleet drives. An
 # episode costs 40-80 s per policy on 2 shared cores, so the task runs 10 minutes and
 # reports 10 test seeds. Designed on train seeds 1000+ only (README, "The benchmark").
-# A candidate, so not shipped as package data nor registered (evaluate.py --scenario
-# configs/benchmark/large_city_incidents.yaml): at 1-2 min per policy-episode on the shared machine,
-# beta was not tuned (task.tuned_beta: null; routing.beta is the default 0.02) and the
-# headroom is measured on train seeds only, never confirmed on the test seeds.
+# Not shipped as package data nor registered, and not in the suite carshare-v0 (run it by
+# path: evaluate.py --scenario configs/benchmark/large_city_incidents.yaml): at 1-2 min per
+# policy-episode on the shared machine it is too big for the every-shipped-scenario tests.
+# beta tuned on 20 train seeds over {0, 0.02} only; the test run covers the two policies
+# of the criterion (README, "The benchmark").
 name: large_city_incidents
 horizon_s: 600             # [s] 10 min
 network:
@@ -47,10 +48,10 @@ disruptions:
   surges: {phase: null}       # none drawn (count 0)
   rsu_outages: {phase: null}  # none drawn (count 0)
 routing:
-  beta: 0.02               # [1/s] not tuned yet (evaluate.py --tune routing.beta=... on >= 20 train seeds)
+  beta: 0.02               # [1/s] tuned: --tune routing.beta=0,0.02 on train seeds 1000-1019 (20.90 vs 21.00)
 task:
   id: carshare_env/LargeCity-Incidents-v0
   version: 0
-  tuned_beta: null
+  tuned_beta: 0.02
   test_episodes: 10
   description: "candidate, not in carshare-v0: the 100x100 grid of city_large grid, 200 CAVs, 5 RSUs, probe sensing, 48-64 drawn queues"
