@@ -111,7 +111,7 @@ class DigitalTwin:
         self.cfg, self.net, self.v_min_mps = cfg, net, v_min_mps
         self.rsu_table = rsu_coverage_table(cfg, net)  # (R, E) bool: each RSU's edges
         self.rsu_covered = self.rsu_table.any(0)  # (E,) bool: covered by a working RSU (outages: set_rsus_down)
-        self._rsu_edges = np.flatnonzero(self.rsu_covered)
+        self._set_always_seen()
         self.candidates = sensing_candidates(net, cfg.cav_radius_m) if cfg.cav_radius_m > 0 else None
         if isinstance(cfg.aoi_edges, str):
             mask = np.ones(net.num_edges, bool) if cfg.aoi_edges == "all" else ~self.rsu_covered
@@ -157,10 +157,16 @@ class DigitalTwin:
             return
         self.rsus_down = down.copy()
         self.rsu_covered = self.rsu_table[~down].any(0) if len(down) else np.zeros(self.net.num_edges, bool)
-        self._rsu_edges = np.flatnonzero(self.rsu_covered)
+        self._set_always_seen()
         if self.cfg.aoi_edges == "uncovered":
             self.aoi_mask = ~self.rsu_covered
             self._aoi_edges = np.flatnonzero(self.aoi_mask)
+
+    def _set_always_seen(self) -> None:
+        """Edges observed every tick: the working RSUs' (``full_information``: every edge, while
+        ``rsu_covered`` keeps the physical RSUs for the observation's flag and the 'uncovered' set)."""
+        self._always_seen = np.ones(self.net.num_edges, bool) if self.cfg.full_information else self.rsu_covered
+        self._rsu_edges = np.flatnonzero(self._always_seen)
 
     # ------------------------------------------------------------------ sensing
     def sense(self, t: float, counts: np.ndarray, cav_edge: np.ndarray, cav_xy: np.ndarray) -> np.ndarray:
@@ -191,7 +197,7 @@ class DigitalTwin:
             edges = safe[seen]
         else:
             cav_idx, edges = np.arange(c), cav_edge.copy()
-        n_sensors = np.bincount(edges, minlength=net.num_edges) + self.rsu_covered
+        n_sensors = np.bincount(edges, minlength=net.num_edges) + self._always_seen
         # the AoI this observation resets when it arrives: the age since the newest observation
         # (equal to ``t - u'`` without delay; with delay, data in flight is not counted twice)
         aoi_before = np.maximum(0.0, t - self._u_obs)
