@@ -125,7 +125,7 @@ def test_tune_picks_most_deliveries_then_lower_peak_aoi_on_train_seeds(monkeypat
     doc = cli.tune("paper_campus", "routing.beta", [0, 0.05, 0.1, 0.2], n_seeds=3, progress=None)
     assert doc["chosen"] == 0.1  # 12 tasks like 0.05, lower peak AoI
     assert doc["seed_range"] == "train"
-    for beta, seeds, policies in calls:
+    for _beta, seeds, policies in calls:
         assert seeds == [1000, 1001, 1002] and policies == ["aoi_shortest_path"]
 
 

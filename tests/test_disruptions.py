@@ -577,3 +577,14 @@ def test_uncovered_only_keeps_incidents_away_from_rsus(placement):
         sim.reset(seed)
         edges = np.concatenate([e for *_, e, _a, _b, _c in sim.disruptions.incidents()])
         assert len(edges) and not covered[edges].any()
+
+
+def test_an_unused_kind_needs_no_phase_of_its_default_name():
+    """Incidents drawn in a phase named 'disrupted'; surges and outages keep their default
+    phase 'congestion', which this scenario lacks: they draw nothing and need no window."""
+    over = {"traffic": {"incidents": [], "phases": [{"name": "normal", "start_s": 0},
+                                                    {"name": "disrupted", "start_s": 120}]},
+            "disruptions": {"incidents": {"count": [2, 2], "phase": "disrupted"}}}
+    sim = Simulator(load_config("paper_campus", over))
+    sim.reset(3)
+    assert len([d for d in sim.disruptions_table() if d["kind"] == "incident"]) == 2

@@ -212,6 +212,8 @@ class Disruptions:
     def _count(self, rng: np.random.Generator, sub) -> int:
         """How many to draw: uniform in ``count``; none when the window lies past the horizon."""
         n = int(rng.integers(sub.count[0], sub.count[1] + 1))
+        if n == 0:  # an unused kind's default phase need not exist in this scenario
+            return 0
         ws, we = self.windows[sub.phase]
         return n if we - ws >= self.cfg.traffic.dt_s else 0
 
