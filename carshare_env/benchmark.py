@@ -84,38 +84,21 @@ CEILING = "perfect_info_aoi_shortest_path"  # normalised score 1
 HEADROOM_MIN = 0.08  # a task needs the ceiling >= 8 % above the tuned rule in total deliveries, CI excluding 0
 
 
-def paired_gap(base, other, n_resamples: int = 10_000, seed: int = 0) -> dict:
-    """Paired comparison of ``other`` against ``base`` over the same seeds (one value each).
+def paired_gap(base, other) -> dict:
+    """Paired comparison of ``other`` against ``base`` over the same seeds (one value each),
+    through the evaluator's statistics (:func:`carshare_env.evaluation.stats.paired_difference`:
+    95 % percentile bootstrap over seeds, 10k resamples, fixed generator seed).
 
-    ``diff``: mean of ``other - base`` with its 95 % bootstrap CI; ``rel``: the relative change
-    ``mean(other) / mean(base) - 1`` with its CI (the seeds resampled jointly). BCa intervals,
-    10k resamples, generator seed ``seed`` (so the same inputs give the same numbers); equal
-    differences on every seed give the point value as the interval. (The statistics module of
-    the evaluator replaces this at merge.)
-    """
-    import numpy as np
-    from scipy import stats
+    ``diff``: mean of ``other - base`` with its CI; ``rel``: ``mean(other) / mean(base) - 1``
+    with its CI (the seeds resampled jointly)."""
+    from carshare_env.evaluation import stats
 
-    a, b = np.asarray(base, np.float64), np.asarray(other, np.float64)
-    if a.shape != b.shape or a.ndim != 1 or len(a) < 2:
-        raise ValueError(f"paired_gap needs two equal-length series of >= 2 seeds, got {a.shape} and {b.shape}")
-    d = b - a
-    out = {"n": len(a), "method": "BCa bootstrap, 10k resamples" if n_resamples == 10_000 else
-           f"BCa bootstrap, {n_resamples} resamples", "seed": seed,
-           "base_mean": float(a.mean()), "other_mean": float(b.mean()), "diff": float(d.mean()),
-           "rel": float(b.mean() / a.mean() - 1.0) if a.mean() else float("nan")}
-    if np.all(d == d[0]):
-        out["diff_ci95"] = [float(d[0])] * 2
-        out["rel_ci95"] = [out["rel"]] * 2
-        out["note"] = "the same difference on every seed: the interval is the point value"
-        return out
-    rng = np.random.default_rng(seed)
-    ci = stats.bootstrap((d,), np.mean, n_resamples=n_resamples, method="BCa", random_state=rng).confidence_interval
-    out["diff_ci95"] = [float(ci.low), float(ci.high)]
-    rel = stats.bootstrap((a, b), lambda x, y: np.mean(y) / np.mean(x) - 1.0, paired=True, vectorized=False,
-                          n_resamples=n_resamples, method="BCa", random_state=np.random.default_rng(seed))
-    out["rel_ci95"] = [float(rel.confidence_interval.low), float(rel.confidence_interval.high)]
-    return out
+    if len(base) != len(other) or len(base) < 2:
+        raise ValueError(f"paired_gap needs two equal-length series of >= 2 seeds, got {len(base)} and {len(other)}")
+    d = stats.paired_difference(base, other, "higher")
+    return {"n": d["n"], "method": stats.method(), "base_mean": d["baseline_mean"], "other_mean": d["policy_mean"],
+            "diff": d["mean_diff"], "diff_ci95": d["ci95"], "rel": d["relative_change"],
+            "rel_ci95": d["relative_ci95"], "note": d["note"]}
 
 
 def headroom_row(metrics: dict, references=REFERENCES) -> dict:

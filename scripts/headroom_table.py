@@ -4,7 +4,7 @@
 
 Writes headroom.json beside the first input's folder and prints the Markdown table: every
 reference's mean total deliveries, the paired difference of each against the tuned rule
-(``aoi_shortest_path``) in % with its 95 % BCa bootstrap CI, and pass/fail of the criterion.
+(``aoi_shortest_path``) in % with its 95 % percentile bootstrap CI (the evaluator's statistics), and pass/fail of the criterion.
 """
 
 from __future__ import annotations
@@ -48,7 +48,8 @@ def main(paths: list[str]) -> int:
               f" {'pass' if r['passes'] else '**fail**'} |")
     print()
     print(f"Mean total deliveries per episode on the test seeds; the gaps are paired by seed against `{TUNED_RULE}`"
-          " (relative change of the means, 95 % BCa bootstrap CI over seeds, 10k resamples, generator seed 0).")
+          " (relative change of the means, 95 % percentile bootstrap CI over seeds, 10k resamples, generator seed 0:"
+          " `carshare_env.evaluation.stats`).")
     return 0
 
 
