@@ -143,10 +143,6 @@ TASK_CONFIGS = ("campus_incidents", "grid_incidents", "city_incidents", "campus_
 def test_task_training_configs_load_with_validation_seeds_and_a_primary_metric(task):
     from pathlib import Path
 
-    from carshare_env.config import scenario_names
-
-    if task not in scenario_names():
-        pytest.skip(f"the task scenario {task} is not in this checkout")
     cfg = load_train_config(Path(__file__).resolve().parent.parent / "configs" / "train" / f"{task}.yaml")
     env = load_config(task)
     assert env.task is not None and cfg.primary_metric is not None
