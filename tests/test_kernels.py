@@ -39,11 +39,9 @@ def rollout(scenario: str, compiled: bool, steps: int, seed: int = 3, **over):
         kernels.ENABLED = kernels.AVAILABLE
 
 
-@pytest.mark.parametrize("scenario", scenario_names())
-def test_compiled_loop_reproduces_the_numpy_reference(scenario):
-    steps = 15 if scenario == "city_large" else 300
-    fast, trace_fast = rollout(scenario, True, steps)
-    ref, trace_ref = rollout(scenario, False, steps)
+def assert_same_run(fast, trace_fast, ref, trace_ref) -> None:
+    """The compiled run equals the numpy reference: every step's time, rewards and observations,
+    the metric series, vehicles, twin, accumulators, task log, teleports and traffic RNG state."""
     for (t1, r1, o1), (t2, r2, o2) in zip(trace_fast, trace_ref, strict=True):
         assert t1 == t2 and r1 == r2
         for a, b in zip(o1, o2, strict=True):
@@ -61,6 +59,14 @@ def test_compiled_loop_reproduces_the_numpy_reference(scenario):
     assert fast.traffic.rng.bit_generator.state == ref.traffic.rng.bit_generator.state
 
 
+@pytest.mark.parametrize("scenario", scenario_names())
+def test_compiled_loop_reproduces_the_numpy_reference(scenario):
+    steps = 15 if scenario == "city_large" else 300
+    fast, trace_fast = rollout(scenario, True, steps)
+    ref, trace_ref = rollout(scenario, False, steps)
+    assert_same_run(fast, trace_fast, ref, trace_ref)
+
+
 DRAWN = {"disruptions": {
     "incidents": {"count": [2, 3], "speed_factor": [0.5, 1.0], "capacity_factor": [0.5, 1.0]},
     "surges": {"count": [1, 2], "phase": None, "start_s": [0, 200]},
@@ -75,17 +81,7 @@ def test_compiled_loop_reproduces_drawn_disruptions(scenario):
     fast, trace_fast = rollout(scenario, True, 400, **DRAWN)
     ref, trace_ref = rollout(scenario, False, 400, **DRAWN)
     assert fast.disruptions_table() == ref.disruptions_table() and fast.disruptions.n_surges > 0
-    for (t1, r1, o1), (t2, r2, o2) in zip(trace_fast, trace_ref, strict=True):
-        assert t1 == t2 and r1 == r2
-        for a, b in zip(o1, o2, strict=True):
-            np.testing.assert_array_equal(a, b)
-    for name, arr in ref.metrics.as_dict().items():
-        np.testing.assert_array_equal(fast.metrics.as_dict()[name], arr, err_msg=name)
-    for name in ("edge", "pos_m", "wait_s", "active"):
-        np.testing.assert_array_equal(getattr(fast.traffic.veh, name), getattr(ref.traffic.veh, name), err_msg=name)
-    np.testing.assert_array_equal(fast.twin.u_prime, ref.twin.u_prime)
-    assert fast.task_log.rows == ref.task_log.rows
-    assert fast.traffic.rng.bit_generator.state == ref.traffic.rng.bit_generator.state
+    assert_same_run(fast, trace_fast, ref, trace_ref)
 
 
 def test_compiled_loop_reproduces_a_policy_driving_loaded_cavs_too():
