@@ -82,7 +82,9 @@ def steps_in(run_dir: Path, pattern: re.Pattern, keep) -> list[tuple[int, Path]]
 def checkpoints_in(run_dir: Path) -> list[tuple[int, Path]]:
     """``(step, path)`` of the run's ``checkpoints/step_*.zip`` (or ``step_*/`` model sets), oldest first."""
     return steps_in(
-        run_dir, CHECKPOINT_RE, lambda p, m: (m.group(2) and p.is_file()) or (not m.group(2) and is_model_set(p))
+        run_dir,
+        CHECKPOINT_RE,
+        lambda p, m: (m.group(2) and p.is_file()) or (not m.group(2) and is_model_set(p)),
     )
 
 
@@ -104,8 +106,10 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
         latest = latest_checkpoint(p)
         if latest is not None:
             return latest
-        raise CheckpointError(f"run folder '{p}' holds no {' / '.join(RUN_FILES)} (or best_model/ / final_model/"
-                              " with cav_<k>.zip) and no checkpoints/step_*")
+        raise CheckpointError(
+            f"run folder '{p}' holds no {' / '.join(RUN_FILES)} (or best_model/ / final_model/"
+            " with cav_<k>.zip) and no checkpoints/step_*"
+        )
     if not p.is_file():
         raise CheckpointError(f"checkpoint '{p}' does not exist")
     return p
@@ -146,10 +150,25 @@ def read_meta(path: str | os.PathLike) -> dict[str, Any]:
     except (OSError, KeyError, zipfile.BadZipFile) as exc:
         raise CheckpointError(f"'{p}' is not an SB3 checkpoint: {exc}") from None
     module = json.loads(raw).get("policy_class", {}).get("__module__", "")
-    skip = {k: None for k in ("policy_class", "lr_schedule", "learning_rate", "clip_range", "clip_range_vf",
-                              "_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
-                              "ep_success_buffer", "rollout_buffer_class", "rollout_buffer_kwargs", "action_noise",
-                              "policy_kwargs")}
+    skip = {
+        k: None
+        for k in (
+            "policy_class",
+            "lr_schedule",
+            "learning_rate",
+            "clip_range",
+            "clip_range_vf",
+            "_last_obs",
+            "_last_episode_starts",
+            "_last_original_obs",
+            "ep_info_buffer",
+            "ep_success_buffer",
+            "rollout_buffer_class",
+            "rollout_buffer_kwargs",
+            "action_noise",
+            "policy_kwargs",
+        )
+    }
     data = json_to_data(raw, custom_objects=skip)
     return {
         "path": p,
@@ -178,7 +197,11 @@ def describe_spaces(obs_space, act_space) -> str:
     for key, sp in getattr(obs_space, "spaces", {"obs": obs_space}).items():
         parts.append(f"{key}{tuple(sp.shape)}")
     n = getattr(act_space, "n", None)
-    return f"obs {{{', '.join(parts)}}}, actions Discrete({int(n)})" if n is not None else f"obs {{{', '.join(parts)}}}, {act_space}"
+    return (
+        f"obs {{{', '.join(parts)}}}, actions Discrete({int(n)})"
+        if n is not None
+        else f"obs {{{', '.join(parts)}}}, {act_space}"
+    )
 
 
 def check_spaces(meta: dict, obs_space, act_space, what: str = "this env") -> None:
@@ -217,7 +240,12 @@ class SB3Policy:
         self.roles = int(space["role"].shape[0]) if "role" in space.spaces else 0
 
     def _check(self, obs: np.ndarray, masks: np.ndarray) -> None:
-        if obs.ndim != 2 or masks.ndim != 2 or obs.shape[1] != self.obs_dim or masks.shape[1] != self.n_actions:
+        if (
+            obs.ndim != 2
+            or masks.ndim != 2
+            or obs.shape[1] != self.obs_dim
+            or masks.shape[1] != self.n_actions
+        ):
             raise CheckpointError(
                 f"checkpoint '{self.path}' was trained on observations of size {self.obs_dim} with"
                 f" {self.n_actions} actions, but this env gives observations of shape {tuple(obs.shape[1:])} with"
@@ -226,8 +254,10 @@ class SB3Policy:
 
     def _role_rows(self, n: int, agents) -> np.ndarray:
         if agents is None or len(agents) != n:
-            raise CheckpointError(f"checkpoint '{self.path}' is agent-conditioned (policy_sharing: role_conditioned) and needs"
-                                  " the agent names of the rows (predict(..., agents=[...]))")
+            raise CheckpointError(
+                f"checkpoint '{self.path}' is agent-conditioned (policy_sharing: role_conditioned) and needs"
+                " the agent names of the rows (predict(..., agents=[...]))"
+            )
         role = np.zeros((n, self.roles), np.float32)
         for r, agent in enumerate(agents):
             idx = int(str(agent).rsplit("_", 1)[-1])
@@ -245,13 +275,21 @@ class SB3Policy:
         if self.roles:
             batch["role"] = self._role_rows(len(obs), kwargs.get("agents"))
         if self.algorithm == "maskable_ppo":
-            actions, _ = self.model.predict(batch, state, episode_start, deterministic, action_masks=masks)
+            actions, _ = self.model.predict(
+                batch, state, episode_start, deterministic, action_masks=masks
+            )
         else:
             actions = self._masked_ppo(batch, masks, deterministic)
         actions = np.asarray(actions, np.int64).reshape(-1)
         rows = np.arange(len(actions))
-        illegal = ~masks[rows, np.clip(actions, 0, self.n_actions - 1)] | (actions < 0) | (actions >= self.n_actions)
-        actions[illegal] = 0  # the no-op is always legal (never hit with masked logits; a safety net)
+        illegal = (
+            ~masks[rows, np.clip(actions, 0, self.n_actions - 1)]
+            | (actions < 0)
+            | (actions >= self.n_actions)
+        )
+        actions[illegal] = (
+            0  # the no-op is always legal (never hit with masked logits; a safety net)
+        )
         return actions, state
 
     def _masked_ppo(self, batch: dict, masks: np.ndarray, deterministic: bool) -> np.ndarray:
@@ -288,14 +326,19 @@ class IndependentPolicy:
             obs, masks = obs[None], masks[None]
         agents = kwargs.get("agents")
         if agents is None or len(agents) != len(obs):
-            raise CheckpointError(f"'{self.path}' holds one model per CAV (policy_sharing: independent) and needs"
-                                  " the agent names of the rows (predict(..., agents=[...]))")
-        owner = np.array([int(str(a).rsplit("_", 1)[-1]) % len(self.policies) for a in agents], np.int64)
+            raise CheckpointError(
+                f"'{self.path}' holds one model per CAV (policy_sharing: independent) and needs"
+                " the agent names of the rows (predict(..., agents=[...]))"
+            )
+        owner = np.array(
+            [int(str(a).rsplit("_", 1)[-1]) % len(self.policies) for a in agents], np.int64
+        )
         actions = np.zeros(len(obs), np.int64)
         for k in np.unique(owner):
             rows = np.flatnonzero(owner == k)
-            acts, _ = self.policies[k].predict({"observation": obs[rows], "action_mask": masks[rows]}, None, None,
-                                               deterministic)
+            acts, _ = self.policies[k].predict(
+                {"observation": obs[rows], "action_mask": masks[rows]}, None, None, deterministic
+            )
             actions[rows] = acts
         return actions, state
 
@@ -314,7 +357,9 @@ def load(path: Path) -> SB3Policy | IndependentPolicy:
     except CheckpointError:
         raise
     except ImportError as exc:
-        raise CheckpointError(f"loading '{path}' needs the training extra (torch, stable-baselines3, sb3-contrib): {exc}") from None
+        raise CheckpointError(
+            f"loading '{path}' needs the training extra (torch, stable-baselines3, sb3-contrib): {exc}"
+        ) from None
     return SB3Policy(model, meta["algorithm"], meta["path"])
 
 

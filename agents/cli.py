@@ -30,21 +30,55 @@ ENGINES = ("sb3", "rllib")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="carshare-train", description="Train routing policies on carshare-env (SB3: shared,"
-                                 " role-conditioned or one per CAV; RLlib PPO on Ray: shared or one per CAV).")
-    ap.add_argument("--engine", choices=ENGINES, default=None,
-                    help="sb3 or rllib (default: the config's engine key, else sb3; on --resume: the run's)")
-    ap.add_argument("--config", default=None, help="training config YAML (e.g. configs/train/maskable_ppo_paper.yaml)")
-    ap.add_argument("--total-timesteps", type=int, default=None, help="override total_timesteps (SB3 steps)")
+    ap = argparse.ArgumentParser(
+        prog="carshare-train",
+        description="Train routing policies on carshare-env (SB3: shared,"
+        " role-conditioned or one per CAV; RLlib PPO on Ray: shared or one per CAV).",
+    )
+    ap.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default=None,
+        help="sb3 or rllib (default: the config's engine key, else sb3; on --resume: the run's)",
+    )
+    ap.add_argument(
+        "--config",
+        default=None,
+        help="training config YAML (e.g. configs/train/maskable_ppo_paper.yaml)",
+    )
+    ap.add_argument(
+        "--total-timesteps", type=int, default=None, help="override total_timesteps (SB3 steps)"
+    )
     ap.add_argument("--seed", type=int, default=None, help="override seed (not with --resume)")
-    ap.add_argument("--out", default=None, help="new run folder (default: runs/<config name>_seed<S>)")
-    ap.add_argument("--resume", default=None, metavar="RUN", help="continue the run folder RUN from its latest checkpoint")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a training config field, e.g. hyperparameters.n_steps=128 or env_overrides.horizon_s=600")
-    ap.add_argument("--address", default=None, metavar="ADDR",
-                    help="rllib: a running Ray cluster (HOST:PORT or ray://HOST:PORT); default: a local Ray on this machine's cores")
-    ap.add_argument("--num-env-runners", type=int, default=None, metavar="N",
-                    help="rllib: override num_env_runners (remote sampling actors; 0: sample in the driver)")
+    ap.add_argument(
+        "--out", default=None, help="new run folder (default: runs/<config name>_seed<S>)"
+    )
+    ap.add_argument(
+        "--resume",
+        default=None,
+        metavar="RUN",
+        help="continue the run folder RUN from its latest checkpoint",
+    )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a training config field, e.g. hyperparameters.n_steps=128 or env_overrides.horizon_s=600",
+    )
+    ap.add_argument(
+        "--address",
+        default=None,
+        metavar="ADDR",
+        help="rllib: a running Ray cluster (HOST:PORT or ray://HOST:PORT); default: a local Ray on this machine's cores",
+    )
+    ap.add_argument(
+        "--num-env-runners",
+        type=int,
+        default=None,
+        metavar="N",
+        help="rllib: override num_env_runners (remote sampling actors; 0: sample in the driver)",
+    )
     return ap
 
 
@@ -53,17 +87,33 @@ def _engine(args) -> str:
 
     if args.resume:
         cfg_path = Path(args.resume) / "config.yaml"
-        found = str(read_yaml(cfg_path, "run config").get("engine", "sb3")) if cfg_path.is_file() else "sb3"
+        found = (
+            str(read_yaml(cfg_path, "run config").get("engine", "sb3"))
+            if cfg_path.is_file()
+            else "sb3"
+        )
         if args.engine and args.engine != found:
-            raise TrainingError(f"--engine {args.engine}: the run folder '{args.resume}' was trained with {found}")
+            raise TrainingError(
+                f"--engine {args.engine}: the run folder '{args.resume}' was trained with {found}"
+            )
         return found
-    found = str(read_yaml(args.config).get("engine", "sb3")) if args.config else (args.engine or "sb3")
+    found = (
+        str(read_yaml(args.config).get("engine", "sb3")) if args.config else (args.engine or "sb3")
+    )
     if found not in ENGINES:
-        raise TrainingError(f"training config '{args.config}': engine '{found}' is not one of {', '.join(ENGINES)}")
+        raise TrainingError(
+            f"training config '{args.config}': engine '{found}' is not one of {', '.join(ENGINES)}"
+        )
     if args.engine and args.engine != found:
-        hint = " (an RLlib config says engine: rllib, e.g. configs/train/rllib_ppo_paper.yaml)" if args.engine == "rllib" else ""
-        raise TrainingError(f"--engine {args.engine} does not fit the training config '{args.config}', which is for"
-                            f" {found}{hint}")
+        hint = (
+            " (an RLlib config says engine: rllib, e.g. configs/train/rllib_ppo_paper.yaml)"
+            if args.engine == "rllib"
+            else ""
+        )
+        raise TrainingError(
+            f"--engine {args.engine} does not fit the training config '{args.config}', which is for"
+            f" {found}{hint}"
+        )
     return found
 
 
@@ -77,14 +127,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         if engine == "rllib":
             return _main_rllib(args, full_argv)
         if args.address is not None or args.num_env_runners is not None:
-            raise TrainingError("--address and --num-env-runners apply to --engine rllib (this is an SB3 run)")
+            raise TrainingError(
+                "--address and --num-env-runners apply to --engine rllib (this is an SB3 run)"
+            )
     except (ConfigError, TrainingError, PolicyError) as exc:
         print(f"carshare-train: error: {exc}", file=sys.stderr)
         return 2
     try:
         from carshare_agents.training import load_train_config, resume, train
     except ImportError as exc:  # the train extra is missing
-        print(f"carshare-train: error: training needs the train extra (pip install -e '.[train]'): {exc}", file=sys.stderr)
+        print(
+            f"carshare-train: error: training needs the train extra (pip install -e '.[train]'): {exc}",
+            file=sys.stderr,
+        )
         return 2
     from carshare_env.core import kernels
 
@@ -95,7 +150,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         overrides = parse_set(args.set)
         if args.resume:
             _check_resume_args(args)
-            result = resume(args.resume, total_timesteps=args.total_timesteps, overrides=overrides, argv=full_argv)
+            result = resume(
+                args.resume,
+                total_timesteps=args.total_timesteps,
+                overrides=overrides,
+                argv=full_argv,
+            )
         else:
             cfg = load_train_config(args.config, _fresh_run_overrides(args, overrides))
             result = train(cfg, _run_folder(args, cfg.seed), argv=full_argv)
@@ -119,15 +179,22 @@ def _main_rllib(args, full_argv: list[str]) -> int:
     try:
         if args.resume:
             _check_resume_args(args)
-            result = resume(args.resume, total_timesteps=args.total_timesteps, overrides=overrides, argv=full_argv,
-                            address=args.address)
+            result = resume(
+                args.resume,
+                total_timesteps=args.total_timesteps,
+                overrides=overrides,
+                argv=full_argv,
+                address=args.address,
+            )
         else:
             cfg = load_rllib_config(args.config, _fresh_run_overrides(args, overrides))
             result = train(cfg, _run_folder(args, cfg.seed), argv=full_argv, address=args.address)
     except RayUnavailableError as exc:
         raise TrainingError(f"--engine rllib needs the rllib extra: {exc}") from None
     except ImportError as exc:
-        raise TrainingError(f"--engine rllib needs the rllib extra (pip install -e '.[rllib]'): {exc}") from None
+        raise TrainingError(
+            f"--engine rllib needs the rllib extra (pip install -e '.[rllib]'): {exc}"
+        ) from None
     if result.interrupted:
         return 128 + int(result.signum or 2)
     return 0
@@ -138,8 +205,10 @@ def _check_resume_args(args) -> None:
     from carshare_agents.training import TrainingError
 
     if args.config:
-        raise TrainingError("--resume continues with the run's own config.yaml; drop --config"
-                            " (change fields with --set)")
+        raise TrainingError(
+            "--resume continues with the run's own config.yaml; drop --config"
+            " (change fields with --set)"
+        )
     if args.seed is not None:
         raise TrainingError("--seed cannot change on --resume: the seed belongs to the run")
     if args.out and Path(args.out) != Path(args.resume):

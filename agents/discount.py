@@ -45,8 +45,12 @@ class StepDurations(VecEnvWrapper):
 
     def __init__(self, venv) -> None:
         super().__init__(venv)
-        self.last_step_s = np.zeros(self.num_envs, np.float64)  # (num_envs,) [s] dt_s of the last step
-        self.last_rewards = np.zeros(self.num_envs, np.float32)  # (num_envs,) rewards as the env returned them
+        self.last_step_s = np.zeros(
+            self.num_envs, np.float64
+        )  # (num_envs,) [s] dt_s of the last step
+        self.last_rewards = np.zeros(
+            self.num_envs, np.float32
+        )  # (num_envs,) rewards as the env returned them
 
     def reset(self):
         return self.venv.reset()
@@ -54,7 +58,9 @@ class StepDurations(VecEnvWrapper):
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
         self.last_step_s = np.array([float(info["dt_s"]) for info in infos], np.float64)
-        self.last_rewards = np.array(rewards, np.float32, copy=True)  # SB3 adds its bootstrap to `rewards` in place
+        self.last_rewards = np.array(
+            rewards, np.float32, copy=True
+        )  # SB3 adds its bootstrap to `rewards` in place
         return obs, rewards, dones, infos
 
     @property
@@ -73,17 +79,23 @@ class _PerSecond:
         super().__init__(*args, **kwargs)
 
     def reset(self) -> None:
-        self.step_gammas = np.zeros((self.buffer_size, self.n_envs), np.float32)  # (n_steps, n_envs) g_t
+        self.step_gammas = np.zeros(
+            (self.buffer_size, self.n_envs), np.float32
+        )  # (n_steps, n_envs) g_t
         super().reset()
 
     def add(self, obs, action, reward, episode_start, value, log_prob, **kwargs) -> None:
         src = self.durations
         if src is None:
-            raise RuntimeError("per-second discounting: the rollout buffer is not attached to a StepDurations"
-                               " VecEnv wrapper (carshare_agents.discount.attach)")
-        g = self.gamma_per_s ** src.last_step_s
+            raise RuntimeError(
+                "per-second discounting: the rollout buffer is not attached to a StepDurations"
+                " VecEnv wrapper (carshare_agents.discount.attach)"
+            )
+        g = self.gamma_per_s**src.last_step_s
         raw = src.last_rewards.astype(np.float64)
-        bootstrap = np.asarray(reward, np.float64).reshape(-1) - raw  # gamma * V(terminal) at truncations, else 0
+        bootstrap = (
+            np.asarray(reward, np.float64).reshape(-1) - raw
+        )  # gamma * V(terminal) at truncations, else 0
         reward = (raw + g / self.gamma * bootstrap).astype(np.float32)
         self.step_gammas[self.pos] = g
         super().add(obs, action, reward, episode_start, value, log_prob, **kwargs)
@@ -114,7 +126,11 @@ class PerSecondMaskableDictRolloutBuffer(_PerSecond, MaskableDictRolloutBuffer):
 
 
 def buffer_class(algorithm: str) -> type:
-    return PerSecondMaskableDictRolloutBuffer if algorithm == "maskable_ppo" else PerSecondDictRolloutBuffer
+    return (
+        PerSecondMaskableDictRolloutBuffer
+        if algorithm == "maskable_ppo"
+        else PerSecondDictRolloutBuffer
+    )
 
 
 def attach(model, venv: StepDurations) -> None:
@@ -122,5 +138,7 @@ def attach(model, venv: StepDurations) -> None:
     buf = getattr(model, "rollout_buffer", None)
     if isinstance(buf, _PerSecond):
         if not isinstance(venv, StepDurations):
-            raise TypeError("per-second discounting needs the training VecEnv wrapped in StepDurations")
+            raise TypeError(
+                "per-second discounting needs the training VecEnv wrapped in StepDurations"
+            )
         buf.durations = venv

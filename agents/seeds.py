@@ -30,7 +30,10 @@ def range_seed(entropy: Sequence[int], start: int, stop: int) -> int:
     """A seed in ``[start, stop)`` drawn deterministically from ``SeedSequence(entropy)`` (128 bits)."""
     if not 0 <= start < stop:
         raise ValueError(f"a seed range needs 0 <= start < stop, got [{start}, {stop})")
-    hi, lo = (int(w) for w in np.random.SeedSequence([int(e) for e in entropy]).generate_state(2, np.uint64))
+    hi, lo = (
+        int(w)
+        for w in np.random.SeedSequence([int(e) for e in entropy]).generate_state(2, np.uint64)
+    )
     return int(start) + ((hi << 64) | lo) % (int(stop) - int(start))
 
 

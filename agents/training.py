@@ -103,7 +103,8 @@ class NetArch(_Strict):
 
 class PolicyKwargs(_Strict):
     net_arch: tuple[Width, ...] | NetArch = Field(
-        (64, 64), description="hidden layer widths (shared by both heads), or {pi: [...], vf: [...]}"
+        (64, 64),
+        description="hidden layer widths (shared by both heads), or {pi: [...], vf: [...]}",
     )
 
 
@@ -111,13 +112,20 @@ class Hyperparameters(_Strict):
     """The SB3 constructor arguments we allow (plain values only)."""
 
     learning_rate: float = Field(3e-4, gt=0.0, le=1.0, description="Adam step size")
-    n_steps: int = Field(256, ge=2, le=1_000_000, description="[steps] rollout length per VecEnv slot")
+    n_steps: int = Field(
+        256, ge=2, le=1_000_000, description="[steps] rollout length per VecEnv slot"
+    )
     batch_size: int = Field(256, ge=2, le=10_000_000, description="[samples] minibatch size")
     n_epochs: int = Field(10, ge=1, le=1000, description="passes over each rollout")
-    gamma: float = Field(0.99, gt=0.0, le=1.0, description="discount per env step (event-driven, ~15 s)")
+    gamma: float = Field(
+        0.99, gt=0.0, le=1.0, description="discount per env step (event-driven, ~15 s)"
+    )
     gamma_per_s: float | None = Field(
-        None, gt=0.0, le=1.0, description="[1/s] discount per simulated second: step t counts gamma_per_s ** dt_s(t)"
-        " in GAE and returns instead of gamma (carshare_agents.discount); null: gamma per env step"
+        None,
+        gt=0.0,
+        le=1.0,
+        description="[1/s] discount per simulated second: step t counts gamma_per_s ** dt_s(t)"
+        " in GAE and returns instead of gamma (carshare_agents.discount); null: gamma per env step",
     )
     gae_lambda: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda")
     ent_coef: float = Field(0.0, ge=0.0, le=10.0, description="entropy bonus")
@@ -128,14 +136,18 @@ class Hyperparameters(_Strict):
 
     def sb3_kwargs(self, algorithm: str = "maskable_ppo") -> dict[str, Any]:
         kw = self.model_dump(exclude={"policy_kwargs", "gamma_per_s"})
-        if self.gamma_per_s is not None:  # SB3's own hooks: our rollout buffer reads each step's dt_s
+        if (
+            self.gamma_per_s is not None
+        ):  # SB3's own hooks: our rollout buffer reads each step's dt_s
             from carshare_agents.discount import buffer_class
 
             kw["rollout_buffer_class"] = buffer_class(algorithm)
             kw["rollout_buffer_kwargs"] = {"gamma_per_s": self.gamma_per_s}
         arch = self.policy_kwargs.net_arch
         kw["policy_kwargs"] = {
-            "net_arch": dict(pi=list(arch.pi), vf=list(arch.vf)) if isinstance(arch, NetArch) else list(arch)
+            "net_arch": dict(pi=list(arch.pi), vf=list(arch.vf))
+            if isinstance(arch, NetArch)
+            else list(arch)
         }
         return kw
 
@@ -145,48 +157,74 @@ TOP_METRIC_KEYS = ("total_tasks", "mean_task_time_s", "mean_travel_time_s", "emp
 
 
 class EvaluationSettings(_Strict):
-    every_steps: int = Field(20_000, ge=0, description="[steps] evaluate this often (0: only at the end)")
+    every_steps: int = Field(
+        20_000, ge=0, description="[steps] evaluate this often (0: only at the end)"
+    )
     seeds: tuple[Annotated[int, Field(ge=0)], ...] = Field(
-        (100, 101, 102), description="held-out episode seeds (empty: no evaluation, no best_model.zip)"
+        (100, 101, 102),
+        description="held-out episode seeds (empty: no evaluation, no best_model.zip)",
     )
     metric: str = Field(
         "congestion.peak_mean_aoi_s",
         description="PHASE.throughput_tasks_per_min|peak_mean_aoi_s|mean_aoi_s, total_tasks, mean_task_time_s,"
         " mean_travel_time_s, empty_km or service.KEY (mean over the seeds)",
     )
-    mode: Literal["min", "max"] = Field("min", description="whether a lower or a higher metric is better")
+    mode: Literal["min", "max"] = Field(
+        "min", description="whether a lower or a higher metric is better"
+    )
     validation_seeds: int = Field(
-        10, ge=1, le=100_000, description="on a task: evaluate on the first N seeds of task.seeds.validation"
-        " (unless seeds is given, which must then lie in that range)"
+        10,
+        ge=1,
+        le=100_000,
+        description="on a task: evaluate on the first N seeds of task.seeds.validation"
+        " (unless seeds is given, which must then lie in that range)",
     )
     baseline: str | None = Field(
-        "aoi_shortest_path", description="rule paired against every evaluation on the same seeds (its mean and the"
-        " paired difference of the metric in evaluations.jsonl); null: none"
+        "aoi_shortest_path",
+        description="rule paired against every evaluation on the same seeds (its mean and the"
+        " paired difference of the metric in evaluations.jsonl); null: none",
     )
 
 
 class TrainConfig(_Strict):
     scenario: str = Field("paper_campus", description="shipped scenario name or YAML path")
-    env_overrides: dict[str, Any] = Field({}, description="nested env config overrides (as --set in the evaluator)")
-    max_cycles: int | None = Field(None, ge=1, description="[env steps] truncate training episodes (None: horizon)")
-    algorithm: Literal["maskable_ppo", "ppo"] = Field("maskable_ppo", description="sb3-contrib MaskablePPO or SB3 PPO")
+    env_overrides: dict[str, Any] = Field(
+        {}, description="nested env config overrides (as --set in the evaluator)"
+    )
+    max_cycles: int | None = Field(
+        None, ge=1, description="[env steps] truncate training episodes (None: horizon)"
+    )
+    algorithm: Literal["maskable_ppo", "ppo"] = Field(
+        "maskable_ppo", description="sb3-contrib MaskablePPO or SB3 PPO"
+    )
     n_envs: int = Field(4, ge=1, le=256, description="env copies (VecEnv slots = n_envs x n_cavs)")
-    total_timesteps: int = Field(150_000, ge=1, le=10**12, description="[SB3 steps] training budget")
+    total_timesteps: int = Field(
+        150_000, ge=1, le=10**12, description="[SB3 steps] training budget"
+    )
     seed: int = Field(0, ge=0, le=2**32 - 1, description="run seed (weights, episode seeds)")
     hyperparameters: Hyperparameters = Hyperparameters()
     primary_metric: str | None = Field(
-        None, description="the metric that selects checkpoints, declared before the run (sets evaluation.metric and"
-        " its mode from the metric's direction); required on a benchmark task"
+        None,
+        description="the metric that selects checkpoints, declared before the run (sets evaluation.metric and"
+        " its mode from the metric's direction); required on a benchmark task",
     )
     evaluation: EvaluationSettings = EvaluationSettings()
-    checkpoint_every_steps: int = Field(20_000, ge=0, description="[steps] checkpoint this often (0: end only)")
-    policy_sharing: Literal["shared", "role_conditioned", "independent"] = Field(
-        "shared", description="shared: one network for all CAVs; role_conditioned: one network, the CAV one-hot joins"
-        " the observation; independent: one model (own weights) per CAV, trained in round-robin rounds"
+    checkpoint_every_steps: int = Field(
+        20_000, ge=0, description="[steps] checkpoint this often (0: end only)"
     )
-    progress_every_steps: int = Field(5_000, ge=0, description="[steps] progress line on stderr (0: quiet)")
+    policy_sharing: Literal["shared", "role_conditioned", "independent"] = Field(
+        "shared",
+        description="shared: one network for all CAVs; role_conditioned: one network, the CAV one-hot joins"
+        " the observation; independent: one model (own weights) per CAV, trained in round-robin rounds",
+    )
+    progress_every_steps: int = Field(
+        5_000, ge=0, description="[steps] progress line on stderr (0: quiet)"
+    )
     torch_threads: int | None = Field(
-        1, ge=1, le=256, description="torch intra-op threads (1: best for these small nets next to the env; None: torch's default)"
+        1,
+        ge=1,
+        le=256,
+        description="torch intra-op threads (1: best for these small nets next to the env; None: torch's default)",
     )
 
     @model_validator(mode="before")
@@ -202,14 +240,20 @@ class TrainConfig(_Strict):
         data = dict(data)
         flag = data.pop("independent")
         if not isinstance(flag, bool):
-            raise ValueError(f"independent must be true or false (got {flag!r}); prefer policy_sharing")
+            raise ValueError(
+                f"independent must be true or false (got {flag!r}); prefer policy_sharing"
+            )
         sharing = data.get("policy_sharing")
         if sharing == "independent":  # false only says "not role-conditioned"
             if flag:
-                raise ValueError("independent: true (= policy_sharing: role_conditioned) contradicts"
-                                 " policy_sharing: independent; drop independent")
+                raise ValueError(
+                    "independent: true (= policy_sharing: role_conditioned) contradicts"
+                    " policy_sharing: independent; drop independent"
+                )
             return data
-        data["policy_sharing"] = "role_conditioned" if flag else "shared"  # the alias picks between the two
+        data["policy_sharing"] = (
+            "role_conditioned" if flag else "shared"
+        )  # the alias picks between the two
         return data
 
     @model_validator(mode="after")
@@ -227,7 +271,11 @@ def read_yaml(path: str | os.PathLike, what: str = "training config") -> dict[st
 
 
 def read_run_config(
-    model: type[BaseModel], source: Any, overrides: Mapping[str, Any] | None, title: str, tags: tuple[str, ...] = ()
+    model: type[BaseModel],
+    source: Any,
+    overrides: Mapping[str, Any] | None,
+    title: str,
+    tags: tuple[str, ...] = (),
 ) -> BaseModel:
     """A run config of ``model`` (either engine's) from a YAML path, a mapping or an instance,
     with ``overrides`` deep-merged; a scenario given as a file becomes an absolute path
@@ -247,16 +295,24 @@ def read_run_config(
     except ValidationError as err:
         raise wrap_validation_error(err, title=title, tags=tags, model=model) from None
     scen = cfg.scenario
-    if scen.endswith((".yaml", ".yml")) or os.sep in scen:  # a file: make it absolute for the run folder
+    if (
+        scen.endswith((".yaml", ".yml")) or os.sep in scen
+    ):  # a file: make it absolute for the run folder
         p = Path(scen)
-        if not p.is_absolute() and not p.exists() and base_dir is not None and (base_dir / p).exists():
+        if (
+            not p.is_absolute()
+            and not p.exists()
+            and base_dir is not None
+            and (base_dir / p).exists()
+        ):
             p = base_dir / p
         cfg = cfg.model_copy(update={"scenario": str(p.resolve())})
     return cfg
 
 
 def load_train_config(
-    source: str | os.PathLike | Mapping[str, Any] | TrainConfig, overrides: Mapping[str, Any] | None = None
+    source: str | os.PathLike | Mapping[str, Any] | TrainConfig,
+    overrides: Mapping[str, Any] | None = None,
 ) -> TrainConfig:
     """A validated :class:`TrainConfig` from a YAML path or a mapping, with ``overrides`` deep-merged.
 
@@ -270,12 +326,18 @@ def load_train_config(
     cfg = resolve(cfg, env_cfg)
     _check_metric(cfg, env_cfg)
     independent = cfg.policy_sharing == "independent"
-    rollout = cfg.hyperparameters.n_steps * cfg.n_envs * (1 if independent else env_cfg.fleet.n_cavs)
+    rollout = (
+        cfg.hyperparameters.n_steps * cfg.n_envs * (1 if independent else env_cfg.fleet.n_cavs)
+    )
     if cfg.hyperparameters.batch_size > rollout:
         raise ConfigError(
             f"invalid training config: hyperparameters.batch_size ({cfg.hyperparameters.batch_size}) exceeds the"
             f" rollout size hyperparameters.n_steps x n_envs"
-            + (" (per CAV model, policy_sharing: independent)" if independent else " x fleet.n_cavs")
+            + (
+                " (per CAV model, policy_sharing: independent)"
+                if independent
+                else " x fleet.n_cavs"
+            )
             + f" = {rollout}"
         )
     if cfg.algorithm == "ppo" and env_cfg.env.invalid_action == "raise":
@@ -293,12 +355,19 @@ def env_config(cfg: TrainConfig) -> CarShareConfig:
     except ConfigError as exc:
         import re
 
-        def named(m: re.Match) -> str:  # a field set through env_overrides is named by its path here
+        def named(
+            m: re.Match,
+        ) -> str:  # a field set through env_overrides is named by its path here
             path = m.group(2)
             head = re.split(r"[.\[]", path, maxsplit=1)[0]
-            return f"{m.group(1)} 'env_overrides.{path}'" if head in cfg.env_overrides else m.group(0)
+            return (
+                f"{m.group(1)} 'env_overrides.{path}'" if head in cfg.env_overrides else m.group(0)
+            )
 
-        msg = str(exc).replace("invalid carshare-env config:", f"invalid env config (scenario '{cfg.scenario}' + env_overrides):")
+        msg = str(exc).replace(
+            "invalid carshare-env config:",
+            f"invalid env config (scenario '{cfg.scenario}' + env_overrides):",
+        )
         raise ConfigError(re.sub(r"(unknown key|field) '([^']*)'", named, msg)) from None
 
 
@@ -306,13 +375,17 @@ def _check_metric(cfg: TrainConfig, env_cfg: CarShareConfig) -> None:
     metric = cfg.evaluation.metric
     phases = [p.name for p in env_cfg.traffic.phases]
     head, _, tail = metric.partition(".")
-    if metric in TOP_METRIC_KEYS or (head == "service" and tail and env_cfg.demand.mode == "on_demand"):
+    if metric in TOP_METRIC_KEYS or (
+        head == "service" and tail and env_cfg.demand.mode == "on_demand"
+    ):
         return
     if head in phases and tail in PHASE_METRIC_KEYS:
         start = next(p.start_s for p in env_cfg.traffic.phases if p.name == head)
         if start >= env_cfg.horizon_s:
-            raise ConfigError(f"invalid training config: evaluation.metric '{metric}': phase '{head}' starts at"
-                              f" {start:g} s, after the horizon ({env_cfg.horizon_s:g} s)")
+            raise ConfigError(
+                f"invalid training config: evaluation.metric '{metric}': phase '{head}' starts at"
+                f" {start:g} s, after the horizon ({env_cfg.horizon_s:g} s)"
+            )
         return
     raise ConfigError(
         f"invalid training config: evaluation.metric '{metric}' is not a metric; use PHASE.KEY with a phase of"
@@ -398,7 +471,9 @@ def _swap_dir(src: Path, dst: Path) -> None:
 STATE_FILE = "state.json"
 
 
-def save_model_set(models: Sequence[Any], folder: Path, state: Mapping[str, Any] | None = None) -> Path:
+def save_model_set(
+    models: Sequence[Any], folder: Path, state: Mapping[str, Any] | None = None
+) -> Path:
     """One ``cav_<k>.zip`` per model into ``folder``, written in a temporary folder that is then renamed.
 
     ``state`` (training bookkeeping, e.g. the next round of the round-robin) goes with them
@@ -411,7 +486,10 @@ def save_model_set(models: Sequence[Any], folder: Path, state: Mapping[str, Any]
     tmp.mkdir()
     try:
         for k, model in enumerate(models):
-            model.save(tmp / f"cav_{k}.zip", exclude=["_last_obs", "_last_episode_starts", "_last_original_obs"])
+            model.save(
+                tmp / f"cav_{k}.zip",
+                exclude=["_last_obs", "_last_episode_starts", "_last_original_obs"],
+            )
         if state is not None:
             (tmp / STATE_FILE).write_text(json.dumps(dict(state), indent=2) + "\n")
         _swap_dir(tmp, folder)
@@ -433,10 +511,18 @@ def versions() -> dict[str, Any]:
     from importlib.metadata import PackageNotFoundError, version
 
     out: dict[str, Any] = {"python": platform.python_version(), "platform": platform.platform()}
-    for dist, key in (("numpy", "numpy"), ("scipy", "scipy"), ("torch", "torch"),
-                      ("stable-baselines3", "stable_baselines3"), ("sb3-contrib", "sb3_contrib"),
-                      ("gymnasium", "gymnasium"), ("pettingzoo", "pettingzoo"), ("pydantic", "pydantic"),
-                      ("ray", "ray"), ("carshare-env", "carshare_env")):
+    for dist, key in (
+        ("numpy", "numpy"),
+        ("scipy", "scipy"),
+        ("torch", "torch"),
+        ("stable-baselines3", "stable_baselines3"),
+        ("sb3-contrib", "sb3_contrib"),
+        ("gymnasium", "gymnasium"),
+        ("pettingzoo", "pettingzoo"),
+        ("pydantic", "pydantic"),
+        ("ray", "ray"),
+        ("carshare-env", "carshare_env"),
+    ):
         try:
             out[key] = version(dist)
         except PackageNotFoundError:
@@ -447,11 +533,18 @@ def versions() -> dict[str, Any]:
     root = Path(carshare_env.__file__).resolve().parent.parent
     out["git_revision"] = out["git_dirty"] = None
     try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10
+        )
         if rev.returncode == 0:
             out["git_revision"] = rev.stdout.strip()
-            st = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                                capture_output=True, text=True, timeout=10)
+            st = subprocess.run(
+                ["git", "status", "--porcelain", "--untracked-files=no"],
+                cwd=root,
+                capture_output=True,
+                text=True,
+                timeout=10,
+            )
             out["git_dirty"] = bool(st.stdout.strip()) if st.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
         pass
@@ -476,14 +569,20 @@ class ResumableCSV:
                 self.keys = list(reader.fieldnames or [])
                 self.rows = [dict(r) for r in reader]
 
-    def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
+    def write(
+        self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0
+    ) -> None:
         from stable_baselines3.common.logger import filter_excluded_keys
 
         self.append(filter_excluded_keys(key_values, key_excluded, "csv"))
 
     def append(self, key_values: Mapping[str, Any]) -> None:
         """One row (plain numbers and strings; other values are dropped), new columns added."""
-        row = {k: str(v) for k, v in key_values.items() if isinstance(v, (int, float, str, np.integer, np.floating))}
+        row = {
+            k: str(v)
+            for k, v in key_values.items()
+            if isinstance(v, (int, float, str, np.integer, np.floating))
+        }
         new = [k for k in row if k not in self.keys]
         self.rows.append(row)
         if new or not self.path.exists():
@@ -547,7 +646,7 @@ def _callbacks():
                 if ep:
                     for k, v in ep.items():
                         if k.startswith("reward_"):
-                            self.components.setdefault(k[len("reward_"):], []).append(float(v))
+                            self.components.setdefault(k[len("reward_") :], []).append(float(v))
                 st = info.get("carshare_episode")
                 if st:
                     self.episodes.append(st)
@@ -559,12 +658,23 @@ def _callbacks():
             rec = self.logger.record
 
             def mean(key, rows):
-                vals = [r[key] for r in rows if key in r and r[key] is not None and math.isfinite(r[key])]
+                vals = [
+                    r[key]
+                    for r in rows
+                    if key in r and r[key] is not None and math.isfinite(r[key])
+                ]
                 return float(np.mean(vals)) if vals else float("nan")
 
             summary = {}
-            for key in ("delivery_rate_tasks_per_min", "mean_aoi_s", "peak_mean_aoi_s", "twin_error", "total_tasks",
-                        "invalid_actions", "empty_km"):
+            for key in (
+                "delivery_rate_tasks_per_min",
+                "mean_aoi_s",
+                "peak_mean_aoi_s",
+                "twin_error",
+                "total_tasks",
+                "invalid_actions",
+                "empty_km",
+            ):
                 summary[key] = mean(key, self.episodes)
                 rec(f"carshare/{key}", summary[key])
             phases = sorted({p for e in self.episodes for p in e["phases"]})
@@ -628,7 +738,13 @@ def _callbacks():
 
         def __init__(self, run: _Run, every: int, stats, evals, total: int) -> None:
             super().__init__()
-            self.run, self.every, self.stats, self.evals, self.total = run, every, stats, evals, total
+            self.run, self.every, self.stats, self.evals, self.total = (
+                run,
+                every,
+                stats,
+                evals,
+                total,
+            )
             self.next_at = None
             self.train_s = 0.0
             self._rollout_end = None
@@ -668,12 +784,16 @@ def _callbacks():
             if self.next_at is not None and self.num_timesteps >= self.next_at:
                 s = self.shares()
                 last = self.stats.last
-                msg = (f"[carshare-train] step {self.num_timesteps:,}/{self.total:,}  {s['steps_per_s']:.0f} steps/s"
-                       f"  env {100 * s['env_step_fraction']:.0f}% train {100 * s['train_fraction']:.0f}%"
-                       f" eval {100 * s['eval_fraction']:.0f}%")
+                msg = (
+                    f"[carshare-train] step {self.num_timesteps:,}/{self.total:,}  {s['steps_per_s']:.0f} steps/s"
+                    f"  env {100 * s['env_step_fraction']:.0f}% train {100 * s['train_fraction']:.0f}%"
+                    f" eval {100 * s['eval_fraction']:.0f}%"
+                )
                 if last:
-                    msg += (f"  delivery {last['delivery_rate_tasks_per_min']:.2f} tasks/min"
-                            f"  mean AoI {last['mean_aoi_s']:.1f} s")
+                    msg += (
+                        f"  delivery {last['delivery_rate_tasks_per_min']:.2f} tasks/min"
+                        f"  mean AoI {last['mean_aoi_s']:.1f} s"
+                    )
                 if self.run.best is not None:
                     msg += f"  best {self.run.cfg.evaluation.metric} {self.run.best:.3g}"
                 print(msg, file=sys.stderr, flush=True)
@@ -698,8 +818,12 @@ class _StopRequest:
             raise KeyboardInterrupt
         self.signum = signum
         try:
-            print(f"[carshare-train] {signal.Signals(signum).name}: stopping after this step and saving a checkpoint"
-                  " (again to stop at once)", file=sys.stderr, flush=True)
+            print(
+                f"[carshare-train] {signal.Signals(signum).name}: stopping after this step and saving a checkpoint"
+                " (again to stop at once)",
+                file=sys.stderr,
+                flush=True,
+            )
         except RuntimeError:  # re-entrant write: the signal arrived while stderr was being written
             pass
 
@@ -756,9 +880,13 @@ class TrainResult:
 def make_vec_env(cfg: TrainConfig, env_cfg: CarShareConfig | None = None, seed: int | None = None):
     from carshare_agents.vec_env import CarShareVecEnv
 
-    return CarShareVecEnv(config=env_cfg or env_config(cfg), n_envs=cfg.n_envs, max_cycles=cfg.max_cycles,
-                          seed=cfg.seed if seed is None else seed,
-                          role_features=cfg.policy_sharing == "role_conditioned")
+    return CarShareVecEnv(
+        config=env_cfg or env_config(cfg),
+        n_envs=cfg.n_envs,
+        max_cycles=cfg.max_cycles,
+        seed=cfg.seed if seed is None else seed,
+        role_features=cfg.policy_sharing == "role_conditioned",
+    )
 
 
 def _model_env(cfg: TrainConfig, venv):
@@ -793,7 +921,9 @@ class _Run:
     def __init__(self, cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path) -> None:
         self.cfg, self.env_cfg, self.run_dir = cfg, env_cfg, run_dir
         self.best: float | None = None
-        self._baseline_results: list | None = None  # the rule's episodes on the evaluation seeds (run once)
+        self._baseline_results: list | None = (
+            None  # the rule's episodes on the evaluation seeds (run once)
+        )
         self.history_path = run_dir / "evaluations.jsonl"
         if self.history_path.is_file():
             for line in self.history_path.read_text().splitlines():
@@ -805,8 +935,10 @@ class _Run:
     def save_candidate(self, model) -> tuple[Path, int]:
         """The model (or the list of per-CAV models) saved under ``eval/``, and its step counter."""
         if isinstance(model, (list, tuple)):
-            return (save_model_set(list(model), self.run_dir / "eval" / "candidate"),
-                    sum(int(m.num_timesteps) for m in model))
+            return (
+                save_model_set(list(model), self.run_dir / "eval" / "candidate"),
+                sum(int(m.num_timesteps) for m in model),
+            )
         return save_atomic(model, self.run_dir / "eval" / "candidate.zip"), int(model.num_timesteps)
 
     def promote(self, cand: Path) -> None:
@@ -824,7 +956,9 @@ class _Run:
         if ev.baseline is None:
             return []
         if self._baseline_results is None:
-            self._baseline_results = run_jobs(self.env_cfg, [ev.baseline], list(ev.seeds), workers=1)
+            self._baseline_results = run_jobs(
+                self.env_cfg, [ev.baseline], list(ev.seeds), workers=1
+            )
         return self._baseline_results
 
     def evaluate(self, model, logger=None) -> dict:
@@ -847,8 +981,13 @@ class _Run:
             np.random.set_state(rng[1])
             random.setstate(rng[2])
         label = policy_label(str(cand))
-        metrics = aggregate(self.env_cfg, self.env_cfg.name, list(ev.seeds), rule + results,
-                            baseline=ev.baseline if rule else None)
+        metrics = aggregate(
+            self.env_cfg,
+            self.env_cfg.name,
+            list(ev.seeds),
+            rule + results,
+            baseline=ev.baseline if rule else None,
+        )
         entry = metrics["policies"][label]
         value = metric_value(entry, ev.metric)
         improved = is_better(value, self.best, ev.mode)
@@ -856,16 +995,36 @@ class _Run:
             self.promote(cand)
             self.best = value
         row = {
-            "step": step, "metric": ev.metric, "value": _finite(value), "best": _finite(self.best),
-            "improved": improved, "seeds": list(ev.seeds), "total_tasks": metric_value(entry, "total_tasks"),
+            "step": step,
+            "metric": ev.metric,
+            "value": _finite(value),
+            "best": _finite(self.best),
+            "improved": improved,
+            "seeds": list(ev.seeds),
+            "total_tasks": metric_value(entry, "total_tasks"),
             "phases": {p: {k: v["mean"] for k, v in d.items()} for p, d in entry["phases"].items()},
         }
         if rule:
             pair = paired_entry(metrics.get("paired"), label, ev.metric) or {}
             row["baseline"] = ev.baseline
-            row["baseline_value"] = _finite(metric_value(metrics["policies"][ev.baseline], ev.metric))
-            row["paired"] = {k: pair.get(k) for k in ("n", "mean_diff", "ci95", "relative_change", "relative_ci95",
-                                                      "wins", "ties", "losses", "prob_improvement", "note")}
+            row["baseline_value"] = _finite(
+                metric_value(metrics["policies"][ev.baseline], ev.metric)
+            )
+            row["paired"] = {
+                k: pair.get(k)
+                for k in (
+                    "n",
+                    "mean_diff",
+                    "ci95",
+                    "relative_change",
+                    "relative_ci95",
+                    "wins",
+                    "ties",
+                    "losses",
+                    "prob_improvement",
+                    "note",
+                )
+            }
         with self.history_path.open("a") as f:
             f.write(json.dumps(row) + "\n")
         if logger is not None:
@@ -903,50 +1062,77 @@ def _nan(x: float | None) -> float:
     return float("nan") if x is None else float(x)
 
 
-def _write_run_files(run_dir: Path, cfg: TrainConfig, env_cfg: CarShareConfig, argv, resumed: bool) -> None:
-    _atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
-    _atomic_write_text(run_dir / "env_config.yaml", yaml.safe_dump(env_cfg.model_dump(mode="json"), sort_keys=False))
+def _write_run_files(
+    run_dir: Path, cfg: TrainConfig, env_cfg: CarShareConfig, argv, resumed: bool
+) -> None:
+    _atomic_write_text(
+        run_dir / "config.yaml", yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+    )
+    _atomic_write_text(
+        run_dir / "env_config.yaml",
+        yaml.safe_dump(env_cfg.model_dump(mode="json"), sort_keys=False),
+    )
     with (run_dir / "command.txt").open("a") as f:
         if resumed:
             f.write(f"# resumed {time.strftime('%Y-%m-%d %H:%M:%S')} in {os.getcwd()}\n")
         else:
             f.write(f"# started {time.strftime('%Y-%m-%d %H:%M:%S')} in {os.getcwd()}\n")
         f.write(_command_line(argv) + "\n")
-    name = "versions.json" if not resumed else f"versions_resume_{time.strftime('%Y%m%d_%H%M%S')}.json"
+    name = (
+        "versions.json" if not resumed else f"versions_resume_{time.strftime('%Y%m%d_%H%M%S')}.json"
+    )
     _atomic_write_text(run_dir / name, json.dumps(versions(), indent=2) + "\n")
 
 
-def train(cfg: TrainConfig, out: str | os.PathLike, argv: Sequence[str] | None = None) -> TrainResult:
+def train(
+    cfg: TrainConfig, out: str | os.PathLike, argv: Sequence[str] | None = None
+) -> TrainResult:
     """Train from scratch into the new run folder ``out``."""
     run_dir = Path(out)
     if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
-        raise TrainingError(f"run folder '{run_dir}' already exists; continue it with --resume {run_dir},"
-                            " or choose another --out")
+        raise TrainingError(
+            f"run folder '{run_dir}' already exists; continue it with --resume {run_dir},"
+            " or choose another --out"
+        )
     env_cfg = env_config(cfg)
     from carshare_agents.validation import resolve
 
-    cfg = resolve(cfg, env_cfg)  # a config built in code: the task's validation seeds, the primary metric
+    cfg = resolve(
+        cfg, env_cfg
+    )  # a config built in code: the task's validation seeds, the primary metric
     _set_threads(cfg)
     if cfg.policy_sharing == "independent":
         return _train_independent(cfg, env_cfg, run_dir, argv)
     venv = _model_env(cfg, make_vec_env(cfg, env_cfg))
     cls = algorithm_class(cfg.algorithm)
-    model = cls("MultiInputPolicy", venv, seed=cfg.seed, device="cpu", verbose=0,
-                **cfg.hyperparameters.sb3_kwargs(cfg.algorithm))
+    model = cls(
+        "MultiInputPolicy",
+        venv,
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+        **cfg.hyperparameters.sb3_kwargs(cfg.algorithm),
+    )
     _attach(model, venv)
     run_dir.mkdir(parents=True, exist_ok=True)
     _write_run_files(run_dir, cfg, env_cfg, argv, resumed=False)
     return _learn(cfg, env_cfg, run_dir, model, resumed=False)
 
 
-def resume(run_dir: str | os.PathLike, total_timesteps: int | None = None, overrides: Mapping[str, Any] | None = None,
-           argv: Sequence[str] | None = None) -> TrainResult:
+def resume(
+    run_dir: str | os.PathLike,
+    total_timesteps: int | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    argv: Sequence[str] | None = None,
+) -> TrainResult:
     """Continue the run in ``run_dir`` from its latest checkpoint."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise TrainingError(f"cannot resume: run folder '{run_dir}' does not exist")
     if not (run_dir / "config.yaml").is_file():
-        raise TrainingError(f"cannot resume: '{run_dir}' is not a training run folder (no config.yaml)")
+        raise TrainingError(
+            f"cannot resume: '{run_dir}' is not a training run folder (no config.yaml)"
+        )
     extra = dict(overrides or {})
     if total_timesteps is not None:
         extra["total_timesteps"] = int(total_timesteps)
@@ -956,37 +1142,56 @@ def resume(run_dir: str | os.PathLike, total_timesteps: int | None = None, overr
     if cfg.policy_sharing == "independent":
         ckpt = latest_checkpoint(run_dir)
         if ckpt is None or not ckpt.is_dir():
-            raise TrainingError(f"cannot resume: '{run_dir / 'checkpoints'}' holds no step_*/ checkpoint with"
-                                " cav_<k>.zip (policy_sharing: independent)")
+            raise TrainingError(
+                f"cannot resume: '{run_dir / 'checkpoints'}' holds no step_*/ checkpoint with"
+                " cav_<k>.zip (policy_sharing: independent)"
+            )
         env_cfg = env_config(cfg)
         _set_threads(cfg)
         return _train_independent(cfg, env_cfg, run_dir, argv, resume_from=ckpt)
     ckpt = latest_checkpoint(run_dir)
     if ckpt is None:
-        raise TrainingError(f"cannot resume: '{run_dir / 'checkpoints'}' holds no step_*.zip checkpoint")
+        raise TrainingError(
+            f"cannot resume: '{run_dir / 'checkpoints'}' holds no step_*.zip checkpoint"
+        )
     env_cfg = env_config(cfg)
     meta = read_meta(ckpt)
     if meta["algorithm"] != cfg.algorithm:
-        raise CheckpointError(f"checkpoint '{ckpt}' is {meta['algorithm']}, but the run config says {cfg.algorithm}")
+        raise CheckpointError(
+            f"checkpoint '{ckpt}' is {meta['algorithm']}, but the run config says {cfg.algorithm}"
+        )
     seed = resume_seed(cfg.seed, meta["num_timesteps"])
     _set_threads(cfg)
     venv = _model_env(cfg, make_vec_env(cfg, env_cfg, seed=seed))
     check_spaces(meta, venv.observation_space, venv.action_space, "the env of this run config")
     if meta["num_timesteps"] >= cfg.total_timesteps and (run_dir / "final_model.zip").is_file():
-        print(f"[carshare-train] '{run_dir}' is complete ({meta['num_timesteps']:,} >= total_timesteps"
-              f" {cfg.total_timesteps:,}); extend it with --total-timesteps N", file=sys.stderr, flush=True)
+        print(
+            f"[carshare-train] '{run_dir}' is complete ({meta['num_timesteps']:,} >= total_timesteps"
+            f" {cfg.total_timesteps:,}); extend it with --total-timesteps N",
+            file=sys.stderr,
+            flush=True,
+        )
         best = run_dir / "best_model.zip"
-        return TrainResult(run_dir=run_dir, num_timesteps=meta["num_timesteps"], last_checkpoint=ckpt,
-                           final_model=run_dir / "final_model.zip", best_model=best if best.is_file() else None,
-                           best_value=_Run(cfg, env_cfg, run_dir).best)
+        return TrainResult(
+            run_dir=run_dir,
+            num_timesteps=meta["num_timesteps"],
+            last_checkpoint=ckpt,
+            final_model=run_dir / "final_model.zip",
+            best_model=best if best.is_file() else None,
+            best_value=_Run(cfg, env_cfg, run_dir).best,
+        )
     cls = algorithm_class(cfg.algorithm)
     hp = cfg.hyperparameters.sb3_kwargs(cfg.algorithm)
     arch = hp.pop("policy_kwargs")
-    model = cls.load(str(ckpt), env=venv, device="cpu", custom_objects=hp)  # config.yaml's hyperparameters apply
+    model = cls.load(
+        str(ckpt), env=venv, device="cpu", custom_objects=hp
+    )  # config.yaml's hyperparameters apply
     _attach(model, venv)
     saved_arch = (model.policy_kwargs or {}).get("net_arch")
     if saved_arch is not None and saved_arch != arch["net_arch"]:
-        raise CheckpointError(f"checkpoint '{ckpt}' has net_arch {saved_arch}, but the run config says {arch['net_arch']}")
+        raise CheckpointError(
+            f"checkpoint '{ckpt}' has net_arch {saved_arch}, but the run config says {arch['net_arch']}"
+        )
     model._last_obs = None  # start fresh episodes (the env copies are new)
     model.set_random_seed(seed)  # torch, numpy, the action space and the episode seeds
     _write_run_files(run_dir, cfg, env_cfg, argv, resumed=True)
@@ -1009,7 +1214,9 @@ def _progress_bar_available() -> bool:
     return sys.stderr.isatty()
 
 
-def _learn(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, model, resumed: bool) -> TrainResult:
+def _learn(
+    cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, model, resumed: bool
+) -> TrainResult:
     from stable_baselines3.common.callbacks import CallbackList
 
     StopOnSignal, EpisodeStats, AtomicCheckpoints, PeriodicEval, Progress = _callbacks()
@@ -1019,9 +1226,18 @@ def _learn(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, model, resu
     stats = EpisodeStats()
     evals = PeriodicEval(run)
     bar = _progress_bar_available() and cfg.progress_every_steps > 0
-    progress = Progress(run, 0 if bar else cfg.progress_every_steps, stats, evals, cfg.total_timesteps)
-    callbacks = CallbackList([StopOnSignal(stop), stats, AtomicCheckpoints(run_dir, cfg.checkpoint_every_steps),
-                              evals, progress])
+    progress = Progress(
+        run, 0 if bar else cfg.progress_every_steps, stats, evals, cfg.total_timesteps
+    )
+    callbacks = CallbackList(
+        [
+            StopOnSignal(stop),
+            stats,
+            AtomicCheckpoints(run_dir, cfg.checkpoint_every_steps),
+            evals,
+            progress,
+        ]
+    )
     remaining = cfg.total_timesteps - model.num_timesteps
     t0 = time.perf_counter()
     n0 = model.num_timesteps
@@ -1029,8 +1245,13 @@ def _learn(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, model, resu
     try:
         with stop:
             if remaining > 0:
-                model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=not resumed,
-                            tb_log_name="run", progress_bar=bar)
+                model.learn(
+                    total_timesteps=remaining,
+                    callback=callbacks,
+                    reset_num_timesteps=not resumed,
+                    tb_log_name="run",
+                    progress_bar=bar,
+                )
             signum = stop.signum
             interrupted = signum is not None
     except KeyboardInterrupt:
@@ -1039,31 +1260,49 @@ def _learn(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, model, resu
         with _SignalsIgnored():
             try:
                 path = save_atomic(model, checkpoint_path(run_dir, model.num_timesteps))
-                print(f"[carshare-train] training failed at step {model.num_timesteps:,}; checkpoint {path};"
-                      f" continue with --resume {run_dir}", file=sys.stderr, flush=True)
+                print(
+                    f"[carshare-train] training failed at step {model.num_timesteps:,}; checkpoint {path};"
+                    f" continue with --resume {run_dir}",
+                    file=sys.stderr,
+                    flush=True,
+                )
             except Exception:  # noqa: BLE001  the original error matters more
                 pass
             model.logger.close()
         raise
     wall = time.perf_counter() - t0
-    result = TrainResult(run_dir=run_dir, num_timesteps=int(model.num_timesteps), interrupted=interrupted,
-                         signum=int(signum) if signum is not None else None)
+    result = TrainResult(
+        run_dir=run_dir,
+        num_timesteps=int(model.num_timesteps),
+        interrupted=interrupted,
+        signum=int(signum) if signum is not None else None,
+    )
     with _SignalsIgnored():
         result.last_checkpoint = save_atomic(model, checkpoint_path(run_dir, model.num_timesteps))
         if interrupted:
-            print(f"[carshare-train] interrupted at step {model.num_timesteps:,}; checkpoint"
-                  f" {result.last_checkpoint}; continue with --resume {run_dir}", file=sys.stderr, flush=True)
+            print(
+                f"[carshare-train] interrupted at step {model.num_timesteps:,}; checkpoint"
+                f" {result.last_checkpoint}; continue with --resume {run_dir}",
+                file=sys.stderr,
+                flush=True,
+            )
         else:
             result.final_model = save_atomic(model, run_dir / "final_model.zip")
             if cfg.evaluation.seeds and evals.last_step != model.num_timesteps:
                 t_ev = time.perf_counter()
                 run.evaluate(model, model.logger)
                 evals.time_s += time.perf_counter() - t_ev
-        env_s = model.get_env().unwrapped.env_step_time_s if model.get_env() is not None else float("nan")
+        env_s = (
+            model.get_env().unwrapped.env_step_time_s
+            if model.get_env() is not None
+            else float("nan")
+        )
         result.timing = {
-            "wall_s": wall, "steps": int(model.num_timesteps - n0),
+            "wall_s": wall,
+            "steps": int(model.num_timesteps - n0),
             "steps_per_s": (model.num_timesteps - n0) / max(wall, 1e-9),
-            "env_step_fraction": env_s / max(wall, 1e-9), "train_fraction": progress.train_s / max(wall, 1e-9),
+            "env_step_fraction": env_s / max(wall, 1e-9),
+            "train_fraction": progress.train_s / max(wall, 1e-9),
             "eval_fraction": evals.time_s / max(wall, 1e-9),
         }
         model.logger.record("time/total_timesteps", int(model.num_timesteps))
@@ -1072,22 +1311,32 @@ def _learn(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, model, resu
         best = run_dir / "best_model.zip"
         result.best_model = best if best.is_file() else None
         result.best_value = run.best
-        summary = {"num_timesteps": result.num_timesteps, "interrupted": interrupted, "best_metric": cfg.evaluation.metric,
-                   "primary_metric": cfg.primary_metric,
-                   "best_value": _finite(run.best) if run.best is not None else None, "last_session": result.timing}
+        summary = {
+            "num_timesteps": result.num_timesteps,
+            "interrupted": interrupted,
+            "best_metric": cfg.evaluation.metric,
+            "primary_metric": cfg.primary_metric,
+            "best_value": _finite(run.best) if run.best is not None else None,
+            "last_session": result.timing,
+        }
         _atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
         _write_learning_curve(run_dir)
     if not interrupted:
-        print(f"[carshare-train] done: {model.num_timesteps:,} steps in {wall:.0f} s"
-              f" ({result.timing['steps_per_s']:.0f} steps/s); outputs in {run_dir}/", file=sys.stderr, flush=True)
+        print(
+            f"[carshare-train] done: {model.num_timesteps:,} steps in {wall:.0f} s"
+            f" ({result.timing['steps_per_s']:.0f} steps/s); outputs in {run_dir}/",
+            file=sys.stderr,
+            flush=True,
+        )
     return result
 
 
 # ====================================================================== independent policies
 
 
-def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, argv,
-                       resume_from: Path | None = None) -> TrainResult:
+def _train_independent(
+    cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path, argv, resume_from: Path | None = None
+) -> TrainResult:
     """One model per CAV, trained in round-robin rounds (``policy_sharing: independent``).
 
     Round ``r`` trains CAV ``k = r mod n``: model ``k`` collects one rollout
@@ -1116,8 +1365,14 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
         for k in range(n):
             view = SingleCavVecEnv(base, k, {})
             env = _model_env(cfg, view)
-            model = cls("MultiInputPolicy", env, seed=(cfg.seed + k) % 2**32, device="cpu", verbose=0,
-                        **cfg.hyperparameters.sb3_kwargs(cfg.algorithm))
+            model = cls(
+                "MultiInputPolicy",
+                env,
+                seed=(cfg.seed + k) % 2**32,
+                device="cpu",
+                verbose=0,
+                **cfg.hyperparameters.sb3_kwargs(cfg.algorithm),
+            )
             _attach(model, env)
             models.append(model)
             views.append(view)
@@ -1127,7 +1382,9 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
         done = sum(m["num_timesteps"] for m in metas)
         for f, meta in zip(files, metas):
             if meta["algorithm"] != cfg.algorithm:
-                raise CheckpointError(f"checkpoint '{f}' is {meta['algorithm']}, but the run config says {cfg.algorithm}")
+                raise CheckpointError(
+                    f"checkpoint '{f}' is {meta['algorithm']}, but the run config says {cfg.algorithm}"
+                )
         state_path = resume_from / STATE_FILE
         if state_path.is_file():
             try:
@@ -1140,38 +1397,60 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
         base = make_vec_env(cfg, env_cfg, seed=seed)
         n = base.n_agents
         if len(files) != n:
-            raise CheckpointError(f"checkpoint '{resume_from}' holds {len(files)} CAV models, but the env of this run"
-                                  f" config has {n} CAVs (fleet.n_cavs)")
+            raise CheckpointError(
+                f"checkpoint '{resume_from}' holds {len(files)} CAV models, but the env of this run"
+                f" config has {n} CAVs (fleet.n_cavs)"
+            )
         final = run_dir / "final_model"
         if done >= cfg.total_timesteps and model_set_files(final):
-            print(f"[carshare-train] '{run_dir}' is complete ({done:,} >= total_timesteps {cfg.total_timesteps:,});"
-                  " extend it with --total-timesteps N", file=sys.stderr, flush=True)
+            print(
+                f"[carshare-train] '{run_dir}' is complete ({done:,} >= total_timesteps {cfg.total_timesteps:,});"
+                " extend it with --total-timesteps N",
+                file=sys.stderr,
+                flush=True,
+            )
             best = run_dir / "best_model"
-            return TrainResult(run_dir=run_dir, num_timesteps=done, last_checkpoint=resume_from, final_model=final,
-                               best_model=best if best.is_dir() else None, best_value=_Run(cfg, env_cfg, run_dir).best)
+            return TrainResult(
+                run_dir=run_dir,
+                num_timesteps=done,
+                last_checkpoint=resume_from,
+                final_model=final,
+                best_model=best if best.is_dir() else None,
+                best_value=_Run(cfg, env_cfg, run_dir).best,
+            )
         hp = cfg.hyperparameters.sb3_kwargs(cfg.algorithm)
         arch = hp.pop("policy_kwargs")
         models, views = [], []
         for k, (f, meta) in enumerate(zip(files, metas)):
             view = SingleCavVecEnv(base, k, {})
-            check_spaces(meta, view.observation_space, view.action_space, "the env of this run config")
+            check_spaces(
+                meta, view.observation_space, view.action_space, "the env of this run config"
+            )
             env = _model_env(cfg, view)
-            model = cls.load(str(f), env=env, device="cpu", custom_objects=hp)  # config.yaml's hyperparameters apply
+            model = cls.load(
+                str(f), env=env, device="cpu", custom_objects=hp
+            )  # config.yaml's hyperparameters apply
             _attach(model, env)
             saved_arch = (model.policy_kwargs or {}).get("net_arch")
             if saved_arch is not None and saved_arch != arch["net_arch"]:
-                raise CheckpointError(f"checkpoint '{f}' has net_arch {saved_arch}, but the run config says"
-                                      f" {arch['net_arch']}")
+                raise CheckpointError(
+                    f"checkpoint '{f}' has net_arch {saved_arch}, but the run config says"
+                    f" {arch['net_arch']}"
+                )
             model._last_obs = None  # start fresh episodes (the env copies are new)
             models.append(model)
             views.append(view)
-        for k, model in enumerate(models):  # torch / numpy / action spaces; the last call sets the global RNGs
+        for k, model in enumerate(
+            models
+        ):  # torch / numpy / action spaces; the last call sets the global RNGs
             model.set_random_seed((seed + k) % 2**32)
 
     def actor(model):
         if cfg.algorithm == "maskable_ppo":
             return lambda obs, masks: model.predict(obs, action_masks=masks, deterministic=False)[0]
-        return lambda obs, masks: model.predict(obs, deterministic=False)[0]  # masked picks become no-ops
+        return lambda obs, masks: model.predict(obs, deterministic=False)[
+            0
+        ]  # masked picks become no-ops
 
     for k, view in enumerate(views):
         view.others = {j: actor(models[j]) for j in range(n) if j != k}
@@ -1189,7 +1468,11 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
         return sum(int(m.num_timesteps) for m in models)
 
     def state() -> dict[str, Any]:
-        return {"round": r, "num_timesteps": total(), "per_cav_timesteps": [int(m.num_timesteps) for m in models]}
+        return {
+            "round": r,
+            "num_timesteps": total(),
+            "per_cav_timesteps": [int(m.num_timesteps) for m in models],
+        }
 
     def next_mark(every: int) -> int | None:
         return (total() // every + 1) * every if every else None
@@ -1207,9 +1490,15 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
             while total() < cfg.total_timesteps and stop.signum is None:
                 k = r % n
                 model = models[k]
-                model._last_obs = None  # the view hands over the running episodes' current observations
-                model.learn(total_timesteps=chunk, callback=[StopOnSignal(stop), stats[k]], reset_num_timesteps=False,
-                            tb_log_name=f"cav_{k}")
+                model._last_obs = (
+                    None  # the view hands over the running episodes' current observations
+                )
+                model.learn(
+                    total_timesteps=chunk,
+                    callback=[StopOnSignal(stop), stats[k]],
+                    reset_num_timesteps=False,
+                    tb_log_name=f"cav_{k}",
+                )
                 r += 1
                 if stop.signum is not None:
                     break
@@ -1224,8 +1513,10 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
                     next_ev = next_mark(ev_every)
                 if next_pr is not None and total() >= next_pr:
                     wall = max(time.perf_counter() - t0, 1e-9)
-                    msg = (f"[carshare-train] step {total():,}/{cfg.total_timesteps:,} (round {r}, {n} CAV models)"
-                           f"  {(total() - n0) / wall:.0f} steps/s")
+                    msg = (
+                        f"[carshare-train] step {total():,}/{cfg.total_timesteps:,} (round {r}, {n} CAV models)"
+                        f"  {(total() - n0) / wall:.0f} steps/s"
+                    )
                     if run.best is not None:
                         msg += f"  best {cfg.evaluation.metric} {run.best:.3g}"
                     print(msg, file=sys.stderr, flush=True)
@@ -1238,21 +1529,33 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
         with _SignalsIgnored():
             try:
                 path = save_model_set(models, checkpoint_dir(run_dir, total()), state())
-                print(f"[carshare-train] training failed at step {total():,}; checkpoint {path};"
-                      f" continue with --resume {run_dir}", file=sys.stderr, flush=True)
+                print(
+                    f"[carshare-train] training failed at step {total():,}; checkpoint {path};"
+                    f" continue with --resume {run_dir}",
+                    file=sys.stderr,
+                    flush=True,
+                )
             except Exception:  # noqa: BLE001  the original error matters more
                 pass
             for m in models:
                 m.logger.close()
         raise
     wall = time.perf_counter() - t0
-    result = TrainResult(run_dir=run_dir, num_timesteps=total(), interrupted=interrupted,
-                         signum=int(signum) if signum is not None else None)
+    result = TrainResult(
+        run_dir=run_dir,
+        num_timesteps=total(),
+        interrupted=interrupted,
+        signum=int(signum) if signum is not None else None,
+    )
     with _SignalsIgnored():
         result.last_checkpoint = save_model_set(models, checkpoint_dir(run_dir, total()), state())
         if interrupted:
-            print(f"[carshare-train] interrupted at step {total():,}; checkpoint {result.last_checkpoint};"
-                  f" continue with --resume {run_dir}", file=sys.stderr, flush=True)
+            print(
+                f"[carshare-train] interrupted at step {total():,}; checkpoint {result.last_checkpoint};"
+                f" continue with --resume {run_dir}",
+                file=sys.stderr,
+                flush=True,
+            )
         else:
             result.final_model = save_model_set(models, run_dir / "final_model")
             if cfg.evaluation.seeds and last_eval != total():
@@ -1260,8 +1563,11 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
                 run.evaluate(models, models[0].logger)
                 eval_s += time.perf_counter() - t_ev
         result.timing = {
-            "wall_s": wall, "steps": total() - n0, "steps_per_s": (total() - n0) / max(wall, 1e-9),
-            "env_step_fraction": base.env_step_time_s / max(wall, 1e-9), "eval_fraction": eval_s / max(wall, 1e-9),
+            "wall_s": wall,
+            "steps": total() - n0,
+            "steps_per_s": (total() - n0) / max(wall, 1e-9),
+            "env_step_fraction": base.env_step_time_s / max(wall, 1e-9),
+            "eval_fraction": eval_s / max(wall, 1e-9),
             "rounds": r - r0,
         }
         for m in models:
@@ -1272,12 +1578,22 @@ def _train_independent(cfg: TrainConfig, env_cfg: CarShareConfig, run_dir: Path,
         best = run_dir / "best_model"
         result.best_model = best if best.is_dir() else None
         result.best_value = run.best
-        summary = {"num_timesteps": result.num_timesteps, "per_cav_timesteps": [int(m.num_timesteps) for m in models],
-                   "policy_sharing": "independent", "interrupted": interrupted, "best_metric": cfg.evaluation.metric,
-                   "best_value": _finite(run.best) if run.best is not None else None, "last_session": result.timing}
+        summary = {
+            "num_timesteps": result.num_timesteps,
+            "per_cav_timesteps": [int(m.num_timesteps) for m in models],
+            "policy_sharing": "independent",
+            "interrupted": interrupted,
+            "best_metric": cfg.evaluation.metric,
+            "best_value": _finite(run.best) if run.best is not None else None,
+            "last_session": result.timing,
+        }
         _atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
         _write_learning_curve(run_dir)
     if not interrupted:
-        print(f"[carshare-train] done: {total():,} steps ({n} CAV models, {r} rounds) in {wall:.0f} s"
-              f" ({result.timing['steps_per_s']:.0f} steps/s); outputs in {run_dir}/", file=sys.stderr, flush=True)
+        print(
+            f"[carshare-train] done: {total():,} steps ({n} CAV models, {r} rounds) in {wall:.0f} s"
+            f" ({result.timing['steps_per_s']:.0f} steps/s); outputs in {run_dir}/",
+            file=sys.stderr,
+            flush=True,
+        )
     return result

@@ -45,15 +45,21 @@ def resolve(cfg, env_cfg: CarShareConfig):
     if cfg.primary_metric is not None:
         direction = metric_direction(cfg.primary_metric)
         if direction == "none":
-            raise ConfigError(f"invalid training config: primary_metric '{cfg.primary_metric}' has no direction"
-                              " (better is neither higher nor lower); choose another metric")
+            raise ConfigError(
+                f"invalid training config: primary_metric '{cfg.primary_metric}' has no direction"
+                " (better is neither higher nor lower); choose another metric"
+            )
         mode = "max" if direction == "higher" else "min"
         if "metric" in ev.model_fields_set and ev.metric != cfg.primary_metric:
-            raise ConfigError(f"invalid training config: evaluation.metric '{ev.metric}' differs from primary_metric"
-                              f" '{cfg.primary_metric}'; give only primary_metric")
+            raise ConfigError(
+                f"invalid training config: evaluation.metric '{ev.metric}' differs from primary_metric"
+                f" '{cfg.primary_metric}'; give only primary_metric"
+            )
         if "mode" in ev.model_fields_set and ev.mode != mode:
-            raise ConfigError(f"invalid training config: evaluation.mode '{ev.mode}' contradicts primary_metric"
-                              f" '{cfg.primary_metric}' (better is {direction}: mode {mode})")
+            raise ConfigError(
+                f"invalid training config: evaluation.mode '{ev.mode}' contradicts primary_metric"
+                f" '{cfg.primary_metric}' (better is {direction}: mode {mode})"
+            )
         update.update(metric=cfg.primary_metric, mode=mode)
     if ev.baseline is not None:
         from carshare_env.evaluation.policy import PolicyError, make_policy
@@ -65,16 +71,20 @@ def resolve(cfg, env_cfg: CarShareConfig):
     task = env_cfg.task
     if task is not None:
         if cfg.primary_metric is None:
-            raise ConfigError(f"invalid training config: scenario '{cfg.scenario}' is the benchmark task {task.id};"
-                              " declare primary_metric (e.g. total_tasks or congestion.peak_mean_aoi_s) before training")
+            raise ConfigError(
+                f"invalid training config: scenario '{cfg.scenario}' is the benchmark task {task.id};"
+                " declare primary_metric (e.g. total_tasks or congestion.peak_mean_aoi_s) before training"
+            )
         val = task.seeds.validation
         if "seeds" in ev.model_fields_set:
             outside = [s for s in ev.seeds if range_of(env_cfg, s) != "validation"]
             if outside:
                 names = sorted({range_of(env_cfg, s) or "no range" for s in outside})
-                raise ConfigError(f"invalid training config: evaluation.seeds {outside[:5]} lie outside"
-                                  f" task.seeds.validation [{val.start}, {val.stop}) ({', '.join(names)}); on a task"
-                                  " checkpoints are selected on validation seeds only")
+                raise ConfigError(
+                    f"invalid training config: evaluation.seeds {outside[:5]} lie outside"
+                    f" task.seeds.validation [{val.start}, {val.stop}) ({', '.join(names)}); on a task"
+                    " checkpoints are selected on validation seeds only"
+                )
         else:
             update["seeds"] = tuple(validation_seeds(env_cfg, ev.validation_seeds))
     if not update:
@@ -92,6 +102,8 @@ def paired_entry(paired: Mapping[str, Any] | None, label: str, metric: str) -> d
     if node is None:
         return None
     if tail:
-        node = (node.get("service") if head == "service" else (node.get("phases") or {}).get(head)) or {}
+        node = (
+            node.get("service") if head == "service" else (node.get("phases") or {}).get(head)
+        ) or {}
         return node.get(tail)
     return node.get(metric)

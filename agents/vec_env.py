@@ -50,7 +50,9 @@ from carshare_env.envs.rewards import COMPONENTS
 ROLE_KEY = "role"
 
 
-def episode_seed(base_seed: int, copy_index: int, episode_index: int, seed_range: SeedRange | None = None) -> int:
+def episode_seed(
+    base_seed: int, copy_index: int, episode_index: int, seed_range: SeedRange | None = None
+) -> int:
     """The reset seed of episode ``episode_index`` of env copy ``copy_index``: in ``seed_range``
     (``[start, stop)``, a task's train range) if given, else the 32-bit value of earlier releases."""
     entropy = (base_seed, copy_index, episode_index)
@@ -69,16 +71,29 @@ class CarShareVecEnv(VecEnv):
     """
 
     def __init__(
-        self, scenario: str = "paper_campus", n_envs: int = 1, overrides: Mapping[str, Any] | None = None,
-        max_cycles: int | None = None, seed: int | None = 0, role_features: bool = False,
-        config: CarShareConfig | None = None, seed_range: SeedRange | None = None,
+        self,
+        scenario: str = "paper_campus",
+        n_envs: int = 1,
+        overrides: Mapping[str, Any] | None = None,
+        max_cycles: int | None = None,
+        seed: int | None = 0,
+        role_features: bool = False,
+        config: CarShareConfig | None = None,
+        seed_range: SeedRange | None = None,
     ) -> None:
         if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
             raise ValueError(f"n_envs must be a positive int, got {n_envs!r}")
         self.config = load_config(config if config is not None else scenario, overrides or None)
-        self.envs = [CarShareParallelEnv(config=self.config, max_cycles=max_cycles) for _ in range(int(n_envs))]
+        self.envs = [
+            CarShareParallelEnv(config=self.config, max_cycles=max_cycles)
+            for _ in range(int(n_envs))
+        ]
         self.n_copies = len(self.envs)
-        self.seed_range = tuple(int(x) for x in seed_range) if seed_range is not None else train_range(self.config)
+        self.seed_range = (
+            tuple(int(x) for x in seed_range)
+            if seed_range is not None
+            else train_range(self.config)
+        )
         self.agents = list(self.envs[0].possible_agents)
         self.n_agents = len(self.agents)
         self.role_features = bool(role_features)
@@ -90,11 +105,15 @@ class CarShareVecEnv(VecEnv):
         act_space = self.envs[0].action_space(self.agents[0])
         n = self.n_copies * self.n_agents
         self._keys = tuple(base.spaces)  # the env's own keys (vector or graph observations)
-        self._buf = {k: np.zeros((n, *obs_space[k].shape), obs_space[k].dtype) for k in obs_space.spaces}
+        self._buf = {
+            k: np.zeros((n, *obs_space[k].shape), obs_space[k].dtype) for k in obs_space.spaces
+        }
         if self.role_features:
             self._buf[ROLE_KEY][np.arange(n), np.arange(n) % self.n_agents] = 1.0
         self._actions = np.zeros(n, np.int64)
-        self._base_seed = int(seed) if seed is not None else int(np.random.SeedSequence().generate_state(1)[0])
+        self._base_seed = (
+            int(seed) if seed is not None else int(np.random.SeedSequence().generate_state(1)[0])
+        )
         self._episode_index = np.zeros(self.n_copies, np.int64)
         self._current_seed = np.zeros(self.n_copies, np.uint64)  # task seeds may reach 2**63 - 1
         self._ep_return = np.zeros(n, np.float64)
@@ -109,7 +128,9 @@ class CarShareVecEnv(VecEnv):
     def _rows(self, c: int) -> slice:
         return slice(c * self.n_agents, (c + 1) * self.n_agents)
 
-    def _write_obs(self, c: int, obs: Mapping[str, Any], infos: Mapping[str, Mapping[str, Any]]) -> None:
+    def _write_obs(
+        self, c: int, obs: Mapping[str, Any], infos: Mapping[str, Mapping[str, Any]]
+    ) -> None:
         base = c * self.n_agents
         for k, agent in enumerate(self.agents):
             o = with_mask(obs[agent], infos[agent])
@@ -147,7 +168,9 @@ class CarShareVecEnv(VecEnv):
     def step_async(self, actions: np.ndarray) -> None:
         acts = np.asarray(actions)
         if acts.size != self.num_envs:
-            raise ValueError(f"expected {self.num_envs} actions (copies x CAVs), got shape {acts.shape}")
+            raise ValueError(
+                f"expected {self.num_envs} actions (copies x CAVs), got shape {acts.shape}"
+            )
         self._actions = acts.reshape(self.num_envs).astype(np.int64)
 
     def step_wait(self):
@@ -181,11 +204,18 @@ class CarShareVecEnv(VecEnv):
             elapsed = time.time() - self._ep_start[c]
             for k in range(self.n_agents):
                 i = base + k
-                infos[i]["terminal_observation"] = {key: self._buf[key][i].copy() for key in self._buf}
+                infos[i]["terminal_observation"] = {
+                    key: self._buf[key][i].copy() for key in self._buf
+                }
                 infos[i]["TimeLimit.truncated"] = truncated
                 infos[i]["episode"] = {
-                    "r": float(self._ep_return[i]), "l": int(self._ep_len[c]), "t": round(float(elapsed), 6),
-                    **{f"reward_{name}": float(v) for name, v in zip(COMPONENTS, self._ep_components[i])},
+                    "r": float(self._ep_return[i]),
+                    "l": int(self._ep_len[c]),
+                    "t": round(float(elapsed), 6),
+                    **{
+                        f"reward_{name}": float(v)
+                        for name, v in zip(COMPONENTS, self._ep_components[i])
+                    },
                 }
             infos[base]["carshare_episode"] = stats
             dones[base : base + self.n_agents] = True
@@ -232,13 +262,18 @@ class CarShareVecEnv(VecEnv):
         for c in sorted(set(self._copies(indices))):
             setattr(self.envs[c], attr_name, value)
 
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+    def env_method(
+        self, method_name: str, *method_args, indices=None, **method_kwargs
+    ) -> list[Any]:
         """``action_masks`` gives each slot's mask; any other method is called on each slot's env copy."""
         idx = list(self._get_indices(indices))
         if method_name == "action_masks":
             masks = self.action_masks()
             return [masks[i] for i in idx]
-        return [getattr(self.envs[int(i) // self.n_agents], method_name)(*method_args, **method_kwargs) for i in idx]
+        return [
+            getattr(self.envs[int(i) // self.n_agents], method_name)(*method_args, **method_kwargs)
+            for i in idx
+        ]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
@@ -326,12 +361,16 @@ class SingleCavVecEnv(VecEnv):
         for c in self._get_indices(indices):
             setattr(self.base.envs[int(c)], attr_name, value)
 
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+    def env_method(
+        self, method_name: str, *method_args, indices=None, **method_kwargs
+    ) -> list[Any]:
         idx = list(self._get_indices(indices))
         if method_name == "action_masks":
             masks = self.action_masks()
             return [masks[i] for i in idx]
-        return [getattr(self.base.envs[int(c)], method_name)(*method_args, **method_kwargs) for c in idx]
+        return [
+            getattr(self.base.envs[int(c)], method_name)(*method_args, **method_kwargs) for c in idx
+        ]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]

@@ -36,5 +36,14 @@ def register() -> None:
 
 register()
 
-__all__ = ["AoIPatrol", "AoIShortestPath", "BASELINES", "FreeFlowShortestPath", "OracleShortestPath",
-           "PerfectInfoAoIShortestPath", "RandomPolicy", "ShortestPath", "register"]
+__all__ = [
+    "AoIPatrol",
+    "AoIShortestPath",
+    "BASELINES",
+    "FreeFlowShortestPath",
+    "OracleShortestPath",
+    "PerfectInfoAoIShortestPath",
+    "RandomPolicy",
+    "ShortestPath",
+    "register",
+]

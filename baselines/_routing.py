@@ -22,11 +22,22 @@ class RoutingPolicy(ABC):
     def reset(self, seed: int | None = None) -> None:  # noqa: B027 - optional hook, deterministic policies keep no state
         """Called by the evaluator at each episode start."""
 
-    def predict(self, observation, state=None, episode_start=None, deterministic=True, *, env=None, agents=None):
+    def predict(
+        self,
+        observation,
+        state=None,
+        episode_start=None,
+        deterministic=True,
+        *,
+        env=None,
+        agents=None,
+    ):
         masks = action_mask(observation)
         actions = np.zeros(len(masks), dtype=np.int64)
         if env is None or agents is None:
-            raise PolicyError(f"{type(self).__name__} reads the twin: call predict(..., env=env, agents=agents)")
+            raise PolicyError(
+                f"{type(self).__name__} reads the twin: call predict(..., env=env, agents=agents)"
+            )
         sim = env.sim
         cavs = np.array([env.possible_agents.index(a) for a in agents], dtype=np.int64)
         phase = sim.fleet.phase[cavs]
@@ -54,5 +65,7 @@ class StaticWeightsPolicy(RoutingPolicy):
     def slot_costs(self, sim, cavs, phase):
         w = self.weights(sim)
         targets = sim.fleet.target()[cavs]
-        cost, _ = sim.router.slot_costs(sim.net.edge_dst[sim.cav_edge[cavs]], sim.cav_edge[cavs], targets, w)
+        cost, _ = sim.router.slot_costs(
+            sim.net.edge_dst[sim.cav_edge[cavs]], sim.cav_edge[cavs], targets, w
+        )
         return cost

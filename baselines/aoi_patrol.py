@@ -26,11 +26,18 @@ from carshare_env.evaluation.policy import PolicyError
 
 
 class AoIPatrol:
-    def __init__(self, slack_fraction: float = 0.2, slack_s: float = 30.0, candidates: int = 8,
-                 min_aoi_s: float = 30.0) -> None:
+    def __init__(
+        self,
+        slack_fraction: float = 0.2,
+        slack_s: float = 30.0,
+        candidates: int = 8,
+        min_aoi_s: float = 30.0,
+    ) -> None:
         self.slack_fraction, self.slack_s = float(slack_fraction), float(slack_s)
         self.candidates, self.min_aoi_s = int(candidates), float(min_aoi_s)
-        self._deadline: dict[int, tuple[float, float]] = {}  # cav -> (task start, latest arrival [s])
+        self._deadline: dict[
+            int, tuple[float, float]
+        ] = {}  # cav -> (task start, latest arrival [s])
 
     def reset(self, seed: int | None = None) -> None:
         self._deadline = {}
@@ -50,7 +57,16 @@ class AoIPatrol:
         cost = np.where(mask[1 : 1 + cost.shape[1]] == 1, cost[0], np.inf)
         return 1 + int(np.argmin(cost)) if np.isfinite(cost).any() else 0
 
-    def predict(self, observation, state=None, episode_start=None, deterministic=True, *, env=None, agents=None):
+    def predict(
+        self,
+        observation,
+        state=None,
+        episode_start=None,
+        deterministic=True,
+        *,
+        env=None,
+        agents=None,
+    ):
         masks = np.asarray(observation["action_mask"])
         actions = np.zeros(len(masks), dtype=np.int64)
         if env is None or agents is None:
@@ -69,7 +85,9 @@ class AoIPatrol:
             elif ph == TO_PICKUP:
                 pickup = int(f.pickup[cav])
                 heads, _ = self._stalest(sim, here, self.candidates)
-                to_pickup = sim.cost_rows(beta, np.array([pickup]), need=np.array([[here, *heads]]))[0]
+                to_pickup = sim.cost_rows(
+                    beta, np.array([pickup]), need=np.array([[here, *heads]])
+                )[0]
                 start = float(f.task_start_s[cav])
                 if self._deadline.get(cav, (None,))[0] != start:
                     budget = to_pickup[here] * (1.0 + self.slack_fraction) + self.slack_s
@@ -77,7 +95,10 @@ class AoIPatrol:
                 left = self._deadline[cav][1] - sim.t
                 target = pickup
                 if len(heads):
-                    via = sim.cost_rows(beta, heads, need=np.full((len(heads), 1), here))[:, here] + to_pickup[heads]
+                    via = (
+                        sim.cost_rows(beta, heads, need=np.full((len(heads), 1), here))[:, here]
+                        + to_pickup[heads]
+                    )
                     ok = np.flatnonzero(via <= left)
                     if len(ok):
                         target = int(heads[ok[0]])

@@ -18,6 +18,10 @@ class AoIShortestPath(RoutingPolicy):
         self.beta = beta  # None: the scenario's routing.beta
 
     def slot_costs(self, sim, cavs, phase):
-        beta = (sim.cfg.routing.beta if self.beta is None else self.beta) if phase == TO_PICKUP else 0.0
+        beta = (
+            (sim.cfg.routing.beta if self.beta is None else self.beta)
+            if phase == TO_PICKUP
+            else 0.0
+        )
         cost, _ = sim.slot_costs(cavs, beta)
         return cost

@@ -30,9 +30,15 @@ def measure(scenario: str, sim_s: float, seed: int = 0, overrides: dict | None =
     sim.run(until_s=end)
     wall = time.perf_counter() - t0
     return {
-        "scenario": scenario, "edges": sim.net.num_edges, "cavs": sim.n_cavs,
-        "vehicles": int(sim.traffic.veh.active.sum()), "build_s": build, "reset_s": reset,
-        "sim_s": sim.t, "wall_s": wall, "sim_s_per_wall_s": sim.t / wall,
+        "scenario": scenario,
+        "edges": sim.net.num_edges,
+        "cavs": sim.n_cavs,
+        "vehicles": int(sim.traffic.veh.active.sum()),
+        "build_s": build,
+        "reset_s": reset,
+        "sim_s": sim.t,
+        "wall_s": wall,
+        "sim_s_per_wall_s": sim.t / wall,
         "backend": cfg.traffic.backend,
     }
 
@@ -45,9 +51,15 @@ def micro_vs_meso(scenario: str = "paper_campus", sim_s: float = 300.0, seed: in
     micro = measure(scenario, sim_s, seed, {"traffic": {"backend": "micro"}})
     cfg = load_config(scenario, {"traffic": {"backend": "micro"}})
     n_sub = max(1, round(cfg.traffic.dt_s / cfg.traffic.micro.step_s))
-    micro["vehicle_updates_per_s"] = micro["vehicles"] * n_sub * (micro["sim_s"] / cfg.traffic.dt_s) / micro["wall_s"]
+    micro["vehicle_updates_per_s"] = (
+        micro["vehicles"] * n_sub * (micro["sim_s"] / cfg.traffic.dt_s) / micro["wall_s"]
+    )
     return {
-        "scenario": scenario, "sim_s": sim_s, "seed": seed, "meso": meso, "micro": micro,
+        "scenario": scenario,
+        "sim_s": sim_s,
+        "seed": seed,
+        "meso": meso,
+        "micro": micro,
         "micro_slowdown": meso["sim_s_per_wall_s"] / micro["sim_s_per_wall_s"],
     }
 
@@ -57,7 +69,9 @@ def main() -> None:
     ap.add_argument("--sim-s", type=float, default=300.0, help="simulated seconds per scenario")
     ap.add_argument("--scenarios", default=",".join(scenario_names()))
     ap.add_argument("--out", default=str(Path(__file__).with_name("results_core.json")))
-    ap.add_argument("--no-micro", action="store_true", help="skip the micro backend row (needs highway-env)")
+    ap.add_argument(
+        "--no-micro", action="store_true", help="skip the micro backend row (needs highway-env)"
+    )
     args = ap.parse_args()
     rows = [measure(s, args.sim_s) for s in args.scenarios.split(",")]
     micro = None
@@ -71,11 +85,15 @@ def main() -> None:
             rows.append({**micro["micro"], "scenario": "paper_campus (micro)"})
     print(f"{'scenario':<14}{'edges':>8}{'CAVs':>6}{'veh':>7}{'build s':>9}{'sim s/wall s':>14}")
     for r in rows:
-        print(f"{r['scenario']:<14}{r['edges']:>8}{r['cavs']:>6}{r['vehicles']:>7}{r['build_s']:>9.2f}"
-              f"{r['sim_s_per_wall_s']:>14.1f}")
+        print(
+            f"{r['scenario']:<14}{r['edges']:>8}{r['cavs']:>6}{r['vehicles']:>7}{r['build_s']:>9.2f}"
+            f"{r['sim_s_per_wall_s']:>14.1f}"
+        )
     if micro is not None:
-        print(f"micro backend: {micro['micro_slowdown']:.0f}x slower than meso on paper_campus"
-              f" ({micro['micro']['vehicle_updates_per_s']:,.0f} vehicle updates/s)")
+        print(
+            f"micro backend: {micro['micro_slowdown']:.0f}x slower than meso on paper_campus"
+            f" ({micro['micro']['vehicle_updates_per_s']:,.0f} vehicle updates/s)"
+        )
     doc = {"numpy": np.__version__, "rows": rows}
     if micro is not None:
         doc["micro_vs_meso"] = micro

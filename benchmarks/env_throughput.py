@@ -92,21 +92,33 @@ def main() -> None:
         sim_s = env.sim.t
         empty, _ = run(EmptyParallelEnv(env), steps)
         row = {
-            "scenario": scen, "agents": len(env.possible_agents), "steps": steps,
-            "steps_per_s": 1.0 / per_step, "agent_steps_per_s": agent_steps / (per_step * steps),
-            "empty_steps_per_s": 1.0 / empty, "ratio_to_empty": per_step / empty,
+            "scenario": scen,
+            "agents": len(env.possible_agents),
+            "steps": steps,
+            "steps_per_s": 1.0 / per_step,
+            "agent_steps_per_s": agent_steps / (per_step * steps),
+            "empty_steps_per_s": 1.0 / empty,
+            "ratio_to_empty": per_step / empty,
             "sim_s_in_last_episode": sim_s,
         }
         if peer is not None:
             row["simple_spread_steps_per_s"] = 1.0 / peer
             row["ratio_to_simple_spread"] = per_step / peer
         rows.append(row)
-    print(f"{'scenario':<14}{'agents':>7}{'steps/s':>10}{'agent-steps/s':>15}{'empty steps/s':>15}"
-          f"{'x empty':>9}{'x simple_spread':>17}")
+    print(
+        f"{'scenario':<14}{'agents':>7}{'steps/s':>10}{'agent-steps/s':>15}{'empty steps/s':>15}"
+        f"{'x empty':>9}{'x simple_spread':>17}"
+    )
     for r in rows:
-        ss = f"{r['ratio_to_simple_spread']:>17.2f}" if "ratio_to_simple_spread" in r else f"{'n/a':>17}"
-        print(f"{r['scenario']:<14}{r['agents']:>7}{r['steps_per_s']:>10.0f}{r['agent_steps_per_s']:>15.0f}"
-              f"{r['empty_steps_per_s']:>15.0f}{r['ratio_to_empty']:>9.1f}{ss}")
+        ss = (
+            f"{r['ratio_to_simple_spread']:>17.2f}"
+            if "ratio_to_simple_spread" in r
+            else f"{'n/a':>17}"
+        )
+        print(
+            f"{r['scenario']:<14}{r['agents']:>7}{r['steps_per_s']:>10.0f}{r['agent_steps_per_s']:>15.0f}"
+            f"{r['empty_steps_per_s']:>15.0f}{r['ratio_to_empty']:>9.1f}{ss}"
+        )
     Path(args.out).write_text(json.dumps(rows, indent=2))
 
 

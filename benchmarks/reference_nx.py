@@ -48,10 +48,19 @@ class ReferenceSim:
         for e in range(net.num_edges):
             u, v = int(net.edge_src[e]), int(net.edge_dst[e])
             g.add_edge(
-                u, v, length=float(net.length_m[e]), v_free=float(net.speed_mps[e]), lanes=float(net.lanes[e]),
-                k_max=float(net.k_max_vpm[e]), k_hat=0.0, u_prime=0.0, bearing=float(net.bearing_deg[e]),
+                u,
+                v,
+                length=float(net.length_m[e]),
+                v_free=float(net.speed_mps[e]),
+                lanes=float(net.lanes[e]),
+                k_max=float(net.k_max_vpm[e]),
+                k_hat=0.0,
+                u_prime=0.0,
+                bearing=float(net.bearing_deg[e]),
             )
-        self.xy = {i: (float(net.node_xy[i, 0]), float(net.node_xy[i, 1])) for i in range(net.num_nodes)}
+        self.xy = {
+            i: (float(net.node_xy[i, 0]), float(net.node_xy[i, 1])) for i in range(net.num_nodes)
+        }
         self.dt = cfg.traffic.dt_s
         self.t = 0.0
         for _, d in self.edges():
@@ -60,13 +69,25 @@ class ReferenceSim:
         for rsu in cfg.sensing.rsus:
             if rsu.range_m is not None and rsu.node is not None:
                 p = self.xy[net.node_index(rsu.node)]
-                self.rsu_edges |= {uv for uv, _ in self.edges() if self.seg_dist(p, uv) <= rsu.range_m}
+                self.rsu_edges |= {
+                    uv for uv, _ in self.edges() if self.seg_dist(p, uv) <= rsu.range_m
+                }
         tw = cfg.traffic.turn_weights
         self.turn_w = {"straight": tw.straight, "left": tw.left, "right": tw.right}
         edges = [uv for uv, _ in self.edges()]
-        self.vehicles = [Vehicle(self.rng.choice(edges), 0.0) for _ in range(cfg.traffic.n_vehicles)]
-        pick = [net.node_index(x) for x in cfg.demand.pickup_nodes] if cfg.demand.pickup_nodes else list(g.nodes)
-        drop = [net.node_index(x) for x in cfg.demand.dropoff_nodes] if cfg.demand.dropoff_nodes else list(g.nodes)
+        self.vehicles = [
+            Vehicle(self.rng.choice(edges), 0.0) for _ in range(cfg.traffic.n_vehicles)
+        ]
+        pick = (
+            [net.node_index(x) for x in cfg.demand.pickup_nodes]
+            if cfg.demand.pickup_nodes
+            else list(g.nodes)
+        )
+        drop = (
+            [net.node_index(x) for x in cfg.demand.dropoff_nodes]
+            if cfg.demand.dropoff_nodes
+            else list(g.nodes)
+        )
         self.pickups, self.dropoffs = pick, drop
         self.cavs = []
         for _ in range(cfg.fleet.n_cavs):
@@ -82,24 +103,33 @@ class ReferenceSim:
     def seg_dist(self, p, uv):
         (ax, ay), (bx, by) = self.xy[uv[0]], self.xy[uv[1]]
         abx, aby = bx - ax, by - ay
-        t = max(0.0, min(1.0, ((p[0] - ax) * abx + (p[1] - ay) * aby) / max(abx * abx + aby * aby, 1e-12)))
+        t = max(
+            0.0,
+            min(1.0, ((p[0] - ax) * abx + (p[1] - ay) * aby) / max(abx * abx + aby * aby, 1e-12)),
+        )
         return math.hypot(p[0] - ax - t * abx, p[1] - ay - t * aby)
 
     def new_task(self, cav):
         node = cav.edge[1]
         cav.pickup = self.rng.choice([n for n in self.pickups if n != node] or self.pickups)
-        cav.dropoff = self.rng.choice([n for n in self.dropoffs if n != cav.pickup] or self.dropoffs)
+        cav.dropoff = self.rng.choice(
+            [n for n in self.dropoffs if n != cav.pickup] or self.dropoffs
+        )
         cav.phase = "to_pickup"
 
     def factors(self, uv):
         sf, cf = 1.0, 1.0
         for inc in self.cfg.traffic.incidents:
-            if inc.start_s <= self.t < inc.end_s and [str(uv[0]), str(uv[1])] in [[str(a), str(b)] for a, b in inc.edges]:
+            if inc.start_s <= self.t < inc.end_s and [str(uv[0]), str(uv[1])] in [
+                [str(a), str(b)] for a, b in inc.edges
+            ]:
                 sf, cf = sf * inc.speed_factor, cf * inc.capacity_factor
         return sf, cf
 
     def turn_class(self, e_in, e_out):
-        delta = (self.g.edges[e_out]["bearing"] - self.g.edges[e_in]["bearing"] + 180.0) % 360.0 - 180.0
+        delta = (
+            self.g.edges[e_out]["bearing"] - self.g.edges[e_in]["bearing"] + 180.0
+        ) % 360.0 - 180.0
         if abs(delta) > 135.0:
             return "uturn"
         if 45.0 <= delta <= 135.0:
@@ -121,7 +151,9 @@ class ReferenceSim:
             if nxt == cav.edge[0] and self.g.out_degree(here) > 1:
                 continue  # no U-turn
             try:
-                c = self.g.edges[here, nxt]["w"] + nx.dijkstra_path_length(self.g, nxt, target, weight="w")
+                c = self.g.edges[here, nxt]["w"] + nx.dijkstra_path_length(
+                    self.g, nxt, target, weight="w"
+                )
             except nx.NetworkXNoPath:
                 continue
             if c < best_cost:
@@ -157,7 +189,12 @@ class ReferenceSim:
             u, v = veh.edge
             exits = [(v, w) for w in g.successors(v)]
             legal = [e for e in exits if e[1] != u] or exits
-            weights = [self.turn_w[self.turn_class(veh.edge, e)] if counts[e] < g.edges[e]["capacity"] else 0.0 for e in legal]
+            weights = [
+                self.turn_w[self.turn_class(veh.edge, e)]
+                if counts[e] < g.edges[e]["capacity"]
+                else 0.0
+                for e in legal
+            ]
             if sum(weights) > 0:
                 wants.append((veh, self.rng.choices(legal, weights)[0]))
         self.rng.shuffle(wants)
@@ -184,7 +221,11 @@ class ReferenceSim:
             f = cav.pos / g.edges[cav.edge]["length"]
             p = (ax + f * (bx - ax), ay + f * (by - ay))
             seen.add(cav.edge)
-            seen |= {uv for uv, _ in self.edges() if self.seg_dist(p, uv) <= self.cfg.sensing.cav_radius_m}
+            seen |= {
+                uv
+                for uv, _ in self.edges()
+                if self.seg_dist(p, uv) <= self.cfg.sensing.cav_radius_m
+            }
         for uv in seen:
             d = g.edges[uv]
             d["k_hat"], d["u_prime"] = counts[uv] / (d["length"] * d["lanes"]), self.t
@@ -201,7 +242,9 @@ class ReferenceSim:
                 self.tasks += 1
                 self.new_task(cav)
             if cav.phase in ("to_pickup", "to_dropoff"):
-                cav.next_edge = self.route(cav, self.cfg.routing.beta if cav.phase == "to_pickup" else 0.0)
+                cav.next_edge = self.route(
+                    cav, self.cfg.routing.beta if cav.phase == "to_pickup" else 0.0
+                )
 
     def run(self, sim_s: float) -> float:
         """Simulate ``sim_s`` seconds; returns the wall time [s]."""

@@ -78,7 +78,8 @@ def p1_step_cost(repeats: int, steps: int) -> dict:
         if peer is not None:
             other.append(run_steps(peer, steps, seed=r, masked=False)[0])
     out = {
-        "env_step_us": median(ours) * 1e6, "empty_step_us": median(base) * 1e6,
+        "env_step_us": median(ours) * 1e6,
+        "empty_step_us": median(base) * 1e6,
         "ratio_to_empty": median([a / b for a, b in zip(ours, base)]),
     }
     if other:
@@ -91,8 +92,12 @@ def p1_step_cost(repeats: int, steps: int) -> dict:
 def p2_city_rate(repeats: int, sim_s: float) -> dict:
     env = carshare_env.parallel_env("city_large")
     rates = [env_sim_rate(env, sim_s, seed=r) for r in range(repeats)]
-    return {"sim_s_per_wall_s": median([r[0] for r in rates]), "env_steps_per_s": median([r[1] for r in rates]),
-            "sim_s": sim_s, "repeats": repeats}
+    return {
+        "sim_s_per_wall_s": median([r[0] for r in rates]),
+        "env_steps_per_s": median([r[1] for r in rates]),
+        "sim_s": sim_s,
+        "repeats": repeats,
+    }
 
 
 class _Clock:
@@ -151,11 +156,18 @@ def p3_breakdown(sim_s: float) -> dict:
     wall = time.perf_counter() - t0
     for name, fn in compiled.items():
         setattr(kernels, name, fn)
-    parts = {k: clock.total.get(k, 0.0) for k in ("routing", "traffic", "sensing/twin", "observations")}
+    parts = {
+        k: clock.total.get(k, 0.0) for k in ("routing", "traffic", "sensing/twin", "observations")
+    }
     parts["API"] = wall - sum(parts.values())
     share = {k: 100.0 * v / wall for k, v in parts.items()}
     worst = max((k for k in share if k != "routing"), key=share.get)
-    return {"percent": share, "largest_non_routing": worst, "largest_non_routing_pct": share[worst], "wall_s": wall}
+    return {
+        "percent": share,
+        "largest_non_routing": worst,
+        "largest_non_routing_pct": share[worst],
+        "wall_s": wall,
+    }
 
 
 # ---------------------------------------------------------------------------- P4
@@ -167,7 +179,9 @@ def p4_peak_rss(sim_s: float) -> dict:
         f"env = carshare_env.parallel_env('city_large'); env_sim_rate(env, {float(sim_s)!r});"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=900)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=900
+    )
     kb = int(out.stdout.strip().splitlines()[-1])
     return {"peak_rss_mib": kb / 1024.0, "sim_s": sim_s}
 
@@ -205,8 +219,10 @@ def p5_training_share(rollouts: int, n_steps: int) -> dict:
     model.learn(total_timesteps=steps)
     wall = time.perf_counter() - t0
     return {
-        "env_share_pct": 100.0 * venv.env_step_time_s / wall, "vec_env_share_pct": 100.0 * adapter["t"] / wall,
-        "sb3_steps_per_s": steps / wall, "steps": steps,
+        "env_share_pct": 100.0 * venv.env_step_time_s / wall,
+        "vec_env_share_pct": 100.0 * adapter["t"] / wall,
+        "sb3_steps_per_s": steps / wall,
+        "steps": steps,
     }
 
 
@@ -229,8 +245,12 @@ def p6_vs_networkx(repeats: int, sim_s: float) -> dict:
         ours.append(sim.t / (time.perf_counter() - t0))
         refsim = ReferenceSim("grid_small", seed=r)
         ref.append(sim_s / refsim.run(sim_s))
-    return {"ours_sim_s_per_wall_s": median(ours), "networkx_sim_s_per_wall_s": median(ref),
-            "speedup": median([a / b for a, b in zip(ours, ref)]), "sim_s": sim_s}
+    return {
+        "ours_sim_s_per_wall_s": median(ours),
+        "networkx_sim_s_per_wall_s": median(ref),
+        "speedup": median([a / b for a, b in zip(ours, ref)]),
+        "sim_s": sim_s,
+    }
 
 
 # ---------------------------------------------------------------------------- P7
@@ -249,7 +269,8 @@ def p7_scaling(repeats: int, sim_s: float) -> dict:
     return {
         "base_sim_s_per_wall_s": median(rates["base"]),
         "double_background_cost": median([b / x for b, x in zip(rates["base"], rates["bg"])]),
-        "double_cavs_cost": median([b / x for b, x in zip(rates["base"], rates["cav"])]), "sim_s": sim_s,
+        "double_cavs_cost": median([b / x for b, x in zip(rates["base"], rates["cav"])]),
+        "sim_s": sim_s,
     }
 
 
@@ -269,7 +290,9 @@ def backends(sim_s: float) -> dict:
 def start_soak(quick: bool, out: Path) -> subprocess.Popen:
     """The soak in a second process, pinned to the last core; this process keeps the others
     (on one core, both share it)."""
-    args = [sys.executable, str(HERE / "soak.py"), "--out", str(out)] + (["--quick"] if quick else [])
+    args = [sys.executable, str(HERE / "soak.py"), "--out", str(out)] + (
+        ["--quick"] if quick else []
+    )
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     if len(cores) >= 2:
@@ -281,44 +304,104 @@ def start_soak(quick: bool, out: Path) -> subprocess.Popen:
 # ---------------------------------------------------------------------------- report
 def rows(r: dict) -> list[tuple[str, str, str, str, bool | None]]:
     """(id, workload, target, measured, passed)."""
-    p1, p2, p3, p4, p5, p6, p7, s = (r.get(k, {}) for k in ("P1", "P2", "P3", "P4", "P5", "P6", "P7", "soak"))
+    p1, p2, p3, p4, p5, p6, p7, s = (
+        r.get(k, {}) for k in ("P1", "P2", "P3", "P4", "P5", "P6", "P7", "soak")
+    )
     out = [
-        ("P1", "paper_campus env step ÷ empty ParallelEnv step", "≤ 10×",
-         f"{p1['ratio_to_empty']:.1f}× ({p1['env_step_us']:.0f} vs {p1['empty_step_us']:.0f} µs)",
-         p1["ratio_to_empty"] <= 10),
+        (
+            "P1",
+            "paper_campus env step ÷ empty ParallelEnv step",
+            "≤ 10×",
+            f"{p1['ratio_to_empty']:.1f}× ({p1['env_step_us']:.0f} vs {p1['empty_step_us']:.0f} µs)",
+            p1["ratio_to_empty"] <= 10,
+        ),
     ]
     if "ratio_to_simple_spread" in p1:
-        out.append(("P1", "paper_campus env step ÷ mpe2 simple_spread_v3 (N=3) step", "< 1×",
-                    f"{p1['ratio_to_simple_spread']:.2f}× ({p1['simple_spread_step_us']:.0f} µs)",
-                    p1["ratio_to_simple_spread"] < 1))
+        out.append(
+            (
+                "P1",
+                "paper_campus env step ÷ mpe2 simple_spread_v3 (N=3) step",
+                "< 1×",
+                f"{p1['ratio_to_simple_spread']:.2f}× ({p1['simple_spread_step_us']:.0f} µs)",
+                p1["ratio_to_simple_spread"] < 1,
+            )
+        )
     out += [
-        ("P2", "city_large simulated s per wall s (env, random masked actions)", "≥ 25 (aim 50)",
-         f"{p2['sim_s_per_wall_s']:.1f}", p2["sim_s_per_wall_s"] >= 25),
-        ("P3", "city_large wall time: largest part but routing (tick by tick, same kernels)", "≤ 30 %",
-         f"{p3['largest_non_routing']} {p3['largest_non_routing_pct']:.0f} % ("
-         + ", ".join(f"{k} {v:.0f} %" for k, v in p3["percent"].items()) + ")",
-         p3["largest_non_routing_pct"] <= 30),
-        ("P4", "city_large peak RSS", "≤ 1 GiB", f"{p4['peak_rss_mib']:.0f} MiB", p4["peak_rss_mib"] <= 1024),
-        ("P5", "env share of MaskablePPO training wall time (paper_campus)", "≤ 25 %",
-         f"{p5['env_share_pct']:.0f} % (with the VecEnv adapter {p5['vec_env_share_pct']:.0f} %;"
-         f" {p5['sb3_steps_per_s']:.0f} SB3 steps/s)", p5["env_share_pct"] <= 25),
-        ("P6", "grid_small speed ÷ per-vehicle networkx reference", "≥ 50×",
-         f"{p6['speedup']:.0f}× ({p6['ours_sim_s_per_wall_s']:,.0f} vs {p6['networkx_sim_s_per_wall_s']:,.0f} sim s/s)",
-         p6["speedup"] >= 50),
-        ("P7", "city_large cost of 2× background vehicles (20,000)", "< 1.5×",
-         f"{p7['double_background_cost']:.2f}×", p7["double_background_cost"] < 1.5),
-        ("P7", "city_large cost of 2× CAVs (400)", "≤ 2×", f"{p7['double_cavs_cost']:.2f}×",
-         p7["double_cavs_cost"] <= 2),
+        (
+            "P2",
+            "city_large simulated s per wall s (env, random masked actions)",
+            "≥ 25 (aim 50)",
+            f"{p2['sim_s_per_wall_s']:.1f}",
+            p2["sim_s_per_wall_s"] >= 25,
+        ),
+        (
+            "P3",
+            "city_large wall time: largest part but routing (tick by tick, same kernels)",
+            "≤ 30 %",
+            f"{p3['largest_non_routing']} {p3['largest_non_routing_pct']:.0f} % ("
+            + ", ".join(f"{k} {v:.0f} %" for k, v in p3["percent"].items())
+            + ")",
+            p3["largest_non_routing_pct"] <= 30,
+        ),
+        (
+            "P4",
+            "city_large peak RSS",
+            "≤ 1 GiB",
+            f"{p4['peak_rss_mib']:.0f} MiB",
+            p4["peak_rss_mib"] <= 1024,
+        ),
+        (
+            "P5",
+            "env share of MaskablePPO training wall time (paper_campus)",
+            "≤ 25 %",
+            f"{p5['env_share_pct']:.0f} % (with the VecEnv adapter {p5['vec_env_share_pct']:.0f} %;"
+            f" {p5['sb3_steps_per_s']:.0f} SB3 steps/s)",
+            p5["env_share_pct"] <= 25,
+        ),
+        (
+            "P6",
+            "grid_small speed ÷ per-vehicle networkx reference",
+            "≥ 50×",
+            f"{p6['speedup']:.0f}× ({p6['ours_sim_s_per_wall_s']:,.0f} vs {p6['networkx_sim_s_per_wall_s']:,.0f} sim s/s)",
+            p6["speedup"] >= 50,
+        ),
+        (
+            "P7",
+            "city_large cost of 2× background vehicles (20,000)",
+            "< 1.5×",
+            f"{p7['double_background_cost']:.2f}×",
+            p7["double_background_cost"] < 1.5,
+        ),
+        (
+            "P7",
+            "city_large cost of 2× CAVs (400)",
+            "≤ 2×",
+            f"{p7['double_cavs_cost']:.2f}×",
+            p7["double_cavs_cost"] <= 2,
+        ),
     ]
     if r.get("backends"):
         b = r["backends"]
-        out.append(("info", "paper_campus sim s per wall s: meso (default) / micro (highway-env)", "",
-                    f"{b['meso']['sim_s_per_wall_s']:,.0f} / {b['micro']['sim_s_per_wall_s']:,.0f}"
-                    f" (micro {b['micro_slowdown']:.0f}× slower)", None))
+        out.append(
+            (
+                "info",
+                "paper_campus sim s per wall s: meso (default) / micro (highway-env)",
+                "",
+                f"{b['meso']['sim_s_per_wall_s']:,.0f} / {b['micro']['sim_s_per_wall_s']:,.0f}"
+                f" (micro {b['micro_slowdown']:.0f}× slower)",
+                None,
+            )
+        )
     if s:
-        out.append(("soak", f"paper_campus {s['steps']:,} env steps with resets: RSS growth", "< 5 %",
-                    f"{s['rss_growth_pct']:+.2f} % ({s['steps_per_s']:,.0f} steps/s, {s['episodes']:,} episodes)",
-                    abs(s["rss_growth_pct"]) < 5))
+        out.append(
+            (
+                "soak",
+                f"paper_campus {s['steps']:,} env steps with resets: RSS growth",
+                "< 5 %",
+                f"{s['rss_growth_pct']:+.2f} % ({s['steps_per_s']:,.0f} steps/s, {s['episodes']:,} episodes)",
+                abs(s["rss_growth_pct"]) < 5,
+            )
+        )
     return out
 
 
@@ -339,7 +422,11 @@ def markdown(r: dict) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="a smoke run under a minute (numbers not representative)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="a smoke run under a minute (numbers not representative)",
+    )
     ap.add_argument("--no-readme", action="store_true", help="do not refresh the README's table")
     args = ap.parse_args()
     q = args.quick
@@ -367,8 +454,11 @@ def main() -> None:
     res["soak"] = json.loads(soak_out.read_text())
     res["meta"] = {
         "machine": f"{os.cpu_count()} cores, {platform.machine()}, Python {platform.python_version()}",
-        "date": time.strftime("%Y-%m-%d"), "numba": getattr(kernels.numba, "__version__", "absent"),
-        "compiled": kernels.ENABLED, "quick": q, "wall_s": time.perf_counter() - t_start,
+        "date": time.strftime("%Y-%m-%d"),
+        "numba": getattr(kernels.numba, "__version__", "absent"),
+        "compiled": kernels.ENABLED,
+        "quick": q,
+        "wall_s": time.perf_counter() - t_start,
         "load_average_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "peak_rss_mib_this_process": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }

@@ -26,7 +26,12 @@ def measure(name: str, warm_s: float, repeat: int) -> dict:
     env.reset(seed=0)
     while env.agents and env.sim.t < warm_s:
         env.step({})
-    times: dict[str, list[float]] = {"state_dict_s": [], "pickle_dumps_s": [], "pickle_loads_s": [], "load_state_dict_s": []}
+    times: dict[str, list[float]] = {
+        "state_dict_s": [],
+        "pickle_dumps_s": [],
+        "pickle_loads_s": [],
+        "load_state_dict_s": [],
+    }
     for _ in range(repeat):
         t = time.perf_counter()
         snap = env.state_dict()
@@ -42,26 +47,39 @@ def measure(name: str, warm_s: float, repeat: int) -> dict:
         times["load_state_dict_s"].append(time.perf_counter() - t)
     sim = env.sim
     return {
-        "scenario": name, "edges": int(sim.net.num_edges), "cavs": int(sim.n_cavs),
-        "vehicles": int(sim.traffic.veh.active.sum()), "sim_time_s": float(sim.t), "build_s": round(build_s, 3),
-        "snapshot_bytes": len(blob), **{k: statistics.median(v) for k, v in times.items()},
+        "scenario": name,
+        "edges": int(sim.net.num_edges),
+        "cavs": int(sim.n_cavs),
+        "vehicles": int(sim.traffic.veh.active.sum()),
+        "sim_time_s": float(sim.t),
+        "build_s": round(build_s, 3),
+        "snapshot_bytes": len(blob),
+        **{k: statistics.median(v) for k, v in times.items()},
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenarios", default="paper_campus,city_large")
-    ap.add_argument("--warm-s", type=float, default=300.0, help="[s] simulated time before the snapshot")
+    ap.add_argument(
+        "--warm-s", type=float, default=300.0, help="[s] simulated time before the snapshot"
+    )
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("results_snapshot.json"))
     args = ap.parse_args()
     rows = [measure(name, args.warm_s, args.repeat) for name in args.scenarios.split(",")]
-    print(f"{'scenario':16s} {'edges':>7s} {'CAVs':>5s} {'bytes':>11s} {'state_dict':>11s} {'dumps':>8s} {'loads':>8s} {'load':>8s}")
+    print(
+        f"{'scenario':16s} {'edges':>7s} {'CAVs':>5s} {'bytes':>11s} {'state_dict':>11s} {'dumps':>8s} {'loads':>8s} {'load':>8s}"
+    )
     for r in rows:
-        print(f"{r['scenario']:16s} {r['edges']:7d} {r['cavs']:5d} {r['snapshot_bytes']:11,d} "
-              f"{r['state_dict_s'] * 1e3:9.2f}ms {r['pickle_dumps_s'] * 1e3:6.2f}ms {r['pickle_loads_s'] * 1e3:6.2f}ms"
-              f" {r['load_state_dict_s'] * 1e3:6.2f}ms")
-    args.out.write_text(json.dumps({"warm_s": args.warm_s, "repeat": args.repeat, "results": rows}, indent=2) + "\n")
+        print(
+            f"{r['scenario']:16s} {r['edges']:7d} {r['cavs']:5d} {r['snapshot_bytes']:11,d} "
+            f"{r['state_dict_s'] * 1e3:9.2f}ms {r['pickle_dumps_s'] * 1e3:6.2f}ms {r['pickle_loads_s'] * 1e3:6.2f}ms"
+            f" {r['load_state_dict_s'] * 1e3:6.2f}ms"
+        )
+    args.out.write_text(
+        json.dumps({"warm_s": args.warm_s, "repeat": args.repeat, "results": rows}, indent=2) + "\n"
+    )
 
 
 if __name__ == "__main__":

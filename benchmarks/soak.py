@@ -38,9 +38,17 @@ def soak(scenario: str, steps: int, every: int, seed: int = 0) -> dict:
         if step % every == 0:
             samples.append({"step": step, "rss_kb": rss_kb()})
     wall = time.perf_counter() - t0
-    growth = 100.0 * (samples[-1]["rss_kb"] / samples[0]["rss_kb"] - 1.0) if samples else float("nan")
-    return {"scenario": scenario, "steps": steps, "episodes": episodes, "steps_per_s": steps / wall,
-            "rss": samples, "rss_growth_pct": growth}
+    growth = (
+        100.0 * (samples[-1]["rss_kb"] / samples[0]["rss_kb"] - 1.0) if samples else float("nan")
+    )
+    return {
+        "scenario": scenario,
+        "steps": steps,
+        "episodes": episodes,
+        "steps_per_s": steps / wall,
+        "rss": samples,
+        "rss_growth_pct": growth,
+    }
 
 
 def main() -> None:
@@ -53,8 +61,10 @@ def main() -> None:
     args = ap.parse_args()
     steps, every = (20_000, 4_000) if args.quick else (args.steps, args.every)
     res = soak(args.scenario, steps, every)
-    print(f"{res['scenario']}: {res['steps']:,} steps, {res['episodes']} episodes, {res['steps_per_s']:.0f} steps/s,"
-          f" RSS {res['rss'][0]['rss_kb']:,} -> {res['rss'][-1]['rss_kb']:,} kB ({res['rss_growth_pct']:+.2f} %)")
+    print(
+        f"{res['scenario']}: {res['steps']:,} steps, {res['episodes']} episodes, {res['steps_per_s']:.0f} steps/s,"
+        f" RSS {res['rss'][0]['rss_kb']:,} -> {res['rss'][-1]['rss_kb']:,} kB ({res['rss_growth_pct']:+.2f} %)"
+    )
     Path(args.out).write_text(json.dumps(res, indent=2))
 
 

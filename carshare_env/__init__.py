@@ -31,8 +31,11 @@ ENV_IDS: dict[str, dict[str, Any]] = {
 
 
 def parallel_env(
-    scenario: str = "paper_campus", config: CarShareConfig | dict | None = None, render_mode: str | None = None,
-    max_cycles: int | None = None, **overrides: Any,
+    scenario: str = "paper_campus",
+    config: CarShareConfig | dict | None = None,
+    render_mode: str | None = None,
+    max_cycles: int | None = None,
+    **overrides: Any,
 ):
     """The PettingZoo parallel env (see :class:`carshare_env.envs.CarShareParallelEnv`)."""
     from carshare_env.envs.parallel import CarShareParallelEnv
@@ -41,8 +44,11 @@ def parallel_env(
 
 
 def env(
-    scenario: str = "paper_campus", config: CarShareConfig | dict | None = None, render_mode: str | None = None,
-    max_cycles: int | None = None, **overrides: Any,
+    scenario: str = "paper_campus",
+    config: CarShareConfig | dict | None = None,
+    render_mode: str | None = None,
+    max_cycles: int | None = None,
+    **overrides: Any,
 ):
     """The PettingZoo AEC view of :func:`parallel_env` (through ``parallel_to_aec``)."""
     from pettingzoo.utils.conversions import parallel_to_aec
@@ -100,4 +106,13 @@ def _register_tasks() -> None:  # the benchmark's task ids (carshare_env.benchma
 
 _register_tasks()
 
-__all__ = ["CarShareConfig", "ConfigError", "ENV_ID", "ENV_IDS", "env", "load_config", "parallel_env", "__version__"]
+__all__ = [
+    "CarShareConfig",
+    "ConfigError",
+    "ENV_ID",
+    "ENV_IDS",
+    "env",
+    "load_config",
+    "parallel_env",
+    "__version__",
+]

@@ -13,8 +13,13 @@ from carshare_env.config import CarShareConfig, ConfigError, load_config
 SUITES: dict[str, tuple[str, ...]] = {
     # the tasks whose headroom was confirmed on test seeds (README, "The benchmark"), then the
     # held-out map (the large city is configs/benchmark/large_city_incidents.yaml, run by path)
-    "carshare-v0": ("campus_incidents", "grid_incidents", "city_incidents", "campus_on_demand_incidents",
-                    "city_incidents_heldout"),
+    "carshare-v0": (
+        "campus_incidents",
+        "grid_incidents",
+        "city_incidents",
+        "campus_on_demand_incidents",
+        "city_incidents_heldout",
+    ),
 }
 
 # task id -> scenario name, of every shipped task (registered on import; see register_tasks)
@@ -64,12 +69,20 @@ def register_tasks() -> None:
     reg = getattr(pettingzoo, "register", None)
     for task_id, name in TASKS.items():
         if task_id not in gymnasium.registry:
-            gymnasium.register(id=task_id, entry_point="carshare_env.envs.single_agent:CarShareSingleAgentEnv",
-                               kwargs={"scenario": name})
+            gymnasium.register(
+                id=task_id,
+                entry_point="carshare_env.envs.single_agent:CarShareSingleAgentEnv",
+                kwargs={"scenario": name},
+            )
         if reg is None:  # pettingzoo < 1.27 has no registry
             continue
         if task_id not in pettingzoo.parallel_registry:
-            reg("parallel", task_id, entry_point="carshare_env:parallel_env", kwargs={"scenario": name})
+            reg(
+                "parallel",
+                task_id,
+                entry_point="carshare_env:parallel_env",
+                kwargs={"scenario": name},
+            )
         if task_id not in pettingzoo.aec_registry:
             reg("aec", task_id, entry_point="carshare_env:env", kwargs={"scenario": name})
 
@@ -77,11 +90,19 @@ def register_tasks() -> None:
 # ---------------------------------------------------------------------- headroom
 
 # the reference rows of the headroom table, in order (registry names of carshare_baselines)
-REFERENCES = ("random", "shortest_path", "aoi_shortest_path", "perfect_info_aoi_shortest_path",
-              "oracle_shortest_path", "aoi_patrol")
+REFERENCES = (
+    "random",
+    "shortest_path",
+    "aoi_shortest_path",
+    "perfect_info_aoi_shortest_path",
+    "oracle_shortest_path",
+    "aoi_patrol",
+)
 TUNED_RULE = "aoi_shortest_path"  # normalised score 0
 CEILING = "perfect_info_aoi_shortest_path"  # normalised score 1
-HEADROOM_MIN = 0.08  # a task needs the ceiling >= 8 % above the tuned rule in total deliveries, CI excluding 0
+HEADROOM_MIN = (
+    0.08  # a task needs the ceiling >= 8 % above the tuned rule in total deliveries, CI excluding 0
+)
 
 
 def paired_gap(base, other) -> dict:
@@ -94,11 +115,21 @@ def paired_gap(base, other) -> dict:
     from carshare_env.evaluation import stats
 
     if len(base) != len(other) or len(base) < 2:
-        raise ValueError(f"paired_gap needs two equal-length series of >= 2 seeds, got {len(base)} and {len(other)}")
+        raise ValueError(
+            f"paired_gap needs two equal-length series of >= 2 seeds, got {len(base)} and {len(other)}"
+        )
     d = stats.paired_difference(base, other, "higher")
-    return {"n": d["n"], "method": stats.method(), "base_mean": d["baseline_mean"], "other_mean": d["policy_mean"],
-            "diff": d["mean_diff"], "diff_ci95": d["ci95"], "rel": d["relative_change"],
-            "rel_ci95": d["relative_ci95"], "note": d["note"]}
+    return {
+        "n": d["n"],
+        "method": stats.method(),
+        "base_mean": d["baseline_mean"],
+        "other_mean": d["policy_mean"],
+        "diff": d["mean_diff"],
+        "diff_ci95": d["ci95"],
+        "rel": d["relative_change"],
+        "rel_ci95": d["relative_ci95"],
+        "note": d["note"],
+    }
 
 
 def headroom_row(metrics: dict, references=REFERENCES) -> dict:
@@ -106,7 +137,11 @@ def headroom_row(metrics: dict, references=REFERENCES) -> dict:
     deliveries, the paired gaps against the tuned rule, and whether the task passes the
     criterion (ceiling >= ``HEADROOM_MIN`` above the tuned rule, CI of the difference excluding 0)."""
     pol = metrics["policies"]
-    per_seed = {name: {r["seed"]: r["total_tasks"] for r in pol[name]["per_seed"]} for name in references if name in pol}
+    per_seed = {
+        name: {r["seed"]: r["total_tasks"] for r in pol[name]["per_seed"]}
+        for name in references
+        if name in pol
+    }
     seeds = sorted(per_seed[TUNED_RULE])
     base = [per_seed[TUNED_RULE][s] for s in seeds]
     row = {"scenario": metrics["scenario"], "seeds": seeds, "total_tasks": {}, "vs_tuned_rule": {}}

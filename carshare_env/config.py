@@ -55,14 +55,18 @@ def check_seed(seed: Any, what: str = "seed") -> int | None:
     if seed is None:
         return None
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"{what} must be a non-negative int (or None), got {type(seed).__name__} {seed!r}")
+        raise ValueError(
+            f"{what} must be a non-negative int (or None), got {type(seed).__name__} {seed!r}"
+        )
     if seed < 0:
         raise ValueError(f"{what} must be a non-negative int (or None), got {seed!r}")
     return int(seed)
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
+    model_config = ConfigDict(
+        extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False
+    )
 
 
 # --------------------------------------------------------------------------- network
@@ -74,14 +78,19 @@ class GridConfig(_Strict):
     block_m: Float = Field(100.0, gt=0.0, le=10_000.0, description="[m] block (edge) length")
     lanes: Int = Field(1, ge=1, le=8, description="[-] lanes per direction")
     speed_mps: Float = Field(13.9, gt=0.0, le=70.0, description="[m/s] free speed")
-    two_way: bool = Field(True, description="two-way streets; false gives alternating one-way streets")
+    two_way: bool = Field(
+        True, description="two-way streets; false gives alternating one-way streets"
+    )
 
 
 class PlanarConfig(_Strict):
     n_nodes: Int = Field(60, ge=4, le=200_000, description="[-] intersections")
     area_m: Float = Field(1500.0, gt=0.0, le=1e6, description="[m] side of the square city")
     max_degree: Int = Field(
-        4, ge=4, le=8, description="[-] max streets per intersection (4+: thinning keeps the map connected)"
+        4,
+        ge=4,
+        le=8,
+        description="[-] max streets per intersection (4+: thinning keeps the map connected)",
     )
     lanes: Int = Field(1, ge=1, le=8, description="[-] lanes per direction")
     speed_mps: Float = Field(13.9, gt=0.0, le=70.0, description="[m/s] free speed")
@@ -94,16 +103,22 @@ class NetworkConfig(_Strict):
     )
     grid: GridConfig = GridConfig()
     planar: PlanarConfig = PlanarConfig()
-    graphml_path: str | None = Field(None, description="GraphML file in OSMnx conventions (source: graphml)")
+    graphml_path: str | None = Field(
+        None, description="GraphML file in OSMnx conventions (source: graphml)"
+    )
     k_max_vpm: Float = Field(
-        0.15, gt=0.0, le=1.0, description="[veh/m per lane] jam density k_max (0.15 = 6.7 m per car)"
+        0.15,
+        gt=0.0,
+        le=1.0,
+        description="[veh/m per lane] jam density k_max (0.15 = 6.7 m per car)",
     )
     default_lanes: Int = Field(1, ge=1, le=8, description="[-] lanes where a loaded edge has none")
     default_speed_mps: Float = Field(
         13.9, gt=0.0, le=70.0, description="[m/s] free speed where a loaded edge has none"
     )
     disconnected: Literal["largest_scc", "error"] = Field(
-        "largest_scc", description="a graph that is not strongly connected is reduced (with a warning) or rejected"
+        "largest_scc",
+        description="a graph that is not strongly connected is reduced (with a warning) or rejected",
     )
 
 
@@ -111,14 +126,18 @@ class NetworkConfig(_Strict):
 
 
 class TurnWeights(_Strict):
-    straight: Float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of going straight (|turn| < 45 deg)")
+    straight: Float = Field(
+        1.0, ge=0.0, le=1e6, description="[-] weight of going straight (|turn| < 45 deg)"
+    )
     left: Float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of a left turn")
     right: Float = Field(1.0, ge=0.0, le=1e6, description="[-] weight of a right turn")
 
 
 class VolumeStep(_Strict):
     time_s: Float = Field(ge=0.0, le=1e7, description="[s] from this time on ...")
-    n_vehicles: Int = Field(ge=0, le=10_000_000, description="[-] ... this many background vehicles")
+    n_vehicles: Int = Field(
+        ge=0, le=10_000_000, description="[-] ... this many background vehicles"
+    )
 
 
 class IncidentConfig(_Strict):
@@ -127,9 +146,13 @@ class IncidentConfig(_Strict):
     start_s: Float = Field(ge=0.0, le=1e7, description="[s] incident begins")
     end_s: Float = Field(ge=0.0, le=1e7, description="[s] incident clears")
     speed_factor: Float = Field(1.0, gt=0.0, le=1.0, description="[-] multiplies free speed")
-    capacity_factor: Float = Field(1.0, gt=0.0, le=1.0, description="[-] multiplies lanes (jam capacity)")
+    capacity_factor: Float = Field(
+        1.0, gt=0.0, le=1.0, description="[-] multiplies lanes (jam capacity)"
+    )
     jam_fraction: Float = Field(
-        0.0, ge=0.0, lt=1.0,
+        0.0,
+        ge=0.0,
+        lt=1.0,
         description="[-] share of each edge's capacity held by stopped vehicles (a queue sensors see)",
     )
 
@@ -141,33 +164,46 @@ class IncidentConfig(_Strict):
 
 
 class PhaseConfig(_Strict):
-    name: str = Field(min_length=1, description="phase name, e.g. normal / congestion / post_congestion")
+    name: str = Field(
+        min_length=1, description="phase name, e.g. normal / congestion / post_congestion"
+    )
     start_s: Float = Field(ge=0.0, le=1e7, description="[s] phase begins")
 
 
 class MicroConfig(_Strict):
     step_s: Float = Field(
-        0.2, gt=0.0, le=1.0,
+        0.2,
+        gt=0.0,
+        le=1.0,
         description="[s] micro backend: highway-env integration step (dt_s is split into round(dt_s / step_s) steps)",
     )
-    lane_changes: bool = Field(True, description="micro backend: MOBIL lane changes on multi-lane edges")
+    lane_changes: bool = Field(
+        True, description="micro backend: MOBIL lane changes on multi-lane edges"
+    )
 
 
 class TrafficConfig(_Strict):
     backend: Literal["meso", "micro"] = Field(
-        "meso", description="mesoscopic queues (numpy), or microscopic IDM vehicles on highway-env (extra 'micro')"
+        "meso",
+        description="mesoscopic queues (numpy), or microscopic IDM vehicles on highway-env (extra 'micro')",
     )
     micro: MicroConfig = MicroConfig()
     dt_s: Float = Field(1.0, gt=0.0, le=10.0, description="[s] simulation tick")
-    v_min_mps: Float = Field(0.5, gt=0.0, le=10.0, description="[m/s] Greenshields speed floor v_min")
+    v_min_mps: Float = Field(
+        0.5, gt=0.0, le=10.0, description="[m/s] Greenshields speed floor v_min"
+    )
     n_vehicles: Int = Field(40, ge=0, le=10_000_000, description="[-] background vehicles at t = 0")
     volume: tuple[VolumeStep, ...] = Field((), description="changes of background volume over time")
-    incidents: tuple[IncidentConfig, ...] = Field((), description="speed / capacity drops on named edges")
+    incidents: tuple[IncidentConfig, ...] = Field(
+        (), description="speed / capacity drops on named edges"
+    )
     phases: tuple[PhaseConfig, ...] = Field(
         (PhaseConfig(name="normal", start_s=0.0),), min_length=1, description="named traffic phases"
     )
     turn_weights: TurnWeights = TurnWeights()
-    max_wait_s: Float = Field(60.0, gt=0.0, le=1e5, description="[s] stuck this long at a full exit: teleport")
+    max_wait_s: Float = Field(
+        60.0, gt=0.0, le=1e5, description="[s] stuck this long at a full exit: teleport"
+    )
     warmup_s: Float = Field(120.0, ge=0.0, le=1e5, description="[s] traffic runs before t = 0")
 
     @model_validator(mode="after")
@@ -194,14 +230,20 @@ class RSUConfig(_Strict):
     node: NodeId | None = Field(None, description="place at this node (or give x_m, y_m)")
     x_m: Float | None = Field(None, allow_inf_nan=False, description="[m] position x")
     y_m: Float | None = Field(None, allow_inf_nan=False, description="[m] position y")
-    range_m: Float | None = Field(None, gt=0.0, le=1e5, description="[m] covers every edge within this range")
-    edges: tuple[EdgeRef, ...] | None = Field(None, description="or: an explicit list of covered edges")
+    range_m: Float | None = Field(
+        None, gt=0.0, le=1e5, description="[m] covers every edge within this range"
+    )
+    edges: tuple[EdgeRef, ...] | None = Field(
+        None, description="or: an explicit list of covered edges"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> RSUConfig:
         has_pos = self.node is not None or (self.x_m is not None and self.y_m is not None)
         if self.edges is None and not (has_pos and self.range_m is not None):
-            raise ValueError("an RSU needs either 'edges' or a position ('node' or 'x_m'+'y_m') and 'range_m'")
+            raise ValueError(
+                "an RSU needs either 'edges' or a position ('node' or 'x_m'+'y_m') and 'range_m'"
+            )
         if self.node is not None and (self.x_m is not None or self.y_m is not None):
             raise ValueError("give an RSU either 'node' or 'x_m'/'y_m', not both")
         return self
@@ -209,9 +251,15 @@ class RSUConfig(_Strict):
 
 class SensingConfig(_Strict):
     rsus: tuple[RSUConfig, ...] = Field((), description="roadside units")
-    cav_radius_m: Float = Field(150.0, ge=0.0, le=1e5, description="[m] a CAV sees every edge within this radius")
-    miss_prob: Float = Field(0.0, ge=0.0, lt=1.0, description="[-] probability that a detector misses a vehicle")
-    delay_s: Float = Field(0.0, ge=0.0, le=1e4, description="[s] V2N latency before the twin gets data")
+    cav_radius_m: Float = Field(
+        150.0, ge=0.0, le=1e5, description="[m] a CAV sees every edge within this radius"
+    )
+    miss_prob: Float = Field(
+        0.0, ge=0.0, lt=1.0, description="[-] probability that a detector misses a vehicle"
+    )
+    delay_s: Float = Field(
+        0.0, ge=0.0, le=1e4, description="[s] V2N latency before the twin gets data"
+    )
     aoi_edges: Literal["all", "uncovered"] | tuple[EdgeRef, ...] = Field(
         "all", description="edges of the spatial mean AoI: all, those no RSU covers, or a list"
     )
@@ -225,7 +273,9 @@ class SensingConfig(_Strict):
 
 
 class FleetConfig(_Strict):
-    n_cavs: Int = Field(3, ge=1, le=100_000, description="[-] connected autonomous vehicles (agents)")
+    n_cavs: Int = Field(
+        3, ge=1, le=100_000, description="[-] connected autonomous vehicles (agents)"
+    )
     start_nodes: tuple[NodeId, ...] | None = Field(
         None, description="start node per CAV (default: drawn from the pickup nodes)"
     )
@@ -243,7 +293,9 @@ class TripConfig(_Strict):
 class ZoneConfig(_Strict):
     name: str = Field("zone", description="label")
     nodes: tuple[NodeId, ...] = Field(min_length=1, description="origin nodes of the zone")
-    rate_per_min: Float = Field(ge=0.0, le=1e6, description="[1/min] requests from the zone, split evenly over its nodes")
+    rate_per_min: Float = Field(
+        ge=0.0, le=1e6, description="[1/min] requests from the zone, split evenly over its nodes"
+    )
 
 
 class DemandConfig(_Strict):
@@ -251,26 +303,47 @@ class DemandConfig(_Strict):
         "repeated",
         description="repeated: a new task when one ends (the paper); scripted: a trip list; on_demand: Poisson requests",
     )
-    pickup_nodes: tuple[NodeId, ...] | None = Field(None, description="pickup node set (default: all nodes)")
-    pickup_weights: tuple[Float, ...] | None = Field(None, description="[-] weights of pickup_nodes")
-    dropoff_nodes: tuple[NodeId, ...] | None = Field(None, description="drop-off node set (default: all nodes)")
-    dropoff_weights: tuple[Float, ...] | None = Field(None, description="[-] weights of dropoff_nodes")
+    pickup_nodes: tuple[NodeId, ...] | None = Field(
+        None, description="pickup node set (default: all nodes)"
+    )
+    pickup_weights: tuple[Float, ...] | None = Field(
+        None, description="[-] weights of pickup_nodes"
+    )
+    dropoff_nodes: tuple[NodeId, ...] | None = Field(
+        None, description="drop-off node set (default: all nodes)"
+    )
+    dropoff_weights: tuple[Float, ...] | None = Field(
+        None, description="[-] weights of dropoff_nodes"
+    )
     trips: tuple[TripConfig, ...] = Field((), description="scripted trips")
     rate_per_min: Float = Field(
-        1.0, ge=0.0, le=1e6, description="[1/min] on_demand: requests from pickup_nodes, split by pickup_weights"
+        1.0,
+        ge=0.0,
+        le=1e6,
+        description="[1/min] on_demand: requests from pickup_nodes, split by pickup_weights",
     )
-    zones: tuple[ZoneConfig, ...] = Field((), description="on_demand: per-zone rates (replace rate_per_min)")
+    zones: tuple[ZoneConfig, ...] = Field(
+        (), description="on_demand: per-zone rates (replace rate_per_min)"
+    )
     rate_profile: dict[str, Float] = Field(
         {}, description="[-] on_demand: rate multiplier per traffic phase name (default 1)"
     )
-    max_wait_s: Float = Field(300.0, gt=0.0, le=1e6, description="[s] a request not picked up this long is dropped")
-    dispatcher: Literal["greedy_nearest", "optimal"] = Field(
-        "greedy_nearest", description="on_demand: oldest request to nearest CAV, or min total pickup time"
+    max_wait_s: Float = Field(
+        300.0, gt=0.0, le=1e6, description="[s] a request not picked up this long is dropped"
     )
-    dispatch_interval_s: Float = Field(10.0, gt=0.0, le=1e5, description="[s] on_demand: time between dispatch batches")
-    allow_reassign: bool = Field(False, description="on_demand: a CAV on its way to a pickup may be re-assigned")
+    dispatcher: Literal["greedy_nearest", "optimal"] = Field(
+        "greedy_nearest",
+        description="on_demand: oldest request to nearest CAV, or min total pickup time",
+    )
+    dispatch_interval_s: Float = Field(
+        10.0, gt=0.0, le=1e5, description="[s] on_demand: time between dispatch batches"
+    )
+    allow_reassign: bool = Field(
+        False, description="on_demand: a CAV on its way to a pickup may be re-assigned"
+    )
     idle_policy: Literal["stay", "aoi_patrol"] = Field(
-        "stay", description="idle CAVs: wait at the node, or drive to the stalest edge (AoI-weighted cost)"
+        "stay",
+        description="idle CAVs: wait at the node, or drive to the stalest edge (AoI-weighted cost)",
     )
     idle_decision_interval_s: Float = Field(
         30.0, gt=0.0, le=1e5, description="[s] a waiting idle CAV decides again after this long"
@@ -288,7 +361,9 @@ class DemandConfig(_Strict):
             if nodes is None or len(nodes) != len(weights):
                 raise ValueError(f"{kind}_weights needs one weight per entry of {kind}_nodes")
             if not all(0 <= w < float("inf") for w in weights) or sum(weights) <= 0:
-                raise ValueError(f"{kind}_weights must be finite, >= 0 with a positive sum, got {list(weights)}")
+                raise ValueError(
+                    f"{kind}_weights must be finite, >= 0 with a positive sum, got {list(weights)}"
+                )
         if self.mode == "scripted" and not self.trips:
             raise ValueError("mode 'scripted' needs at least one entry in 'trips'")
         return self
@@ -296,7 +371,10 @@ class DemandConfig(_Strict):
 
 class RoutingConfig(_Strict):
     beta: Float = Field(
-        0.02, ge=0.0, le=10.0, description="[1/s] AoI decay of eq. 2 for empty CAVs (0 = ignore AoI)"
+        0.02,
+        ge=0.0,
+        le=10.0,
+        description="[1/s] AoI decay of eq. 2 for empty CAVs (0 = ignore AoI)",
     )
 
 
@@ -305,38 +383,59 @@ class RewardConfig(_Strict):
     pickup: Float = Field(0.2, ge=-1e6, le=1e6, description="[1/pickup] per pickup of this CAV")
     time_cost: Float = Field(0.001, ge=0.0, le=1e6, description="[1/s] cost per simulated second")
     info_gain: Float = Field(
-        0.0005, ge=-1e6, le=1e6, description="[1/s] per second of AoI this CAV's sensing reset (shared)"
+        0.0005,
+        ge=-1e6,
+        le=1e6,
+        description="[1/s] per second of AoI this CAV's sensing reset (shared)",
     )
     team_aoi: Float = Field(
-        0.0, ge=0.0, le=1e6, description="[1/s^2] team penalty: spatial mean AoI integrated over the step"
+        0.0,
+        ge=0.0,
+        le=1e6,
+        description="[1/s^2] team penalty: spatial mean AoI integrated over the step",
     )
 
 
 class EnvConfig(_Strict):
     max_slots: Int = Field(
-        6, ge=1, le=64, description="[-] exit slots per decision (action = 1 + max_slots); max out-degree of a map"
+        6,
+        ge=1,
+        le=64,
+        description="[-] exit slots per decision (action = 1 + max_slots); max out-degree of a map",
     )
-    max_step_s: Float = Field(60.0, gt=0.0, le=1e5, description="[s] longest simulated time of one env step")
+    max_step_s: Float = Field(
+        60.0, gt=0.0, le=1e5, description="[s] longest simulated time of one env step"
+    )
     invalid_action: Literal["noop", "raise"] = Field(
-        "noop", description="a masked or out-of-range action: treated as no-op and counted, or ValueError"
+        "noop",
+        description="a masked or out-of-range action: treated as no-op and counted, or ValueError",
     )
     transport_control: Literal["autopilot", "policy"] = Field(
-        "autopilot", description="loaded CAVs: fastest route (β = 0, the paper) or the policy decides"
+        "autopilot",
+        description="loaded CAVs: fastest route (β = 0, the paper) or the policy decides",
     )
-    stale_threshold_s: Float = Field(60.0, gt=0.0, le=1e6, description="[s] AoI above which an edge counts as stale")
+    stale_threshold_s: Float = Field(
+        60.0, gt=0.0, le=1e6, description="[s] AoI above which an edge counts as stale"
+    )
     time_scale_s: Float = Field(
-        60.0, gt=0.0, le=1e6, description="[s] scale s of time features, observed as x / (x + s) in [0, 1)"
+        60.0,
+        gt=0.0,
+        le=1e6,
+        description="[s] scale s of time features, observed as x / (x + s) in [0, 1)",
     )
     render_color: Literal["aoi", "density", "speed"] = Field(
-        "aoi", description="rendered frames colour edges by the twin's AoI, density estimate k_hat, or speed estimate / free speed"
+        "aoi",
+        description="rendered frames colour edges by the twin's AoI, density estimate k_hat, or speed estimate / free speed",
     )
     infos: Literal["full", "flat", "lean"] = Field(
-        "flat", description="per-agent infos: full (nested reward_components, phase names; v0), flat (numbers and"
-        " fixed-shape arrays only: reward_<name>, phase indices) or lean (only what a trainer needs)"
+        "flat",
+        description="per-agent infos: full (nested reward_components, phase names; v0), flat (numbers and"
+        " fixed-shape arrays only: reward_<name>, phase indices) or lean (only what a trainer needs)",
     )
     action_mask: Literal["both", "obs", "info"] = Field(
-        "obs", description="where the action mask goes: obs[agent]['action_mask'], infos[agent]['action_mask'] with a"
-        " bare observation (no action_mask key), or both (v0)"
+        "obs",
+        description="where the action mask goes: obs[agent]['action_mask'], infos[agent]['action_mask'] with a"
+        " bare observation (no action_mask key), or both (v0)",
     )
     rewards: RewardConfig = RewardConfig()
 
@@ -347,27 +446,32 @@ class ObservationConfig(_Strict):
         description="per-CAV observation: the flat slot vector, or the whole road graph (node and edge features, edge_index)",
     )
     features: Literal["base", "route_aoi"] = Field(
-        "base", description="vector features: base (58 for 6 slots), or route_aoi: + per slot the AoI and the twin's jams"
-        " along its fastest route to the target, + the shares of jammed and stale-jammed edges (78 for 6 slots)"
+        "base",
+        description="vector features: base (58 for 6 slots), or route_aoi: + per slot the AoI and the twin's jams"
+        " along its fastest route to the target, + the shares of jammed and stale-jammed edges (78 for 6 slots)",
     )
 
     @model_validator(mode="after")
     def _check(self) -> ObservationConfig:
         if self.features != "base" and self.mode != "vector":
-            raise ValueError(f"observation.features: {self.features} extends the vector observation;"
-                             " observation.mode: graph takes features: base")
+            raise ValueError(
+                f"observation.features: {self.features} extends the vector observation;"
+                " observation.mode: graph takes features: base"
+            )
         return self
 
 
 class EvaluationConfig(_Strict):
     policy_map: dict[str, str] = Field(
-        {}, description="agent -> policy for CAVs that follow a fixed policy (e.g. cav_0: free_flow_shortest_path)"
+        {},
+        description="agent -> policy for CAVs that follow a fixed policy (e.g. cav_0: free_flow_shortest_path)",
     )
     travel_time_cavs: tuple[Int, ...] | None = Field(
         None, description="CAVs whose trips make mean_travel_time_s (default: every CAV)"
     )
     paper_reference: bool = Field(
-        False, description="summary.md adds the paper's Tables III/IV rows (the scenario reproduces its experiment)"
+        False,
+        description="summary.md adds the paper's Tables III/IV rows (the scenario reproduces its experiment)",
     )
 
 
@@ -387,7 +491,9 @@ class SeedRange(_Strict):
         if n is None:
             n = size
         if not 0 <= n <= size:
-            raise ValueError(f"asked for {n} seeds of the range [{self.start}, {self.stop}), which holds {size}")
+            raise ValueError(
+                f"asked for {n} seeds of the range [{self.start}, {self.stop}), which holds {size}"
+            )
         return range(self.start, self.start + n)
 
 
@@ -403,7 +509,7 @@ class TaskSeeds(_Strict):
     def _check(self) -> TaskSeeds:
         ranges = [("train", self.train), ("validation", self.validation), ("test", self.test)]
         for i, (na, a) in enumerate(ranges):
-            for nb, b in ranges[i + 1:]:
+            for nb, b in ranges[i + 1 :]:
                 if a.start < b.stop and b.start < a.stop:
                     raise ValueError(
                         f"task.seeds.{na} [{a.start}, {a.stop}) overlaps task.seeds.{nb} [{b.start}, {b.stop})"
@@ -419,10 +525,17 @@ class TaskConfig(_Strict):
     version: Int = Field(0, ge=0, le=10_000, description="[-] task version (the id's -vN suffix)")
     seeds: TaskSeeds = TaskSeeds()
     tuned_beta: Float | None = Field(
-        None, ge=0.0, le=10.0, description="[1/s] beta of aoi_shortest_path, tuned by the evaluator on train seeds"
+        None,
+        ge=0.0,
+        le=10.0,
+        description="[1/s] beta of aoi_shortest_path, tuned by the evaluator on train seeds",
     )
-    test_episodes: Int = Field(100, ge=1, le=100_000, description="[-] test seeds the suite reports on")
-    held_out: bool = Field(False, description="a map no shipped policy was trained on (generalisation)")
+    test_episodes: Int = Field(
+        100, ge=1, le=100_000, description="[-] test seeds the suite reports on"
+    )
+    held_out: bool = Field(
+        False, description="a map no shipped policy was trained on (generalisation)"
+    )
     description: str = Field("", description="one line: what the task tests")
 
     @model_validator(mode="after")
@@ -431,14 +544,18 @@ class TaskConfig(_Strict):
             raise ValueError(f"task.id {self.id!r} must end with -v{self.version} (task.version)")
         size = self.seeds.test.stop - self.seeds.test.start
         if self.test_episodes > size:
-            raise ValueError(f"task.test_episodes ({self.test_episodes}) exceeds the test range's {size} seeds")
+            raise ValueError(
+                f"task.test_episodes ({self.test_episodes}) exceeds the test range's {size} seeds"
+            )
         return self
 
 
 # --------------------------------------------------------------------------- disruptions
 
 
-def _check_range(owner: str, name: str, value: tuple | None, lo: float, hi: float, open_lo: bool = False) -> None:
+def _check_range(
+    owner: str, name: str, value: tuple | None, lo: float, hi: float, open_lo: bool = False
+) -> None:
     """A ``[lo, hi]`` range field: two numbers, ``lo <= hi``, both inside the field's bounds."""
     if value is None:
         return
@@ -452,12 +569,16 @@ def _check_range(owner: str, name: str, value: tuple | None, lo: float, hi: floa
 
 # when and where a drawn disruption happens: the fields every kind shares
 def _phase_field() -> Any:
-    return Field("congestion", description="drawn inside this traffic phase's window (null: the whole episode)")
+    return Field(
+        "congestion",
+        description="drawn inside this traffic phase's window (null: the whole episode)",
+    )
 
 
 def _start_field() -> Any:
     return Field(
-        None, description="[s] [lo, hi] start after the window opens, >= 0 (null: uniform where the whole duration fits)"
+        None,
+        description="[s] [lo, hi] start after the window opens, >= 0 (null: uniform where the whole duration fits)",
     )
 
 
@@ -486,22 +607,34 @@ class _DrawnWindow(_Strict):
 
 
 class DrawnIncidents(_DrawnWindow):
-    count: tuple[Int, Int] = Field((0, 0), description="[-] [lo, hi] incidents per episode, within [0, 64] (0, 0: none)")
-    edges: tuple[Int, Int] = Field((1, 3), description="[-] [lo, hi] edges of each incident's connected stretch, within [1, 32]")
+    count: tuple[Int, Int] = Field(
+        (0, 0), description="[-] [lo, hi] incidents per episode, within [0, 64] (0, 0: none)"
+    )
+    edges: tuple[Int, Int] = Field(
+        (1, 3),
+        description="[-] [lo, hi] edges of each incident's connected stretch, within [1, 32]",
+    )
     both_directions: Float = Field(
-        0.5, ge=0.0, le=1.0, description="[-] probability that the stretch's opposite direction is hit too"
+        0.5,
+        ge=0.0,
+        le=1.0,
+        description="[-] probability that the stretch's opposite direction is hit too",
     )
     uncovered_only: bool = Field(
-        False, description="only on edges no RSU covers (where only a CAV that drives by sees the queue)"
+        False,
+        description="only on edges no RSU covers (where only a CAV that drives by sees the queue)",
     )
     jam_fraction: tuple[Float, Float] = Field(
-        (0.6, 0.8), description="[-] [lo, hi] standing queue, share of capacity (what sensing sees), within [0, 0.99]"
+        (0.6, 0.8),
+        description="[-] [lo, hi] standing queue, share of capacity (what sensing sees), within [0, 0.99]",
     )
     speed_factor: tuple[Float, Float] = Field(
-        (1.0, 1.0), description="[-] [lo, hi] multiplies free speed, within (0, 1] (invisible to the twin by itself)"
+        (1.0, 1.0),
+        description="[-] [lo, hi] multiplies free speed, within (0, 1] (invisible to the twin by itself)",
     )
     capacity_factor: tuple[Float, Float] = Field(
-        (1.0, 1.0), description="[-] [lo, hi] multiplies lanes, within (0, 1] (the twin sees only the queues it causes)"
+        (1.0, 1.0),
+        description="[-] [lo, hi] multiplies lanes, within (0, 1] (the twin sees only the queues it causes)",
     )
     placement: Literal["demand", "uniform"] = _placement_field()
 
@@ -518,13 +651,21 @@ class DrawnIncidents(_DrawnWindow):
 
 
 class DrawnSurges(_DrawnWindow):
-    count: tuple[Int, Int] = Field((0, 0), description="[-] [lo, hi] volume surges per episode, within [0, 64] (0, 0: none)")
-    vehicles: tuple[Int, Int] = Field((20, 40), description="[-] [lo, hi] extra background vehicles of a surge, within [1, 100000]")
+    count: tuple[Int, Int] = Field(
+        (0, 0), description="[-] [lo, hi] volume surges per episode, within [0, 64] (0, 0: none)"
+    )
+    vehicles: tuple[Int, Int] = Field(
+        (20, 40),
+        description="[-] [lo, hi] extra background vehicles of a surge, within [1, 100000]",
+    )
     radius_m: tuple[Float, Float] = Field(
-        (150.0, 250.0), description="[m] [lo, hi] the surge's area: edges whose midpoint is this near its centre node, within (0, 1e5]"
+        (150.0, 250.0),
+        description="[m] [lo, hi] the surge's area: edges whose midpoint is this near its centre node, within (0, 1e5]",
     )
     respawn_s: Float = Field(
-        60.0, gt=0.0, le=1e5,
+        60.0,
+        gt=0.0,
+        le=1e5,
         description="[s] surge vehicles are trips that start in the area and leave the map after this long (then start again)",
     )
     placement: Literal["demand", "uniform"] = _placement_field()
@@ -541,7 +682,8 @@ class DrawnSurges(_DrawnWindow):
 
 class DrawnOutages(_DrawnWindow):
     count: tuple[Int, Int] = Field(
-        (0, 0), description="[-] [lo, hi] RSU outages per episode, each on a different RSU, at most the RSUs (0, 0: none)"
+        (0, 0),
+        description="[-] [lo, hi] RSU outages per episode, each on a different RSU, at most the RSUs (0, 0: none)",
     )
 
     @model_validator(mode="after")
@@ -577,7 +719,9 @@ class CarShareConfig(_Strict):
     observation: ObservationConfig = ObservationConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
     disruptions: DisruptionsConfig = DisruptionsConfig()
-    task: TaskConfig | None = Field(None, description="benchmark-task metadata (seed ranges, tuned beta, version)")
+    task: TaskConfig | None = Field(
+        None, description="benchmark-task metadata (seed ranges, tuned beta, version)"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> CarShareConfig:
@@ -599,14 +743,24 @@ class CarShareConfig(_Strict):
         agents = {f"cav_{i}" for i in range(self.fleet.n_cavs)}
         bad = sorted(set(self.evaluation.policy_map) - agents)
         if bad:
-            raise ValueError(f"evaluation.policy_map names unknown agent(s) {bad}; agents are cav_0..cav_{self.fleet.n_cavs - 1}")
+            raise ValueError(
+                f"evaluation.policy_map names unknown agent(s) {bad}; agents are cav_0..cav_{self.fleet.n_cavs - 1}"
+            )
         for i, cav in enumerate(self.evaluation.travel_time_cavs or ()):
             if not 0 <= cav < self.fleet.n_cavs:
-                raise ValueError(f"evaluation.travel_time_cavs[{i}] = {cav}, but there are {self.fleet.n_cavs} CAVs")
+                raise ValueError(
+                    f"evaluation.travel_time_cavs[{i}] = {cav}, but there are {self.fleet.n_cavs} CAVs"
+                )
         for i, trip in enumerate(self.demand.trips):
             if trip.cav >= self.fleet.n_cavs:
-                raise ValueError(f"demand.trips[{i}].cav = {trip.cav}, but there are {self.fleet.n_cavs} CAVs")
-        if self.task is not None and self.task.tuned_beta is not None and self.task.tuned_beta != self.routing.beta:
+                raise ValueError(
+                    f"demand.trips[{i}].cav = {trip.cav}, but there are {self.fleet.n_cavs} CAVs"
+                )
+        if (
+            self.task is not None
+            and self.task.tuned_beta is not None
+            and self.task.tuned_beta != self.routing.beta
+        ):
             raise ValueError(
                 f"task.tuned_beta ({self.task.tuned_beta}) must equal routing.beta ({self.routing.beta}), so that"
                 " aoi_shortest_path on a task is the tuned rule; to try another beta also set task.tuned_beta=null"
@@ -645,8 +799,10 @@ def _format_loc(loc: tuple, tags: tuple[str, ...] = ()) -> str:
             out += f"[{part}]"
             continue
         text = str(part)
-        if text in ("int", "str", "float", "bool", *tags) or "[" in text or text.startswith(
-            ("literal", "function", "tuple")
+        if (
+            text in ("int", "str", "float", "bool", *tags)
+            or "[" in text
+            or text.startswith(("literal", "function", "tuple"))
         ):
             continue
         out += ("." if out else "") + text
@@ -678,7 +834,10 @@ def _suggestion(model: type[BaseModel] | None, loc: tuple, parent: str) -> str:
 
 
 def wrap_validation_error(
-    err: ValidationError, prefix: str = "", title: str = "carshare-env config", tags: tuple[str, ...] = (),
+    err: ValidationError,
+    prefix: str = "",
+    title: str = "carshare-env config",
+    tags: tuple[str, ...] = (),
     model: type[BaseModel] | None = None,
 ) -> ConfigError:
     """One :class:`ConfigError` listing every problem of ``err`` with its field's full path
@@ -706,7 +865,9 @@ def wrap_validation_error(
             shown = repr(e.get("input"))
             if len(shown) > 60:
                 shown = shown[:57] + "..."
-            lines.append(f"field '{path}': {str(e['msg']).removeprefix('Value error, ')} (got {shown})")
+            lines.append(
+                f"field '{path}': {str(e['msg']).removeprefix('Value error, ')} (got {shown})"
+            )
     return ConfigError(f"invalid {title}:\n  " + "\n  ".join(dict.fromkeys(lines)))
 
 
@@ -798,7 +959,9 @@ def validated(cfg: CarShareConfig) -> CarShareConfig:
 def _check_override_keys(override: Any, path: str = "") -> None:
     if not isinstance(override, Mapping):
         where = f"at '{path}'" if path else "at the top level"
-        raise ConfigError(f"overrides must be nested mappings {where}, got {type(override).__name__}")
+        raise ConfigError(
+            f"overrides must be nested mappings {where}, got {type(override).__name__}"
+        )
     for key in override:
         if not isinstance(key, str):
             raise ConfigError(f"override keys must be strings, got {key!r} at '{path or '<root>'}'")
@@ -857,7 +1020,9 @@ def parse_set(assignments: list[str] | tuple[str, ...]) -> dict[str, Any]:
     return out
 
 
-def config_fields(model: type[BaseModel] = CarShareConfig, prefix: str = "") -> list[tuple[str, str, str, str]]:
+def config_fields(
+    model: type[BaseModel] = CarShareConfig, prefix: str = ""
+) -> list[tuple[str, str, str, str]]:
     """Rows (dotted path, default, range, description) of every config field, for docs."""
     rows: list[tuple[str, str, str, str]] = []
     for name, field in model.model_fields.items():
@@ -872,13 +1037,21 @@ def config_fields(model: type[BaseModel] = CarShareConfig, prefix: str = "") -> 
             for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
                 val = getattr(meta, attr, None)
                 if val is not None:
-                    bounds.append(f"{sym} {val:g}" if isinstance(val, (int, float)) else f"{sym} {val}")
+                    bounds.append(
+                        f"{sym} {val:g}" if isinstance(val, (int, float)) else f"{sym} {val}"
+                    )
         default = "required" if field.is_required() else repr(field.default)
-        if isinstance(field.default, tuple) and field.default and isinstance(field.default[0], BaseModel):
+        if (
+            isinstance(field.default, tuple)
+            and field.default
+            and isinstance(field.default[0], BaseModel)
+        ):
             default = "[" + ", ".join(str(v.model_dump()) for v in field.default) + "]"
         rows.append((path, default, ", ".join(bounds), field.description or ""))
         if item is not None:
-            direct = typing.get_origin(ann) is not tuple and item in typing.get_args(ann)  # `Model | None`
+            direct = typing.get_origin(ann) is not tuple and item in typing.get_args(
+                ann
+            )  # `Model | None`
             rows.extend(config_fields(item, path + ("." if direct else "[].")))
     return rows
 

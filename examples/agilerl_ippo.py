@@ -37,51 +37,95 @@ class MaskedIPPO(IPPO):
         groups = {g: [] for g in self.observation_space}
         for agent_id, info in infos.items():
             if isinstance(info, dict):
-                groups[self.get_group_id(agent_id) if self.has_grouped_agents() else agent_id].append(
-                    info.get("action_mask"))
-        return {g: None if not masks or any(m is None for m in masks) else torch.Tensor(np.array(masks))
-                for g, masks in groups.items()}
+                groups[
+                    self.get_group_id(agent_id) if self.has_grouped_agents() else agent_id
+                ].append(info.get("action_mask"))
+        return {
+            g: None if not masks or any(m is None for m in masks) else torch.Tensor(np.array(masks))
+            for g, masks in groups.items()
+        }
 
 
 def make_env(scenario: str, overrides: dict):
     return carshare_env.parallel_env(scenario, **deep_merge(MASK_IN_INFOS, overrides))
 
 
-def train(steps: int = 3000, scenario: str = "paper_campus", seed: int = 0, num_envs: int = 1,
-          learn_step: int = 256, **overrides) -> dict:
+def train(
+    steps: int = 3000,
+    scenario: str = "paper_campus",
+    seed: int = 0,
+    num_envs: int = 1,
+    learn_step: int = 256,
+    **overrides,
+) -> dict:
     """IPPO for ``steps`` env steps (over ``num_envs`` copies); returns agent-steps/s and invalid actions."""
     torch.manual_seed(seed)
     np.random.seed(seed)
     probe = make_env(scenario, overrides)
     agent_ids = list(probe.possible_agents)
-    vec_env = AsyncPettingZooVecEnv([lambda: make_env(scenario, overrides) for _ in range(num_envs)])
-    agent = MaskedIPPO(observation_spaces=[probe.observation_space(a) for a in agent_ids],
-                 action_spaces=[probe.action_space(a) for a in agent_ids], agent_ids=agent_ids,
-                 learn_step=learn_step, batch_size=64, lr=3e-4, update_epochs=4)
+    vec_env = AsyncPettingZooVecEnv(
+        [lambda: make_env(scenario, overrides) for _ in range(num_envs)]
+    )
+    agent = MaskedIPPO(
+        observation_spaces=[probe.observation_space(a) for a in agent_ids],
+        action_spaces=[probe.action_space(a) for a in agent_ids],
+        agent_ids=agent_ids,
+        learn_step=learn_step,
+        batch_size=64,
+        lr=3e-4,
+        update_epochs=4,
+    )
     agent.set_training_mode(True)
     obs, info = vec_env.reset(seed=seed)
     done = {a: np.zeros(num_envs) for a in agent_ids}
     t0, done_steps, updates, invalid = time.perf_counter(), 0, 0, 0
     while done_steps < steps:
-        batch = {k: {a: [] for a in agent_ids} for k in ("states", "actions", "log_probs", "rewards", "dones", "values")}
+        batch = {
+            k: {a: [] for a in agent_ids}
+            for k in ("states", "actions", "log_probs", "rewards", "dones", "values")
+        }
         for _ in range(-(learn_step // -num_envs)):
             action, log_prob, _, value = agent.get_action(obs=obs, infos=info)
             next_obs, reward, term, trunc, info = vec_env.step(action)
             for a in agent_ids:
-                for key, v in (("states", obs[a]), ("actions", action[a]), ("log_probs", log_prob[a]),
-                               ("rewards", reward[a]), ("dones", done[a]), ("values", value[a])):
+                for key, v in (
+                    ("states", obs[a]),
+                    ("actions", action[a]),
+                    ("log_probs", log_prob[a]),
+                    ("rewards", reward[a]),
+                    ("dones", done[a]),
+                    ("values", value[a]),
+                ):
                     batch[key][a].append(v)
-                invalid = max(invalid, int(np.max(info[a]["invalid_actions"])))  # per-episode counts
+                invalid = max(
+                    invalid, int(np.max(info[a]["invalid_actions"]))
+                )  # per-episode counts
             done = {a: np.logical_or(term[a], trunc[a]).astype(float) for a in agent_ids}
             obs = next_obs
             done_steps += num_envs
-        agent.learn((batch["states"], batch["actions"], batch["log_probs"], batch["rewards"], batch["dones"],
-                     batch["values"], next_obs, done))
+        agent.learn(
+            (
+                batch["states"],
+                batch["actions"],
+                batch["log_probs"],
+                batch["rewards"],
+                batch["dones"],
+                batch["values"],
+                next_obs,
+                done,
+            )
+        )
         updates += 1
     elapsed = time.perf_counter() - t0
     vec_env.close()
-    return {"library": "agilerl", "env_steps": done_steps, "agent_steps": done_steps * len(agent_ids),
-            "updates": updates, "agent_steps_per_s": done_steps * len(agent_ids) / elapsed, "invalid_actions": invalid}
+    return {
+        "library": "agilerl",
+        "env_steps": done_steps,
+        "agent_steps": done_steps * len(agent_ids),
+        "updates": updates,
+        "agent_steps_per_s": done_steps * len(agent_ids) / elapsed,
+        "invalid_actions": invalid,
+    }
 
 
 def main() -> None:

@@ -38,8 +38,13 @@ class CarShareTaskClass(TaskClass):
         cfg = copy.deepcopy(self.config)
         scenario = cfg.get("scenario", self.name.lower())
         return lambda: PettingZooWrapper(
-            carshare_env.parallel_env(scenario, max_cycles=cfg.get("max_cycles"), **cfg.get("overrides", {})),
-            categorical_actions=True, device=device, seed=seed, return_state=True,
+            carshare_env.parallel_env(
+                scenario, max_cycles=cfg.get("max_cycles"), **cfg.get("overrides", {})
+            ),
+            categorical_actions=True,
+            device=device,
+            seed=seed,
+            return_state=True,
         )
 
     def supports_continuous_actions(self) -> bool:
@@ -116,11 +121,19 @@ class InvalidActions(Callback):
         self.invalid = max(self.invalid, int(batch["next", GROUP, "info", "invalid_actions"].max()))
 
 
-def train(steps: int = 3000, scenario: str = "paper_campus", seed: int = 0, algorithm: str = "mappo",
-          frames_per_batch: int = 500, max_cycles: int = 500, **overrides: Any) -> dict:
+def train(
+    steps: int = 3000,
+    scenario: str = "paper_campus",
+    seed: int = 0,
+    algorithm: str = "mappo",
+    frames_per_batch: int = 500,
+    max_cycles: int = 500,
+    **overrides: Any,
+) -> dict:
     """A BenchMARL experiment for ``steps`` env steps; returns agent-steps/s and invalid actions."""
     task = CarShareTask[scenario.upper()].get_task(
-        {"scenario": scenario, "max_cycles": max_cycles, "overrides": overrides})
+        {"scenario": scenario, "max_cycles": max_cycles, "overrides": overrides}
+    )
     exp = ExperimentConfig.get_from_yaml()
     exp.sampling_device = exp.train_device = exp.buffer_device = "cpu"
     exp.max_n_frames = steps
@@ -133,16 +146,28 @@ def train(steps: int = 3000, scenario: str = "paper_campus", seed: int = 0, algo
     exp.save_folder = tempfile.mkdtemp(prefix="benchmarl_carshare_")
     algo = {"mappo": MappoConfig, "ippo": IppoConfig}[algorithm].get_from_yaml()
     counter = InvalidActions()
-    experiment = Experiment(task=task, algorithm_config=algo, model_config=MlpConfig.get_from_yaml(),
-                            critic_model_config=MlpConfig.get_from_yaml(), seed=seed, config=exp,
-                            callbacks=[counter])
+    experiment = Experiment(
+        task=task,
+        algorithm_config=algo,
+        model_config=MlpConfig.get_from_yaml(),
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=seed,
+        config=exp,
+        callbacks=[counter],
+    )
     n_agents = len(experiment.group_map[GROUP])
     t0 = time.perf_counter()
     experiment.run()
     elapsed = time.perf_counter() - t0
-    return {"library": "benchmarl", "algorithm": algorithm, "env_steps": counter.frames,
-            "agent_steps": counter.frames * n_agents, "updates": experiment.n_iters_performed,
-            "agent_steps_per_s": counter.frames * n_agents / elapsed, "invalid_actions": counter.invalid}
+    return {
+        "library": "benchmarl",
+        "algorithm": algorithm,
+        "env_steps": counter.frames,
+        "agent_steps": counter.frames * n_agents,
+        "updates": experiment.n_iters_performed,
+        "agent_steps_per_s": counter.frames * n_agents / elapsed,
+        "invalid_actions": counter.invalid,
+    }
 
 
 def main() -> None:

@@ -30,14 +30,18 @@ DICT_FIELDS = [f.name for f in dataclasses.fields(MAPPO_CFG) if f.default_factor
 
 
 def _mlp(n_in: int, n_out: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(n_in, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(), nn.Linear(64, n_out))
+    return nn.Sequential(
+        nn.Linear(n_in, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(), nn.Linear(64, n_out)
+    )
 
 
 class MaskedPolicy(CategoricalMixin, Model):
     """Logits from ``observation``; actions the mask forbids get -1e9."""
 
     def __init__(self, observation_space, action_space, device) -> None:
-        Model.__init__(self, observation_space=observation_space, action_space=action_space, device=device)
+        Model.__init__(
+            self, observation_space=observation_space, action_space=action_space, device=device
+        )
         CategoricalMixin.__init__(self, unnormalized_log_prob=True)
         self.net = _mlp(observation_space["observation"].shape[0], action_space.n)
 
@@ -57,33 +61,68 @@ class CentralValue(DeterministicMixin, Model):
         return self.net(inputs["states"]), {}
 
 
-def train(steps: int = 3000, scenario: str = "paper_campus", seed: int = 0, rollouts: int = 128, **overrides) -> dict:
+def train(
+    steps: int = 3000,
+    scenario: str = "paper_campus",
+    seed: int = 0,
+    rollouts: int = 128,
+    **overrides,
+) -> dict:
     """MAPPO for ``steps`` env steps; returns agent-steps/s and the env's invalid actions."""
     set_seed(seed)
     raw = carshare_env.parallel_env(scenario, **overrides)
     env = wrap_env(raw, wrapper="pettingzoo")
     device = env.device
-    models = {a: {"policy": MaskedPolicy(env.observation_spaces[a], env.action_spaces[a], device),
-                  "value": CentralValue(env.state_spaces[a], env.action_spaces[a], device)}
-              for a in env.possible_agents}
+    models = {
+        a: {
+            "policy": MaskedPolicy(env.observation_spaces[a], env.action_spaces[a], device),
+            "value": CentralValue(env.state_spaces[a], env.action_spaces[a], device),
+        }
+        for a in env.possible_agents
+    }
     memories = {a: RandomMemory(memory_size=rollouts, device=device) for a in env.possible_agents}
     # skrl 2.1 rejects its own default ``{}`` for the per-agent dict fields (MAPPO_CFG.expand raises
     # "Specified keys (set()) do not match possible agents"), so they are given per agent
     per_agent = {a: {} for a in env.possible_agents}
-    cfg = MAPPO_CFG(rollouts=rollouts, learning_epochs=4, mini_batches=2, learning_rate=3e-4,
-                    **{f: per_agent for f in DICT_FIELDS})
-    agent = MAPPO(possible_agents=env.possible_agents, models=models, memories=memories,
-                  observation_spaces=env.observation_spaces, state_spaces=env.state_spaces,
-                  action_spaces=env.action_spaces, device=device, cfg=cfg)
-    trainer = SequentialTrainer(env=env, agents=agent, cfg={"timesteps": steps, "headless": True,
-                                                            "disable_progressbar": True,
-                                                            "close_environment_at_exit": False})
+    cfg = MAPPO_CFG(
+        rollouts=rollouts,
+        learning_epochs=4,
+        mini_batches=2,
+        learning_rate=3e-4,
+        **{f: per_agent for f in DICT_FIELDS},
+    )
+    agent = MAPPO(
+        possible_agents=env.possible_agents,
+        models=models,
+        memories=memories,
+        observation_spaces=env.observation_spaces,
+        state_spaces=env.state_spaces,
+        action_spaces=env.action_spaces,
+        device=device,
+        cfg=cfg,
+    )
+    trainer = SequentialTrainer(
+        env=env,
+        agents=agent,
+        cfg={
+            "timesteps": steps,
+            "headless": True,
+            "disable_progressbar": True,
+            "close_environment_at_exit": False,
+        },
+    )
     t0 = time.perf_counter()
     trainer.train()
     elapsed = time.perf_counter() - t0
     n = len(env.possible_agents)
-    return {"library": "skrl", "env_steps": steps, "agent_steps": steps * n, "updates": steps // rollouts,
-            "agent_steps_per_s": steps * n / elapsed, "invalid_actions": int(raw.invalid_actions.sum())}
+    return {
+        "library": "skrl",
+        "env_steps": steps,
+        "agent_steps": steps * n,
+        "updates": steps // rollouts,
+        "agent_steps_per_s": steps * n / elapsed,
+        "invalid_actions": int(raw.invalid_actions.sum()),
+    }
 
 
 def main() -> None:

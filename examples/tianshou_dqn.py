@@ -27,8 +27,14 @@ from tianshou.utils.torch_utils import policy_within_training_step
 import carshare_env
 
 
-def train(steps: int = 3000, scenario: str = "paper_campus", seed: int = 0, collect_per_update: int = 50,
-          batch_size: int = 64, **overrides) -> dict:
+def train(
+    steps: int = 3000,
+    scenario: str = "paper_campus",
+    seed: int = 0,
+    collect_per_update: int = 50,
+    batch_size: int = 64,
+    **overrides,
+) -> dict:
     """Independent DQNs for ``steps`` agent steps (AEC turns); returns agent-steps/s and invalid actions."""
     torch.manual_seed(seed)
     np.random.seed(seed)
@@ -39,8 +45,17 @@ def train(steps: int = 3000, scenario: str = "paper_campus", seed: int = 0, coll
     algorithms = []
     for _ in probe.agents:
         net = Net(state_shape=obs_space.shape, action_shape=n_actions, hidden_sizes=[64, 64])
-        policy = DiscreteQLearningPolicy(model=net, action_space=probe.action_space, eps_training=0.1)
-        algorithms.append(DQN(policy=policy, optim=AdamOptimizerFactory(lr=1e-3), gamma=0.99, target_update_freq=100))
+        policy = DiscreteQLearningPolicy(
+            model=net, action_space=probe.action_space, eps_training=0.1
+        )
+        algorithms.append(
+            DQN(
+                policy=policy,
+                optim=AdamOptimizerFactory(lr=1e-3),
+                gamma=0.99,
+                target_update_freq=100,
+            )
+        )
     algorithm = MultiAgentOffPolicyAlgorithm(algorithms=algorithms, env=probe)
     venv = DummyVectorEnv([lambda: probe])
     venv.seed(seed)
@@ -56,9 +71,16 @@ def train(steps: int = 3000, scenario: str = "paper_campus", seed: int = 0, coll
                 algorithm.update(buffer=collector.buffer, sample_size=batch_size)
                 updates += 1
     elapsed = time.perf_counter() - t0
-    invalid = int(aec.unwrapped.invalid_actions.sum())  # of the running episode (the env counts them)
-    return {"library": "tianshou", "agent_steps": done_steps, "updates": updates,
-            "agent_steps_per_s": done_steps / elapsed, "invalid_actions": invalid}
+    invalid = int(
+        aec.unwrapped.invalid_actions.sum()
+    )  # of the running episode (the env counts them)
+    return {
+        "library": "tianshou",
+        "agent_steps": done_steps,
+        "updates": updates,
+        "agent_steps_per_s": done_steps / elapsed,
+        "invalid_actions": invalid,
+    }
 
 
 def main() -> None:

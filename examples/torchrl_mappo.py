@@ -27,40 +27,79 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 import carshare_env
 
 GROUP = "cav"
-OBS = (GROUP, "observation", "observation")  # the env's Dict observation, without the mask TorchRL took out
+OBS = (
+    GROUP,
+    "observation",
+    "observation",
+)  # the env's Dict observation, without the mask TorchRL took out
 
 
-def train(steps: int = 3000, scenario: str = "paper_campus", seed: int = 0, frames_per_batch: int = 500,
-          epochs: int = 4, minibatch: int = 100, **overrides) -> dict:
+def train(
+    steps: int = 3000,
+    scenario: str = "paper_campus",
+    seed: int = 0,
+    frames_per_batch: int = 500,
+    epochs: int = 4,
+    minibatch: int = 100,
+    **overrides,
+) -> dict:
     """MAPPO for ``steps`` env steps; returns steps, agent-steps/s and the invalid actions seen."""
     torch.manual_seed(seed)
-    env = PettingZooWrapper(carshare_env.parallel_env(scenario, **overrides), categorical_actions=True, seed=seed)
+    env = PettingZooWrapper(
+        carshare_env.parallel_env(scenario, **overrides), categorical_actions=True, seed=seed
+    )
     n_agents = len(env.group_map[GROUP])
     obs_dim = env.observation_spec[OBS].shape[-1]
     n_actions = env.full_action_spec[GROUP, "action"].space.n
-    mlp = dict(n_agents=n_agents, share_params=True, depth=2, num_cells=64, activation_class=nn.Tanh)
-    actor = ProbabilisticActor(
-        TensorDictModule(MultiAgentMLP(obs_dim, n_actions, centralised=False, **mlp),
-                         in_keys=[OBS], out_keys=[(GROUP, "logits")]),
-        in_keys={"logits": (GROUP, "logits"), "mask": (GROUP, "action_mask")},
-        out_keys=[(GROUP, "action")], distribution_class=MaskedCategorical, return_log_prob=True,
+    mlp = dict(
+        n_agents=n_agents, share_params=True, depth=2, num_cells=64, activation_class=nn.Tanh
     )
-    critic = TensorDictModule(MultiAgentMLP(obs_dim, 1, centralised=True, **mlp),
-                              in_keys=[OBS], out_keys=[(GROUP, "state_value")])
+    actor = ProbabilisticActor(
+        TensorDictModule(
+            MultiAgentMLP(obs_dim, n_actions, centralised=False, **mlp),
+            in_keys=[OBS],
+            out_keys=[(GROUP, "logits")],
+        ),
+        in_keys={"logits": (GROUP, "logits"), "mask": (GROUP, "action_mask")},
+        out_keys=[(GROUP, "action")],
+        distribution_class=MaskedCategorical,
+        return_log_prob=True,
+    )
+    critic = TensorDictModule(
+        MultiAgentMLP(obs_dim, 1, centralised=True, **mlp),
+        in_keys=[OBS],
+        out_keys=[(GROUP, "state_value")],
+    )
     loss = ClipPPOLoss(actor, critic, entropy_coeff=0.01, normalize_advantage=False)
-    loss.set_keys(reward=(GROUP, "reward"), action=(GROUP, "action"), value=(GROUP, "state_value"),
-                  done=(GROUP, "done"), terminated=(GROUP, "terminated"))
+    loss.set_keys(
+        reward=(GROUP, "reward"),
+        action=(GROUP, "action"),
+        value=(GROUP, "state_value"),
+        done=(GROUP, "done"),
+        terminated=(GROUP, "terminated"),
+    )
     loss.make_value_estimator(ValueEstimators.GAE, gamma=0.99, lmbda=0.95)
     optim = torch.optim.Adam(loss.parameters(), lr=3e-4)
-    collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=steps,
-                          auto_register_policy_transforms=False)
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=frames_per_batch,
+        total_frames=steps,
+        auto_register_policy_transforms=False,
+    )
 
     t0, frames, invalid, updates = time.perf_counter(), 0, 0, 0
     for data in collector:
         frames += data.numel()
-        invalid = max(invalid, int(data["next", GROUP, "info", "invalid_actions"].max()))  # per-episode counts
+        invalid = max(
+            invalid, int(data["next", GROUP, "info", "invalid_actions"].max())
+        )  # per-episode counts
         with torch.no_grad():
-            loss.value_estimator(data, params=loss.critic_network_params, target_params=loss.target_critic_network_params)
+            loss.value_estimator(
+                data,
+                params=loss.critic_network_params,
+                target_params=loss.target_critic_network_params,
+            )
         flat = data.reshape(-1)
         for _ in range(epochs):
             for idx in torch.randperm(len(flat)).split(minibatch):
@@ -74,8 +113,14 @@ def train(steps: int = 3000, scenario: str = "paper_campus", seed: int = 0, fram
         collector.update_policy_weights_()
     elapsed = time.perf_counter() - t0
     collector.shutdown()
-    return {"library": "torchrl", "env_steps": frames, "agent_steps": frames * n_agents, "updates": updates,
-            "agent_steps_per_s": frames * n_agents / elapsed, "invalid_actions": invalid}
+    return {
+        "library": "torchrl",
+        "env_steps": frames,
+        "agent_steps": frames * n_agents,
+        "updates": updates,
+        "agent_steps_per_s": frames * n_agents / elapsed,
+        "invalid_actions": invalid,
+    }
 
 
 def main() -> None:

@@ -28,28 +28,44 @@ def main(paths: list[str]) -> int:
         rows.append(row)
     out = Path(paths[0]).parent.parent / "headroom.json"
     out.write_text(json.dumps(rows, indent=2))
-    short = {"random": "random", "shortest_path": "shortest_path", "aoi_shortest_path": "tuned rule",
-             "perfect_info_aoi_shortest_path": "perfect info", "oracle_shortest_path": "oracle", "aoi_patrol": "aoi_patrol"}
+    short = {
+        "random": "random",
+        "shortest_path": "shortest_path",
+        "aoi_shortest_path": "tuned rule",
+        "perfect_info_aoi_shortest_path": "perfect info",
+        "oracle_shortest_path": "oracle",
+        "aoi_patrol": "aoi_patrol",
+    }
     head = " | ".join(short[r] for r in REFERENCES)
-    print(f"| task | β [1/s] | test seeds | {head} | perfect info − tuned rule [deliveries] |"
-          f" perfect info − tuned rule [%] | aoi_patrol − tuned rule [%] | ≥ {HEADROOM_MIN:.0%}, CI > 0 |")
+    print(
+        f"| task | β [1/s] | test seeds | {head} | perfect info − tuned rule [deliveries] |"
+        f" perfect info − tuned rule [%] | aoi_patrol − tuned rule [%] | ≥ {HEADROOM_MIN:.0%}, CI > 0 |"
+    )
     print("|---" * (7 + len(REFERENCES)) + "|")
     for r in rows:
+
         def pct(name, r=r):
             g = r["vs_tuned_rule"].get(name)
             if g is None:
                 return "n/a"
             return f"{100 * g['rel']:+.1f} [{100 * g['rel_ci95'][0]:+.1f}, {100 * g['rel_ci95'][1]:+.1f}]"
-        vals = " | ".join(f"{r['total_tasks'][n]:.2f}" if n in r["total_tasks"] else "n/a" for n in REFERENCES)
+
+        vals = " | ".join(
+            f"{r['total_tasks'][n]:.2f}" if n in r["total_tasks"] else "n/a" for n in REFERENCES
+        )
         seeds = f"{r['seeds'][0]}–{r['seeds'][-1]}"
         g = r["vs_tuned_rule"][CEILING]
         diff = f"{g['diff']:+.2f} [{g['diff_ci95'][0]:+.2f}, {g['diff_ci95'][1]:+.2f}]"
-        print(f"| `{r['task']}` | {r['beta']:g} | {seeds} | {vals} | {diff} | {pct(CEILING)} | {pct('aoi_patrol')} |"
-              f" {'pass' if r['passes'] else '**fail**'} |")
+        print(
+            f"| `{r['task']}` | {r['beta']:g} | {seeds} | {vals} | {diff} | {pct(CEILING)} | {pct('aoi_patrol')} |"
+            f" {'pass' if r['passes'] else '**fail**'} |"
+        )
     print()
-    print(f"Mean total deliveries per episode on the test seeds; the gaps are paired by seed against `{TUNED_RULE}`"
-          " (relative change of the means, 95 % percentile bootstrap CI over seeds, 10k resamples, generator seed 0:"
-          " `carshare_env.evaluation.stats`).")
+    print(
+        f"Mean total deliveries per episode on the test seeds; the gaps are paired by seed against `{TUNED_RULE}`"
+        " (relative change of the means, 95 % percentile bootstrap CI over seeds, 10k resamples, generator seed 0:"
+        " `carshare_env.evaluation.stats`)."
+    )
     return 0
 
 

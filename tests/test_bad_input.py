@@ -14,21 +14,30 @@ from carshare_env.config import ConfigError, check_seed, load_config
 from carshare_env.core.simulator import Simulator
 
 
-@pytest.mark.parametrize("override, field", [
-    ({"fleet": {"n_cavs": True}}, "fleet.n_cavs"),
-    ({"routing": {"beta": True}}, "routing.beta"),
-    ({"traffic": {"n_vehicles": "yes"}}, "traffic.n_vehicles"),
-    ({"routing": {"beta": "0.1"}}, "routing.beta"),
-    ({"demand": {"pickup_weights": [1, True]}}, "demand.pickup_weights[1]"),
-])
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ({"fleet": {"n_cavs": True}}, "fleet.n_cavs"),
+        ({"routing": {"beta": True}}, "routing.beta"),
+        ({"traffic": {"n_vehicles": "yes"}}, "traffic.n_vehicles"),
+        ({"routing": {"beta": "0.1"}}, "routing.beta"),
+        ({"demand": {"pickup_weights": [1, True]}}, "demand.pickup_weights[1]"),
+    ],
+)
 def test_booleans_and_strings_are_not_numbers(override, field):
     with pytest.raises(ConfigError, match=re.escape(f"field '{field}': expected a number, not a")):
         load_config("paper_campus", override)
 
 
 def test_ints_and_numpy_scalars_are_numbers():
-    cfg = load_config("paper_campus", {"routing": {"beta": 1}, "fleet": {"n_cavs": np.int64(2)},
-                                       "traffic": {"dt_s": np.float64(0.5)}})
+    cfg = load_config(
+        "paper_campus",
+        {
+            "routing": {"beta": 1},
+            "fleet": {"n_cavs": np.int64(2)},
+            "traffic": {"dt_s": np.float64(0.5)},
+        },
+    )
     assert (cfg.routing.beta, cfg.fleet.n_cavs, cfg.traffic.dt_s) == (1.0, 2, 0.5)
     assert type(cfg.fleet.n_cavs) is int
 
@@ -38,12 +47,17 @@ def test_non_finite_numbers_are_refused():
         load_config("paper_campus", {"fleet": {"dwell_s": float("nan")}})
 
 
-@pytest.mark.parametrize("key, expect", [
-    ({"routing": {"bta": 0.1}}, "unknown key 'routing.bta'; did you mean 'routing.beta'?"),
-    ({"horizon": 10}, "unknown key 'horizon'; did you mean 'horizon_s'?"),
-    ({"traffic": {"phases": [{"name": "a", "strt_s": 0}]}},
-     "unknown key 'traffic.phases[0].strt_s'; did you mean 'traffic.phases[0].start_s'?"),
-])
+@pytest.mark.parametrize(
+    "key, expect",
+    [
+        ({"routing": {"bta": 0.1}}, "unknown key 'routing.bta'; did you mean 'routing.beta'?"),
+        ({"horizon": 10}, "unknown key 'horizon'; did you mean 'horizon_s'?"),
+        (
+            {"traffic": {"phases": [{"name": "a", "strt_s": 0}]}},
+            "unknown key 'traffic.phases[0].strt_s'; did you mean 'traffic.phases[0].start_s'?",
+        ),
+    ],
+)
 def test_unknown_key_suggests_the_nearest(key, expect):
     with pytest.raises(ConfigError) as err:
         load_config("paper_campus", key)
@@ -58,7 +72,10 @@ def test_unknown_key_far_from_any_has_no_suggestion():
 
 @pytest.mark.parametrize("bad", [123, [1, 2], 1.5])
 def test_a_scenario_of_the_wrong_type_is_one_clear_error(bad):
-    with pytest.raises(ConfigError, match="a scenario must be a shipped name, a YAML path, a mapping or a CarShareConfig"):
+    with pytest.raises(
+        ConfigError,
+        match="a scenario must be a shipped name, a YAML path, a mapping or a CarShareConfig",
+    ):
         Simulator(bad)
     with pytest.raises(ConfigError, match="got list" if isinstance(bad, list) else "got"):
         carshare_env.parallel_env(config=bad)
@@ -70,7 +87,13 @@ def test_a_config_changed_after_validation_is_validated_again():
     with pytest.raises(ConfigError, match="routing.beta"):
         Simulator(bad)
     with pytest.raises(ConfigError, match="fleet.start_nodes has 3 entries for 2 CAVs"):
-        Simulator(cfg.model_copy(update={"fleet": cfg.fleet.model_copy(update={"n_cavs": 2, "start_nodes": ("W00",) * 3})}))
+        Simulator(
+            cfg.model_copy(
+                update={
+                    "fleet": cfg.fleet.model_copy(update={"n_cavs": 2, "start_nodes": ("W00",) * 3})
+                }
+            )
+        )
     ok = cfg.model_copy(update={"routing": cfg.routing.model_copy(update={"beta": 0.05})})
     assert Simulator(ok).cfg.routing.beta == 0.05
 
@@ -99,10 +122,16 @@ def test_single_agent_view_takes_numpy_seeds_and_refuses_booleans():
         env.reset(seed=True)
 
 
-@pytest.mark.parametrize("override, words", [
-    ({"traffic": {"dt_s": 1e-6}}, ["traffic.dt_s", "ticks", "GiB"]),
-    ({"demand": {"mode": "on_demand", "rate_per_min": 1e6}}, ["demand.rate_per_min", "requests", "GiB"]),
-])
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ({"traffic": {"dt_s": 1e-6}}, ["traffic.dt_s", "ticks", "GiB"]),
+        (
+            {"demand": {"mode": "on_demand", "rate_per_min": 1e6}},
+            ["demand.rate_per_min", "requests", "GiB"],
+        ),
+    ],
+)
 def test_sizes_over_the_memory_budget_are_refused(override, words):
     with pytest.raises(ConfigError) as err:
         Simulator(load_config("paper_campus", override))
@@ -111,7 +140,10 @@ def test_sizes_over_the_memory_budget_are_refused(override, words):
 
 def test_the_memory_budget_is_set_by_the_environment(monkeypatch):
     monkeypatch.setenv("CARSHARE_ENV_MEMORY_BUDGET_GIB", "0.00001")
-    with pytest.raises(ConfigError, match="ticks, whose per-tick records need .* over the memory budget of 1e-05 GiB"):
+    with pytest.raises(
+        ConfigError,
+        match="ticks, whose per-tick records need .* over the memory budget of 1e-05 GiB",
+    ):
         Simulator("paper_campus")
     monkeypatch.setenv("CARSHARE_ENV_MEMORY_BUDGET_GIB", "lots")
     with pytest.raises(ConfigError, match="CARSHARE_ENV_MEMORY_BUDGET_GIB must be a number"):
@@ -122,7 +154,9 @@ def test_more_cavs_than_the_start_roads_hold_are_refused():
     with pytest.raises(ConfigError, match=r"fleet.n_cavs = 300: the edges into the 6 start nodes"):
         Simulator(load_config("paper_campus", {"fleet": {"n_cavs": 300}}))
     with pytest.raises(ConfigError, match=r"fleet.start_nodes puts 40 CAVs at node 'W00'"):
-        Simulator(load_config("paper_campus", {"fleet": {"n_cavs": 40, "start_nodes": ["W00"] * 40}}))
+        Simulator(
+            load_config("paper_campus", {"fleet": {"n_cavs": 40, "start_nodes": ["W00"] * 40}})
+        )
 
 
 def test_drawn_starts_never_overfill_an_edge():
@@ -143,7 +177,9 @@ def test_booking_before_reset_is_refused():
     from carshare_env.core.requests import BookingError
 
     env = _on_demand()
-    with pytest.raises(BookingError, match=r"book\(\) needs a running episode: call reset\(\) first"):
+    with pytest.raises(
+        BookingError, match=r"book\(\) needs a running episode: call reset\(\) first"
+    ):
         env.book("W11", "E11")
 
 
@@ -160,15 +196,18 @@ def test_booking_after_the_episode_ended_is_refused():
         env.sim.service.book_ride("W11", "E11")
 
 
-@pytest.mark.parametrize("kwargs, words", [
-    ({"earliest_s": 1e9}, "is at or after the episode's end (horizon_s = 1500 s)"),
-    ({"earliest_s": 1500.0}, "at or after the episode's end"),
-    ({"earliest_s": "soon"}, "earliest_s must be a number of seconds, got str 'soon'"),
-    ({"earliest_s": True}, "earliest_s must be a number of seconds, got bool True"),
-    ({"earliest_s": float("nan")}, "earliest_s must be finite"),
-    ({"max_wait_s": "long"}, "max_wait_s must be a number of seconds"),
-    ({"max_wait_s": 0}, "max_wait_s must be > 0"),
-])
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"earliest_s": 1e9}, "is at or after the episode's end (horizon_s = 1500 s)"),
+        ({"earliest_s": 1500.0}, "at or after the episode's end"),
+        ({"earliest_s": "soon"}, "earliest_s must be a number of seconds, got str 'soon'"),
+        ({"earliest_s": True}, "earliest_s must be a number of seconds, got bool True"),
+        ({"earliest_s": float("nan")}, "earliest_s must be finite"),
+        ({"max_wait_s": "long"}, "max_wait_s must be a number of seconds"),
+        ({"max_wait_s": 0}, "max_wait_s must be > 0"),
+    ],
+)
 def test_bad_booking_times_are_refused(kwargs, words):
     from carshare_env.core.requests import BookingError
 
@@ -207,13 +246,33 @@ def _messy_graphml(tmp_path, **edge_attrs):
     return path
 
 
-@pytest.mark.parametrize("attrs, words, speed, lanes", [
-    ({"speed_kph": "fast", "lanes": "1"}, "edge ('1', '2') has an unusable 'speed_kph' 'fast'", 13.9, 1.0),
-    ({"speed_kph": "36", "lanes": "many"}, "edge ('1', '2') has an unusable 'lanes' 'many'", 10.0, 2.0),
-    ({"speed_kph": "36", "lanes": "0"}, "edge ('1', '2') has an unusable 'lanes' '0'", 10.0, 2.0),
-    ({"maxspeed": "walk", "lanes": "1"}, "unusable 'maxspeed' 'walk'", 13.9, 1.0),
-])
-def test_unusable_graphml_attributes_warn_naming_edge_and_attribute(tmp_path, attrs, words, speed, lanes):
+@pytest.mark.parametrize(
+    "attrs, words, speed, lanes",
+    [
+        (
+            {"speed_kph": "fast", "lanes": "1"},
+            "edge ('1', '2') has an unusable 'speed_kph' 'fast'",
+            13.9,
+            1.0,
+        ),
+        (
+            {"speed_kph": "36", "lanes": "many"},
+            "edge ('1', '2') has an unusable 'lanes' 'many'",
+            10.0,
+            2.0,
+        ),
+        (
+            {"speed_kph": "36", "lanes": "0"},
+            "edge ('1', '2') has an unusable 'lanes' '0'",
+            10.0,
+            2.0,
+        ),
+        ({"maxspeed": "walk", "lanes": "1"}, "unusable 'maxspeed' 'walk'", 13.9, 1.0),
+    ],
+)
+def test_unusable_graphml_attributes_warn_naming_edge_and_attribute(
+    tmp_path, attrs, words, speed, lanes
+):
     from carshare_env.core.graphml import load_graphml
 
     with pytest.warns(UserWarning, match=re.escape(words)):
@@ -236,7 +295,10 @@ def test_osmnx_list_strings_are_read_without_warning(tmp_path):
 
 def test_simulator_run_arguments_are_checked():
     sim = Simulator("grid_small")
-    for bad, words in ((float("nan"), "until_s must be finite"), ("10", "until_s must be a number of seconds")):
+    for bad, words in (
+        (float("nan"), "until_s must be finite"),
+        ("10", "until_s must be a number of seconds"),
+    ):
         with pytest.raises(ValueError, match=words):
             sim.run(bad)
     with pytest.raises(ValueError, match="max_duration_s must be a number, not NaN"):
@@ -283,7 +345,10 @@ def test_every_numeric_config_field_uses_the_strict_number_types():
             if not strict(field.annotation, tuple(field.metadata)):
                 loose.append(f"{model.__name__}.{name}")
             sub = C._item_model(field.annotation) or (
-                field.annotation if isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel) else None)
+                field.annotation
+                if isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)
+                else None
+            )
             if sub is not None:
                 todo.append(sub)
     assert not loose, f"numeric fields without the strict types: {loose}"

@@ -21,8 +21,15 @@ from carshare_env.core.fleet import TO_DROPOFF, TO_PICKUP
 from carshare_env.envs import CarShareParallelEnv
 from carshare_env.evaluation.policy import Policy, PolicyError, make_policy, policy_names
 
-BASELINE_NAMES = ("aoi_shortest_path", "shortest_path", "free_flow_shortest_path", "oracle_shortest_path", "random",
-                  "perfect_info_aoi_shortest_path", "aoi_patrol")
+BASELINE_NAMES = (
+    "aoi_shortest_path",
+    "shortest_path",
+    "free_flow_shortest_path",
+    "oracle_shortest_path",
+    "random",
+    "perfect_info_aoi_shortest_path",
+    "aoi_patrol",
+)
 ANALYTIC = ("aoi_shortest_path", "shortest_path", "free_flow_shortest_path", "oracle_shortest_path")
 BETA = 0.02
 
@@ -32,8 +39,14 @@ BETA = 0.02
 #   short route S -> A -> T   (2 x 223.6 m)
 #   long route  S -> B1 -> B2 -> T   (223.6 + 200 + 223.6 m)
 # Every street is two-way, 10 m/s, one lane.
-NODES = {"P": (-100.0, 0.0), "S": (0.0, 0.0), "A": (200.0, 100.0), "T": (400.0, 0.0),
-         "B1": (100.0, -200.0), "B2": (300.0, -200.0)}
+NODES = {
+    "P": (-100.0, 0.0),
+    "S": (0.0, 0.0),
+    "A": (200.0, 100.0),
+    "T": (400.0, 0.0),
+    "B1": (100.0, -200.0),
+    "B2": (300.0, -200.0),
+}
 STREETS = (("P", "S"), ("S", "A"), ("A", "T"), ("S", "B1"), ("B1", "B2"), ("B2", "T"))
 SHORT = (("S", "A"), ("A", "T"))
 LONG = (("S", "B1"), ("B1", "B2"), ("B2", "T"))
@@ -62,18 +75,24 @@ def graphml(tmp_path_factory) -> str:
 def two_route_env(graphml: str, loaded: bool, incidents: tuple = ()) -> CarShareParallelEnv:
     """One CAV at the dead end P, empty (pickup T) or loaded (drop-off T); no background
     traffic, no RSUs, and a CAV senses only the edge it is on."""
-    trip = {"cav": 0, "pickup": "P", "dropoff": "T", "start_loaded": True} if loaded else \
-        {"cav": 0, "pickup": "T", "dropoff": "P"}
-    cfg = load_config(None, {
-        "horizon_s": 600,
-        "network": {"source": "graphml", "graphml_path": graphml},
-        "traffic": {"n_vehicles": 0, "warmup_s": 0, "incidents": list(incidents)},
-        "sensing": {"cav_radius_m": 0, "rsus": []},
-        "fleet": {"n_cavs": 1, **({} if loaded else {"start_nodes": ["P"]})},
-        "demand": {"mode": "scripted", "trips": [trip]},
-        "routing": {"beta": BETA},
-        "env": {"transport_control": "policy"},
-    })
+    trip = (
+        {"cav": 0, "pickup": "P", "dropoff": "T", "start_loaded": True}
+        if loaded
+        else {"cav": 0, "pickup": "T", "dropoff": "P"}
+    )
+    cfg = load_config(
+        None,
+        {
+            "horizon_s": 600,
+            "network": {"source": "graphml", "graphml_path": graphml},
+            "traffic": {"n_vehicles": 0, "warmup_s": 0, "incidents": list(incidents)},
+            "sensing": {"cav_radius_m": 0, "rsus": []},
+            "fleet": {"n_cavs": 1, **({} if loaded else {"start_nodes": ["P"]})},
+            "demand": {"mode": "scripted", "trips": [trip]},
+            "routing": {"beta": BETA},
+            "env": {"transport_control": "policy"},
+        },
+    )
     return CarShareParallelEnv(config=cfg)
 
 
@@ -183,7 +202,9 @@ def run_episode(policy, seed, **overrides):
         if pol is None:
             actions = np.zeros(len(agents), np.int64)
         else:
-            actions, _ = pol.predict(batch_of(obs, agents), None, None, True, env=env, agents=agents)
+            actions, _ = pol.predict(
+                batch_of(obs, agents), None, None, True, env=env, agents=agents
+            )
         obs, *_ = env.step({a: int(x) for a, x in zip(agents, actions)})
         trajectory.append((env.sim.t, env.sim.cav_edge.copy()))
     return trajectory, env.sim.task_log.table(), env.sim.metrics.as_dict()["mean_aoi_s"].copy()
@@ -241,10 +262,14 @@ def test_free_flow_shortest_path_ignores_the_twin(graphml, loaded):
 # ---------------------------------------------------------------------- 4. oracle
 
 
-@pytest.mark.parametrize("incident", [
-    {"speed_factor": 0.05},  # the road crawls
-    {"jam_fraction": 0.9},  # a standing queue fills it
-], ids=["slow", "queue"])
+@pytest.mark.parametrize(
+    "incident",
+    [
+        {"speed_factor": 0.05},  # the road crawls
+        {"jam_fraction": 0.9},  # a standing queue fills it
+    ],
+    ids=["slow", "queue"],
+)
 def test_oracle_shortest_path_avoids_a_jam_the_twin_does_not_know(graphml, incident):
     jam = {"name": "jam", "edges": [list(e) for e in SHORT], "start_s": 0, "end_s": 600, **incident}
     env = two_route_env(graphml, loaded=False, incidents=(jam,))
@@ -277,7 +302,9 @@ def test_random_policy_is_legal_and_reproducible():
             deciding = batch["action_mask"][:, 1:].any(1)
             assert (actions[deciding] >= 1).all() and (actions[~deciding] == 0).all()
             chosen.extend(actions[deciding].tolist())
-            obs, *_ = env.step({a: int(x) for a, x in zip(agents, actions)})  # raises on a masked action
+            obs, *_ = env.step(
+                {a: int(x) for a, x in zip(agents, actions)}
+            )  # raises on a masked action
         return chosen
 
     first = episode(7)
@@ -289,7 +316,11 @@ def test_random_policy_is_legal_and_reproducible():
     obs = {"observation": np.zeros((3, 4), np.float32), "action_mask": masks}
     pol.reset(0)
     draws = np.array([pol.predict(obs)[0] for _ in range(300)])
-    assert set(draws[:, 0]) == {2, 4} and set(draws[:, 1]) == {0} and set(draws[:, 2]) == set(range(1, 7))
+    assert (
+        set(draws[:, 0]) == {2, 4}
+        and set(draws[:, 1]) == {0}
+        and set(draws[:, 2]) == set(range(1, 7))
+    )
     pol.reset(0)
     assert np.array_equal(np.array([pol.predict(obs)[0] for _ in range(300)]), draws)
 
@@ -345,7 +376,9 @@ def _run_until_routes_differ(seed: int):
             agents = list(env.agents)
             actions, _ = pol.predict(batch_of(o, agents), None, None, True, env=env, agents=agents)
             steps.append({a: int(x) for a, x in zip(agents, actions)})
-            edges.append({a: int(env._exits[env._index[a], x - 1]) for a, x in steps[-1].items() if x > 0})
+            edges.append(
+                {a: int(env._exits[env._index[a], x - 1]) for a, x in steps[-1].items() if x > 0}
+            )
         if edges[0] != edges[1]:
             diverged_at = envs[0].sim.t
             break

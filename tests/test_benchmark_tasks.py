@@ -38,7 +38,9 @@ def test_full_information_twin_sees_every_edge_every_tick():
         ep.step()
         steps += 1
         assert np.all(sim.twin.aoi(sim.t) == 0.0)
-        np.testing.assert_array_equal(sim.twin.k_hat, sim.sensor_counts() / (sim.net.length_m * sim.net.lanes))
+        np.testing.assert_array_equal(
+            sim.twin.k_hat, sim.sensor_counts() / (sim.net.length_m * sim.net.lanes)
+        )
     assert steps > 10
     # the physical RSUs still mark the observation's RSU flag
     assert 0 < sim.twin.rsu_covered.sum() < sim.net.num_edges
@@ -46,7 +48,10 @@ def test_full_information_twin_sees_every_edge_every_tick():
 
 def test_perfect_info_keeps_common_random_numbers():
     base = load_config("paper_campus", SHORT)
-    a, b = _Episode(base, "aoi_shortest_path", seed=7), _Episode(base, "perfect_info_aoi_shortest_path", seed=7)
+    a, b = (
+        _Episode(base, "aoi_shortest_path", seed=7),
+        _Episode(base, "perfect_info_aoi_shortest_path", seed=7),
+    )
     assert not a.cfg.sensing.full_information and b.cfg.sensing.full_information
     ta, tb = a.env.sim.traffic, b.env.sim.traffic
     np.testing.assert_array_equal(ta.veh.edge, tb.veh.edge)
@@ -58,7 +63,10 @@ def test_perfect_info_keeps_common_random_numbers():
 
 def test_perfect_info_meets_the_same_disruptions_on_a_task():
     cfg = load_config("campus_incidents", SHORT)
-    a, b = _Episode(cfg, "aoi_shortest_path", seed=1001), _Episode(cfg, "perfect_info_aoi_shortest_path", seed=1001)
+    a, b = (
+        _Episode(cfg, "aoi_shortest_path", seed=1001),
+        _Episode(cfg, "perfect_info_aoi_shortest_path", seed=1001),
+    )
     drawn = a.env.disruptions()
     assert drawn and drawn == b.env.disruptions()
     while b.env.agents:  # full information on a task: AoI 0 on every edge at every step
@@ -99,7 +107,10 @@ def test_aoi_patrol_explores_in_slack():
     rule = run_episode(cfg, "aoi_shortest_path", 1000)
     patrol = run_episode(cfg, "aoi_patrol", 1000)
     # it patrols: a fresher twin after the congestion, at no more than a small cost in deliveries
-    assert patrol.summary["phases"]["post_congestion"]["peak_mean_aoi_s"] < rule.summary["phases"]["post_congestion"]["peak_mean_aoi_s"]
+    assert (
+        patrol.summary["phases"]["post_congestion"]["peak_mean_aoi_s"]
+        < rule.summary["phases"]["post_congestion"]["peak_mean_aoi_s"]
+    )
     assert patrol.summary["total_tasks"] >= rule.summary["total_tasks"] - 1
 
 
@@ -113,8 +124,16 @@ def _fake_runs(calls):
     def run_jobs(cfg, policies, seeds, **kwargs):
         calls.append((cfg.routing.beta, list(seeds), list(policies)))
         tasks, peak = table[cfg.routing.beta]
-        return [EpisodeResult(policies[0], s, {"total_tasks": tasks, "phases": {"x": {"peak_mean_aoi_s": peak}}}, {}, {})
-                for s in seeds]
+        return [
+            EpisodeResult(
+                policies[0],
+                s,
+                {"total_tasks": tasks, "phases": {"x": {"peak_mean_aoi_s": peak}}},
+                {},
+                {},
+            )
+            for s in seeds
+        ]
 
     return run_jobs
 
@@ -135,18 +154,55 @@ def test_tune_draws_only_the_task_train_range(monkeypatch):
     task = {"task": {"id": "carshare_env/T-v0", "seeds": {"train": {"start": 5000, "stop": 6000}}}}
     from carshare_env.config import deep_merge
 
-    doc = cli.tune("paper_campus", "routing.beta", [0, 0.05], n_seeds=20, overrides=deep_merge(task, {}), progress=None)
-    assert all(s in range(5000, 6000) for _, seeds, _ in calls for s in seeds) and len(calls[0][1]) == 20
+    doc = cli.tune(
+        "paper_campus",
+        "routing.beta",
+        [0, 0.05],
+        n_seeds=20,
+        overrides=deep_merge(task, {}),
+        progress=None,
+    )
+    assert (
+        all(s in range(5000, 6000) for _, seeds, _ in calls for s in seeds)
+        and len(calls[0][1]) == 20
+    )
     assert doc["chosen"] == 0.05
 
 
 def test_tune_cli_real_run(tmp_path):
     out = tmp_path / "tune"
     with pytest.raises(SystemExit):  # fewer than 20 seeds is refused
-        raise SystemExit(cli.main(["--scenario", "paper_campus", "--tune", "routing.beta=0,0.05", "--tune-seeds", "2",
-                                   "--out", str(out)]))
-    assert cli.main(["--scenario", "paper_campus", "--tune", "routing.beta=0,0.05", "--set", "horizon_s=600",
-                     "--workers", "1", "--out", str(out)]) == 0
+        raise SystemExit(
+            cli.main(
+                [
+                    "--scenario",
+                    "paper_campus",
+                    "--tune",
+                    "routing.beta=0,0.05",
+                    "--tune-seeds",
+                    "2",
+                    "--out",
+                    str(out),
+                ]
+            )
+        )
+    assert (
+        cli.main(
+            [
+                "--scenario",
+                "paper_campus",
+                "--tune",
+                "routing.beta=0,0.05",
+                "--set",
+                "horizon_s=600",
+                "--workers",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     doc = json.loads((out / "tune.json").read_text())
     assert doc["seeds"] == list(range(1000, 1020)) and doc["chosen"] in (0, 0.05)
 
@@ -181,7 +237,11 @@ def test_suite_tasks_and_a_held_out_map():
 def test_task_loads_validates_and_pins_its_tuned_beta(task_id, scenario):
     cfg = load_config(scenario)
     t = cfg.task
-    assert t.id == task_id and task_id.startswith("carshare_env/") and task_id.endswith(f"-v{t.version}")
+    assert (
+        t.id == task_id
+        and task_id.startswith("carshare_env/")
+        and task_id.endswith(f"-v{t.version}")
+    )
     assert t.tuned_beta is None or t.tuned_beta == cfg.routing.beta
     assert t.seeds.train.start >= 1000 and t.seeds.test.start == 0
     assert t.test_episodes >= 50
@@ -212,7 +272,12 @@ def test_task_ids_are_registered_and_makeable(task_id, scenario):
 def test_large_city_candidate_validates():
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "configs" / "benchmark" / "large_city_incidents.yaml"
+    path = (
+        Path(__file__).resolve().parents[1] / "configs" / "benchmark" / "large_city_incidents.yaml"
+    )
     cfg = load_config(str(path))
-    assert cfg.task.id == "carshare_env/LargeCity-Incidents-v0" and cfg.task.tuned_beta == cfg.routing.beta
+    assert (
+        cfg.task.id == "carshare_env/LargeCity-Incidents-v0"
+        and cfg.task.tuned_beta == cfg.routing.beta
+    )
     assert cfg.task.test_episodes == 10 and cfg.fleet.n_cavs == 200

@@ -24,16 +24,19 @@ def _run(capsys, *args):
     return rc, capsys.readouterr().err
 
 
-@pytest.mark.parametrize("args, words", [
-    (["--policies", ","], "--policies names no policy (got ',')"),
-    (["--policies", " , "], "--policies names no policy"),
-    (["--seeds", "0"], "--seeds must be >= 1 (the number of seeds), got 0"),
-    (["--seeds", "-2"], "--seeds must be >= 1 (the number of seeds), got -2"),
-    (["--seed-offset", "-5"], "--seed-offset must be >= 0 (seeds are non-negative), got -5"),
-    (["--workers", "0"], "--workers must be >= 1, got 0"),
-    (["--set", "routing.bta=0.1"], "did you mean 'routing.beta'?"),
-    (["--overwrite", "--resume"], "--overwrite and --resume exclude each other"),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--policies", ","], "--policies names no policy (got ',')"),
+        (["--policies", " , "], "--policies names no policy"),
+        (["--seeds", "0"], "--seeds must be >= 1 (the number of seeds), got 0"),
+        (["--seeds", "-2"], "--seeds must be >= 1 (the number of seeds), got -2"),
+        (["--seed-offset", "-5"], "--seed-offset must be >= 0 (seeds are non-negative), got -5"),
+        (["--workers", "0"], "--workers must be >= 1, got 0"),
+        (["--set", "routing.bta=0.1"], "did you mean 'routing.beta'?"),
+        (["--overwrite", "--resume"], "--overwrite and --resume exclude each other"),
+    ],
+)
 def test_bad_arguments_are_one_line_and_write_nothing(tmp_path, capsys, args, words):
     out = tmp_path / "out"
     rc, err = _run(capsys, "--out", str(out), *args)
@@ -43,7 +46,9 @@ def test_bad_arguments_are_one_line_and_write_nothing(tmp_path, capsys, args, wo
 
 
 def test_a_missing_checkpoint_is_not_found_not_unknown(tmp_path, capsys):
-    rc, err = _run(capsys, "--out", str(tmp_path / "o"), "--policies", str(tmp_path / "runs" / "nope.zip"))
+    rc, err = _run(
+        capsys, "--out", str(tmp_path / "o"), "--policies", str(tmp_path / "runs" / "nope.zip")
+    )
     assert rc == 2 and "not found (no such file or folder)" in err and "unknown policy" not in err
 
 
@@ -58,7 +63,10 @@ def test_a_corrupt_checkpoint_is_named(tmp_path, capsys):
         z.writestr("data", "{not json")
         z.writestr("policy.pth", b"x")
     rc, err = _run(capsys, "--out", str(tmp_path / "o2"), "--policies", str(broken))
-    assert rc == 2 and f"checkpoint '{broken}' could not be loaded (sb3 loader): JSONDecodeError" in err
+    assert (
+        rc == 2
+        and f"checkpoint '{broken}' could not be loaded (sb3 loader): JSONDecodeError" in err
+    )
     assert "Traceback" not in err
 
 
@@ -71,7 +79,9 @@ def test_a_folder_with_results_is_refused(tmp_path):
     (out / "notes.txt").write_text("mine")
     assert prepare_out_dir(out) == out  # other files are no results
     (out / "metrics.json").write_text("{}")
-    with pytest.raises(Exception, match=r"already holds results \(metrics.json\); pass --overwrite"):
+    with pytest.raises(
+        Exception, match=r"already holds results \(metrics.json\); pass --overwrite"
+    ):
         prepare_out_dir(out)
     (tmp_path / "file").write_text("x")
     with pytest.raises(Exception, match="is a file, not a folder"):
@@ -113,8 +123,15 @@ def test_resume_keeps_finished_episodes_and_gives_the_same_results(tmp_path, cap
 
 
 def test_progress_is_one_line_per_episode_when_piped(tmp_path, capsys):
-    rc, err = _run(capsys, "--out", str(tmp_path / "o"), "--policies", "shortest_path,aoi_shortest_path",
-                   "--seeds", "1")
+    rc, err = _run(
+        capsys,
+        "--out",
+        str(tmp_path / "o"),
+        "--policies",
+        "shortest_path,aoi_shortest_path",
+        "--seeds",
+        "1",
+    )
     assert rc == 0
     lines = [x for x in err.splitlines() if "episodes done" in x]
     assert lines == ["carshare-evaluate: 1/2 episodes done", "carshare-evaluate: 2/2 episodes done"]
@@ -126,7 +143,10 @@ def test_compile_notice_only_while_the_cache_is_cold(tmp_path, monkeypatch):
         pytest.skip("numba is not installed: nothing compiles")
     monkeypatch.setattr(kernels, "CACHE_DIR", str(tmp_path))
     assert not kernels.cache_is_warm()
-    assert f"compiling the simulator's loops (numba) once, about {kernels.COMPILE_S} s" in kernels.compile_notice()
+    assert (
+        f"compiling the simulator's loops (numba) once, about {kernels.COMPILE_S} s"
+        in kernels.compile_notice()
+    )
     from numba.core.caching import _CacheLocator
 
     for name in kernels.COMPILED_MODULES:
@@ -155,9 +175,22 @@ def test_a_first_run_says_it_compiles_and_writes_no_cache_into_the_package(tmp_p
     cache = tmp_path / "numba_cache"
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
     proc = subprocess.run(
-        [sys.executable, str(REPO / "evaluate.py"), *TINY, "--policies", "shortest_path", "--seeds", "1",
-         "--out", str(tmp_path / "out")],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900,
+        [
+            sys.executable,
+            str(REPO / "evaluate.py"),
+            *TINY,
+            "--policies",
+            "shortest_path",
+            "--seeds",
+            "1",
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     err = proc.stderr.splitlines()
@@ -171,7 +204,16 @@ def test_a_first_run_says_it_compiles_and_writes_no_cache_into_the_package(tmp_p
 
 def test_a_sweep_folder_is_refused_and_resumed_like_one_run(tmp_path, capsys):
     out = tmp_path / "sweep"
-    args = ["--out", str(out), "--policies", "shortest_path", "--seeds", "1", "--sweep", "routing.beta=0,0.1"]
+    args = [
+        "--out",
+        str(out),
+        "--policies",
+        "shortest_path",
+        "--seeds",
+        "1",
+        "--sweep",
+        "routing.beta=0,0.1",
+    ]
     assert _run(capsys, *args)[0] == 0
     first = (out / "sweep.json").read_text()
     rc, err = _run(capsys, *args)

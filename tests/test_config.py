@@ -118,19 +118,44 @@ BAD = [
     ({"routing": {"beta": -0.1}}, "routing.beta"),
     ({"traffic": {"phases": [{"name": "late", "start_s": 5}]}}, "first phase must start at 0"),
     (
-        {"traffic": {"phases": [{"name": "a", "start_s": 0}, {"name": "b", "start_s": 10}, {"name": "c", "start_s": 10}]}},
+        {
+            "traffic": {
+                "phases": [
+                    {"name": "a", "start_s": 0},
+                    {"name": "b", "start_s": 10},
+                    {"name": "c", "start_s": 10},
+                ]
+            }
+        },
         "start_s must increase strictly",
     ),
-    ({"traffic": {"phases": [{"name": "a", "start_s": 0}, {"name": "a", "start_s": 10}]}}, "names must be unique"),
+    (
+        {"traffic": {"phases": [{"name": "a", "start_s": 0}, {"name": "a", "start_s": 10}]}},
+        "names must be unique",
+    ),
     ({"traffic": {"phases": []}}, "traffic.phases"),
     (
         {"traffic": {"incidents": [{"edges": [["M1", "M2"]], "start_s": 10, "end_s": 5}]}},
         "traffic.incidents[0]",
     ),
-    ({"traffic": {"incidents": [{"edges": [], "start_s": 1, "end_s": 5}]}}, "traffic.incidents[0].edges"),
-    ({"traffic": {"incidents": [{"edges": [["M1", "M2"]], "start_s": 1, "end_s": 5, "jam_fraction": 1.0}]}},
-     "traffic.incidents[0].jam_fraction"),
-    ({"traffic": {"volume": [{"time_s": 5, "n_vehicles": 3}, {"time_s": 5, "n_vehicles": 4}]}}, "volume"),
+    (
+        {"traffic": {"incidents": [{"edges": [], "start_s": 1, "end_s": 5}]}},
+        "traffic.incidents[0].edges",
+    ),
+    (
+        {
+            "traffic": {
+                "incidents": [
+                    {"edges": [["M1", "M2"]], "start_s": 1, "end_s": 5, "jam_fraction": 1.0}
+                ]
+            }
+        },
+        "traffic.incidents[0].jam_fraction",
+    ),
+    (
+        {"traffic": {"volume": [{"time_s": 5, "n_vehicles": 3}, {"time_s": 5, "n_vehicles": 4}]}},
+        "volume",
+    ),
     ({"sensing": {"rsus": [{"name": "x"}]}}, "sensing.rsus[0]"),
     ({"sensing": {"rsus": [{"node": "W00"}]}}, "sensing.rsus[0]"),
     ({"sensing": {"rsus": [{"node": "W00", "x_m": 1, "y_m": 2, "range_m": 4}]}}, "sensing.rsus[0]"),
@@ -143,9 +168,18 @@ BAD = [
     ({"demand": {"pickup_weights": [math.inf, 1, 1, 1, 1, 1]}}, "pickup_weights"),
     ({"demand": {"mode": "scripted"}}, "trips"),
     ({"demand": {"mode": "rideshare"}}, "demand.mode"),
-    ({"demand": {"mode": "scripted", "trips": [{"cav": 5, "pickup": "W00", "dropoff": "E11"}]}}, "demand.trips[0].cav"),
-    ({"demand": {"mode": "scripted", "trips": [{"cav": -1, "pickup": "W00", "dropoff": "E11"}]}}, "demand.trips[0].cav"),
-    ({"demand": {"mode": "scripted", "trips": [{"cav": 0, "pickup": "W00"}]}}, "demand.trips[0].dropoff"),
+    (
+        {"demand": {"mode": "scripted", "trips": [{"cav": 5, "pickup": "W00", "dropoff": "E11"}]}},
+        "demand.trips[0].cav",
+    ),
+    (
+        {"demand": {"mode": "scripted", "trips": [{"cav": -1, "pickup": "W00", "dropoff": "E11"}]}},
+        "demand.trips[0].cav",
+    ),
+    (
+        {"demand": {"mode": "scripted", "trips": [{"cav": 0, "pickup": "W00"}]}},
+        "demand.trips[0].dropoff",
+    ),
     ({"fleet": {"start_nodes": ["W00"]}}, "fleet.start_nodes"),
     ({"traffic": 5}, "traffic"),
     ({"traffic": None}, "traffic"),
@@ -166,14 +200,18 @@ def test_malformed_config_names_the_field(override, needle):
 
 def test_many_errors_are_reported_together():
     with pytest.raises(ConfigError) as info:
-        load_config("paper_campus", {"traffic": {"dt_s": -1, "warmup_s": -5}, "fleet": {"n_cavs": 0}})
+        load_config(
+            "paper_campus", {"traffic": {"dt_s": -1, "warmup_s": -5}, "fleet": {"n_cavs": 0}}
+        )
     msg = str(info.value)
     assert "traffic.dt_s" in msg and "traffic.warmup_s" in msg and "fleet.n_cavs" in msg
 
 
 @pytest.mark.parametrize("key", ["int", "str", "float", "bool", "literal_x", "a[b]"])
 def test_unknown_key_that_looks_like_a_type_name_is_reported_verbatim(key):
-    with pytest.raises(ConfigError, match=f"unknown key 'traffic.{key}'".replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(
+        ConfigError, match=f"unknown key 'traffic.{key}'".replace("[", r"\[").replace("]", r"\]")
+    ):
         load_config("paper_campus", {"traffic": {key: 1}})
     with pytest.raises(ConfigError) as info:
         load_config("paper_campus", {key: 1})
@@ -204,7 +242,9 @@ def test_missing_scenario_file(tmp_path):
         load_config(tmp_path / "nope.yaml")
 
 
-@pytest.mark.parametrize("text, kind", [("- 1\n- 2\n", "list"), ("42\n", "int"), ("just a string\n", "str")])
+@pytest.mark.parametrize(
+    "text, kind", [("- 1\n- 2\n", "list"), ("42\n", "int"), ("just a string\n", "str")]
+)
 def test_yaml_that_is_not_a_mapping(tmp_path, text, kind):
     path = tmp_path / "bad.yaml"
     path.write_text(text)
@@ -228,18 +268,43 @@ def test_empty_yaml_is_all_defaults(tmp_path):
 # errors that need the network: raised when the simulator is built
 
 
-@pytest.mark.parametrize("override, needle", [
-    ({"traffic": {"incidents": [{"edges": [["M1", "E22"]], "start_s": 1, "end_s": 5}]}}, "traffic.incidents[0]"),
-    ({"traffic": {"incidents": [{"edges": [["M1", "ZZ"]], "start_s": 1, "end_s": 5}]}}, "traffic.incidents[0]"),
-    ({"sensing": {"rsus": [{"node": "Q9", "range_m": 50}]}}, "sensing.rsus[0]"),
-    ({"sensing": {"rsus": [{"edges": [["W00", "E22"]]}]}}, "sensing.rsus[0]"),
-    ({"sensing": {"aoi_edges": [["W00", "E22"]]}}, "sensing.aoi_edges"),
-    ({"demand": {"pickup_nodes": ["W00", "NOPE"]}}, "demand.pickup_nodes"),
-    ({"demand": {"dropoff_nodes": ["NOPE"]}}, "demand.dropoff_nodes"),
-    ({"demand": {"mode": "scripted", "trips": [{"cav": 0, "pickup": "W00", "dropoff": "X"}]}}, "demand.trips[0]"),
-    ({"demand": {"mode": "scripted", "trips": [{"cav": 0, "pickup": "W00", "dropoff": "W00"}]}}, "demand.trips[0]"),
-    ({"fleet": {"n_cavs": 1, "start_nodes": ["nowhere"]}}, "fleet.start_nodes"),
-])
+@pytest.mark.parametrize(
+    "override, needle",
+    [
+        (
+            {"traffic": {"incidents": [{"edges": [["M1", "E22"]], "start_s": 1, "end_s": 5}]}},
+            "traffic.incidents[0]",
+        ),
+        (
+            {"traffic": {"incidents": [{"edges": [["M1", "ZZ"]], "start_s": 1, "end_s": 5}]}},
+            "traffic.incidents[0]",
+        ),
+        ({"sensing": {"rsus": [{"node": "Q9", "range_m": 50}]}}, "sensing.rsus[0]"),
+        ({"sensing": {"rsus": [{"edges": [["W00", "E22"]]}]}}, "sensing.rsus[0]"),
+        ({"sensing": {"aoi_edges": [["W00", "E22"]]}}, "sensing.aoi_edges"),
+        ({"demand": {"pickup_nodes": ["W00", "NOPE"]}}, "demand.pickup_nodes"),
+        ({"demand": {"dropoff_nodes": ["NOPE"]}}, "demand.dropoff_nodes"),
+        (
+            {
+                "demand": {
+                    "mode": "scripted",
+                    "trips": [{"cav": 0, "pickup": "W00", "dropoff": "X"}],
+                }
+            },
+            "demand.trips[0]",
+        ),
+        (
+            {
+                "demand": {
+                    "mode": "scripted",
+                    "trips": [{"cav": 0, "pickup": "W00", "dropoff": "W00"}],
+                }
+            },
+            "demand.trips[0]",
+        ),
+        ({"fleet": {"n_cavs": 1, "start_nodes": ["nowhere"]}}, "fleet.start_nodes"),
+    ],
+)
 def test_network_dependent_errors_at_simulator_build(override, needle):
     cfg = load_config("paper_campus", override)  # valid on its own
     with pytest.raises(ConfigError) as info:
@@ -248,7 +313,10 @@ def test_network_dependent_errors_at_simulator_build(override, needle):
 
 
 def test_incident_error_names_the_missing_edge():
-    cfg = load_config("paper_campus", {"traffic": {"incidents": [{"edges": [["M1", "E22"]], "start_s": 1, "end_s": 5}]}})
+    cfg = load_config(
+        "paper_campus",
+        {"traffic": {"incidents": [{"edges": [["M1", "E22"]], "start_s": 1, "end_s": 5}]}},
+    )
     with pytest.raises(ConfigError, match=r"traffic\.incidents\[0\].*'M1'.*'E22'"):
         Simulator(cfg)
 
@@ -257,13 +325,27 @@ def test_incident_error_names_the_missing_edge():
 
 
 def test_parse_set_nests():
-    out = parse_set(["routing.beta=0.05", "fleet.n_cavs=5", "fleet.dwell_s=3", "name=x", "demand.pickup_nodes=[W00, W01]"])
+    out = parse_set(
+        [
+            "routing.beta=0.05",
+            "fleet.n_cavs=5",
+            "fleet.dwell_s=3",
+            "name=x",
+            "demand.pickup_nodes=[W00, W01]",
+        ]
+    )
     assert out == {
-        "routing": {"beta": 0.05}, "fleet": {"n_cavs": 5, "dwell_s": 3}, "name": "x",
+        "routing": {"beta": 0.05},
+        "fleet": {"n_cavs": 5, "dwell_s": 3},
+        "name": "x",
         "demand": {"pickup_nodes": ["W00", "W01"]},
     }
     cfg = load_config("paper_campus", out)
-    assert cfg.routing.beta == 0.05 and cfg.fleet.n_cavs == 5 and cfg.demand.pickup_nodes == ("W00", "W01")
+    assert (
+        cfg.routing.beta == 0.05
+        and cfg.fleet.n_cavs == 5
+        and cfg.demand.pickup_nodes == ("W00", "W01")
+    )
 
 
 def test_parse_set_values_are_yaml_not_code():
@@ -271,13 +353,16 @@ def test_parse_set_values_are_yaml_not_code():
     assert out == {"a": True, "b": None, "c": "__import__('os')", "d": "1e3", "e": "x=y"}
 
 
-@pytest.mark.parametrize("bad, needle", [
-    (["routing.beta"], "dotted.key=value"),
-    (["routing..beta=1"], "empty key part"),
-    ([".beta=1"], "empty key part"),
-    (["routing.beta=[1, 2"], "not a YAML value"),
-    (["fleet=3", "fleet.n_cavs=2"], "conflicts"),
-])
+@pytest.mark.parametrize(
+    "bad, needle",
+    [
+        (["routing.beta"], "dotted.key=value"),
+        (["routing..beta=1"], "empty key part"),
+        ([".beta=1"], "empty key part"),
+        (["routing.beta=[1, 2"], "not a YAML value"),
+        (["fleet=3", "fleet.n_cavs=2"], "conflicts"),
+    ],
+)
 def test_parse_set_malformed(bad, needle):
     with pytest.raises(ConfigError, match=needle):
         parse_set(bad)
@@ -300,20 +385,29 @@ def _field_names() -> list[str]:
 
 FIELD_NAMES = _field_names()
 FIELD_PATHS = [p for p, *_ in config_fields() if "[]" not in p]
-ITEM_PATHS = [p for p, *_ in config_fields() if "[]." in p]  # fields of list items, e.g. incidents[].end_s
+ITEM_PATHS = [
+    p for p, *_ in config_fields() if "[]." in p
+]  # fields of list items, e.g. incidents[].end_s
 
 keys = st.one_of(st.sampled_from(FIELD_NAMES), st.text(max_size=8))
 scalars = st.one_of(
-    st.none(), st.booleans(), st.integers(-(10**12), 10**12), st.floats(allow_nan=True, allow_infinity=True),
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**12), 10**12),
+    st.floats(allow_nan=True, allow_infinity=True),
     st.text(max_size=10),
     # plausible values, to get past type checks into the cross-field validators
-    st.integers(0, 2000), st.floats(0.0, 2000.0), st.sampled_from(["W00", "E11", "M1", "M2", "all", "uncovered",
-                                                                   "scripted", "grid", "normal"]),
-    st.just([["M1", "M2"]]), st.just(["W00", "W01"]),
+    st.integers(0, 2000),
+    st.floats(0.0, 2000.0),
+    st.sampled_from(["W00", "E11", "M1", "M2", "all", "uncovered", "scripted", "grid", "normal"]),
+    st.just([["M1", "M2"]]),
+    st.just(["W00", "W01"]),
 )
 values = st.recursive(
     scalars,
-    lambda children: st.one_of(st.lists(children, max_size=3), st.dictionaries(keys, children, max_size=3)),
+    lambda children: st.one_of(
+        st.lists(children, max_size=3), st.dictionaries(keys, children, max_size=3)
+    ),
     max_leaves=8,
 )
 random_overrides = st.dictionaries(keys, values, min_size=1, max_size=4)
@@ -339,11 +433,18 @@ def path_overrides(draw):
             _set_path(out, draw(st.sampled_from(FIELD_PATHS)).split("."), draw(values))
         else:
             head = draw(st.sampled_from(ITEM_PATHS)).split("[].")[0]
-            item_fields = sorted({p.split("[].")[1] for p in ITEM_PATHS if p.startswith(head + "[].")})
-            items = draw(st.lists(
-                st.dictionaries(st.sampled_from(item_fields), values, min_size=1, max_size=len(item_fields)),
-                min_size=1, max_size=2,
-            ))
+            item_fields = sorted(
+                {p.split("[].")[1] for p in ITEM_PATHS if p.startswith(head + "[].")}
+            )
+            items = draw(
+                st.lists(
+                    st.dictionaries(
+                        st.sampled_from(item_fields), values, min_size=1, max_size=len(item_fields)
+                    ),
+                    min_size=1,
+                    max_size=2,
+                )
+            )
             _set_path(out, head.split("."), items)
     return out
 
@@ -390,7 +491,9 @@ def test_pyproject_ships_the_scenarios():
     pkg_data = data["tool"]["setuptools"]["package-data"]
     assert "py.typed" in pkg_data["carshare_env"] and "*.yaml" in pkg_data["carshare_env.scenarios"]
     # data folders are packages of their own (setuptools warns about data in unlisted packages)
-    assert {"carshare_env.scenarios", "carshare_agents.pretrained"} <= set(data["tool"]["setuptools"]["packages"])
+    assert {"carshare_env.scenarios", "carshare_agents.pretrained"} <= set(
+        data["tool"]["setuptools"]["packages"]
+    )
     assert data["project"]["license"] == "MIT"  # an SPDX string, which needs setuptools >= 77
     assert any(r.startswith("setuptools>=77") for r in data["build-system"]["requires"])
 
@@ -399,18 +502,44 @@ def test_wheel_contains_scenarios_and_no_tests(tmp_path):
     # build from a copy so that build/ and *.egg-info never land in the working tree
     src = tmp_path / "src"
     shutil.copytree(
-        REPO, src,
-        ignore=shutil.ignore_patterns(".git", "build", "dist", "*.egg-info", "__pycache__", ".hypothesis",
-                                      ".pytest_cache", ".ruff_cache", ".venv*"),
+        REPO,
+        src,
+        ignore=shutil.ignore_patterns(
+            ".git",
+            "build",
+            "dist",
+            "*.egg-info",
+            "__pycache__",
+            ".hypothesis",
+            ".pytest_cache",
+            ".ruff_cache",
+            ".venv*",
+        ),
     )
     out = tmp_path / "wheel"
     proc = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "--no-build-isolation", "-v", "-w", str(out)],
-        cwd=src, capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            ".",
+            "--no-deps",
+            "--no-build-isolation",
+            "-v",
+            "-w",
+            str(out),
+        ],
+        cwd=src,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     log = proc.stdout + proc.stderr
-    assert "SetuptoolsDeprecationWarning" not in log and "Package would be ignored" not in log, log[-3000:]
+    assert "SetuptoolsDeprecationWarning" not in log and "Package would be ignored" not in log, log[
+        -3000:
+    ]
     (wheel,) = glob.glob(str(out / "carshare_env-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     for n in SHIPPED:
@@ -418,11 +547,15 @@ def test_wheel_contains_scenarios_and_no_tests(tmp_path):
     assert "carshare_env/py.typed" in names
     assert "carshare_env/core/simulator.py" in names
     assert "carshare_env/evaluation/metrics.schema.json" in names
-    assert "carshare_baselines/aoi_shortest_path.py" in names  # baselines/ installs as carshare_baselines
+    assert (
+        "carshare_baselines/aoi_shortest_path.py" in names
+    )  # baselines/ installs as carshare_baselines
     assert not [n for n in names if n.startswith("tests/")]
     tops = {n.split("/")[0] for n in names}
     # no top-level `baselines` or `agents`: those names collide with other PyPI distributions
-    assert tops <= {"carshare_env", "carshare_baselines", "carshare_agents"} | {t for t in tops if t.endswith(".dist-info")}
+    assert tops <= {"carshare_env", "carshare_baselines", "carshare_agents"} | {
+        t for t in tops if t.endswith(".dist-info")
+    }
 
 
 def test_task_section_seed_ranges_are_disjoint_and_id_carries_the_version():
@@ -432,7 +565,9 @@ def test_task_section_seed_ranges_are_disjoint_and_id_carries_the_version():
     cfg = load_config("paper_campus", {"task": base})
     assert cfg.task.seeds.train.start == 1000 and list(cfg.task.seeds.test.seeds(3)) == [0, 1, 2]
     with pytest.raises(ConfigError, match="overlaps"):
-        load_config("paper_campus", {"task": {**base, "seeds": {"validation": {"start": 50, "stop": 150}}}})
+        load_config(
+            "paper_campus", {"task": {**base, "seeds": {"validation": {"start": 50, "stop": 150}}}}
+        )
     with pytest.raises(ConfigError, match="-v1"):
         load_config("paper_campus", {"task": {**base, "version": 1}})
     with pytest.raises(ValueError, match="holds 100"):

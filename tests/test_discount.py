@@ -27,23 +27,36 @@ def _fill(buf, rewards, values, starts, durations=None, handed=None):
     """Add T steps of 1 env; ``handed`` = the reward SB3 passes (with its bootstrap), else the raw one."""
     for t in range(len(rewards)):
         if durations is not None:
-            buf.durations = SimpleNamespace(last_step_s=np.array([durations[t]]), last_rewards=np.array([rewards[t]],
-                                                                                                         np.float32))
+            buf.durations = SimpleNamespace(
+                last_step_s=np.array([durations[t]]),
+                last_rewards=np.array([rewards[t]], np.float32),
+            )
         r = rewards[t] if handed is None else handed[t]
-        buf.add({"observation": np.zeros((1, 2), np.float32)}, np.zeros((1, 1)), np.array([r], np.float32),
-                np.array([starts[t]], np.float32), th.tensor([values[t]]), th.zeros(1),
-                action_masks=np.ones((1, 3), np.float32))
+        buf.add(
+            {"observation": np.zeros((1, 2), np.float32)},
+            np.zeros((1, 1)),
+            np.array([r], np.float32),
+            np.array([starts[t]], np.float32),
+            th.tensor([values[t]]),
+            th.zeros(1),
+            action_masks=np.ones((1, 3), np.float32),
+        )
 
 
 def _buffers(n):
-    ours = PerSecondMaskableDictRolloutBuffer(n, OBS, ACT, "cpu", gae_lambda=LAM, gamma=GAMMA, n_envs=1,
-                                              gamma_per_s=0.95)
+    ours = PerSecondMaskableDictRolloutBuffer(
+        n, OBS, ACT, "cpu", gae_lambda=LAM, gamma=GAMMA, n_envs=1, gamma_per_s=0.95
+    )
     sb3 = MaskableDictRolloutBuffer(n, OBS, ACT, "cpu", gae_lambda=LAM, gamma=GAMMA, n_envs=1)
     return ours, sb3
 
 
 def test_gae_discounts_each_step_by_gamma_per_s_to_its_duration():
-    rewards, values, starts = [1.0, 0.0, 2.0, 0.5], [0.3, 0.2, 0.1, 0.4], [1, 0, 0, 1]  # an episode ends after step 2
+    rewards, values, starts = (
+        [1.0, 0.0, 2.0, 0.5],
+        [0.3, 0.2, 0.1, 0.4],
+        [1, 0, 0, 1],
+    )  # an episode ends after step 2
     dts = [2.0, 10.0, 5.0, 1.0]
     ours, _ = _buffers(4)
     _fill(ours, rewards, values, starts, dts)
@@ -52,7 +65,9 @@ def test_gae_discounts_each_step_by_gamma_per_s_to_its_duration():
     g = 0.95 ** np.array(dts)
     adv, expected = 0.0, np.zeros(4)
     for t in reversed(range(4)):  # the semi-MDP GAE, written out
-        next_v, not_done = (last_value, 1 - last_done) if t == 3 else (values[t + 1], 1 - starts[t + 1])
+        next_v, not_done = (
+            (last_value, 1 - last_done) if t == 3 else (values[t + 1], 1 - starts[t + 1])
+        )
         delta = rewards[t] + g[t] * next_v * not_done - values[t]
         adv = delta + g[t] * LAM * not_done * adv
         expected[t] = adv
@@ -81,12 +96,24 @@ def test_truncation_bootstrap_is_rediscounted_per_second():
 
 
 def test_training_with_gamma_per_s_uses_the_per_second_buffer(tmp_path):
-    cfg = load_train_config({
-        "scenario": "paper_campus", "env_overrides": {"horizon_s": 200, "traffic": {"warmup_s": 0}}, "max_cycles": 5,
-        "n_envs": 1, "total_timesteps": 96, "hyperparameters": {"n_steps": 16, "batch_size": 48, "n_epochs": 1,
-                                                               "gamma_per_s": 0.999},
-        "evaluation": {"seeds": [], "metric": "total_tasks", "mode": "max"}, "checkpoint_every_steps": 0, "progress_every_steps": 0,
-    })
+    cfg = load_train_config(
+        {
+            "scenario": "paper_campus",
+            "env_overrides": {"horizon_s": 200, "traffic": {"warmup_s": 0}},
+            "max_cycles": 5,
+            "n_envs": 1,
+            "total_timesteps": 96,
+            "hyperparameters": {
+                "n_steps": 16,
+                "batch_size": 48,
+                "n_epochs": 1,
+                "gamma_per_s": 0.999,
+            },
+            "evaluation": {"seeds": [], "metric": "total_tasks", "mode": "max"},
+            "checkpoint_every_steps": 0,
+            "progress_every_steps": 0,
+        }
+    )
     seen = []
     original = PerSecondMaskableDictRolloutBuffer.compute_returns_and_advantage
 
@@ -101,7 +128,9 @@ def test_training_with_gamma_per_s_uses_the_per_second_buffer(tmp_path):
         PerSecondMaskableDictRolloutBuffer.compute_returns_and_advantage = original
     assert len(seen) == 2  # two rollouts of 16 x 3 slots
     gammas = np.concatenate([s[0].ravel() for s in seen])
-    assert np.all((gammas > 0.9) & (gammas < 1.0)) and np.ptp(gammas) > 0  # steps of varying simulated length
+    assert (
+        np.all((gammas > 0.9) & (gammas < 1.0)) and np.ptp(gammas) > 0
+    )  # steps of varying simulated length
     # the last step's g_t is 0.999 ** the wrapper's dt_s
     np.testing.assert_allclose(seen[-1][0][-1], 0.999 ** seen[-1][1], rtol=1e-6)
     from carshare_agents.checkpoint import load_model
@@ -111,7 +140,10 @@ def test_training_with_gamma_per_s_uses_the_per_second_buffer(tmp_path):
     model, _ = load_model(result.final_model)  # the evaluator loads it as any checkpoint
     assert model.rollout_buffer_kwargs == {"gamma_per_s": 0.999}
     cfg_env = load_config("paper_campus", {"horizon_s": 100, "traffic": {"warmup_s": 0}})
-    assert run_jobs(cfg_env, [str(result.final_model)], [500], workers=1)[0].summary["total_tasks"] >= 0
+    assert (
+        run_jobs(cfg_env, [str(result.final_model)], [500], workers=1)[0].summary["total_tasks"]
+        >= 0
+    )
     from carshare_agents.training import resume
 
     seen.clear()
@@ -139,13 +171,25 @@ def test_step_durations_wrapper_keeps_masks_and_timing():
 def test_independent_models_train_with_gamma_per_s(tmp_path):
     from carshare_agents.discount import PerSecondMaskableDictRolloutBuffer as Buffer
 
-    cfg = load_train_config({
-        "scenario": "paper_campus", "env_overrides": {"horizon_s": 200, "traffic": {"warmup_s": 0}}, "max_cycles": 5,
-        "n_envs": 1, "total_timesteps": 96, "policy_sharing": "independent",
-        "hyperparameters": {"n_steps": 16, "batch_size": 16, "n_epochs": 1, "gamma_per_s": 0.999},
-        "evaluation": {"seeds": [], "metric": "total_tasks", "mode": "max"}, "checkpoint_every_steps": 0,
-        "progress_every_steps": 0,
-    })
+    cfg = load_train_config(
+        {
+            "scenario": "paper_campus",
+            "env_overrides": {"horizon_s": 200, "traffic": {"warmup_s": 0}},
+            "max_cycles": 5,
+            "n_envs": 1,
+            "total_timesteps": 96,
+            "policy_sharing": "independent",
+            "hyperparameters": {
+                "n_steps": 16,
+                "batch_size": 16,
+                "n_epochs": 1,
+                "gamma_per_s": 0.999,
+            },
+            "evaluation": {"seeds": [], "metric": "total_tasks", "mode": "max"},
+            "checkpoint_every_steps": 0,
+            "progress_every_steps": 0,
+        }
+    )
     calls = []
     original = Buffer.compute_returns_and_advantage
 

@@ -13,7 +13,11 @@ from carshare_env.config import ConfigError, load_config
 from carshare_env.core.disruptions import demand_edge_usage
 from carshare_env.core.simulator import SUBSYSTEMS, Simulator
 
-ALL = {"incidents": {"count": [1, 3]}, "surges": {"count": [1, 2]}, "rsu_outages": {"count": [1, 2]}}
+ALL = {
+    "incidents": {"count": [1, 3]},
+    "surges": {"count": [1, 2]},
+    "rsu_outages": {"count": [1, 2]},
+}
 
 
 def campus(**drawn) -> Simulator:
@@ -22,20 +26,30 @@ def campus(**drawn) -> Simulator:
 
 def drawn_arrays(sim: Simulator) -> dict:
     d = sim.disruptions
-    return {k: v.copy() for k, v in vars(d).items() if isinstance(v, np.ndarray) and k not in d._snapshot_static}
+    return {
+        k: v.copy()
+        for k, v in vars(d).items()
+        if isinstance(v, np.ndarray) and k not in d._snapshot_static
+    }
 
 
 # ---------------------------------------------------------------------- config
 
 
-@pytest.mark.parametrize(("over", "message"), [
-    ({"incidents": {"count": [3, 1]}}, "low end is above the high end"),
-    ({"incidents": {"count": [1, 2], "typo": 1}}, "unknown key 'disruptions.incidents.typo'"),
-    ({"incidents": {"count": [1, 2], "jam_fraction": [0.5, 1.0]}}, "jam_fraction"),
-    ({"incidents": {"count": [1, 2], "phase": "rush_hour"}}, "'rush_hour' is not a traffic phase"),
-    ({"rsu_outages": {"count": [1, 4]}}, "there are 3 RSUs"),
-    ({"surges": {"count": [1, 1], "duration_s": [0, 10]}}, "duration_s"),
-])
+@pytest.mark.parametrize(
+    ("over", "message"),
+    [
+        ({"incidents": {"count": [3, 1]}}, "low end is above the high end"),
+        ({"incidents": {"count": [1, 2], "typo": 1}}, "unknown key 'disruptions.incidents.typo'"),
+        ({"incidents": {"count": [1, 2], "jam_fraction": [0.5, 1.0]}}, "jam_fraction"),
+        (
+            {"incidents": {"count": [1, 2], "phase": "rush_hour"}},
+            "'rush_hour' is not a traffic phase",
+        ),
+        ({"rsu_outages": {"count": [1, 4]}}, "there are 3 RSUs"),
+        ({"surges": {"count": [1, 1], "duration_s": [0, 10]}}, "duration_s"),
+    ],
+)
 def test_config_rejects_bad_ranges_and_names(over, message):
     with pytest.raises(ConfigError, match=message):
         load_config("paper_campus", {"disruptions": over})
@@ -43,7 +57,10 @@ def test_config_rejects_bad_ranges_and_names(over, message):
 
 def test_surges_need_the_mesoscopic_backend():
     with pytest.raises(ConfigError, match="meso"):
-        load_config("paper_campus", {"traffic": {"backend": "micro"}, "disruptions": {"surges": {"count": [1, 1]}}})
+        load_config(
+            "paper_campus",
+            {"traffic": {"backend": "micro"}, "disruptions": {"surges": {"count": [1, 1]}}},
+        )
 
 
 # ---------------------------------------------------------------------- seeding
@@ -92,7 +109,9 @@ def test_each_kind_has_its_own_generator():
 def test_every_policy_meets_the_same_disruptions():
     tables = []
     for beta in (0.0, 0.05):
-        sim = Simulator(load_config("paper_campus", {"routing": {"beta": beta}, "disruptions": ALL}))
+        sim = Simulator(
+            load_config("paper_campus", {"routing": {"beta": beta}, "disruptions": ALL})
+        )
         sim.reset(2)
         first = sim.disruptions_table()
         sim.run(700.0)
@@ -106,9 +125,20 @@ def test_every_policy_meets_the_same_disruptions():
 
 def test_draws_stay_inside_their_ranges_and_phase_window():
     over = {
-        "incidents": {"count": [2, 4], "edges": [2, 3], "duration_s": [60, 200], "jam_fraction": [0.5, 0.7],
-                      "speed_factor": [0.5, 0.9], "capacity_factor": [0.6, 0.8]},
-        "surges": {"count": [1, 2], "vehicles": [5, 9], "radius_m": [100, 150], "phase": "post_congestion"},
+        "incidents": {
+            "count": [2, 4],
+            "edges": [2, 3],
+            "duration_s": [60, 200],
+            "jam_fraction": [0.5, 0.7],
+            "speed_factor": [0.5, 0.9],
+            "capacity_factor": [0.6, 0.8],
+        },
+        "surges": {
+            "count": [1, 2],
+            "vehicles": [5, 9],
+            "radius_m": [100, 150],
+            "phase": "post_congestion",
+        },
         "rsu_outages": {"count": [2, 3], "phase": None, "duration_s": [30, 60]},
     }
     sim = campus(**over)
@@ -127,9 +157,15 @@ def test_draws_stay_inside_their_ranges_and_phase_window():
             assert d.surge_area[j].any()
         rsus = d.outage_rsu[: d.n_outages]
         assert len(set(rsus.tolist())) == len(rsus)  # a different RSU each
-        assert (d.outage_start_s[: d.n_outages] >= 0).all() and (d.outage_end_s[: d.n_outages] <= 1500).all()
+        assert (d.outage_start_s[: d.n_outages] >= 0).all() and (
+            d.outage_end_s[: d.n_outages] <= 1500
+        ).all()
         # sized for the maxima, whatever this seed drew
-        assert d.inc_edges.shape == (4, 6) and d.surge_area.shape == (2, net.num_edges) and d.outage_rsu.shape == (3,)
+        assert (
+            d.inc_edges.shape == (4, 6)
+            and d.surge_area.shape == (2, net.num_edges)
+            and d.outage_rsu.shape == (3,)
+        )
 
 
 def test_an_incident_is_a_connected_stretch():
@@ -155,13 +191,17 @@ def test_demand_placement_follows_the_fleets_paths():
     sim = campus(incidents={"count": [3, 3], "edges": [1, 1], "both_directions": 0.0})
     used = sim.disruptions.edge_weight > 0
     assert 0 < used.sum() < sim.net.num_edges
-    uniform = campus(incidents={"count": [3, 3], "edges": [1, 1], "both_directions": 0.0, "placement": "uniform"})
+    uniform = campus(
+        incidents={"count": [3, 3], "edges": [1, 1], "both_directions": 0.0, "placement": "uniform"}
+    )
     hit_unused = False
     for seed in range(30):
         sim.reset(seed)
         uniform.reset(seed)
         assert used[[e[0] for *_, e, _a, _b, _c in sim.disruptions.incidents()]].all()
-        hit_unused |= not used[[e[0] for *_, e, _a, _b, _c in uniform.disruptions.incidents()]].all()
+        hit_unused |= not used[
+            [e[0] for *_, e, _a, _b, _c in uniform.disruptions.incidents()]
+        ].all()
     assert hit_unused
 
 
@@ -177,7 +217,13 @@ def test_demand_usage_counts_the_fastest_paths():
     g.add_edge("a", "c", length=200.0, speed_mps=5.0)
     g.add_edge("c", "a", length=200.0, speed_mps=10.0)
     net = from_networkx(g)
-    use = demand_edge_usage(net, np.array([net.node_index("a")]), np.ones(1), np.array([net.node_index("c")]), np.ones(1))
+    use = demand_edge_usage(
+        net,
+        np.array([net.node_index("a")]),
+        np.ones(1),
+        np.array([net.node_index("c")]),
+        np.ones(1),
+    )
     assert use[net.edge_index("a", "b")] == use[net.edge_index("b", "c")] == 1.0
     assert use[net.edge_index("a", "c")] == 0.0 and use[net.edge_index("c", "a")] == 0.0
 
@@ -212,12 +258,29 @@ def test_drawn_incident_holds_a_queue_sensors_see():
 def test_a_speed_drop_alone_is_invisible_to_the_twin():
     """Without traffic, a speed factor changes no count: every sensor reads what it would read
     without the incident (so the README's defaults use jam_fraction, which sensors count)."""
-    over = {"incidents": {"count": [2, 2], "jam_fraction": [0.0, 0.0], "speed_factor": [0.2, 0.2],
-                          "phase": None, "start_s": [0, 0], "duration_s": [900, 900]}}
+    over = {
+        "incidents": {
+            "count": [2, 2],
+            "jam_fraction": [0.0, 0.0],
+            "speed_factor": [0.2, 0.2],
+            "phase": None,
+            "start_s": [0, 0],
+            "duration_s": [900, 900],
+        }
+    }
     k_hat = []
     for drawn in ({}, over):
-        sim = Simulator(load_config("paper_campus", {"traffic": {"n_vehicles": 0, "volume": [], "incidents": []},
-                                                     "fleet": {"n_cavs": 1}, "horizon_s": 900, "disruptions": drawn}))
+        sim = Simulator(
+            load_config(
+                "paper_campus",
+                {
+                    "traffic": {"n_vehicles": 0, "volume": [], "incidents": []},
+                    "fleet": {"n_cavs": 1},
+                    "horizon_s": 900,
+                    "disruptions": drawn,
+                },
+            )
+        )
         sim.reset(0)
         sim.run(60.0)
         k_hat.append(sim.twin.k_hat.copy())
@@ -225,7 +288,9 @@ def test_a_speed_drop_alone_is_invisible_to_the_twin():
             slow = sim.traffic.speed_factor < 1
             assert slow.sum() >= 2  # the incident is there ...
             counts = sim.sensor_counts()
-            assert counts[slow & (np.arange(len(counts)) != sim.cav_edge[0])].sum() == 0  # ... sensors count nothing on it
+            assert (
+                counts[slow & (np.arange(len(counts)) != sim.cav_edge[0])].sum() == 0
+            )  # ... sensors count nothing on it
     # ... and the twin holds one car (the CAV) at most, with or without the incident
     assert np.count_nonzero(k_hat[0]) <= 1 and np.count_nonzero(k_hat[1]) <= 1
 
@@ -242,7 +307,9 @@ def test_surge_adds_vehicles_in_its_area_and_removes_them_at_its_end():
     on = rows[tr.veh.active[rows]]
     assert 0 < len(on) <= 30
     area = sim.disruptions.surge_area[0]
-    assert area[tr.veh.edge[on]].mean() > 0.8  # a second after the start, nearly all still in the area
+    assert (
+        area[tr.veh.edge[on]].mean() > 0.8
+    )  # a second after the start, nearly all still in the area
     sim.run(s["end_s"] + 1)
     assert not tr.veh.active[rows].any()
 
@@ -250,10 +317,20 @@ def test_surge_adds_vehicles_in_its_area_and_removes_them_at_its_end():
 def test_rsu_outage_uncovers_the_rsus_edges():
     """While an RSU is out: its edges lose the RSU flag (observation slot feature 4), age, join
     the 'uncovered' AoI edge set, and the twin's sensing skips them; all of it ends with it."""
-    cfg = load_config("paper_campus", {
-        "sensing": {"aoi_edges": "uncovered"},
-        "disruptions": {"rsu_outages": {"count": [1, 1], "phase": None, "start_s": [100, 100], "duration_s": [200, 200]}},
-    })
+    cfg = load_config(
+        "paper_campus",
+        {
+            "sensing": {"aoi_edges": "uncovered"},
+            "disruptions": {
+                "rsu_outages": {
+                    "count": [1, 1],
+                    "phase": None,
+                    "start_s": [100, 100],
+                    "duration_s": [200, 200],
+                }
+            },
+        },
+    )
     env = carshare_env.parallel_env(config=cfg)
     env.reset(seed=0)
     sim, twin = env.sim, env.sim.twin
@@ -265,15 +342,27 @@ def test_rsu_outage_uncovers_the_rsus_edges():
     assert twin.aoi_mask[mine].all() and np.isin(np.flatnonzero(mine), twin._aoi_edges).all()
     assert (twin.aoi(sim.t)[mine] > 0).any()  # nobody refreshes them every tick any more
     sim.run(301.0)
-    assert not twin.rsus_down.any() and twin.rsu_covered[mine].all() and not twin.aoi_mask[mine].any()
+    assert (
+        not twin.rsus_down.any() and twin.rsu_covered[mine].all() and not twin.aoi_mask[mine].any()
+    )
     assert (twin.aoi(sim.t)[mine] == 0).all()
 
 
 def test_rsu_outage_makes_its_edges_patrol_targets():
-    cfg = load_config("campus_on_demand", {
-        "demand": {"idle_policy": "aoi_patrol"},
-        "disruptions": {"rsu_outages": {"count": [1, 1], "phase": None, "start_s": [0, 0], "duration_s": [900, 900]}},
-    })
+    cfg = load_config(
+        "campus_on_demand",
+        {
+            "demand": {"idle_policy": "aoi_patrol"},
+            "disruptions": {
+                "rsu_outages": {
+                    "count": [1, 1],
+                    "phase": None,
+                    "start_s": [0, 0],
+                    "duration_s": [900, 900],
+                }
+            },
+        },
+    )
     sim = Simulator(cfg)
     sim.reset(0)
     out = sim.disruptions.outage_rsu[0]
@@ -288,10 +377,20 @@ def test_rsu_outage_makes_its_edges_patrol_targets():
 
 
 def test_rsu_flag_in_observations_follows_outages():
-    cfg = load_config("paper_campus", {
-        "observation": {"mode": "graph"},
-        "disruptions": {"rsu_outages": {"count": [3, 3], "phase": None, "start_s": [50, 50], "duration_s": [100, 100]}},
-    })
+    cfg = load_config(
+        "paper_campus",
+        {
+            "observation": {"mode": "graph"},
+            "disruptions": {
+                "rsu_outages": {
+                    "count": [3, 3],
+                    "phase": None,
+                    "start_s": [50, 50],
+                    "duration_s": [100, 100],
+                }
+            },
+        },
+    )
     env = carshare_env.parallel_env(config=cfg)
     obs, _ = env.reset(seed=0)
     assert obs["cav_0"]["edge_features"][:, 5].any()
@@ -314,7 +413,9 @@ def test_env_lists_the_drawn_disruptions():
     plain = carshare_env.parallel_env("paper_campus")
     plain.reset(seed=3)
     shape = {k: np.shape(v) for k, v in env.step({})[4]["cav_0"].items()}
-    assert shape == {k: np.shape(v) for k, v in plain.step({})[4]["cav_0"].items()}  # infos keep their shape
+    assert shape == {
+        k: np.shape(v) for k, v in plain.step({})[4]["cav_0"].items()
+    }  # infos keep their shape
 
 
 def test_snapshot_restores_the_drawn_schedule_into_a_fresh_env():
@@ -322,7 +423,9 @@ def test_snapshot_restores_the_drawn_schedule_into_a_fresh_env():
     obs, _ = env.reset(seed=5)
     rng = np.random.default_rng(0)
     while env.sim.t < 450:
-        obs = env.step({a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()})[0]
+        obs = env.step(
+            {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+        )[0]
     snap = pickle.loads(pickle.dumps(env.state_dict()))
     fresh = carshare_env.parallel_env(config=env.config)  # reset to seed 0 at build: other draws
     assert fresh.disruptions() != env.disruptions()
@@ -352,15 +455,31 @@ def _graphml_town(path) -> str:
 
 
 def test_generator_works_on_a_graphml_map(tmp_path):
-    cfg = load_config(None, {
-        "horizon_s": 600,
-        "network": {"source": "graphml", "graphml_path": _graphml_town(tmp_path / "town.graphml")},
-        "traffic": {"n_vehicles": 30, "phases": [{"name": "normal", "start_s": 0}, {"name": "congestion", "start_s": 200}]},
-        "sensing": {"rsus": [{"name": "corner", "node": "n00", "range_m": 130}]},
-        "fleet": {"n_cavs": 2},
-        "demand": {"pickup_nodes": ["n00", "n01"], "dropoff_nodes": ["n33", "n32"]},
-        "disruptions": {"incidents": {"count": [2, 2]}, "surges": {"count": [1, 1]}, "rsu_outages": {"count": [1, 1]}},
-    })
+    cfg = load_config(
+        None,
+        {
+            "horizon_s": 600,
+            "network": {
+                "source": "graphml",
+                "graphml_path": _graphml_town(tmp_path / "town.graphml"),
+            },
+            "traffic": {
+                "n_vehicles": 30,
+                "phases": [
+                    {"name": "normal", "start_s": 0},
+                    {"name": "congestion", "start_s": 200},
+                ],
+            },
+            "sensing": {"rsus": [{"name": "corner", "node": "n00", "range_m": 130}]},
+            "fleet": {"n_cavs": 2},
+            "demand": {"pickup_nodes": ["n00", "n01"], "dropoff_nodes": ["n33", "n32"]},
+            "disruptions": {
+                "incidents": {"count": [2, 2]},
+                "surges": {"count": [1, 1]},
+                "rsu_outages": {"count": [1, 1]},
+            },
+        },
+    )
     sims = [Simulator(cfg) for _ in range(2)]
     for sim in sims:
         sim.reset(9)
@@ -381,23 +500,54 @@ def test_evaluator_writes_what_each_seed_drew(tmp_path):
     from carshare_env.evaluation.cli import main
 
     out = tmp_path / "eval"
-    sets = ["--set", "horizon_s=420", "--set", "disruptions.incidents.count=[1,2]",
-            "--set", "disruptions.rsu_outages.count=[1,1]"]
-    assert main(["--scenario", "paper_campus", "--policies", "aoi_shortest_path,shortest_path", "--seeds", "2",
-                 "--seed-offset", "4", "--out", str(out), "--workers", "1", "--no-plots", *sets]) == 0
+    sets = [
+        "--set",
+        "horizon_s=420",
+        "--set",
+        "disruptions.incidents.count=[1,2]",
+        "--set",
+        "disruptions.rsu_outages.count=[1,1]",
+    ]
+    assert (
+        main(
+            [
+                "--scenario",
+                "paper_campus",
+                "--policies",
+                "aoi_shortest_path,shortest_path",
+                "--seeds",
+                "2",
+                "--seed-offset",
+                "4",
+                "--out",
+                str(out),
+                "--workers",
+                "1",
+                "--no-plots",
+                *sets,
+            ]
+        )
+        == 0
+    )
     rows = list(csv.DictReader(open(out / "disruptions.csv")))
-    env = carshare_env.parallel_env("paper_campus", horizon_s=420,
-                                    disruptions={"incidents": {"count": [1, 2]}, "rsu_outages": {"count": [1, 1]}})
+    env = carshare_env.parallel_env(
+        "paper_campus",
+        horizon_s=420,
+        disruptions={"incidents": {"count": [1, 2]}, "rsu_outages": {"count": [1, 1]}},
+    )
     for seed in (4, 5):
         env.reset(seed=seed)
         mine = [r for r in rows if r["seed"] == str(seed)]  # one set per seed, whatever the policy
         assert [(r["kind"], float(r["start_s"]), float(r["end_s"])) for r in mine] == [
-            (d["kind"], d["start_s"], d["end_s"]) for d in env.disruptions()]
+            (d["kind"], d["start_s"], d["end_s"]) for d in env.disruptions()
+        ]
 
 
 def test_frame_shows_active_disruptions():
     pytest.importorskip("matplotlib")
-    over = {"incidents": {"count": [1, 1], "phase": None, "start_s": [0, 0], "duration_s": [300, 300]}}
+    over = {
+        "incidents": {"count": [1, 1], "phase": None, "start_s": [0, 0], "duration_s": [300, 300]}
+    }
     env = carshare_env.parallel_env("paper_campus", render_mode="rgb_array", disruptions=over)
     env.reset(seed=0)
 
@@ -414,7 +564,11 @@ def test_frame_shows_active_disruptions():
 def test_drawn_incidents_on_the_micro_backend():
     pytest.importorskip("highway_env")
     over = {"incidents": {"count": [1, 1], "edges": [2, 2], "phase": None, "start_s": [20, 20]}}
-    sim = Simulator(load_config("paper_campus", {"horizon_s": 60, "traffic": {"backend": "micro"}, "disruptions": over}))
+    sim = Simulator(
+        load_config(
+            "paper_campus", {"horizon_s": 60, "traffic": {"backend": "micro"}, "disruptions": over}
+        )
+    )
     sim.reset(0)
     start, end, edges, *_ = sim.disruptions.incidents()[0]
     sim.run(start + 1)
@@ -430,7 +584,9 @@ def test_nothing_is_drawn_in_a_phase_past_the_horizon():
     sim.run()
 
 
-@pytest.mark.filterwarnings("ignore:reset\\(options=")  # the API test passes options the env has not
+@pytest.mark.filterwarnings(
+    "ignore:reset\\(options="
+)  # the API test passes options the env has not
 def test_pettingzoo_api_with_disruptions():
     from pettingzoo.test import parallel_api_test
 
@@ -460,12 +616,28 @@ def test_draws_respect_any_ranges():
     from hypothesis import strategies as st
 
     @settings(deadline=None, max_examples=25)
-    @given(count=_range(0, 4, True), edges=_range(1, 4, True), jam=_range(0.0, 0.9), speed=_range(0.1, 1.0),
-           dur=_range(1.0, 900.0), phase=st.sampled_from([None, "normal", "congestion", "post_congestion"]),
-           placement=st.sampled_from(["demand", "uniform"]), seed=st.integers(0, 2**32 - 1))
+    @given(
+        count=_range(0, 4, True),
+        edges=_range(1, 4, True),
+        jam=_range(0.0, 0.9),
+        speed=_range(0.1, 1.0),
+        dur=_range(1.0, 900.0),
+        phase=st.sampled_from([None, "normal", "congestion", "post_congestion"]),
+        placement=st.sampled_from(["demand", "uniform"]),
+        seed=st.integers(0, 2**32 - 1),
+    )
     def check(count, edges, jam, speed, dur, phase, placement, seed):
-        over = {"incidents": {"count": count, "edges": edges, "jam_fraction": jam, "speed_factor": speed,
-                              "duration_s": dur, "phase": phase, "placement": placement}}
+        over = {
+            "incidents": {
+                "count": count,
+                "edges": edges,
+                "jam_fraction": jam,
+                "speed_factor": speed,
+                "duration_s": dur,
+                "phase": phase,
+                "placement": placement,
+            }
+        }
         sim = campus(**over)
         sim.reset(seed)
         ws, we = sim.disruptions.windows[phase]
@@ -483,15 +655,35 @@ def test_draws_respect_any_ranges():
 def test_replay_on_a_graphml_map_is_bit_exact(tmp_path):
     """Snapshot mid-episode (surges, outages and incidents active), restore into a fresh env,
     replay the same actions: every output and the final state are the same bytes."""
-    cfg = load_config(None, {
-        "horizon_s": 400,
-        "network": {"source": "graphml", "graphml_path": _graphml_town(tmp_path / "town.graphml")},
-        "traffic": {"n_vehicles": 30, "phases": [{"name": "normal", "start_s": 0}, {"name": "congestion", "start_s": 100}]},
-        "sensing": {"rsus": [{"name": "a", "node": "n00", "range_m": 130}, {"name": "b", "node": "n33", "range_m": 130}]},
-        "fleet": {"n_cavs": 2},
-        "disruptions": {"incidents": {"count": [1, 2], "speed_factor": [0.5, 1.0]}, "surges": {"count": [1, 1]},
-                        "rsu_outages": {"count": [1, 2]}},
-    })
+    cfg = load_config(
+        None,
+        {
+            "horizon_s": 400,
+            "network": {
+                "source": "graphml",
+                "graphml_path": _graphml_town(tmp_path / "town.graphml"),
+            },
+            "traffic": {
+                "n_vehicles": 30,
+                "phases": [
+                    {"name": "normal", "start_s": 0},
+                    {"name": "congestion", "start_s": 100},
+                ],
+            },
+            "sensing": {
+                "rsus": [
+                    {"name": "a", "node": "n00", "range_m": 130},
+                    {"name": "b", "node": "n33", "range_m": 130},
+                ]
+            },
+            "fleet": {"n_cavs": 2},
+            "disruptions": {
+                "incidents": {"count": [1, 2], "speed_factor": [0.5, 1.0]},
+                "surges": {"count": [1, 1]},
+                "rsu_outages": {"count": [1, 2]},
+            },
+        },
+    )
     env = carshare_env.parallel_env(config=cfg)
     obs, _ = env.reset(seed=8)
     rng = np.random.default_rng(0)
@@ -514,9 +706,16 @@ def test_replay_on_a_graphml_map_is_bit_exact(tmp_path):
 
     def final(sim):
         veh = sim.traffic.veh
-        arrays = {**sim.metrics.as_dict(), **{f"task_{k}": v for k, v in sim.task_log.table().items()},
-                  "edge": veh.edge, "pos_m": veh.pos_m, "active": veh.active, "u_prime": sim.twin.u_prime,
-                  "k_hat": sim.twin.k_hat, "rsu_covered": sim.twin.rsu_covered}
+        arrays = {
+            **sim.metrics.as_dict(),
+            **{f"task_{k}": v for k, v in sim.task_log.table().items()},
+            "edge": veh.edge,
+            "pos_m": veh.pos_m,
+            "active": veh.active,
+            "u_prime": sim.twin.u_prime,
+            "k_hat": sim.twin.k_hat,
+            "rsu_covered": sim.twin.rsu_covered,
+        }
         return {k: np.ascontiguousarray(v).tobytes() for k, v in arrays.items()}
 
     assert final(fresh.sim) == final(env.sim)
@@ -531,7 +730,9 @@ def test_breakpoints_have_room_for_the_longest_surges():
         d = sim.disruptions
         for j in range(3):
             a, b = d.surge_start_s[j], d.surge_end_s[j]
-            assert np.isin(np.append(a + 60 * np.arange(int(np.ceil((b - a) / 60))), b), d.breakpoints).all()
+            assert np.isin(
+                np.append(a + 60 * np.arange(int(np.ceil((b - a) / 60))), b), d.breakpoints
+            ).all()
 
 
 def test_demand_usage_samples_many_weighted_origins():
@@ -542,7 +743,10 @@ def test_demand_usage_samples_many_weighted_origins():
     net = sim.net
     n = net.num_nodes
     assert n > MAX_SOURCES // 2
-    for copies, zeros in ((2, 20), (3, 10)):  # 52 weighted of 72 (no sample needed); 98 of 108 (a sample)
+    for copies, zeros in (
+        (2, 20),
+        (3, 10),
+    ):  # 52 weighted of 72 (no sample needed); 98 of 108 (a sample)
         origins = np.tile(np.arange(n), copies)
         w = np.ones(len(origins))
         w[:zeros] = 0.0
@@ -569,8 +773,15 @@ def test_evaluated_policies_meet_the_same_disruptions():
 
 @pytest.mark.parametrize("placement", ["demand", "uniform"])
 def test_uncovered_only_keeps_incidents_away_from_rsus(placement):
-    sim = campus(incidents={"count": [3, 3], "edges": [3, 3], "both_directions": 1.0, "uncovered_only": True,
-                            "placement": placement})
+    sim = campus(
+        incidents={
+            "count": [3, 3],
+            "edges": [3, 3],
+            "both_directions": 1.0,
+            "uncovered_only": True,
+            "placement": placement,
+        }
+    )
     covered = sim.twin.rsu_table.any(0)
     assert covered.any()
     for seed in range(15):
@@ -582,9 +793,13 @@ def test_uncovered_only_keeps_incidents_away_from_rsus(placement):
 def test_an_unused_kind_needs_no_phase_of_its_default_name():
     """Incidents drawn in a phase named 'disrupted'; surges and outages keep their default
     phase 'congestion', which this scenario lacks: they draw nothing and need no window."""
-    over = {"traffic": {"incidents": [], "phases": [{"name": "normal", "start_s": 0},
-                                                    {"name": "disrupted", "start_s": 120}]},
-            "disruptions": {"incidents": {"count": [2, 2], "phase": "disrupted"}}}
+    over = {
+        "traffic": {
+            "incidents": [],
+            "phases": [{"name": "normal", "start_s": 0}, {"name": "disrupted", "start_s": 120}],
+        },
+        "disruptions": {"incidents": {"count": [2, 2], "phase": "disrupted"}},
+    }
     sim = Simulator(load_config("paper_campus", over))
     sim.reset(3)
     assert len([d for d in sim.disruptions_table() if d["kind"] == "incident"]) == 2

@@ -18,7 +18,9 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 def test_readme_config_table_is_current():
     text = README.read_text()
-    assert config_table_markdown() in text, "regenerate the README table: carshare_env.config.config_table_markdown()"
+    assert config_table_markdown() in text, (
+        "regenerate the README table: carshare_env.config.config_table_markdown()"
+    )
 
 
 def test_readme_gives_the_test_command_ci_runs():
@@ -28,7 +30,10 @@ def test_readme_gives_the_test_command_ci_runs():
     assert "bash scripts/test.sh" in text and "bash scripts/test.sh" in ci
     assert '-m pytest "$@"' in script and "tests/rllib" in script and '"$rc" -eq 5' in script
     # the install-order test runs in CI as a suite of its own (no skip can hide it)
-    assert 'bash scripts/test_install.sh' in script and '[ "$WHICH" = all ] || [ "$WHICH" = install ]' in script
+    assert (
+        "bash scripts/test_install.sh" in script
+        and '[ "$WHICH" = all ] || [ "$WHICH" = install ]' in script
+    )
     assert (README.parent / "scripts" / "test_install.sh").is_file()
 
 
@@ -37,7 +42,8 @@ def test_campus_alternative_is_1_3_to_1_5_times_longer():
     h = g.copy()
     h.remove_edges_from([e for a, b in CAMPUS_MAIN_MIDDLE for e in ((a, b), (b, a))])
     ratios = [
-        nx.shortest_path_length(h, p, d, weight="length") / nx.shortest_path_length(g, p, d, weight="length")
+        nx.shortest_path_length(h, p, d, weight="length")
+        / nx.shortest_path_length(g, p, d, weight="length")
         for p in CAMPUS_PICKUP_NODES
         for d in CAMPUS_DROPOFF_NODES
     ]

@@ -21,17 +21,51 @@ from carshare_env.evaluation.policy import (
 )
 from carshare_env.evaluation.runner import mean_ci95, policy_assignment, run_jobs
 
-TINY = ["--set", "horizon_s=240", "--set", "traffic.phases=[{name: normal, start_s: 0}, {name: congestion, start_s: 120}]",
-        "--set", "traffic.warmup_s=0", "--set", "traffic.volume=[]", "--set", "traffic.incidents=[]"]
+TINY = [
+    "--set",
+    "horizon_s=240",
+    "--set",
+    "traffic.phases=[{name: normal, start_s: 0}, {name: congestion, start_s: 120}]",
+    "--set",
+    "traffic.warmup_s=0",
+    "--set",
+    "traffic.volume=[]",
+    "--set",
+    "traffic.incidents=[]",
+]
 
 
 def test_evaluator_end_to_end_writes_every_output(tmp_path):
     out = tmp_path / "eval"
-    rc = main(["--scenario", "paper_campus", "--policies", "aoi_shortest_path,shortest_path", "--seeds", "2",
-               "--seed-offset", "3", "--out", str(out), "--workers", "2", *TINY])
+    rc = main(
+        [
+            "--scenario",
+            "paper_campus",
+            "--policies",
+            "aoi_shortest_path,shortest_path",
+            "--seeds",
+            "2",
+            "--seed-offset",
+            "3",
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            *TINY,
+        ]
+    )
     assert rc == 0
-    for name in ("metrics.json", "metrics.csv", "timeseries.csv", "tasks.csv", "summary.md", "tasks.png", "aoi.png",
-                 "config.yaml", "command.txt"):
+    for name in (
+        "metrics.json",
+        "metrics.csv",
+        "timeseries.csv",
+        "tasks.csv",
+        "summary.md",
+        "tasks.png",
+        "aoi.png",
+        "config.yaml",
+        "command.txt",
+    ):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     metrics = json.loads((out / "metrics.json").read_text())
     jsonschema.validate(metrics, schema())
@@ -72,7 +106,10 @@ def test_duplicate_and_unknown_policies_are_rejected(capsys):
 
 def test_policy_map_pins_agents():
     cfg = load_config("poc_cooperative")
-    assert policy_assignment(cfg, "shortest_path") == {"cav_0": "free_flow_shortest_path", "cav_1": "shortest_path"}
+    assert policy_assignment(cfg, "shortest_path") == {
+        "cav_0": "free_flow_shortest_path",
+        "cav_1": "shortest_path",
+    }
     cfg = load_config("paper_campus", {"evaluation": {"policy_map": {"cav_2": "random"}}})
     assert policy_assignment(cfg, "shortest_path")["cav_2"] == "random"
     from carshare_env.config import ConfigError
@@ -83,8 +120,23 @@ def test_policy_map_pins_agents():
 
 def test_policy_map_from_the_command_line(tmp_path):
     out = tmp_path / "pm"
-    assert main(["--policies", "shortest_path", "--policy-map", "cav_0=random", "--seeds", "1", "--no-plots",
-                 "--out", str(out), *TINY]) == 0
+    assert (
+        main(
+            [
+                "--policies",
+                "shortest_path",
+                "--policy-map",
+                "cav_0=random",
+                "--seeds",
+                "1",
+                "--no-plots",
+                "--out",
+                str(out),
+                *TINY,
+            ]
+        )
+        == 0
+    )
     assert "cav_0: random" in (out / "config.yaml").read_text()
 
 
@@ -94,15 +146,33 @@ def test_checkpoint_loader_hook_and_label(tmp_path):
     ckpt.write_text("x")
     with pytest.raises(PolicyError, match="no checkpoint loader"):
         make_policy(str(ckpt))
-    register_checkpoint_loader("fake", lambda p: p.suffix == ".fake", lambda p: make_policy("random"))
+    register_checkpoint_loader(
+        "fake", lambda p: p.suffix == ".fake", lambda p: make_policy("random")
+    )
     assert make_policy(str(ckpt)).predict is not None
     assert policy_label(str(ckpt)) == "run_7/best_model"
 
 
 def test_sweep_writes_json_and_plot(tmp_path):
     out = tmp_path / "sweep"
-    assert main(["--policies", "aoi_shortest_path", "--sweep", "routing.beta=0,0.05", "--seeds", "1", "--out", str(out),
-                 "--workers", "1", *TINY]) == 0
+    assert (
+        main(
+            [
+                "--policies",
+                "aoi_shortest_path",
+                "--sweep",
+                "routing.beta=0,0.05",
+                "--seeds",
+                "1",
+                "--out",
+                str(out),
+                "--workers",
+                "1",
+                *TINY,
+            ]
+        )
+        == 0
+    )
     data = json.loads((out / "sweep.json").read_text())
     assert data["key"] == "routing.beta" and data["values"] == [0, 0.05]
     for entry in data["entries"]:
@@ -122,11 +192,29 @@ def test_poc2_cooperative_beats_ego():
 
 def test_on_demand_evaluation_reports_service(tmp_path):
     out = tmp_path / "od"
-    assert main(["--scenario", "campus_on_demand", "--policies", "shortest_path", "--seeds", "1", "--no-plots",
-                 "--out", str(out), "--set", "horizon_s=300"]) == 0
+    assert (
+        main(
+            [
+                "--scenario",
+                "campus_on_demand",
+                "--policies",
+                "shortest_path",
+                "--seeds",
+                "1",
+                "--no-plots",
+                "--out",
+                str(out),
+                "--set",
+                "horizon_s=300",
+            ]
+        )
+        == 0
+    )
     metrics = json.loads((out / "metrics.json").read_text())
     jsonschema.validate(metrics, schema())
-    assert {"served", "dropped", "waiting", "pickup_wait_mean_s"} <= set(metrics["policies"]["shortest_path"]["service"])
+    assert {"served", "dropped", "waiting", "pickup_wait_mean_s"} <= set(
+        metrics["policies"]["shortest_path"]["service"]
+    )
     header, *rows = (out / "requests.csv").read_text().splitlines()
     assert header.startswith("policy,seed,request_id,pickup_node,dropoff_node,request_s")
     assert len(rows) == metrics["policies"]["shortest_path"]["service"]["requests"]["mean"]
@@ -142,14 +230,44 @@ def test_console_script_lists_policies():
 
 def test_baseline_flag_pairs_the_others_with_it(tmp_path, capsys):
     out = tmp_path / "eval"
-    rc = main(["--scenario", "paper_campus", "--policies", "aoi_shortest_path,shortest_path", "--seeds", "2",
-               "--baseline", "shortest_path", "--out", str(out), "--workers", "1", "--no-plots", *TINY])
+    rc = main(
+        [
+            "--scenario",
+            "paper_campus",
+            "--policies",
+            "aoi_shortest_path,shortest_path",
+            "--seeds",
+            "2",
+            "--baseline",
+            "shortest_path",
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+            "--no-plots",
+            *TINY,
+        ]
+    )
     assert rc == 0
     metrics = json.loads((out / "metrics.json").read_text())
     jsonschema.validate(metrics, schema())
     assert metrics["schema_version"] == 2 and metrics["paired"]["baseline"] == "shortest_path"
     assert list(metrics["paired"]["policies"]) == ["aoi_shortest_path"]
     assert "## Paired against shortest_path" in (out / "summary.md").read_text()
-    assert main(["--scenario", "paper_campus", "--policies", "shortest_path", "--baseline", "random",
-                 "--out", str(tmp_path / "bad"), *TINY]) == 2
+    assert (
+        main(
+            [
+                "--scenario",
+                "paper_campus",
+                "--policies",
+                "shortest_path",
+                "--baseline",
+                "random",
+                "--out",
+                str(tmp_path / "bad"),
+                *TINY,
+            ]
+        )
+        == 2
+    )
     assert "--baseline 'random' is not one of the evaluated policies" in capsys.readouterr().err

@@ -48,8 +48,18 @@ def test_spaces_follow_the_map():
     net, s = env.sim.net, env.max_slots
     n, e = net.num_nodes, net.num_edges
     space = env.observation_space("cav_0")
-    assert set(space.spaces) == {"node_features", "edge_features", "edge_index", "slot_edges", "context", "action_mask"}
-    assert space["node_features"].shape == (n, len(NODE_FEATURES)) and space["node_features"].dtype == np.float32
+    assert set(space.spaces) == {
+        "node_features",
+        "edge_features",
+        "edge_index",
+        "slot_edges",
+        "context",
+        "action_mask",
+    }
+    assert (
+        space["node_features"].shape == (n, len(NODE_FEATURES))
+        and space["node_features"].dtype == np.float32
+    )
     assert space["edge_features"].shape == (e, len(EDGE_FEATURES))
     assert space["edge_index"].shape == (2, e) and space["edge_index"].dtype == np.int64
     assert space["edge_index"].high.max() == n - 1
@@ -120,7 +130,9 @@ def test_whole_episode_in_space_and_slots_match_the_mask(name):
                 exits = env.sim.legal_exits(np.array([i]))[0]
                 assert o["slot_edges"][legal].tolist() == [x for x in exits if x >= 0]
                 here = np.flatnonzero(o["node_features"][:, 0]).tolist()
-                assert set(env.sim.net.edge_src[o["slot_edges"][legal]].tolist()) == set(here)  # exits of the current node
+                assert set(env.sim.net.edge_src[o["slot_edges"][legal]].tolist()) == set(
+                    here
+                )  # exits of the current node
         if not env.agents:
             break
         obs = env.step(masked(obs, rng))[0]
@@ -132,7 +144,9 @@ def test_parallel_api_graph(name):
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=r"reset\(options=\.\.\.\) has no options")
         warnings.filterwarnings("ignore", message="Observation is not a NumPy array")
-        warnings.filterwarnings("ignore", message="Observation space for each agent probably should be")
+        warnings.filterwarnings(
+            "ignore", message="Observation space for each agent probably should be"
+        )
         parallel_api_test(make(name, max_cycles=30), num_cycles=30)
 
 
@@ -154,8 +168,22 @@ def test_gnn_example_trains_and_acts_legally(tmp_path):
     from carshare_agents import gnn_example
     from carshare_agents.vec_env import CarShareVecEnv
 
-    rc = gnn_example.main(["--scenario", "paper_campus", "--timesteps", "96", "--n-steps", "32", "--horizon-s", "200",
-                           "--hidden", "16", "--out", str(tmp_path)])
+    rc = gnn_example.main(
+        [
+            "--scenario",
+            "paper_campus",
+            "--timesteps",
+            "96",
+            "--n-steps",
+            "32",
+            "--horizon-s",
+            "200",
+            "--hidden",
+            "16",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     stats = json.loads((tmp_path / "stats.json").read_text())
     assert stats["num_timesteps"] >= 96 and stats["invalid_actions"] == 0
@@ -189,13 +217,40 @@ def test_graph_mode_does_not_change_the_episode_and_the_evaluator_runs_it(tmp_pa
         out = []
         while env.agents:
             obs, rew, _, _, infos = env.step(masked(obs, rng))  # masks are the same in both modes
-            out.append((rew, {a: {k: v for k, v in i.items() if k != "action_mask"} for a, i in infos.items()}))
+            out.append(
+                (
+                    rew,
+                    {
+                        a: {k: v for k, v in i.items() if k != "action_mask"}
+                        for a, i in infos.items()
+                    },
+                )
+            )
         runs[mode] = out
     assert runs["vector"] == runs["graph"]
-    common = ["--scenario", "paper_campus", "--policies", "aoi_shortest_path", "--seeds", "1", "--workers", "1",
-              "--no-plots", "--set", "horizon_s=200", "--set", "traffic.warmup_s=0"]
+    common = [
+        "--scenario",
+        "paper_campus",
+        "--policies",
+        "aoi_shortest_path",
+        "--seeds",
+        "1",
+        "--workers",
+        "1",
+        "--no-plots",
+        "--set",
+        "horizon_s=200",
+        "--set",
+        "traffic.warmup_s=0",
+    ]
     totals = []
     for mode in ("vector", "graph"):
-        assert evaluate_main([*common, "--set", f"observation.mode={mode}", "--out", str(tmp_path / mode)]) in (0, None)
-        totals.append(json.loads((tmp_path / mode / "metrics.json").read_text())["policies"]["aoi_shortest_path"])
+        assert evaluate_main(
+            [*common, "--set", f"observation.mode={mode}", "--out", str(tmp_path / mode)]
+        ) in (0, None)
+        totals.append(
+            json.loads((tmp_path / mode / "metrics.json").read_text())["policies"][
+                "aoi_shortest_path"
+            ]
+        )
     assert totals[0] == totals[1]

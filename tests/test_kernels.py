@@ -33,7 +33,9 @@ def rollout(scenario: str, compiled: bool, steps: int, seed: int = 3, **over):
                 obs, _ = env.reset()
             acts = {a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in env.agents}
             obs, rew, _, _, infos = env.step(acts)
-            trace.append((env.sim.t, sorted(rew.items()), [o["observation"].copy() for o in obs.values()]))
+            trace.append(
+                (env.sim.t, sorted(rew.items()), [o["observation"].copy() for o in obs.values()])
+            )
         return env.sim, trace
     finally:
         kernels.ENABLED = kernels.AVAILABLE
@@ -49,7 +51,9 @@ def assert_same_run(fast, trace_fast, ref, trace_ref) -> None:
     for name, arr in ref.metrics.as_dict().items():
         np.testing.assert_array_equal(fast.metrics.as_dict()[name], arr, err_msg=name)
     for name in ("edge", "pos_m", "wait_s", "active"):
-        np.testing.assert_array_equal(getattr(fast.traffic.veh, name), getattr(ref.traffic.veh, name), err_msg=name)
+        np.testing.assert_array_equal(
+            getattr(fast.traffic.veh, name), getattr(ref.traffic.veh, name), err_msg=name
+        )
     np.testing.assert_array_equal(fast.twin.k_hat, ref.twin.k_hat)
     np.testing.assert_array_equal(fast.twin.u_prime, ref.twin.u_prime)
     np.testing.assert_array_equal(fast.info_gain_acc, ref.info_gain_acc)
@@ -67,11 +71,13 @@ def test_compiled_loop_reproduces_the_numpy_reference(scenario):
     assert_same_run(fast, trace_fast, ref, trace_ref)
 
 
-DRAWN = {"disruptions": {
-    "incidents": {"count": [2, 3], "speed_factor": [0.5, 1.0], "capacity_factor": [0.5, 1.0]},
-    "surges": {"count": [1, 2], "phase": None, "start_s": [0, 200]},
-    "rsu_outages": {"count": [1, 2], "phase": None, "start_s": [0, 300]},
-}}
+DRAWN = {
+    "disruptions": {
+        "incidents": {"count": [2, 3], "speed_factor": [0.5, 1.0], "capacity_factor": [0.5, 1.0]},
+        "surges": {"count": [1, 2], "phase": None, "start_s": [0, 200]},
+        "rsu_outages": {"count": [1, 2], "phase": None, "start_s": [0, 300]},
+    }
+}
 
 
 @pytest.mark.parametrize("scenario", ["paper_campus", "grid_small"])
@@ -91,7 +97,9 @@ def test_compiled_loop_reproduces_a_policy_driving_loaded_cavs_too():
     ref, trace_ref = rollout("paper_campus", False, 300, **over)
     assert [x[:2] for x in trace_fast] == [x[:2] for x in trace_ref]
     assert fast.task_log.rows == ref.task_log.rows and len(ref.task_log) > 0
-    np.testing.assert_array_equal(fast.metrics.as_dict()["mean_aoi_s"], ref.metrics.as_dict()["mean_aoi_s"])
+    np.testing.assert_array_equal(
+        fast.metrics.as_dict()["mean_aoi_s"], ref.metrics.as_dict()["mean_aoi_s"]
+    )
 
 
 def test_compiled_loop_reproduces_teleports_and_spillback():
@@ -112,7 +120,9 @@ def test_compiled_loop_reproduces_teleports_and_spillback():
     assert ref.traffic.teleports > 0
     assert fast.traffic.teleports == ref.traffic.teleports
     np.testing.assert_array_equal(fast.traffic.veh.edge, ref.traffic.veh.edge)
-    np.testing.assert_array_equal(fast.metrics.as_dict()["mean_aoi_s"], ref.metrics.as_dict()["mean_aoi_s"])
+    np.testing.assert_array_equal(
+        fast.metrics.as_dict()["mean_aoi_s"], ref.metrics.as_dict()["mean_aoi_s"]
+    )
 
 
 @pytest.mark.parametrize("n", [0, 1, 7, 8, 9, 127, 128, 129, 1000, 4099, 70001])
@@ -136,8 +146,11 @@ def test_without_numba_the_numpy_code_runs():
         "[env.step({a: 0 for a in env.agents}) for _ in range(5)]; print('ok')"
     )
     out = subprocess.run(
-        [sys.executable, "-c", code], env={**os.environ, "CARSHARE_ENV_NUMBA": "0"}, capture_output=True,
-        text=True, timeout=120,
+        [sys.executable, "-c", code],
+        env={**os.environ, "CARSHARE_ENV_NUMBA": "0"},
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
@@ -156,13 +169,16 @@ def _core_run(scenario: str, compiled: bool, until_s: float, **over):
         kernels.ENABLED = kernels.AVAILABLE
 
 
-@pytest.mark.parametrize(("scenario", "until_s", "over"), [
-    ("paper_campus", 900.0, {}),
-    ("grid_small", 600.0, {}),
-    ("grid_small", 300.0, {"traffic": {"dt_s": 0.2}}),  # not a power of 2: autopilot in Python
-    ("poc_cooperative", 300.0, {}),
-    ("city_large", 20.0, {}),
-])
+@pytest.mark.parametrize(
+    ("scenario", "until_s", "over"),
+    [
+        ("paper_campus", 900.0, {}),
+        ("grid_small", 600.0, {}),
+        ("grid_small", 300.0, {"traffic": {"dt_s": 0.2}}),  # not a power of 2: autopilot in Python
+        ("poc_cooperative", 300.0, {}),
+        ("city_large", 20.0, {}),
+    ],
+)
 def test_autopilot_in_the_compiled_loop_matches_the_reference(scenario, until_s, over):
     """Every CAV on the autopilot: the loop decides at nodes with numpy's own exp factors."""
     fast = _core_run(scenario, True, until_s, **over)

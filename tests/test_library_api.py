@@ -77,7 +77,9 @@ def test_mask_placement(mask):
 def test_graph_mode_info_placement_drops_only_the_mask_key():
     full = make(mask="both", observation={"mode": "graph"})
     bare = make(mask="info", observation={"mode": "graph"})
-    assert set(full.observation_space("cav_0").spaces) - set(bare.observation_space("cav_0").spaces) == {"action_mask"}
+    assert set(full.observation_space("cav_0").spaces) - set(
+        bare.observation_space("cav_0").spaces
+    ) == {"action_mask"}
     obs, infos = bare.reset(seed=0)
     assert "action_mask" not in obs["cav_0"] and obs["cav_0"] in bare.observation_space("cav_0")
     assert set(with_mask(obs["cav_0"], infos["cav_0"])) == set(full.policy_observation_space.spaces)
@@ -122,14 +124,18 @@ def test_lean_infos_keep_what_a_trainer_needs():
     for mask in PLACEMENTS:
         for _, _, infos in rollout(make(infos="lean", mask=mask), steps=5):
             for i in infos.values():
-                expect = set(LEAN_INFO_KEYS) - (set() if mask in ("both", "info") else {"action_mask"})
+                expect = set(LEAN_INFO_KEYS) - (
+                    set() if mask in ("both", "info") else {"action_mask"}
+                )
                 assert set(i) == expect
 
 
 def test_reward_components_and_invalid_actions_on_the_env_whatever_the_infos():
     env = make(infos="lean")
     env.reset(seed=0)
-    _, rew, _, _, infos = env.step({a: 6 for a in env.agents})  # slot 6 is never legal on grid_small
+    _, rew, _, _, infos = env.step(
+        {a: 6 for a in env.agents}
+    )  # slot 6 is never legal on grid_small
     for k, a in enumerate(env.possible_agents):
         assert sum(env.last_reward_components[c][k] for c in COMPONENTS) == pytest.approx(rew[a])
         assert env.invalid_actions[k] == infos[a]["invalid_actions"] == 1
@@ -141,9 +147,18 @@ def test_pettingzoo_parallel_api_test_under_every_placement(mask):
 
 
 def test_ids_v0_keeps_the_old_layout_and_v1_the_defaults():
-    assert carshare_env.ENV_ID == "carshare_env/CarShare-v1" and carshare_env.ENV_ID in carshare_env.ENV_IDS
-    v0 = pettingzoo.make("parallel", "carshare_env/CarShare-v0", scenario="grid_small", env={"max_step_s": 30})
-    assert (v0.infos_mode, v0.mask_placement, v0.config.env.max_step_s) == ("full", "both", 30)  # merged, not replaced
+    assert (
+        carshare_env.ENV_ID == "carshare_env/CarShare-v1"
+        and carshare_env.ENV_ID in carshare_env.ENV_IDS
+    )
+    v0 = pettingzoo.make(
+        "parallel", "carshare_env/CarShare-v0", scenario="grid_small", env={"max_step_s": 30}
+    )
+    assert (v0.infos_mode, v0.mask_placement, v0.config.env.max_step_s) == (
+        "full",
+        "both",
+        30,
+    )  # merged, not replaced
     v1 = pettingzoo.make("parallel", "carshare_env/CarShare-v1", scenario="grid_small")
     assert (v1.infos_mode, v1.mask_placement) == ("flat", "obs")
     with warnings.catch_warnings():
@@ -180,12 +195,18 @@ def test_sb3_vec_env_trains_masked_under_every_placement(mask):
 
     overrides = {**SHORT, "env": {"action_mask": mask, "infos": "lean", "invalid_action": "raise"}}
     venv = CarShareVecEnv("grid_small", n_envs=1, overrides=overrides, seed=0)
-    ref = CarShareVecEnv("grid_small", n_envs=1, overrides={**SHORT, "env": {"action_mask": "both"}}, seed=0)
-    assert venv.observation_space == ref.observation_space  # the Dict with the mask, as checkpoints expect
+    ref = CarShareVecEnv(
+        "grid_small", n_envs=1, overrides={**SHORT, "env": {"action_mask": "both"}}, seed=0
+    )
+    assert (
+        venv.observation_space == ref.observation_space
+    )  # the Dict with the mask, as checkpoints expect
     obs, ref_obs = venv.reset(), ref.reset()
     for k in obs:
         np.testing.assert_array_equal(obs[k], ref_obs[k])
     np.testing.assert_array_equal(venv.action_masks(), ref.action_masks())
-    model = MaskablePPO("MultiInputPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model = MaskablePPO(
+        "MultiInputPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu"
+    )
     model.learn(64)  # a masked action would raise (env.invalid_action: raise)
     assert model.num_timesteps >= 64

@@ -29,9 +29,19 @@ SMALL = {
     "horizon_s": 200,
     "network": {"grid": {"rows": 4, "cols": 4}},
     "traffic": {
-        "backend": "micro", "n_vehicles": 20, "warmup_s": 20,
-        "incidents": [{"name": "queue", "edges": [[5, 6], [6, 5]], "start_s": 30, "end_s": 120,
-                       "speed_factor": 0.5, "jam_fraction": 0.5}],
+        "backend": "micro",
+        "n_vehicles": 20,
+        "warmup_s": 20,
+        "incidents": [
+            {
+                "name": "queue",
+                "edges": [[5, 6], [6, 5]],
+                "start_s": 30,
+                "end_s": 120,
+                "speed_factor": 0.5,
+                "jam_fraction": 0.5,
+            }
+        ],
     },
     "sensing": {"rsus": [{"node": 0, "range_m": 60}]},
     "fleet": {"n_cavs": 2},
@@ -62,7 +72,9 @@ def quiet_checker_warnings():
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=r"reset\(options=\.\.\.\) has no options")
         warnings.filterwarnings("ignore", message="Observation is not a NumPy array")
-        warnings.filterwarnings("ignore", message="Observation space for each agent probably should be")
+        warnings.filterwarnings(
+            "ignore", message="Observation space for each agent probably should be"
+        )
         yield
 
 
@@ -87,10 +99,15 @@ def built_state():
     traffic = MicroTraffic(cfg.traffic, net, 0)
     twin = DigitalTwin(cfg.sensing, net, cfg.traffic.v_min_mps)
     placed = [  # (edge, position [m], lane)
-        (("W11", "W12"), 20.0, 0), (("W11", "W12"), 55.0, 0), (("W12", "W11"), 50.0, 0),  # both directions
-        (("M1", "M2"), 30.0, 0), (("M1", "M2"), 31.0, 1), (("M1", "M2"), 90.0, 1),  # 2 lanes, side by side
+        (("W11", "W12"), 20.0, 0),
+        (("W11", "W12"), 55.0, 0),
+        (("W12", "W11"), 50.0, 0),  # both directions
+        (("M1", "M2"), 30.0, 0),
+        (("M1", "M2"), 31.0, 1),
+        (("M1", "M2"), 90.0, 1),  # 2 lanes, side by side
         (("M2", "M1"), 60.0, 1),
-        (("N2", "L1"), 40.0, 0), (("L1", "N2"), 70.0, 0),
+        (("N2", "L1"), 40.0, 0),
+        (("L1", "N2"), 70.0, 0),
         (("M2", "P1"), 75.0, 0),  # the car park's dead end
     ]
     veh = traffic.veh
@@ -129,7 +146,9 @@ def test_positions_map_to_edges_by_side_and_heading():
     np.testing.assert_array_equal(twin.edges_at(pts, np.array([h, h + np.pi, h])), [ab, ba, -1])
     # without headings, the nearest centreline wins (a tie on a two-way street: one of the two)
     assert twin.edges_at(pts[:1])[0] in (ab, ba)
-    assert twin.counts_from_positions(pts, np.array([h, h + np.pi, h])).sum() == 2  # far one unmatched
+    assert (
+        twin.counts_from_positions(pts, np.array([h, h + np.pi, h])).sum() == 2
+    )  # far one unmatched
 
 
 # ---------------------------------------------------------------------------- dynamics
@@ -157,7 +176,9 @@ def test_vehicles_follow_the_road_graph_and_never_leave_it():
                 assert lat == pytest.approx(-(3.5 / 2 + 1.0))  # an incident's queue, at the kerb
             assert -1e-6 <= s <= net.length_m[hv.edge] + 1e-6
         moved = act & prev_act & (veh.edge != prev_edge)
-        legal = tr.turns.legal[prev_edge[moved]] & (tr.turns.succ[prev_edge[moved]] == veh.edge[moved][:, None])
+        legal = tr.turns.legal[prev_edge[moved]] & (
+            tr.turns.succ[prev_edge[moved]] == veh.edge[moved][:, None]
+        )
         n_illegal = int((~legal.any(1)).sum())
         assert n_illegal <= tr.teleports - tele  # only a teleport jumps
         crossings += int(moved.sum())
@@ -210,6 +231,8 @@ def test_whole_episode_determinism():
 
 
 def test_evaluator_runs_both_analytic_policies_on_micro():
-    cfg = load_config("paper_campus", {"horizon_s": 120, "traffic": {"backend": "micro", "warmup_s": 0}})
+    cfg = load_config(
+        "paper_campus", {"horizon_s": 120, "traffic": {"backend": "micro", "warmup_s": 0}}
+    )
     res = run_jobs(cfg, ["aoi_shortest_path", "shortest_path"], [0], workers=1)
     assert [r.summary["sim_time_s"] for r in res] == [120.0, 120.0]

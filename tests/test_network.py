@@ -80,11 +80,14 @@ def test_campus_main_road_middle_is_out_of_sight_of_the_northern_alternative():
     radius = SensingConfig().cav_radius_m
     assert radius == 150.0
     north_nodes = {"N1", "N2", "N3", "N4"}
-    north = np.array([
-        e for e in range(net.num_edges)
-        if set(net.edge_label(e)) & north_nodes
-        or set(net.edge_label(e)) in ({"W22", "N1"}, {"N4", "E20"})
-    ])
+    north = np.array(
+        [
+            e
+            for e in range(net.num_edges)
+            if set(net.edge_label(e)) & north_nodes
+            or set(net.edge_label(e)) in ({"W22", "N1"}, {"N4", "E20"})
+        ]
+    )
     assert len(north) >= 10  # the chain W22-N1-..-N4-E20 both ways (plus the library spur)
     s = np.linspace(0.0, 1.0, 101)[:, None]
     for u, v in CAMPUS_MAIN_MIDDLE:
@@ -227,8 +230,10 @@ def test_graphml_round_trip_osmnx_conventions(tmp_path):
 
 def test_graphml_lonlat_is_projected_to_metres(tmp_path):
     lonlat = {
-        "a": (13.4000, 52.5200), "b": (13.4030, 52.5200),
-        "c": (13.4030, 52.5225), "d": (13.4000, 52.5225),
+        "a": (13.4000, 52.5200),
+        "b": (13.4030, 52.5200),
+        "c": (13.4030, 52.5225),
+        "d": (13.4000, 52.5225),
     }
     g = nx.MultiDiGraph(crs="epsg:4326")
     for n, (lon, lat) in lonlat.items():
@@ -361,6 +366,7 @@ def _set_edge(key, value):
             del g.edges["a", "b"][key]
         else:
             g.edges["a", "b"][key] = value
+
     return mutate
 
 
@@ -370,6 +376,7 @@ def _set_node(node, key, value):
             del g.nodes[node][key]
         else:
             g.nodes[node][key] = value
+
     return mutate
 
 
@@ -395,8 +402,18 @@ def _star(g):
         (lambda g: g.remove_edges_from(list(g.edges)), {}, r"network 'tri' has no edges"),
         (_star, {"max_out_degree": 3}, r"node 'hub' .*4 exits.*max_slots = 3"),
     ],
-    ids=["zero_length", "negative_length", "missing_length", "non_numeric_length", "zero_speed",
-         "node_without_x", "non_numeric_y", "empty_graph", "no_edges", "too_many_exits"],
+    ids=[
+        "zero_length",
+        "negative_length",
+        "missing_length",
+        "non_numeric_length",
+        "zero_speed",
+        "node_without_x",
+        "non_numeric_y",
+        "empty_graph",
+        "no_edges",
+        "too_many_exits",
+    ],
 )
 def test_bad_graph_raises_a_clear_network_error(mutate, kwargs, match):
     g = _triangle()

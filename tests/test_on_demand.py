@@ -18,7 +18,9 @@ from carshare_env.core.simulator import Simulator
 
 
 def _cfg(**demand):
-    return load_config("campus_on_demand", {"horizon_s": 900, "traffic": {"warmup_s": 0}, "demand": demand})
+    return load_config(
+        "campus_on_demand", {"horizon_s": 900, "traffic": {"warmup_s": 0}, "demand": demand}
+    )
 
 
 def test_poisson_arrivals_match_the_rate():
@@ -78,7 +80,13 @@ def test_booked_ride_is_served_with_consistent_times():
     table = sim.service.book.table()
     row = {k: v[rid] for k, v in table.items()}
     assert row["status"] == DELIVERED and row["status_name"] == "delivered"
-    assert row["request_s"] <= row["earliest_s"] <= row["assign_s"] <= row["pickup_s"] <= row["dropoff_s"]
+    assert (
+        row["request_s"]
+        <= row["earliest_s"]
+        <= row["assign_s"]
+        <= row["pickup_s"]
+        <= row["dropoff_s"]
+    )
     assert row["pickup_node"] == sim.net.node_index("W10")
     assert row["dropoff_node"] == sim.net.node_index("E12")
 
@@ -120,7 +128,8 @@ def test_env_booking_api_and_request_table():
 
 def test_idle_cav_waits_under_stay_and_decides_every_interval():
     env = carshare_env.parallel_env(
-        "campus_on_demand", demand={"rate_per_min": 0.0, "idle_policy": "stay", "idle_decision_interval_s": 30.0}
+        "campus_on_demand",
+        demand={"rate_per_min": 0.0, "idle_policy": "stay", "idle_decision_interval_s": 30.0},
     )
     obs, _ = env.reset(seed=0)
     times = []
@@ -166,5 +175,10 @@ def test_service_metrics_in_summary_and_infos():
     summary = env.sim.summary()
     svc = summary["service"]
     assert svc["served"] == infos["cav_0"]["requests_served"]
-    assert {"pickup_wait_mean_s", "pickup_wait_p95_s", "in_vehicle_mean_s", "in_vehicle_p95_s"} <= set(svc)
+    assert {
+        "pickup_wait_mean_s",
+        "pickup_wait_p95_s",
+        "in_vehicle_mean_s",
+        "in_vehicle_p95_s",
+    } <= set(svc)
     assert summary["empty_km"] > 0

@@ -39,7 +39,12 @@ def test_rgb_array_frames_and_what_they_show():
     env = carshare_env.parallel_env("paper_campus", render_mode="rgb_array", max_cycles=10)
     env.reset(seed=0)
     first = env.render()
-    assert isinstance(first, np.ndarray) and first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3
+    assert (
+        isinstance(first, np.ndarray)
+        and first.dtype == np.uint8
+        and first.ndim == 3
+        and first.shape[2] == 3
+    )
     assert first.shape == (720, 960, 3)
     assert first.std() > 10  # not blank
     for _ in range(5):
@@ -59,7 +64,9 @@ def test_rgb_array_frames_and_what_they_show():
 
 @pytest.mark.parametrize("color", ["density", "speed"])
 def test_render_color_switch(color):
-    env = carshare_env.parallel_env("grid_small", render_mode="rgb_array", max_cycles=3, env={"render_color": color})
+    env = carshare_env.parallel_env(
+        "grid_small", render_mode="rgb_array", max_cycles=3, env={"render_color": color}
+    )
     env.reset(seed=1)
     env.step({})
     frame = env.render()
@@ -112,7 +119,11 @@ def test_human_without_display_warns_once_and_draws_nothing(headless):
 def test_render_accepts_and_ignores_extra_arguments():
     env = carshare_env.parallel_env("grid_small", render_mode="rgb_array", max_cycles=3)
     env.reset(seed=0)
-    assert env.render("rgb_array").shape == (720, 960, 3)  # RLlib's ParallelPettingZooEnv.render(mode)
+    assert env.render("rgb_array").shape == (
+        720,
+        960,
+        3,
+    )  # RLlib's ParallelPettingZooEnv.render(mode)
     assert env.render(mode="human").shape == (720, 960, 3)  # the env's own mode wins
     plain = carshare_env.parallel_env("grid_small", max_cycles=3)
     plain.reset(seed=0)
@@ -121,7 +132,9 @@ def test_render_accepts_and_ignores_extra_arguments():
 
 
 def test_single_agent_view_renders():
-    env = gymnasium.make(carshare_env.ENV_ID, scenario="grid_small", max_cycles=3, render_mode="rgb_array")
+    env = gymnasium.make(
+        carshare_env.ENV_ID, scenario="grid_small", max_cycles=3, render_mode="rgb_array"
+    )
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (720, 960, 3) and frame.dtype == np.uint8
@@ -177,13 +190,30 @@ def test_missing_matplotlib_gives_the_install_hint(monkeypatch):
 def test_evaluator_records_videos(tmp_path):
     pytest.importorskip("imageio")
     out = tmp_path / "eval"
-    rc = main(["--scenario", "paper_campus", "--policies", "aoi_shortest_path,shortest_path", "--seeds", "2",
-               "--video", "1", "--side-by-side", "--out", str(out), *TINY])
+    rc = main(
+        [
+            "--scenario",
+            "paper_campus",
+            "--policies",
+            "aoi_shortest_path,shortest_path",
+            "--seeds",
+            "2",
+            "--video",
+            "1",
+            "--side-by-side",
+            "--out",
+            str(out),
+            *TINY,
+        ]
+    )
     assert rc == 0
     suffix = ".mp4" if render_mod.ffmpeg_available() else ".gif"
     names = sorted(p.name for p in (out / "videos").iterdir())
-    assert names == [f"aoi_shortest_path_seed0{suffix}", f"shortest_path_seed0{suffix}",
-                     f"side_by_side_seed0{suffix}"]
+    assert names == [
+        f"aoi_shortest_path_seed0{suffix}",
+        f"shortest_path_seed0{suffix}",
+        f"side_by_side_seed0{suffix}",
+    ]
     if suffix == ".mp4":
         import imageio.v2 as iio
 
@@ -200,8 +230,21 @@ def test_video_falls_back_to_gif_without_an_encoder(tmp_path, monkeypatch):
     monkeypatch.setattr(render_mod, "ffmpeg_available", lambda: False)
     out = tmp_path / "gif"
     with pytest.warns(UserWarning, match="GIF"):
-        rc = main(["--scenario", "grid_small", "--policies", "shortest_path", "--seeds", "1", "--video", "1",
-                   "--out", str(out), *TINY])
+        rc = main(
+            [
+                "--scenario",
+                "grid_small",
+                "--policies",
+                "shortest_path",
+                "--seeds",
+                "1",
+                "--video",
+                "1",
+                "--out",
+                str(out),
+                *TINY,
+            ]
+        )
     assert rc == 0
     gif = out / "videos" / "shortest_path_seed0.gif"
     from PIL import Image
@@ -211,6 +254,23 @@ def test_video_falls_back_to_gif_without_an_encoder(tmp_path, monkeypatch):
 
 
 def test_side_by_side_needs_two_policies_and_video(capsys):
-    assert main(["--policies", "shortest_path", "--seeds", "1", "--video", "1", "--side-by-side", *TINY]) == 2
+    assert (
+        main(
+            ["--policies", "shortest_path", "--seeds", "1", "--video", "1", "--side-by-side", *TINY]
+        )
+        == 2
+    )
     assert "--side-by-side" in capsys.readouterr().err
-    assert main(["--policies", "aoi_shortest_path,shortest_path", "--seeds", "1", "--side-by-side", *TINY]) == 2
+    assert (
+        main(
+            [
+                "--policies",
+                "aoi_shortest_path,shortest_path",
+                "--seeds",
+                "1",
+                "--side-by-side",
+                *TINY,
+            ]
+        )
+        == 2
+    )

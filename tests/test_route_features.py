@@ -17,7 +17,9 @@ SHORT = {"horizon_s": 400, "traffic": {"warmup_s": 0}}
 
 def _episode(features, seed=3, steps=None):
     """Observations of one episode, every CAV taking the first legal exit (same actions for both builds)."""
-    env = CarShareParallelEnv(config=load_config("paper_campus", {**SHORT, "observation": {"features": features}}))
+    env = CarShareParallelEnv(
+        config=load_config("paper_campus", {**SHORT, "observation": {"features": features}})
+    )
     obs, _ = env.reset(seed=seed)
     out = [obs]
     n = 0
@@ -49,7 +51,9 @@ def test_route_aoi_adds_its_columns_after_the_unchanged_base_features():
     filled = False
     for ob, orr in zip(base, route):
         for a in ob:
-            np.testing.assert_array_equal(ob[a]["observation"], orr[a]["observation"][:58])  # bit for bit
+            np.testing.assert_array_equal(
+                ob[a]["observation"], orr[a]["observation"][:58]
+            )  # bit for bit
             assert space.contains(orr[a])
             extra = orr[a]["observation"][58:]
             if ob[a]["observation"][5] == 0:  # no decision: no route features
@@ -89,7 +93,9 @@ def test_route_features_are_refused_in_graph_mode():
 
 def test_the_papers_incident_shows_in_the_twins_jam_features():
     """paper_campus jams its uncovered main road from 5 to 15 min: the twin sees it through the CAVs."""
-    env = CarShareParallelEnv(config=load_config("paper_campus", {"observation": {"features": "route_aoi"}}))
+    env = CarShareParallelEnv(
+        config=load_config("paper_campus", {"observation": {"features": "route_aoi"}})
+    )
     obs, _ = env.reset(seed=0)
     peak = np.zeros(route_features_size(6))
     while env.agents:

@@ -133,7 +133,9 @@ def test_uturn_is_excluded_except_at_dead_end():
     # another way. (Its costs ban the U-turn at the first hop only: via C it prices C->B->A at
     # 3, though C->B is itself a U-turn there; via the dead end E it is truly 3.)
     w = np.ones(net.num_edges)
-    hop = router.next_hops(np.array([net.node_index("B")]), np.array([ab]), np.array([net.node_index("A")]), w)[0]
+    hop = router.next_hops(
+        np.array([net.node_index("B")]), np.array([ab]), np.array([net.node_index("A")]), w
+    )[0]
     assert hop != ba
     assert net.edge_label(hop) in {("B", "C"), ("B", "E")}
 

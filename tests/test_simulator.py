@@ -10,7 +10,15 @@ from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP
 from carshare_env.core.simulator import Simulator
 
 VEH_FIELDS = ("edge", "pos_m", "wait_s", "active")
-FLEET_FIELDS = ("phase", "pickup", "dropoff", "next_edge", "pending", "task_start_s", "task_pickup_s")
+FLEET_FIELDS = (
+    "phase",
+    "pickup",
+    "dropoff",
+    "next_edge",
+    "pending",
+    "task_start_s",
+    "task_pickup_s",
+)
 
 
 def campus(**over):
@@ -184,7 +192,8 @@ def test_scripted_start_s_keeps_cav_idle_until_then():
 
 def test_scripted_cav_without_trips_stays_idle():
     sim = campus(
-        horizon_s=60, fleet={"n_cavs": 2},
+        horizon_s=60,
+        fleet={"n_cavs": 2},
         demand={"mode": "scripted", "trips": [{"cav": 0, "pickup": "W00", "dropoff": "E11"}]},
     )
     e = int(sim.cav_edge[1])
@@ -202,7 +211,11 @@ def test_summary_per_phase_on_paper_campus():
     s = sim.summary()
     assert set(s["phases"]) == {"normal", "congestion", "post_congestion"}
     total = 0
-    for name, (start, end) in {"normal": (0, 300), "congestion": (300, 900), "post_congestion": (900, 1500)}.items():
+    for name, (start, end) in {
+        "normal": (0, 300),
+        "congestion": (300, 900),
+        "post_congestion": (900, 1500),
+    }.items():
         p = s["phases"][name]
         assert (p["start_s"], p["end_s"]) == (start, end)
         assert p["tasks_per_min"] == pytest.approx(p["tasks"] / ((end - start) / 60.0))
@@ -223,7 +236,9 @@ def test_summary_mid_episode_only_lists_started_phases():
 
 
 def test_autopilot_decisions_are_legal_exits():
-    sim = Simulator(load_config("paper_campus", {"horizon_s": 600}), controlled_phases=(TO_PICKUP, TO_DROPOFF))
+    sim = Simulator(
+        load_config("paper_campus", {"horizon_s": 600}), controlled_phases=(TO_PICKUP, TO_DROPOFF)
+    )
     sim.reset(0)
     n_decisions = 0
     while not sim.done:
@@ -277,7 +292,9 @@ def test_set_next_edges_rejects_an_illegal_edge():
 
 
 def test_undecided_pending_cavs_fall_back_to_the_autopilot():
-    sim = Simulator(load_config("paper_campus", {"horizon_s": 300}), controlled_phases=(TO_PICKUP, TO_DROPOFF))
+    sim = Simulator(
+        load_config("paper_campus", {"horizon_s": 300}), controlled_phases=(TO_PICKUP, TO_DROPOFF)
+    )
     sim.reset(0)
     sim.run_until_decision()
     pend = sim.pending_decisions()

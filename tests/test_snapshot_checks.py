@@ -44,22 +44,55 @@ def _fresh_pair():
     return a, b
 
 
-@pytest.mark.parametrize("path, name, value, words", [
-    ("traffic.veh", "edge", lambda x: np.where(np.arange(len(x)) == 0, 10_000, x), "traffic.veh.edge[0] is 10000, outside [0, 74)"),
-    ("traffic.veh", "edge", lambda x: np.where(np.arange(len(x)) == 1, -3, x), "traffic.veh.edge[1] is -3"),
-    ("traffic.veh", "pos_m", lambda x: np.full_like(x, np.nan), "traffic.veh.pos_m[0] is nan; it must be finite"),
-    ("traffic.veh", "pos_m", lambda x: x + 1e5, "lies beyond the end of its edge"),
-    ("fleet", "next_edge", lambda x: np.full_like(x, 500), "fleet.next_edge[0] is 500, outside [-1, 74)"),
-    ("fleet", "pickup", lambda x: np.full_like(x, 99), "fleet.pickup[0] is 99, outside [-1, 28)"),
-    ("fleet", "phase", lambda x: np.full_like(x, 9), "fleet.phase[0] is 9"),
-    ("twin", "u_prime", lambda x: np.full_like(x, np.inf), "twin.u_prime[0] is inf"),
-    ("twin", "k_hat", lambda x: x.astype(np.float32), "twin.k_hat has dtype float32; this simulator's is float64"),
-    ("traffic.veh", "edge", lambda x: x[:5], "traffic.veh.edge has shape (5,)"),
-    ("metrics", "n", lambda x: 10**9, "metrics.n = 1000000000 exceeds its buffers' length"),
-    ("", "t", lambda x: float("nan"), "t is nan"),
-    ("", "t", lambda x: x + 0.5, "the clock t = "),
-    ("", "_ticks", lambda x: True, "_ticks must be an int, got bool True"),
-])
+@pytest.mark.parametrize(
+    "path, name, value, words",
+    [
+        (
+            "traffic.veh",
+            "edge",
+            lambda x: np.where(np.arange(len(x)) == 0, 10_000, x),
+            "traffic.veh.edge[0] is 10000, outside [0, 74)",
+        ),
+        (
+            "traffic.veh",
+            "edge",
+            lambda x: np.where(np.arange(len(x)) == 1, -3, x),
+            "traffic.veh.edge[1] is -3",
+        ),
+        (
+            "traffic.veh",
+            "pos_m",
+            lambda x: np.full_like(x, np.nan),
+            "traffic.veh.pos_m[0] is nan; it must be finite",
+        ),
+        ("traffic.veh", "pos_m", lambda x: x + 1e5, "lies beyond the end of its edge"),
+        (
+            "fleet",
+            "next_edge",
+            lambda x: np.full_like(x, 500),
+            "fleet.next_edge[0] is 500, outside [-1, 74)",
+        ),
+        (
+            "fleet",
+            "pickup",
+            lambda x: np.full_like(x, 99),
+            "fleet.pickup[0] is 99, outside [-1, 28)",
+        ),
+        ("fleet", "phase", lambda x: np.full_like(x, 9), "fleet.phase[0] is 9"),
+        ("twin", "u_prime", lambda x: np.full_like(x, np.inf), "twin.u_prime[0] is inf"),
+        (
+            "twin",
+            "k_hat",
+            lambda x: x.astype(np.float32),
+            "twin.k_hat has dtype float32; this simulator's is float64",
+        ),
+        ("traffic.veh", "edge", lambda x: x[:5], "traffic.veh.edge has shape (5,)"),
+        ("metrics", "n", lambda x: 10**9, "metrics.n = 1000000000 exceeds its buffers' length"),
+        ("", "t", lambda x: float("nan"), "t is nan"),
+        ("", "t", lambda x: x + 0.5, "the clock t = "),
+        ("", "_ticks", lambda x: True, "_ticks must be an int, got bool True"),
+    ],
+)
 def test_bad_arrays_are_refused_and_nothing_is_written(sim_snap, path, name, value, words):
     bad = copy.deepcopy(sim_snap)
     st = _state(bad, path)
@@ -91,14 +124,20 @@ def test_a_missing_key_is_named(sim_snap):
         Simulator("paper_campus").load_state_dict(bad)
     bad = copy.deepcopy(sim_snap)
     _state(bad, "fleet")["autopilot"] = 1
-    with pytest.raises(ValueError, match=r"'fleet' holds attribute\(s\) \['autopilot'\] that this version does not have"):
+    with pytest.raises(
+        ValueError,
+        match=r"'fleet' holds attribute\(s\) \['autopilot'\] that this version does not have",
+    ):
         Simulator("paper_campus").load_state_dict(bad)
 
 
 def test_only_the_packages_classes_are_rebuilt(sim_snap):
     bad = copy.deepcopy(sim_snap)
     bad["objects"]["newthing"] = {"class": "carshare_test_not_a_module.Evil", "state": {}}
-    with pytest.raises(ValueError, match="names class 'carshare_test_not_a_module.Evil', which is not one of carshare_env's"):
+    with pytest.raises(
+        ValueError,
+        match="names class 'carshare_test_not_a_module.Evil', which is not one of carshare_env's",
+    ):
         Simulator("paper_campus").load_state_dict(bad)
     assert "carshare_test_not_a_module" not in sys.modules
     bad = copy.deepcopy(sim_snap)

@@ -24,21 +24,43 @@ CITY_SHRINK = {
 }
 # shrunk horizons; paper_campus and campus_on_demand keep the incident (5-9 min) inside the
 # replayed part, so the snapshot holds a standing queue
-HORIZON = {"paper_campus": 420, "campus_on_demand": 420, "poc_cooperative": 300, "grid_small": 420, "city_large": 120}
+HORIZON = {
+    "paper_campus": 420,
+    "campus_on_demand": 420,
+    "poc_cooperative": 300,
+    "grid_small": 420,
+    "city_large": 120,
+}
 CASES = [(name, {}) for name in scenario_names()] + [
-    ("paper_campus", {"sensing": {"delay_s": 3.0, "miss_prob": 0.2}}),  # delayed data in flight, the sensing rng
+    (
+        "paper_campus",
+        {"sensing": {"delay_s": 3.0, "miss_prob": 0.2}},
+    ),  # delayed data in flight, the sensing rng
     ("campus_on_demand", {"demand": {"allow_reassign": True, "idle_policy": "aoi_patrol"}}),
     ("grid_small", {"observation": {"mode": "graph"}, "env": {"transport_control": "policy"}}),
     # disruptions drawn per episode: the snapshot carries the drawn schedule, surge batches
     # and RSU outages (seed 5 draws into the replayed part; the fresh env drew seed 0's)
-    ("paper_campus", {"disruptions": {
-        "incidents": {"count": [2, 3]}, "surges": {"count": [1, 2]},
-        "rsu_outages": {"count": [1, 2], "phase": None, "start_s": [150, 250]},
-    }, "observation": {"mode": "graph"}}),
-    ("grid_small", {"disruptions": {
-        "incidents": {"count": [1, 3], "placement": "uniform", "speed_factor": [0.5, 1.0]},
-        "surges": {"count": [1, 1], "phase": None}, "rsu_outages": {"count": [1, 2]},
-    }}),
+    (
+        "paper_campus",
+        {
+            "disruptions": {
+                "incidents": {"count": [2, 3]},
+                "surges": {"count": [1, 2]},
+                "rsu_outages": {"count": [1, 2], "phase": None, "start_s": [150, 250]},
+            },
+            "observation": {"mode": "graph"},
+        },
+    ),
+    (
+        "grid_small",
+        {
+            "disruptions": {
+                "incidents": {"count": [1, 3], "placement": "uniform", "speed_factor": [0.5, 1.0]},
+                "surges": {"count": [1, 1], "phase": None},
+                "rsu_outages": {"count": [1, 2]},
+            }
+        },
+    ),
 ]
 
 
@@ -86,10 +108,16 @@ def record(env, obs, rng, steps: int | None = None) -> tuple[list[dict], list]:
 
 
 def sim_summary(env) -> tuple:
-    return canon(env.sim.summary()), canon(env.sim.metrics.as_dict()), canon(env.sim.task_log.table())
+    return (
+        canon(env.sim.summary()),
+        canon(env.sim.metrics.as_dict()),
+        canon(env.sim.task_log.table()),
+    )
 
 
-@pytest.mark.parametrize(("name", "extra"), CASES, ids=[f"{n}{'-' + '-'.join(e) if e else ''}" for n, e in CASES])
+@pytest.mark.parametrize(
+    ("name", "extra"), CASES, ids=[f"{n}{'-' + '-'.join(e) if e else ''}" for n, e in CASES]
+)
 def test_restored_env_replays_exactly(name, extra):
     env = make(name, **extra)
     rng = np.random.default_rng(1)
@@ -146,7 +174,9 @@ def test_restore_keeps_shared_generators_shared():
         snap = pickle.loads(pickle.dumps(sim.state_dict()))
         other = Simulator(name)
         other.load_state_dict(snap)
-        assert other.rngs["traffic"] is other.traffic.rng and other.rngs["sensing"] is other.twin.rng
+        assert (
+            other.rngs["traffic"] is other.traffic.rng and other.rngs["sensing"] is other.twin.rng
+        )
         if other.service is not None:
             assert other.service.poisson.rng is other.rngs["demand"]
         else:
@@ -229,14 +259,18 @@ def test_single_agent_view_snapshot():
     assert canon(o) == canon(obs) and "invalid_actions" in info
     assert [canon(fresh.step(a)) for a in actions] == first
     with pytest.raises(ValueError, match="another controller setting"):
-        make("grid_small", horizon_s=300).load_state_dict(snap["par"])  # every CAV controlled there, only cav_0 here
+        make("grid_small", horizon_s=300).load_state_dict(
+            snap["par"]
+        )  # every CAV controlled there, only cav_0 here
 
 
 def test_load_rejects_snapshots_that_do_not_fit():
     env = make("paper_campus")
     env.reset(seed=0)
     snap = env.state_dict()
-    with pytest.raises(ValueError, match=r"differing fields .*routing\.beta \(0\.05 in the snapshot, 0\.2 here\)"):
+    with pytest.raises(
+        ValueError, match=r"differing fields .*routing\.beta \(0\.05 in the snapshot, 0\.2 here\)"
+    ):
         make("paper_campus", routing={"beta": 0.2}).load_state_dict(snap)
     with pytest.raises(ValueError, match="config 'paper_campus' does not fit .* 'grid_small'"):
         make("grid_small").load_state_dict(snap)

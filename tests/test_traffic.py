@@ -136,7 +136,13 @@ def test_teleport_moves_a_vehicle_stuck_longer_than_max_wait():
 def test_incident_jam_holds_stopped_vehicles_and_speed_recovers():
     net = line_net("ABC")
     bc = net.edge_index("B", "C")
-    inc = {"edges": [["B", "C"]], "start_s": 10, "end_s": 20, "speed_factor": 0.5, "jam_fraction": 0.8}
+    inc = {
+        "edges": [["B", "C"]],
+        "start_s": 10,
+        "end_s": 20,
+        "speed_factor": 0.5,
+        "jam_fraction": 0.8,
+    }
     tr = make_traffic(net, n_vehicles=0, incidents=[inc])
     v_free = net.speed_mps[bc]
     jam_speed = 0.5 * v_free * (1 - 12 / 15)  # 12 stopped of capacity 15
@@ -156,7 +162,13 @@ def test_incident_jam_holds_stopped_vehicles_and_speed_recovers():
 def test_incident_capacity_factor_lowers_capacity_while_active():
     net = line_net("ABC")
     bc = net.edge_index("B", "C")
-    inc = {"edges": [["B", "C"]], "start_s": 5, "end_s": 8, "capacity_factor": 0.5, "speed_factor": 0.2}
+    inc = {
+        "edges": [["B", "C"]],
+        "start_s": 5,
+        "end_s": 8,
+        "capacity_factor": 0.5,
+        "speed_factor": 0.2,
+    }
     tr = make_traffic(net, n_vehicles=0, incidents=[inc])
     assert tr.capacity[bc] == 15
     tr.apply_schedule(5.0)
@@ -171,7 +183,13 @@ def test_stuck_vehicle_behind_jam_is_teleported_and_jam_clears():
     net = line_net("ABC")
     ab, bc = net.edge_index("A", "B"), net.edge_index("B", "C")
     # jam_fraction 0.8 stops 12 of 15; three more fill the edge; a fourth queues on A->B
-    inc = {"edges": [["B", "C"]], "start_s": 1, "end_s": 50, "jam_fraction": 0.8, "speed_factor": 0.01}
+    inc = {
+        "edges": [["B", "C"]],
+        "start_s": 1,
+        "end_s": 50,
+        "jam_fraction": 0.8,
+        "speed_factor": 0.01,
+    }
     tr = make_traffic(net, n_vehicles=4, incidents=[inc], v_min_mps=0.01, max_wait_s=10.0)
     veh = tr.veh
     for r, (e, p) in enumerate([(bc, 0.0), (bc, 0.0), (bc, 0.0), (ab, 100.0)]):
@@ -236,11 +254,14 @@ def test_no_uturn_on_a_grid():
     assert all(n != net.reverse_edge[o] for o, n in moves)  # a two-way grid has no dead end
 
 
-@pytest.mark.parametrize("kind, weights", [
-    (STRAIGHT, {"straight": 1.0, "left": 0.0, "right": 0.0}),
-    (LEFT, {"straight": 0.0, "left": 1.0, "right": 0.0}),
-    (RIGHT, {"straight": 0.0, "left": 0.0, "right": 1.0}),
-])
+@pytest.mark.parametrize(
+    "kind, weights",
+    [
+        (STRAIGHT, {"straight": 1.0, "left": 0.0, "right": 0.0}),
+        (LEFT, {"straight": 0.0, "left": 1.0, "right": 0.0}),
+        (RIGHT, {"straight": 0.0, "left": 0.0, "right": 1.0}),
+    ],
+)
 def test_turn_weights_pick_the_weighted_turn(kind, weights):
     net = grid_net(4, 4)
     tr = make_traffic(net, n_vehicles=20, turn_weights=weights, max_wait_s=1e5)
@@ -262,7 +283,9 @@ def test_turn_weights_pick_the_weighted_turn(kind, weights):
 
 def test_turn_class_convention():
     # bearings: 0 north, 90 east (clockwise)
-    got = turn_class(np.array([0.0, 0.0, 0.0, 0.0, 350.0]), np.array([10.0, 90.0, 270.0, 180.0, 80.0]))
+    got = turn_class(
+        np.array([0.0, 0.0, 0.0, 0.0, 350.0]), np.array([10.0, 90.0, 270.0, 180.0, 80.0])
+    )
     np.testing.assert_array_equal(got, [STRAIGHT, RIGHT, LEFT, 3, RIGHT])
 
 
@@ -284,7 +307,11 @@ def test_vehicles_are_conserved_between_schedule_changes():
 
 def test_volume_steps_insert_and_remove_to_target():
     net = grid_net(3, 3)
-    volume = [{"time_s": 0, "n_vehicles": 30}, {"time_s": 50, "n_vehicles": 10}, {"time_s": 100, "n_vehicles": 45}]
+    volume = [
+        {"time_s": 0, "n_vehicles": 30},
+        {"time_s": 50, "n_vehicles": 10},
+        {"time_s": 100, "n_vehicles": 45},
+    ]
     tr = make_traffic(net, n_vehicles=999, volume=volume)  # a step at t = 0 wins over n_vehicles
     for t in range(150):
         tick(tr, float(t))
@@ -297,7 +324,9 @@ def test_volume_rise_as_an_incident_clears_uses_the_freed_space():
     net = line_net("ABC")  # 4 edges x 15 = 60
     bc = net.edge_index("B", "C")
     inc = {"edges": [["B", "C"]], "start_s": 0, "end_s": 10, "jam_fraction": 0.8}
-    tr = make_traffic(net, n_vehicles=40, incidents=[inc], volume=[{"time_s": 10, "n_vehicles": 58}])
+    tr = make_traffic(
+        net, n_vehicles=40, incidents=[inc], volume=[{"time_s": 10, "n_vehicles": 58}]
+    )
     assert tr.count().sum() > 40  # some stopped vehicles on B->C
     for t in range(15):
         tick(tr, float(t))  # at t = 10 the queue leaves, then 18 more vehicles come
@@ -314,7 +343,9 @@ def test_volume_change_during_an_incident_keeps_the_queue():
     tr = make_traffic(net, n_vehicles=0, incidents=[inc], volume=[{"time_s": 20, "n_vehicles": 30}])
     for t in range(25):
         tick(tr, float(t))
-        assert tr.veh.active[tr._stalled].sum() == (12 if t >= 5 else 0)  # the queue was there first
+        assert tr.veh.active[tr._stalled].sum() == (
+            12 if t >= 5 else 0
+        )  # the queue was there first
         assert tr.count()[bc] <= 15
     assert n_background(tr) == 30
 
@@ -359,7 +390,9 @@ def test_no_vehicle_leaves_the_graph_on_one_way_grid():
     dt=st.floats(0.1, 10.0),
     max_wait_s=st.floats(0.5, 30.0),
 )
-def test_property_capacity_and_graph_invariants(seed, rows, cols, block_m, two_way, fill, dt, max_wait_s):
+def test_property_capacity_and_graph_invariants(
+    seed, rows, cols, block_m, two_way, fill, dt, max_wait_s
+):
     net = grid_net(rows, cols, block_m, two_way)
     n = int(fill * net.capacity.sum())
     tr = make_traffic(net, seed=seed, n_vehicles=n, dt_s=dt, max_wait_s=max_wait_s)

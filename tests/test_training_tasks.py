@@ -16,14 +16,30 @@ from carshare_agents.vec_env import CarShareVecEnv, episode_seed  # noqa: E402
 from carshare_env.config import ConfigError, load_config  # noqa: E402
 
 TRAIN = (1000, 2**63)  # the widest train range a task may declare
-TASK = {"id": "carshare_env/Tiny-v0", "seeds": {"train": {"start": TRAIN[0], "stop": TRAIN[1]},
-                                               "validation": {"start": 500, "stop": 600},
-                                               "test": {"start": 0, "stop": 100}}}
-TASK_ENV = {"horizon_s": 200, "traffic": {"warmup_s": 0}, "env": {"invalid_action": "raise"}, "task": TASK}
+TASK = {
+    "id": "carshare_env/Tiny-v0",
+    "seeds": {
+        "train": {"start": TRAIN[0], "stop": TRAIN[1]},
+        "validation": {"start": 500, "stop": 600},
+        "test": {"start": 0, "stop": 100},
+    },
+}
+TASK_ENV = {
+    "horizon_s": 200,
+    "traffic": {"warmup_s": 0},
+    "env": {"invalid_action": "raise"},
+    "task": TASK,
+}
 TINY = {
-    "scenario": "paper_campus", "env_overrides": TASK_ENV, "max_cycles": 4, "n_envs": 2, "total_timesteps": 300,
-    "primary_metric": "total_tasks", "hyperparameters": {"n_steps": 16, "batch_size": 48, "n_epochs": 1},
-    "evaluation": {"every_steps": 150, "validation_seeds": 2}, "checkpoint_every_steps": 0,
+    "scenario": "paper_campus",
+    "env_overrides": TASK_ENV,
+    "max_cycles": 4,
+    "n_envs": 2,
+    "total_timesteps": 300,
+    "primary_metric": "total_tasks",
+    "hyperparameters": {"n_steps": 16, "batch_size": 48, "n_epochs": 1},
+    "evaluation": {"every_steps": 150, "validation_seeds": 2},
+    "checkpoint_every_steps": 0,
     "progress_every_steps": 0,
 }
 
@@ -95,10 +111,14 @@ def test_evaluations_use_validation_seeds_and_pair_the_rule(task_run):
         assert r["baseline"] == "aoi_shortest_path" and r["baseline_value"] is not None
         assert r["paired"]["n"] == 2
         assert r["paired"]["mean_diff"] == pytest.approx(r["value"] - r["baseline_value"])
-    saved = load_train_config(result.run_dir / "config.yaml")  # the resolved seeds reload (resume) unchanged
+    saved = load_train_config(
+        result.run_dir / "config.yaml"
+    )  # the resolved seeds reload (resume) unchanged
     assert saved.evaluation.seeds == (500, 501) and saved.evaluation.mode == "max"
     assert (result.run_dir / CURVE_FILE).stat().st_size > 1000
-    assert json.loads((result.run_dir / "summary.json").read_text())["primary_metric"] == "total_tasks"
+    assert (
+        json.loads((result.run_dir / "summary.json").read_text())["primary_metric"] == "total_tasks"
+    )
 
 
 def test_learning_curve_cli_writes_the_png(task_run, tmp_path):
@@ -118,7 +138,9 @@ def test_a_task_needs_a_declared_primary_metric():
         load_train_config(cfg)
 
 
-@pytest.mark.parametrize("seeds, named", [([0, 1], "test"), ([1000], "train"), ([500, 650], "no range")])
+@pytest.mark.parametrize(
+    "seeds, named", [([0, 1], "test"), ([1000], "train"), ([500, 650], "no range")]
+)
 def test_task_evaluation_seeds_outside_validation_are_refused(seeds, named):
     with pytest.raises(ConfigError, match=f"outside task.seeds.validation.*{named}"):
         load_train_config({**TINY, "evaluation": {"seeds": seeds}})
@@ -136,14 +158,21 @@ def test_primary_metric_sets_metric_and_direction():
         load_train_config({**TINY, "evaluation": {"baseline": "no_such_rule"}})
 
 
-TASK_CONFIGS = ("campus_incidents", "grid_incidents", "city_incidents", "campus_on_demand_incidents")
+TASK_CONFIGS = (
+    "campus_incidents",
+    "grid_incidents",
+    "city_incidents",
+    "campus_on_demand_incidents",
+)
 
 
 @pytest.mark.parametrize("task", TASK_CONFIGS)
 def test_task_training_configs_load_with_validation_seeds_and_a_primary_metric(task):
     from pathlib import Path
 
-    cfg = load_train_config(Path(__file__).resolve().parent.parent / "configs" / "train" / f"{task}.yaml")
+    cfg = load_train_config(
+        Path(__file__).resolve().parent.parent / "configs" / "train" / f"{task}.yaml"
+    )
     env = load_config(task)
     assert env.task is not None and cfg.primary_metric is not None
     assert {range_of(env, s) for s in cfg.evaluation.seeds} == {"validation"}
@@ -153,10 +182,18 @@ def test_task_training_configs_load_with_validation_seeds_and_a_primary_metric(t
 def test_train_resolves_a_config_built_in_code(tmp_path):
     from carshare_agents.training import TrainConfig
 
-    cfg = TrainConfig(scenario="paper_campus", env_overrides=TASK_ENV, n_envs=1, total_timesteps=48, max_cycles=4,
-                      primary_metric="total_tasks", hyperparameters={"n_steps": 16, "batch_size": 48, "n_epochs": 1},
-                      evaluation={"validation_seeds": 1, "baseline": None}, checkpoint_every_steps=0,
-                      progress_every_steps=0)
+    cfg = TrainConfig(
+        scenario="paper_campus",
+        env_overrides=TASK_ENV,
+        n_envs=1,
+        total_timesteps=48,
+        max_cycles=4,
+        primary_metric="total_tasks",
+        hyperparameters={"n_steps": 16, "batch_size": 48, "n_epochs": 1},
+        evaluation={"validation_seeds": 1, "baseline": None},
+        checkpoint_every_steps=0,
+        progress_every_steps=0,
+    )
     result = train(cfg, tmp_path / "run")
     row = json.loads((result.run_dir / "evaluations.jsonl").read_text().splitlines()[-1])
     assert row["seeds"] == [500] and "paired" not in row  # no baseline: no paired block
@@ -172,7 +209,10 @@ def test_rllib_wrapper_keeps_task_episodes_in_the_train_range():
         env = CarShareParallelEnv(config=load_config("paper_campus", {**TASK_ENV, "horizon_s": 30}))
         wrapper, drawn = RLlibObservationKeys(env), []
         original = env.reset
-        env.reset = lambda seed=None, options=None: (drawn.append(seed), original(seed=seed, options=options))[1]
+        env.reset = lambda seed=None, options=None: (
+            drawn.append(seed),
+            original(seed=seed, options=options),
+        )[1]
         wrapper.reset(seed=first)
         for _ in range(5):
             wrapper.reset()
@@ -181,8 +221,12 @@ def test_rllib_wrapper_keeps_task_episodes_in_the_train_range():
     drawn = seeds(11)
     assert drawn == seeds(11) != seeds(12)
     assert all(TRAIN[0] <= s < TRAIN[1] for s in drawn) and len(set(drawn)) == 6
-    plain = RLlibObservationKeys(CarShareParallelEnv(config=load_config("paper_campus", {"horizon_s": 30})))
-    assert plain._episode_seed(None) is None and plain._episode_seed(7) == 7  # no task: RLlib's own seeding
+    plain = RLlibObservationKeys(
+        CarShareParallelEnv(config=load_config("paper_campus", {"horizon_s": 30}))
+    )
+    assert (
+        plain._episode_seed(None) is None and plain._episode_seed(7) == 7
+    )  # no task: RLlib's own seeding
 
 
 def test_rllib_configs_on_a_task_take_validation_seeds_and_a_primary_metric():
@@ -191,5 +235,7 @@ def test_rllib_configs_on_a_task_take_validation_seeds_and_a_primary_metric():
     base = {"scenario": "paper_campus", "env_overrides": TASK_ENV}
     with pytest.raises(ConfigError, match="declare primary_metric"):
         load_rllib_config(base)
-    cfg = load_rllib_config({**base, "primary_metric": "total_tasks", "evaluation": {"validation_seeds": 3}})
+    cfg = load_rllib_config(
+        {**base, "primary_metric": "total_tasks", "evaluation": {"validation_seeds": 3}}
+    )
     assert cfg.evaluation.seeds == (500, 501, 502) and cfg.evaluation.mode == "max"

@@ -13,7 +13,13 @@ from carshare_env.core.network import from_networkx, planar_graph
 from carshare_env.core.twin import DigitalTwin
 
 V_MIN = 0.5
-NODES = {"A": (0.0, 0.0), "B": (100.0, 0.0), "C": (200.0, 0.0), "D": (500.0, 0.0), "E": (900.0, 0.0)}
+NODES = {
+    "A": (0.0, 0.0),
+    "B": (100.0, 0.0),
+    "C": (200.0, 0.0),
+    "D": (500.0, 0.0),
+    "E": (900.0, 0.0),
+}
 NO_CAV_EDGE = np.zeros(0, dtype=np.int64)
 NO_CAV_XY = np.zeros((0, 2))
 
@@ -97,7 +103,14 @@ def test_cav_radius_sees_near_edges_only():
     ab = net.edge_index("A", "B")
     expected = {
         100.0: {("A", "B"), ("B", "A"), ("B", "C"), ("C", "B")},  # B-C starts 50 m away
-        160.0: {("A", "B"), ("B", "A"), ("B", "C"), ("C", "B"), ("C", "D"), ("D", "C")},  # C-D 150 m
+        160.0: {
+            ("A", "B"),
+            ("B", "A"),
+            ("B", "C"),
+            ("C", "B"),
+            ("C", "D"),
+            ("D", "C"),
+        },  # C-D 150 m
         40.0: {("A", "B"), ("B", "A")},
     }
     for radius, want in expected.items():
@@ -124,10 +137,14 @@ def test_info_gain_is_the_aoi_reset():
     twin, net = make_twin()
     bc, de = net.edge_index("B", "C"), net.edge_index("D", "E")
     twin.sense(4.0, zeros(net), np.array([bc]), xy_on(net, bc))
-    gain = twin.sense(10.0, zeros(net), np.array([bc, de]), np.vstack([xy_on(net, bc), xy_on(net, de)]))
+    gain = twin.sense(
+        10.0, zeros(net), np.array([bc, de]), np.vstack([xy_on(net, bc), xy_on(net, de)])
+    )
     np.testing.assert_allclose(gain, [10.0 - 4.0, 10.0])
     # sensing again at once: nothing new
-    gain = twin.sense(10.0, zeros(net), np.array([bc, de]), np.vstack([xy_on(net, bc), xy_on(net, de)]))
+    gain = twin.sense(
+        10.0, zeros(net), np.array([bc, de]), np.vstack([xy_on(net, bc), xy_on(net, de)])
+    )
     np.testing.assert_allclose(gain, [0.0, 0.0])
 
 
@@ -165,7 +182,9 @@ def test_info_gain_split_with_overlapping_radii():
     bc = net.edge_index("B", "C")
     # CAV 0 at (50,0) on A->B sees A->B, B->A (and B->C / C->B, 50 m away); CAV 1 at (150,0) on
     # B->C sees B->C, C->B, A->B, B->A (50 m). All four edges are shared.
-    gain = twin.sense(6.0, zeros(net), np.array([ab, bc]), np.vstack([xy_on(net, ab), xy_on(net, bc)]))
+    gain = twin.sense(
+        6.0, zeros(net), np.array([ab, bc]), np.vstack([xy_on(net, ab), xy_on(net, bc)])
+    )
     np.testing.assert_allclose(gain, [4 * 6.0 / 2, 4 * 6.0 / 2 + 2 * 6.0])
     assert twin.aoi(6.0)[[ab, ba]].max() == 0.0
 
@@ -206,7 +225,9 @@ def test_delay_info_gain_counts_each_second_of_aoi_once():
     whether or not that observation has reached the cloud yet."""
     twin, net = make_twin(delay_s=5.0)
     bc = net.edge_index("B", "C")
-    gains = [twin.sense(float(t), zeros(net), np.array([bc]), xy_on(net, bc))[0] for t in range(1, 21)]
+    gains = [
+        twin.sense(float(t), zeros(net), np.array([bc]), xy_on(net, bc))[0] for t in range(1, 21)
+    ]
     assert gains[0] == pytest.approx(1.0)
     np.testing.assert_allclose(gains, 1.0)
     assert sum(gains) == pytest.approx(20.0)  # the same as without delay

@@ -53,8 +53,15 @@ def is_algorithm_checkpoint(path: Path) -> bool:
 
 def is_module_checkpoint(path: Path) -> bool:
     p = Path(path)
-    return p.is_dir() and (p / "class_and_ctor_args.pkl").is_file() and (p / "metadata.json").is_file() and any(
-        (q / "module_state.pkl").exists() or (q / "module_state").exists() for q in p.iterdir() if q.is_dir()
+    return (
+        p.is_dir()
+        and (p / "class_and_ctor_args.pkl").is_file()
+        and (p / "metadata.json").is_file()
+        and any(
+            (q / "module_state.pkl").exists() or (q / "module_state").exists()
+            for q in p.iterdir()
+            if q.is_dir()
+        )
     )
 
 
@@ -96,8 +103,12 @@ def resolve(path: str | os.PathLike) -> Path:
         latest = latest_checkpoint(p)
         if latest is not None:
             return latest / MODULE_SUBDIR
-        raise RLlibCheckpointError(f"RLlib run folder '{p}' holds no best_model/, final_model/ or checkpoints/step_*/")
-    raise RLlibCheckpointError(f"'{p}' is not an RLlib checkpoint (no {ALGO_MARKER} with {MODULE_SUBDIR}/)")
+        raise RLlibCheckpointError(
+            f"RLlib run folder '{p}' holds no best_model/, final_model/ or checkpoints/step_*/"
+        )
+    raise RLlibCheckpointError(
+        f"'{p}' is not an RLlib checkpoint (no {ALGO_MARKER} with {MODULE_SUBDIR}/)"
+    )
 
 
 def accepts(path: Path) -> bool:
@@ -121,19 +132,28 @@ class RLlibPolicy:
         elif len(own) == len(ids) and sorted(own) == list(range(len(ids))):
             self.owners = [own[k] for k in range(len(ids))]
         else:
-            raise RLlibCheckpointError(f"checkpoint '{self.path}' holds the modules {ids}: expected one module, or one"
-                                       " per CAV named cav_0 … cav_<n-1>")
+            raise RLlibCheckpointError(
+                f"checkpoint '{self.path}' holds the modules {ids}: expected one module, or one"
+                " per CAV named cav_0 … cav_<n-1>"
+            )
         first = self.modules[self.owners[0]]
         space = first.observation_space
         try:
             self.obs_dim = int(space["observations"].shape[0])
             self.n_actions = int(first.action_space.n)
         except (KeyError, TypeError, AttributeError):
-            raise RLlibCheckpointError(f"checkpoint '{self.path}' was not trained on carshare-env's masked observations"
-                                       f" (observation space {space})") from None
+            raise RLlibCheckpointError(
+                f"checkpoint '{self.path}' was not trained on carshare-env's masked observations"
+                f" (observation space {space})"
+            ) from None
 
     def _check(self, obs: np.ndarray, masks: np.ndarray) -> None:
-        if obs.ndim != 2 or masks.ndim != 2 or obs.shape[1] != self.obs_dim or masks.shape[1] != self.n_actions:
+        if (
+            obs.ndim != 2
+            or masks.ndim != 2
+            or obs.shape[1] != self.obs_dim
+            or masks.shape[1] != self.n_actions
+        ):
             raise RLlibCheckpointError(
                 f"checkpoint '{self.path}' was trained on observations of size {self.obs_dim} with"
                 f" {self.n_actions} actions, but this env gives observations of shape {tuple(obs.shape[1:])} with"
@@ -144,9 +164,13 @@ class RLlibPolicy:
         if len(self.owners) == 1:
             return np.zeros(n, np.int64)
         if agents is None or len(agents) != n:
-            raise RLlibCheckpointError(f"'{self.path}' holds one module per CAV (policy_sharing: independent) and needs"
-                                       " the agent names of the rows (predict(..., agents=[...]))")
-        return np.array([int(str(a).rsplit("_", 1)[-1]) % len(self.owners) for a in agents], np.int64)
+            raise RLlibCheckpointError(
+                f"'{self.path}' holds one module per CAV (policy_sharing: independent) and needs"
+                " the agent names of the rows (predict(..., agents=[...]))"
+            )
+        return np.array(
+            [int(str(a).rsplit("_", 1)[-1]) % len(self.owners) for a in agents], np.int64
+        )
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True, **kwargs):
         import torch
@@ -163,8 +187,12 @@ class RLlibPolicy:
             for k in np.unique(owner):
                 rows = np.flatnonzero(owner == k)
                 module = self.modules[self.owners[k]]
-                batch = {"obs": {"observations": torch.as_tensor(obs[rows]),
-                                 "action_mask": torch.as_tensor(masks[rows].astype(np.float32))}}
+                batch = {
+                    "obs": {
+                        "observations": torch.as_tensor(obs[rows]),
+                        "action_mask": torch.as_tensor(masks[rows].astype(np.float32)),
+                    }
+                }
                 logits = module.forward_inference(batch)["action_dist_inputs"]
                 logits = logits.masked_fill(~torch.as_tensor(masks[rows]), float("-inf"))
                 if deterministic:
@@ -183,13 +211,19 @@ def load_modules(path: str | os.PathLike) -> tuple[dict[str, Any], Path]:
     try:
         from ray.rllib.core.rl_module.rl_module import RLModule
     except ImportError as exc:
-        raise RLlibCheckpointError(f"loading the RLlib checkpoint '{path}' needs the rllib extra"
-                                   f" (pip install -e '.[rllib]'): {exc}") from None
+        raise RLlibCheckpointError(
+            f"loading the RLlib checkpoint '{path}' needs the rllib extra"
+            f" (pip install -e '.[rllib]'): {exc}"
+        ) from None
     try:
         multi = RLModule.from_checkpoint(str(target.resolve()))
     except Exception as exc:  # noqa: BLE001  a torn or foreign checkpoint: name it
-        raise RLlibCheckpointError(f"cannot load the RLlib checkpoint '{target}': {type(exc).__name__}: {exc}") from None
-    modules = {mid: multi[mid] for mid in multi.keys()} if hasattr(multi, "keys") else {"shared": multi}
+        raise RLlibCheckpointError(
+            f"cannot load the RLlib checkpoint '{target}': {type(exc).__name__}: {exc}"
+        ) from None
+    modules = (
+        {mid: multi[mid] for mid in multi.keys()} if hasattr(multi, "keys") else {"shared": multi}
+    )
     for m in modules.values():
         m.eval()
     return modules, target

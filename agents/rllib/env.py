@@ -41,10 +41,12 @@ MASK_KEY = "action_mask"
 def rllib_observation_space(space: spaces.Dict) -> spaces.Dict:
     """The env's ``Dict(observation, action_mask)`` as RLlib's masking module reads it."""
     mask = space["action_mask"]
-    return spaces.Dict({
-        OBS_KEY: space["observation"],
-        MASK_KEY: spaces.Box(0.0, 1.0, mask.shape, np.float32),
-    })
+    return spaces.Dict(
+        {
+            OBS_KEY: space["observation"],
+            MASK_KEY: spaces.Box(0.0, 1.0, mask.shape, np.float32),
+        }
+    )
 
 
 def to_rllib_obs(obs: Any, info: Mapping[str, Any] | None = None) -> dict[str, np.ndarray]:
@@ -62,7 +64,9 @@ class RLlibObservationKeys:
         self.metadata = env.metadata
         self.possible_agents = list(env.possible_agents)
         self.render_mode = env.render_mode
-        space = rllib_observation_space(env.policy_observation_space)  # the same object on every call
+        space = rllib_observation_space(
+            env.policy_observation_space
+        )  # the same object on every call
         self._spaces = {a: space for a in self.possible_agents}
         self._components: dict[str, float] = {}
         self._train_range = train_range(env.config)  # a task's train seeds, or None
@@ -73,7 +77,11 @@ class RLlibObservationKeys:
         if self._train_range is None:
             return seed
         if seed is not None or self._seed_base is None:
-            self._seed_base = int(seed) if seed is not None else int(np.random.SeedSequence().generate_state(1)[0])
+            self._seed_base = (
+                int(seed)
+                if seed is not None
+                else int(np.random.SeedSequence().generate_state(1)[0])
+            )
             self._resets = 0
         self._resets += 1
         return range_seed([self._seed_base, self._resets - 1], *self._train_range)
@@ -103,17 +111,29 @@ class RLlibObservationKeys:
         return {a: to_rllib_obs(o, infos.get(a)) for a, o in obs.items()}, infos
 
     def step(self, actions: Mapping[str, Any]):
-        obs, rewards, terms, truncs, infos = self.env.step({a: _plain_action(x) for a, x in actions.items()})
+        obs, rewards, terms, truncs, infos = self.env.step(
+            {a: _plain_action(x) for a, x in actions.items()}
+        )
         for comp, values in self.env.last_reward_components.items():  # whatever env.infos says
             self._components[comp] = self._components.get(comp, 0.0) + float(np.sum(values))
         if not self.env.agents and infos:  # the episode ended: statistics for the training logs
             stats = episode_stats(self.env)
             stats["invalid_actions"] = int(self.env.invalid_actions.sum())
-            n = max(len(self.env.possible_agents), 1)  # per-CAV episode sums of the reward components, averaged over the CAVs
-            stats["reward_components"] = {comp: total / n for comp, total in self._components.items()}
+            n = max(
+                len(self.env.possible_agents), 1
+            )  # per-CAV episode sums of the reward components, averaged over the CAVs
+            stats["reward_components"] = {
+                comp: total / n for comp, total in self._components.items()
+            }
             first = next(iter(infos))
             infos[first] = dict(infos[first], carshare_episode=stats)
-        return {a: to_rllib_obs(o, infos.get(a)) for a, o in obs.items()}, rewards, terms, truncs, infos
+        return (
+            {a: to_rllib_obs(o, infos.get(a)) for a, o in obs.items()},
+            rewards,
+            terms,
+            truncs,
+            infos,
+        )
 
     def render(self, *args, **kwargs):
         return self.env.render(*args, **kwargs)
@@ -146,9 +166,14 @@ def make_env(env_config: Mapping[str, Any]):
 
     cfg = env_config.get("config")
     if cfg is None:
-        raise ValueError("the RLlib env_config needs 'config' (the resolved env config as a mapping)")
-    env = CarShareParallelEnv(config=dict(cfg), max_cycles=env_config.get("max_cycles"),
-                              render_mode=env_config.get("render_mode"))
+        raise ValueError(
+            "the RLlib env_config needs 'config' (the resolved env config as a mapping)"
+        )
+    env = CarShareParallelEnv(
+        config=dict(cfg),
+        max_cycles=env_config.get("max_cycles"),
+        render_mode=env_config.get("render_mode"),
+    )
     wrapped = ParallelPettingZooEnv(RLlibObservationKeys(env))
     wrapped.render_mode = env.render_mode  # its render() passes this on to ours
     return wrapped

@@ -30,8 +30,13 @@ torch, _ = try_import_torch()
 class MaskedPPOTorchRLModule(DefaultPPOTorchRLModule):
     """RLlib's default PPO module on ``obs["observations"]``, with ``obs["action_mask"]`` applied to the logits."""
 
-    def __init__(self, *args: Any, observation_space: gym.Space | None = None, **kwargs: Any) -> None:
-        if not isinstance(observation_space, gym.spaces.Dict) or set(observation_space.spaces) != {OBS_KEY, MASK_KEY}:
+    def __init__(
+        self, *args: Any, observation_space: gym.Space | None = None, **kwargs: Any
+    ) -> None:
+        if not isinstance(observation_space, gym.spaces.Dict) or set(observation_space.spaces) != {
+            OBS_KEY,
+            MASK_KEY,
+        }:
             raise ValueError(
                 f"MaskedPPOTorchRLModule needs a Dict observation space with the keys '{OBS_KEY}' and '{MASK_KEY}'"
                 f" (wrap the env in carshare_agents.rllib.env.RLlibObservationKeys), got {observation_space}"
@@ -57,7 +62,9 @@ class MaskedPPOTorchRLModule(DefaultPPOTorchRLModule):
     def _mask(out: dict[str, Any], mask: Any) -> dict[str, Any]:
         logits = out[Columns.ACTION_DIST_INPUTS]
         allowed = torch.as_tensor(mask, device=logits.device) > 0
-        out[Columns.ACTION_DIST_INPUTS] = torch.where(allowed, logits, torch.full_like(logits, FLOAT_MIN))
+        out[Columns.ACTION_DIST_INPUTS] = torch.where(
+            allowed, logits, torch.full_like(logits, FLOAT_MIN)
+        )
         return out
 
     @override(RLModule)

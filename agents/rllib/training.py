@@ -86,61 +86,116 @@ class PPOHyperparameters(_Strict):
     """RLlib's PPO settings we allow (``PPOConfig.training`` and the default model's ``model_config``)."""
 
     lr: float = Field(3e-4, gt=0.0, le=1.0, description="Adam step size")
-    train_batch_size: int = Field(3072, ge=2, le=100_000_000,
-                                  description="[agent steps] sampled per training iteration (train_batch_size_per_learner)")
-    minibatch_size: int = Field(256, ge=2, le=10_000_000, description="[samples] SGD minibatch size")
+    train_batch_size: int = Field(
+        3072,
+        ge=2,
+        le=100_000_000,
+        description="[agent steps] sampled per training iteration (train_batch_size_per_learner)",
+    )
+    minibatch_size: int = Field(
+        256, ge=2, le=10_000_000, description="[samples] SGD minibatch size"
+    )
     num_epochs: int = Field(10, ge=1, le=1000, description="passes over each train batch")
-    gamma: float = Field(0.99, gt=0.0, le=1.0, description="discount per env step (event-driven, ~15 s)")
+    gamma: float = Field(
+        0.99, gt=0.0, le=1.0, description="discount per env step (event-driven, ~15 s)"
+    )
     lambda_: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda")
     entropy_coeff: float = Field(0.01, ge=0.0, le=10.0, description="entropy bonus")
     vf_loss_coeff: float = Field(0.5, ge=0.0, le=100.0, description="value loss weight")
     clip_param: float = Field(0.2, gt=0.0, le=10.0, description="PPO clip range")
     vf_clip_param: float = Field(10.0, gt=0.0, le=1e6, description="value-loss clip range")
-    grad_clip: float | None = Field(0.5, gt=0.0, le=1e6, description="gradient-norm clipping (None: off)")
-    kl_coeff: float = Field(0.0, ge=0.0, le=100.0, description="initial KL penalty weight (0: no KL term, as SB3's PPO)")
+    grad_clip: float | None = Field(
+        0.5, gt=0.0, le=1e6, description="gradient-norm clipping (None: off)"
+    )
+    kl_coeff: float = Field(
+        0.0, ge=0.0, le=100.0, description="initial KL penalty weight (0: no KL term, as SB3's PPO)"
+    )
     kl_target: float = Field(0.01, gt=0.0, le=10.0, description="KL target of the adaptive penalty")
-    fcnet_hiddens: tuple[Width, ...] = Field((64, 64), description="hidden layer widths of the policy and value nets")
+    fcnet_hiddens: tuple[Width, ...] = Field(
+        (64, 64), description="hidden layer widths of the policy and value nets"
+    )
     fcnet_activation: Literal["tanh", "relu"] = Field("tanh", description="hidden activation")
-    vf_share_layers: bool = Field(False, description="one trunk for policy and value (False: two nets, as SB3)")
+    vf_share_layers: bool = Field(
+        False, description="one trunk for policy and value (False: two nets, as SB3)"
+    )
 
     def training_kwargs(self) -> dict[str, Any]:
         return {
-            "lr": self.lr, "train_batch_size_per_learner": self.train_batch_size,
-            "minibatch_size": self.minibatch_size, "num_epochs": self.num_epochs, "gamma": self.gamma,
-            "lambda_": self.lambda_, "entropy_coeff": self.entropy_coeff, "vf_loss_coeff": self.vf_loss_coeff,
-            "clip_param": self.clip_param, "vf_clip_param": self.vf_clip_param, "grad_clip": self.grad_clip,
-            "use_kl_loss": self.kl_coeff > 0.0, "kl_coeff": self.kl_coeff, "kl_target": self.kl_target,
+            "lr": self.lr,
+            "train_batch_size_per_learner": self.train_batch_size,
+            "minibatch_size": self.minibatch_size,
+            "num_epochs": self.num_epochs,
+            "gamma": self.gamma,
+            "lambda_": self.lambda_,
+            "entropy_coeff": self.entropy_coeff,
+            "vf_loss_coeff": self.vf_loss_coeff,
+            "clip_param": self.clip_param,
+            "vf_clip_param": self.vf_clip_param,
+            "grad_clip": self.grad_clip,
+            "use_kl_loss": self.kl_coeff > 0.0,
+            "kl_coeff": self.kl_coeff,
+            "kl_target": self.kl_target,
         }
 
     def rllib_model_config(self) -> dict[str, Any]:
-        return {"fcnet_hiddens": list(self.fcnet_hiddens), "fcnet_activation": self.fcnet_activation,
-                "head_fcnet_hiddens": [], "vf_share_layers": self.vf_share_layers}
+        return {
+            "fcnet_hiddens": list(self.fcnet_hiddens),
+            "fcnet_activation": self.fcnet_activation,
+            "head_fcnet_hiddens": [],
+            "vf_share_layers": self.vf_share_layers,
+        }
 
 
 class RLlibTrainConfig(_Strict):
-    engine: Literal["rllib"] = Field("rllib", description="the training engine (this config: RLlib)")
+    engine: Literal["rllib"] = Field(
+        "rllib", description="the training engine (this config: RLlib)"
+    )
     scenario: str = Field("paper_campus", description="shipped scenario name or YAML path")
-    env_overrides: dict[str, Any] = Field({}, description="nested env config overrides (as --set in the evaluator)")
-    max_cycles: int | None = Field(None, ge=1, description="[env steps] truncate training episodes (None: horizon)")
-    algorithm: Literal["ppo"] = Field("ppo", description="RLlib PPO (new API stack) with masked logits")
-    total_timesteps: int = Field(150_000, ge=1, le=10**12, description="[agent steps] training budget")
-    seed: int = Field(0, ge=0, le=2**31 - 1, description="run seed (weights, env runners' episode seeds)")
-    num_env_runners: int = Field(1, ge=0, le=100_000, description="remote env runners (0: sample in the driver)")
+    env_overrides: dict[str, Any] = Field(
+        {}, description="nested env config overrides (as --set in the evaluator)"
+    )
+    max_cycles: int | None = Field(
+        None, ge=1, description="[env steps] truncate training episodes (None: horizon)"
+    )
+    algorithm: Literal["ppo"] = Field(
+        "ppo", description="RLlib PPO (new API stack) with masked logits"
+    )
+    total_timesteps: int = Field(
+        150_000, ge=1, le=10**12, description="[agent steps] training budget"
+    )
+    seed: int = Field(
+        0, ge=0, le=2**31 - 1, description="run seed (weights, env runners' episode seeds)"
+    )
+    num_env_runners: int = Field(
+        1, ge=0, le=100_000, description="remote env runners (0: sample in the driver)"
+    )
     num_envs_per_env_runner: int = Field(1, ge=1, le=1024, description="env copies per env runner")
-    num_cpus_per_env_runner: float = Field(1.0, gt=0.0, le=1024, description="CPUs Ray reserves per env runner")
-    num_learners: int = Field(0, ge=0, le=4096, description="remote learners (0: learn in the driver)")
+    num_cpus_per_env_runner: float = Field(
+        1.0, gt=0.0, le=1024, description="CPUs Ray reserves per env runner"
+    )
+    num_learners: int = Field(
+        0, ge=0, le=4096, description="remote learners (0: learn in the driver)"
+    )
     policy_sharing: Literal["shared", "independent"] = Field(
-        "shared", description="shared: one module for all CAVs; independent: one module (own weights) per CAV"
+        "shared",
+        description="shared: one module for all CAVs; independent: one module (own weights) per CAV",
     )
     hyperparameters: PPOHyperparameters = PPOHyperparameters()
     primary_metric: str | None = Field(
-        None, description="the metric that selects checkpoints, declared before the run (sets evaluation.metric and"
-        " its mode); required on a benchmark task"
+        None,
+        description="the metric that selects checkpoints, declared before the run (sets evaluation.metric and"
+        " its mode); required on a benchmark task",
     )
     evaluation: EvaluationSettings = EvaluationSettings()
-    checkpoint_every_steps: int = Field(20_000, ge=0, description="[agent steps] checkpoint this often (0: end only)")
-    progress_every_steps: int = Field(5_000, ge=0, description="[agent steps] progress line on stderr (0: quiet)")
-    torch_threads: int | None = Field(1, ge=1, le=256, description="torch intra-op threads of the driver (None: torch's default)")
+    checkpoint_every_steps: int = Field(
+        20_000, ge=0, description="[agent steps] checkpoint this often (0: end only)"
+    )
+    progress_every_steps: int = Field(
+        5_000, ge=0, description="[agent steps] progress line on stderr (0: quiet)"
+    )
+    torch_threads: int | None = Field(
+        1, ge=1, le=256, description="torch intra-op threads of the driver (None: torch's default)"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> RLlibTrainConfig:
@@ -148,13 +203,17 @@ class RLlibTrainConfig(_Strict):
             raise ValueError("scenario must not be empty")
         hp = self.hyperparameters
         if hp.minibatch_size > hp.train_batch_size:
-            raise ValueError(f"hyperparameters.minibatch_size ({hp.minibatch_size}) exceeds"
-                             f" hyperparameters.train_batch_size ({hp.train_batch_size})")
+            raise ValueError(
+                f"hyperparameters.minibatch_size ({hp.minibatch_size}) exceeds"
+                f" hyperparameters.train_batch_size ({hp.train_batch_size})"
+            )
         return self
 
 
-def load_rllib_config(source: str | os.PathLike | Mapping[str, Any] | RLlibTrainConfig,
-                      overrides: Mapping[str, Any] | None = None) -> RLlibTrainConfig:
+def load_rllib_config(
+    source: str | os.PathLike | Mapping[str, Any] | RLlibTrainConfig,
+    overrides: Mapping[str, Any] | None = None,
+) -> RLlibTrainConfig:
     """A validated :class:`RLlibTrainConfig` from a YAML path or a mapping, with ``overrides`` deep-merged.
 
     Also validates the env config (``scenario`` + ``env_overrides``) and the evaluation metric.
@@ -172,7 +231,9 @@ def load_rllib_config(source: str | os.PathLike | Mapping[str, Any] | RLlibTrain
 
 
 def module_ids(cfg: RLlibTrainConfig, n_cavs: int) -> list[str]:
-    return [SHARED_MODULE] if cfg.policy_sharing == "shared" else [f"cav_{i}" for i in range(n_cavs)]
+    return (
+        [SHARED_MODULE] if cfg.policy_sharing == "shared" else [f"cav_{i}" for i in range(n_cavs)]
+    )
 
 
 def map_to_shared(agent_id, episode=None, **kwargs) -> str:
@@ -199,8 +260,15 @@ def on_episode_end(*, episode, metrics_logger=None, **kwargs) -> None:
 
 def _flat_stats(stats: Mapping[str, Any]) -> dict[str, float]:
     out: dict[str, float] = {}
-    for key in ("delivery_rate_tasks_per_min", "mean_aoi_s", "peak_mean_aoi_s", "twin_error", "total_tasks",
-                "invalid_actions", "empty_km"):
+    for key in (
+        "delivery_rate_tasks_per_min",
+        "mean_aoi_s",
+        "peak_mean_aoi_s",
+        "twin_error",
+        "total_tasks",
+        "invalid_actions",
+        "empty_km",
+    ):
         if key in stats and stats[key] is not None:
             out[key] = float(stats[key])
     for phase, values in (stats.get("phases") or {}).items():
@@ -223,19 +291,30 @@ def algorithm_config(cfg: RLlibTrainConfig, env_cfg: CarShareConfig, seed: int |
     name = register()
     ids = module_ids(cfg, env_cfg.fleet.n_cavs)
     hp = cfg.hyperparameters
-    spec = MultiRLModuleSpec(rl_module_specs={
-        mid: RLModuleSpec(module_class=MaskedPPOTorchRLModule, model_config=hp.rllib_model_config()) for mid in ids
-    })
+    spec = MultiRLModuleSpec(
+        rl_module_specs={
+            mid: RLModuleSpec(
+                module_class=MaskedPPOTorchRLModule, model_config=hp.rllib_model_config()
+            )
+            for mid in ids
+        }
+    )
     return (
         PPOConfig()
         .api_stack(enable_rl_module_and_learner=True, enable_env_runner_and_connector_v2=True)
         .framework("torch")
         .environment(name, env_config=env_config_mapping(env_cfg, cfg.max_cycles))
-        .env_runners(num_env_runners=cfg.num_env_runners, num_envs_per_env_runner=cfg.num_envs_per_env_runner,
-                     num_cpus_per_env_runner=cfg.num_cpus_per_env_runner)
+        .env_runners(
+            num_env_runners=cfg.num_env_runners,
+            num_envs_per_env_runner=cfg.num_envs_per_env_runner,
+            num_cpus_per_env_runner=cfg.num_cpus_per_env_runner,
+        )
         .learners(num_learners=cfg.num_learners)
-        .multi_agent(policies=set(ids), policy_mapping_fn=map_to_shared if cfg.policy_sharing == "shared" else map_to_own,
-                     count_steps_by="agent_steps")
+        .multi_agent(
+            policies=set(ids),
+            policy_mapping_fn=map_to_shared if cfg.policy_sharing == "shared" else map_to_own,
+            count_steps_by="agent_steps",
+        )
         .rl_module(rl_module_spec=spec)
         .training(**hp.training_kwargs())
         .callbacks(on_episode_end=on_episode_end)
@@ -282,12 +361,20 @@ class ScalarLogger:
         self.writer.close()
 
 
-LEARNER_KEYS = (("policy_loss", "policy_gradient_loss"), ("vf_loss", "value_loss"), ("entropy", "entropy"),
-                ("mean_kl_loss", "approx_kl"), ("vf_explained_var", "explained_variance"), ("total_loss", "loss"),
-                ("default_optimizer_learning_rate", "learning_rate"))
+LEARNER_KEYS = (
+    ("policy_loss", "policy_gradient_loss"),
+    ("vf_loss", "value_loss"),
+    ("entropy", "entropy"),
+    ("mean_kl_loss", "approx_kl"),
+    ("vf_explained_var", "explained_variance"),
+    ("total_loss", "loss"),
+    ("default_optimizer_learning_rate", "learning_rate"),
+)
 
 
-def record_result(logger: ScalarLogger, result: Mapping[str, Any], steps: int, shares: Mapping[str, float]) -> dict:
+def record_result(
+    logger: ScalarLogger, result: Mapping[str, Any], steps: int, shares: Mapping[str, float]
+) -> dict:
     """One iteration's scalars, under SB3's names where the meaning is the same."""
     runners = result.get("env_runners") or {}
     returns = runners.get("agent_episode_returns_mean")
@@ -307,14 +394,18 @@ def record_result(logger: ScalarLogger, result: Mapping[str, Any], steps: int, s
                 logger.record(f"{prefix}/{'entropy_loss' if dst == 'entropy' else dst}", value)
     summary: dict[str, float] = {}
     for key, values in (runners.get("carshare") or {}).items():
-        vals = [float(v) for v in (values if isinstance(values, (list, tuple)) else [values]) if v is not None]
+        vals = [
+            float(v)
+            for v in (values if isinstance(values, (list, tuple)) else [values])
+            if v is not None
+        ]
         vals = [v for v in vals if math.isfinite(v)]
         if not vals:
             continue
         mean = float(np.mean(vals))
         summary[key] = mean
         if key.startswith("reward_"):
-            logger.record(f"reward/{key[len('reward_'):]}", mean)
+            logger.record(f"reward/{key[len('reward_') :]}", mean)
         else:
             logger.record(f"carshare/{key}", mean)
     logger.record("time/total_timesteps", steps)
@@ -336,7 +427,9 @@ class _RLlibRun(_Run):
 
     def save_candidate(self, algo) -> tuple[Path, int]:
         step = int(self.steps())
-        return save_checkpoint(algo, self.run_dir / "eval" / "candidate", {"num_timesteps": step}), step
+        return save_checkpoint(
+            algo, self.run_dir / "eval" / "candidate", {"num_timesteps": step}
+        ), step
 
 
 def save_checkpoint(algo, folder: Path, state: Mapping[str, Any]) -> Path:
@@ -361,7 +454,9 @@ def checkpoint_dir(run_dir: Path, step: int) -> Path:
 def read_state(ckpt: Path) -> dict[str, Any]:
     path = Path(ckpt) / STATE_FILE
     if not path.is_file():
-        raise TrainingError(f"cannot resume: '{ckpt}' has no {STATE_FILE} (not a checkpoint of this trainer)")
+        raise TrainingError(
+            f"cannot resume: '{ckpt}' has no {STATE_FILE} (not a checkpoint of this trainer)"
+        )
     try:
         return json.loads(path.read_text())
     except ValueError as exc:
@@ -386,29 +481,46 @@ class _Shares:
 
     def fractions(self, steps: int) -> dict[str, float]:
         wall = max(time.perf_counter() - self.t0, 1e-9)
-        return {"steps_per_s": steps / wall, "sample_fraction": self.sample_s / wall,
-                "train_fraction": self.learn_s / wall, "eval_fraction": self.eval_s / wall}
+        return {
+            "steps_per_s": steps / wall,
+            "sample_fraction": self.sample_s / wall,
+            "train_fraction": self.learn_s / wall,
+            "eval_fraction": self.eval_s / wall,
+        }
 
 
-def train(cfg: RLlibTrainConfig, out: str | os.PathLike, argv: Sequence[str] | None = None,
-          address: str | None = None) -> TrainResult:
+def train(
+    cfg: RLlibTrainConfig,
+    out: str | os.PathLike,
+    argv: Sequence[str] | None = None,
+    address: str | None = None,
+) -> TrainResult:
     """Train from scratch into the new run folder ``out``."""
     run_dir = Path(out)
     if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
-        raise TrainingError(f"run folder '{run_dir}' already exists; continue it with --resume {run_dir},"
-                            " or choose another --out")
+        raise TrainingError(
+            f"run folder '{run_dir}' already exists; continue it with --resume {run_dir},"
+            " or choose another --out"
+        )
     env_cfg = env_config(cfg)
     return _run(cfg, env_cfg, run_dir, argv, address=address, resume_from=None)
 
 
-def resume(run_dir: str | os.PathLike, total_timesteps: int | None = None, overrides: Mapping[str, Any] | None = None,
-           argv: Sequence[str] | None = None, address: str | None = None) -> TrainResult:
+def resume(
+    run_dir: str | os.PathLike,
+    total_timesteps: int | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    argv: Sequence[str] | None = None,
+    address: str | None = None,
+) -> TrainResult:
     """Continue the RLlib run in ``run_dir`` from its latest checkpoint."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise TrainingError(f"cannot resume: run folder '{run_dir}' does not exist")
     if not (run_dir / "config.yaml").is_file():
-        raise TrainingError(f"cannot resume: '{run_dir}' is not a training run folder (no config.yaml)")
+        raise TrainingError(
+            f"cannot resume: '{run_dir}' is not a training run folder (no config.yaml)"
+        )
     extra = dict(overrides or {})
     if total_timesteps is not None:
         extra["total_timesteps"] = int(total_timesteps)
@@ -417,15 +529,27 @@ def resume(run_dir: str | os.PathLike, total_timesteps: int | None = None, overr
     cfg = load_rllib_config(run_dir / "config.yaml", extra or None)
     ckpt = latest_checkpoint(run_dir)
     if ckpt is None:
-        raise TrainingError(f"cannot resume: '{run_dir / 'checkpoints'}' holds no step_*/ RLlib checkpoint")
+        raise TrainingError(
+            f"cannot resume: '{run_dir / 'checkpoints'}' holds no step_*/ RLlib checkpoint"
+        )
     env_cfg = env_config(cfg)
     done = int(read_state(ckpt).get("num_timesteps", 0))
     if done >= cfg.total_timesteps and (run_dir / "final_model").is_dir():
-        print(f"[carshare-train] '{run_dir}' is complete ({done:,} >= total_timesteps {cfg.total_timesteps:,});"
-              " extend it with --total-timesteps N", file=sys.stderr, flush=True)
+        print(
+            f"[carshare-train] '{run_dir}' is complete ({done:,} >= total_timesteps {cfg.total_timesteps:,});"
+            " extend it with --total-timesteps N",
+            file=sys.stderr,
+            flush=True,
+        )
         best = run_dir / "best_model"
-        return TrainResult(run_dir=run_dir, num_timesteps=done, last_checkpoint=ckpt, final_model=run_dir / "final_model",
-                           best_model=best if best.is_dir() else None, best_value=_Run(cfg, env_cfg, run_dir).best)
+        return TrainResult(
+            run_dir=run_dir,
+            num_timesteps=done,
+            last_checkpoint=ckpt,
+            final_model=run_dir / "final_model",
+            best_model=best if best.is_dir() else None,
+            best_value=_Run(cfg, env_cfg, run_dir).best,
+        )
     return _run(cfg, env_cfg, run_dir, argv, address=address, resume_from=ckpt)
 
 
@@ -435,12 +559,20 @@ def _check_checkpoint_modules(cfg: RLlibTrainConfig, env_cfg: CarShareConfig, ck
     saved = sorted(p.name for p in (ckpt / MODULE_SUBDIR).iterdir() if p.is_dir())
     wanted = sorted(module_ids(cfg, env_cfg.fleet.n_cavs))
     if saved != wanted:
-        raise TrainingError(f"cannot resume: checkpoint '{ckpt}' holds the modules {saved}, but the run config"
-                            f" (policy_sharing: {cfg.policy_sharing}, fleet.n_cavs: {env_cfg.fleet.n_cavs}) needs {wanted}")
+        raise TrainingError(
+            f"cannot resume: checkpoint '{ckpt}' holds the modules {saved}, but the run config"
+            f" (policy_sharing: {cfg.policy_sharing}, fleet.n_cavs: {env_cfg.fleet.n_cavs}) needs {wanted}"
+        )
 
 
-def _run(cfg: RLlibTrainConfig, env_cfg: CarShareConfig, run_dir: Path, argv, address: str | None,
-         resume_from: Path | None) -> TrainResult:
+def _run(
+    cfg: RLlibTrainConfig,
+    env_cfg: CarShareConfig,
+    run_dir: Path,
+    argv,
+    address: str | None,
+    resume_from: Path | None,
+) -> TrainResult:
     from carshare_env.evaluation.ray_engine import ray_session
 
     done0 = int(read_state(resume_from).get("num_timesteps", 0)) if resume_from is not None else 0
@@ -462,7 +594,9 @@ def _run(cfg: RLlibTrainConfig, env_cfg: CarShareConfig, run_dir: Path, argv, ad
             algo.stop()
 
 
-def _loop(cfg: RLlibTrainConfig, env_cfg: CarShareConfig, run_dir: Path, algo, done0: int, ray) -> TrainResult:
+def _loop(
+    cfg: RLlibTrainConfig, env_cfg: CarShareConfig, run_dir: Path, algo, done0: int, ray
+) -> TrainResult:
     logger = ScalarLogger(run_dir)
     steps = done0
     run = _RLlibRun(cfg, env_cfg, run_dir, lambda: steps)
@@ -473,11 +607,19 @@ def _loop(cfg: RLlibTrainConfig, env_cfg: CarShareConfig, run_dir: Path, algo, d
         return (steps // every + 1) * every if every else None
 
     def state() -> dict[str, Any]:
-        return {"num_timesteps": steps, "training_iteration": int(algo.iteration), "engine": "rllib",
-                "policy_sharing": cfg.policy_sharing}
+        return {
+            "num_timesteps": steps,
+            "training_iteration": int(algo.iteration),
+            "engine": "rllib",
+            "policy_sharing": cfg.policy_sharing,
+        }
 
     ev_every = cfg.evaluation.every_steps if cfg.evaluation.seeds else 0
-    next_ck, next_ev, next_pr = next_mark(cfg.checkpoint_every_steps), next_mark(ev_every), next_mark(cfg.progress_every_steps)
+    next_ck, next_ev, next_pr = (
+        next_mark(cfg.checkpoint_every_steps),
+        next_mark(ev_every),
+        next_mark(cfg.progress_every_steps),
+    )
     last_eval, last = None, {}
     interrupted, signum = False, None
     try:
@@ -499,12 +641,16 @@ def _loop(cfg: RLlibTrainConfig, env_cfg: CarShareConfig, run_dir: Path, algo, d
                     next_ck = next_mark(cfg.checkpoint_every_steps)
                 if next_pr is not None and steps >= next_pr:
                     f = shares.fractions(steps - done0)
-                    msg = (f"[carshare-train] step {steps:,}/{cfg.total_timesteps:,}  {f['steps_per_s']:.0f} steps/s"
-                           f"  sample {100 * f['sample_fraction']:.0f}% train {100 * f['train_fraction']:.0f}%"
-                           f" eval {100 * f['eval_fraction']:.0f}%")
+                    msg = (
+                        f"[carshare-train] step {steps:,}/{cfg.total_timesteps:,}  {f['steps_per_s']:.0f} steps/s"
+                        f"  sample {100 * f['sample_fraction']:.0f}% train {100 * f['train_fraction']:.0f}%"
+                        f" eval {100 * f['eval_fraction']:.0f}%"
+                    )
                     if "delivery_rate_tasks_per_min" in last:
-                        msg += (f"  delivery {last['delivery_rate_tasks_per_min']:.2f} tasks/min"
-                                f"  mean AoI {last.get('mean_aoi_s', float('nan')):.1f} s")
+                        msg += (
+                            f"  delivery {last['delivery_rate_tasks_per_min']:.2f} tasks/min"
+                            f"  mean AoI {last.get('mean_aoi_s', float('nan')):.1f} s"
+                        )
                     if run.best is not None:
                         msg += f"  best {cfg.evaluation.metric} {run.best:.3g}"
                     print(msg, file=sys.stderr, flush=True)
@@ -517,21 +663,33 @@ def _loop(cfg: RLlibTrainConfig, env_cfg: CarShareConfig, run_dir: Path, algo, d
         with _SignalsIgnored():
             try:
                 path = save_checkpoint(algo, checkpoint_dir(run_dir, steps), state())
-                print(f"[carshare-train] training failed at step {steps:,}; checkpoint {path};"
-                      f" continue with --resume {run_dir}", file=sys.stderr, flush=True)
+                print(
+                    f"[carshare-train] training failed at step {steps:,}; checkpoint {path};"
+                    f" continue with --resume {run_dir}",
+                    file=sys.stderr,
+                    flush=True,
+                )
             except Exception:  # noqa: BLE001  the original error matters more
                 pass
             logger.close()
         raise
     fractions = shares.fractions(steps - done0)
     wall = time.perf_counter() - shares.t0
-    result = TrainResult(run_dir=run_dir, num_timesteps=steps, interrupted=interrupted,
-                         signum=int(signum) if signum is not None else None)
+    result = TrainResult(
+        run_dir=run_dir,
+        num_timesteps=steps,
+        interrupted=interrupted,
+        signum=int(signum) if signum is not None else None,
+    )
     with _SignalsIgnored():
         result.last_checkpoint = save_checkpoint(algo, checkpoint_dir(run_dir, steps), state())
         if interrupted:
-            print(f"[carshare-train] interrupted at step {steps:,}; checkpoint {result.last_checkpoint};"
-                  f" continue with --resume {run_dir}", file=sys.stderr, flush=True)
+            print(
+                f"[carshare-train] interrupted at step {steps:,}; checkpoint {result.last_checkpoint};"
+                f" continue with --resume {run_dir}",
+                file=sys.stderr,
+                flush=True,
+            )
         else:
             result.final_model = save_checkpoint(algo, run_dir / "final_model", state())
             if cfg.evaluation.seeds and last_eval != steps:
@@ -539,20 +697,38 @@ def _loop(cfg: RLlibTrainConfig, env_cfg: CarShareConfig, run_dir: Path, algo, d
                 run.evaluate(algo, logger)
                 shares.eval_s += time.perf_counter() - t_ev
                 logger.dump(steps)
-        result.timing = {"wall_s": wall, "steps": steps - done0, **fractions,
-                         "eval_fraction": shares.eval_s / max(wall, 1e-9), "iterations": int(algo.iteration)}
+        result.timing = {
+            "wall_s": wall,
+            "steps": steps - done0,
+            **fractions,
+            "eval_fraction": shares.eval_s / max(wall, 1e-9),
+            "iterations": int(algo.iteration),
+        }
         logger.close()
         best = run_dir / "best_model"
         result.best_model = best if best.is_dir() else None
         result.best_value = run.best
         resources = ray.cluster_resources()
-        summary = {"engine": "rllib", "num_timesteps": steps, "policy_sharing": cfg.policy_sharing,
-                   "interrupted": interrupted, "best_metric": cfg.evaluation.metric,
-                   "best_value": _finite(run.best) if run.best is not None else None, "last_session": result.timing,
-                   "ray": {"cpus": resources.get("CPU"), "nodes": len(ray.nodes()),
-                           "num_env_runners": cfg.num_env_runners}}
+        summary = {
+            "engine": "rllib",
+            "num_timesteps": steps,
+            "policy_sharing": cfg.policy_sharing,
+            "interrupted": interrupted,
+            "best_metric": cfg.evaluation.metric,
+            "best_value": _finite(run.best) if run.best is not None else None,
+            "last_session": result.timing,
+            "ray": {
+                "cpus": resources.get("CPU"),
+                "nodes": len(ray.nodes()),
+                "num_env_runners": cfg.num_env_runners,
+            },
+        }
         _atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     if not interrupted:
-        print(f"[carshare-train] done: {steps:,} steps in {wall:.0f} s ({fractions['steps_per_s']:.0f} steps/s,"
-              f" {cfg.num_env_runners} env runners); outputs in {run_dir}/", file=sys.stderr, flush=True)
+        print(
+            f"[carshare-train] done: {steps:,} steps in {wall:.0f} s ({fractions['steps_per_s']:.0f} steps/s,"
+            f" {cfg.num_env_runners} env runners); outputs in {run_dir}/",
+            file=sys.stderr,
+            flush=True,
+        )
     return result

@@ -42,10 +42,16 @@ class RepeatedTasks:
     """
 
     def __init__(self, cfg: DemandConfig, net: RoadNetwork) -> None:
-        self.pickups, self.p_w = _node_set(net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes")
-        self.dropoffs, self.d_w = _node_set(net, cfg.dropoff_nodes, cfg.dropoff_weights, "dropoff_nodes")
+        self.pickups, self.p_w = _node_set(
+            net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes"
+        )
+        self.dropoffs, self.d_w = _node_set(
+            net, cfg.dropoff_nodes, cfg.dropoff_weights, "dropoff_nodes"
+        )
         if len(np.union1d(self.pickups, self.dropoffs)) < 2:
-            raise ConfigError("demand: pickup_nodes and dropoff_nodes must allow two distinct nodes")
+            raise ConfigError(
+                "demand: pickup_nodes and dropoff_nodes must allow two distinct nodes"
+            )
         self.rng = np.random.default_rng(0)
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -75,11 +81,18 @@ class ScriptedTrips:
         self.trips: dict[int, list[Trip]] = {}
         for i, tc in enumerate(cfg.trips):
             try:
-                trip = Trip(net.node_index(tc.pickup), net.node_index(tc.dropoff), tc.start_s, tc.start_loaded)
+                trip = Trip(
+                    net.node_index(tc.pickup),
+                    net.node_index(tc.dropoff),
+                    tc.start_s,
+                    tc.start_loaded,
+                )
             except ConfigError as exc:
                 raise ConfigError(f"demand.trips[{i}]: {exc}") from None
             if trip.pickup == trip.dropoff:
-                raise ConfigError(f"demand.trips[{i}]: pickup and dropoff are the same node '{tc.pickup}'")
+                raise ConfigError(
+                    f"demand.trips[{i}]: pickup and dropoff are the same node '{tc.pickup}'"
+                )
             self.trips.setdefault(tc.cav, []).append(trip)
         for lst in self.trips.values():
             lst.sort(key=lambda tr: tr.start_s)

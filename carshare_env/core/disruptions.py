@@ -38,7 +38,9 @@ from carshare_env.core.network import RoadNetwork
 MAX_SOURCES = 64  # free-flow shortest-path trees of the demand usage (more pickups: a fixed sample)
 
 
-def demand_nodes(cfg: CarShareConfig, net: RoadNetwork) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def demand_nodes(
+    cfg: CarShareConfig, net: RoadNetwork
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Pickup and drop-off node indices with weights, as the demand config defines them (all
     nodes where it names none; scripted trips: their own pickups and drop-offs)."""
     d = cfg.demand
@@ -55,14 +57,20 @@ def demand_nodes(cfg: CarShareConfig, net: RoadNetwork) -> tuple[np.ndarray, np.
         drop = np.array([net.node_index(t.dropoff) for t in d.trips], dtype=np.int64)
         return pick, np.ones(len(pick)), drop, np.ones(len(drop))
     if d.mode == "on_demand" and d.zones:
-        pick = np.concatenate([[net.node_index(x) for x in z.nodes] for z in d.zones]).astype(np.int64)
+        pick = np.concatenate([[net.node_index(x) for x in z.nodes] for z in d.zones]).astype(
+            np.int64
+        )
         pw = np.concatenate([np.full(len(z.nodes), z.rate_per_min / len(z.nodes)) for z in d.zones])
         return (pick, pw, *nodes(d.dropoff_nodes, d.dropoff_weights))
     return (*nodes(d.pickup_nodes, d.pickup_weights), *nodes(d.dropoff_nodes, d.dropoff_weights))
 
 
 def demand_edge_usage(
-    net: RoadNetwork, origins: np.ndarray, o_w: np.ndarray, dests: np.ndarray, d_w: np.ndarray,
+    net: RoadNetwork,
+    origins: np.ndarray,
+    o_w: np.ndarray,
+    dests: np.ndarray,
+    d_w: np.ndarray,
 ) -> np.ndarray:
     """(E,) weighted count of free-flow fastest paths from ``origins`` to ``dests`` that use
     each edge (origin weight x destination weight; at most :data:`MAX_SOURCES` origins, a fixed
@@ -113,16 +121,35 @@ class Disruptions:
     snapshots carry them (this is a container of the simulator)."""
 
     _snapshot_static = (
-        "cfg", "net", "edge_weight", "node_weight", "windows", "static_points", "edge_mid", "rsu_names", "rsu_covered",
-        "max_incidents", "max_inc_edges", "max_surges", "max_surge_vehicles", "max_outages", "n_points",
+        "cfg",
+        "net",
+        "edge_weight",
+        "node_weight",
+        "windows",
+        "static_points",
+        "edge_mid",
+        "rsu_names",
+        "rsu_covered",
+        "max_incidents",
+        "max_inc_edges",
+        "max_surges",
+        "max_surge_vehicles",
+        "max_outages",
+        "n_points",
     )
 
     def __init__(
-        self, cfg: CarShareConfig, net: RoadNetwork, static_points: np.ndarray, rsu_covered: np.ndarray | None = None,
+        self,
+        cfg: CarShareConfig,
+        net: RoadNetwork,
+        static_points: np.ndarray,
+        rsu_covered: np.ndarray | None = None,
     ) -> None:
         self.cfg, self.net = cfg, net
         # (E,) bool: edges an RSU covers (by design, outages aside): incidents.uncovered_only avoids them
-        self.rsu_covered = np.zeros(net.num_edges, bool) if rsu_covered is None else np.asarray(rsu_covered, bool)
+        self.rsu_covered = (
+            np.zeros(net.num_edges, bool) if rsu_covered is None else np.asarray(rsu_covered, bool)
+        )
         d = cfg.disruptions
         inc, sur, out = d.incidents, d.surges, d.rsu_outages
         self.enabled = d.enabled
@@ -136,25 +163,41 @@ class Disruptions:
         self.static_points = np.asarray(static_points, dtype=np.float64)
         a, b = net.node_xy[net.edge_src], net.node_xy[net.edge_dst]
         self.edge_mid = 0.5 * (a + b)  # (E, 2) [m]
-        demand = (self.max_incidents and inc.placement == "demand") or (self.max_surges and sur.placement == "demand")
+        demand = (self.max_incidents and inc.placement == "demand") or (
+            self.max_surges and sur.placement == "demand"
+        )
         self.edge_weight = None
         self.node_weight = None
         if demand:
             pick, pw, drop, dw = demand_nodes(cfg, net)
-            use = demand_edge_usage(net, pick, pw, drop, dw) + demand_edge_usage(net, drop, dw, pick, pw)
+            use = demand_edge_usage(net, pick, pw, drop, dw) + demand_edge_usage(
+                net, drop, dw, pick, pw
+            )
             self.edge_weight = use  # (E,) [-]
-            self.node_weight = np.bincount(net.edge_dst, weights=use, minlength=net.num_nodes)  # (N,)
+            self.node_weight = np.bincount(
+                net.edge_dst, weights=use, minlength=net.num_nodes
+            )  # (N,)
         # breakpoints: the static ones, then every start, end and respawn (inf padded)
         # (a surge lasts at most its longest duration plus the rounding to whole ticks)
         longest = sur.duration_s[1] + 2 * cfg.traffic.dt_s
         respawns = int(np.ceil(longest / sur.respawn_s)) + 1 if self.max_surges else 0
-        self.n_points = len(self.static_points) + 2 * self.max_incidents + self.max_surges * (respawns + 1) + 2 * self.max_outages
+        self.n_points = (
+            len(self.static_points)
+            + 2 * self.max_incidents
+            + self.max_surges * (respawns + 1)
+            + 2 * self.max_outages
+        )
         self.draw(np.random.SeedSequence(0))
 
     # ------------------------------------------------------------------ drawing
     def draw(self, seed: np.random.SeedSequence) -> None:
         """Draw a fresh schedule; ``seed`` is the disruptions' child of the episode's SeedSequence."""
-        e, i_max, s_max, o_max = self.net.num_edges, self.max_incidents, self.max_surges, self.max_outages
+        e, i_max, s_max, o_max = (
+            self.net.num_edges,
+            self.max_incidents,
+            self.max_surges,
+            self.max_outages,
+        )
         # incidents
         self.n_incidents = 0
         self.inc_start_s = np.zeros(i_max)  # (I,) [s]
@@ -185,8 +228,13 @@ class Disruptions:
         self._draw_incidents(np.random.default_rng(ss_inc))
         self._draw_surges(np.random.default_rng(ss_sur))
         self._draw_outages(np.random.default_rng(ss_out))
-        points = [self.static_points, self.inc_start_s[: self.n_incidents], self.inc_end_s[: self.n_incidents],
-                  self.outage_start_s[: self.n_outages], self.outage_end_s[: self.n_outages]]
+        points = [
+            self.static_points,
+            self.inc_start_s[: self.n_incidents],
+            self.inc_end_s[: self.n_incidents],
+            self.outage_start_s[: self.n_outages],
+            self.outage_end_s[: self.n_outages],
+        ]
         respawn = self.cfg.disruptions.surges.respawn_s
         for j in range(self.n_surges):
             a, b = self.surge_start_s[j], self.surge_end_s[j]
@@ -230,7 +278,9 @@ class Disruptions:
             if not allowed.any():
                 self.n_incidents = 0
                 return
-            weight = allowed.astype(np.float64) if weight is None else np.where(allowed, weight, 0.0)
+            weight = (
+                allowed.astype(np.float64) if weight is None else np.where(allowed, weight, 0.0)
+            )
             if weight.sum() <= 0:  # demand never uses an uncovered edge: uniform among them
                 weight = allowed.astype(np.float64)
         n = self._count(rng, cfg)
@@ -238,7 +288,9 @@ class Disruptions:
             start, end = self._interval(rng, cfg)
             stretch = [self._pick(rng, weight, net.num_edges)]
             length = int(rng.integers(cfg.edges[0], cfg.edges[1] + 1))
-            while len(stretch) < length:  # onward along the road, by weight (uniform where all weigh 0)
+            while (
+                len(stretch) < length
+            ):  # onward along the road, by weight (uniform where all weigh 0)
                 last = stretch[-1]
                 head = net.edge_dst[last]
                 nxt = net.out_edges[net.out_ptr[head] : net.out_ptr[head + 1]]
@@ -253,8 +305,11 @@ class Disruptions:
             both = rng.random() < cfg.both_directions
             edges = list(stretch)
             if both:
-                edges += [int(r) for r in net.reverse_edge[stretch]
-                          if r >= 0 and not (cfg.uncovered_only and self.rsu_covered[r])]
+                edges += [
+                    int(r)
+                    for r in net.reverse_edge[stretch]
+                    if r >= 0 and not (cfg.uncovered_only and self.rsu_covered[r])
+                ]
             self.inc_start_s[i], self.inc_end_s[i] = start, end
             self.inc_jam_fraction[i] = rng.uniform(*cfg.jam_fraction)
             self.inc_speed_factor[i] = rng.uniform(*cfg.speed_factor)
@@ -291,8 +346,14 @@ class Disruptions:
     def incidents(self) -> list[tuple[float, float, np.ndarray, float, float, float]]:
         """The drawn incidents as schedule entries (start, end, edges, speed, capacity, jam)."""
         return [
-            (float(self.inc_start_s[i]), float(self.inc_end_s[i]), self.inc_edges[i][self.inc_edges[i] >= 0],
-             float(self.inc_speed_factor[i]), float(self.inc_capacity_factor[i]), float(self.inc_jam_fraction[i]))
+            (
+                float(self.inc_start_s[i]),
+                float(self.inc_end_s[i]),
+                self.inc_edges[i][self.inc_edges[i] >= 0],
+                float(self.inc_speed_factor[i]),
+                float(self.inc_capacity_factor[i]),
+                float(self.inc_jam_fraction[i]),
+            )
             for i in range(self.n_incidents)
         ]
 
@@ -316,17 +377,45 @@ class Disruptions:
         net, out = self.net, []
 
         def labels(edges):
-            return [[net.node_ids[net.edge_src[x]], net.node_ids[net.edge_dst[x]]] for x in edges.tolist()]
+            return [
+                [net.node_ids[net.edge_src[x]], net.node_ids[net.edge_dst[x]]]
+                for x in edges.tolist()
+            ]
 
         for i, (start, end, edges, sf, cf, jam) in enumerate(self.incidents()):
-            out.append({"kind": "incident", "index": i, "start_s": start, "end_s": end, "edges": labels(edges),
-                        "jam_fraction": jam, "speed_factor": sf, "capacity_factor": cf})
+            out.append(
+                {
+                    "kind": "incident",
+                    "index": i,
+                    "start_s": start,
+                    "end_s": end,
+                    "edges": labels(edges),
+                    "jam_fraction": jam,
+                    "speed_factor": sf,
+                    "capacity_factor": cf,
+                }
+            )
         for j in range(self.n_surges):
-            out.append({"kind": "surge", "index": j, "start_s": float(self.surge_start_s[j]),
-                        "end_s": float(self.surge_end_s[j]), "edges": labels(np.flatnonzero(self.surge_area[j])),
-                        "center": net.node_ids[self.surge_center[j]], "radius_m": float(self.surge_radius_m[j]),
-                        "vehicles": int(self.surge_vehicles[j])})
+            out.append(
+                {
+                    "kind": "surge",
+                    "index": j,
+                    "start_s": float(self.surge_start_s[j]),
+                    "end_s": float(self.surge_end_s[j]),
+                    "edges": labels(np.flatnonzero(self.surge_area[j])),
+                    "center": net.node_ids[self.surge_center[j]],
+                    "radius_m": float(self.surge_radius_m[j]),
+                    "vehicles": int(self.surge_vehicles[j]),
+                }
+            )
         for k in range(self.n_outages):
-            out.append({"kind": "rsu_outage", "index": k, "start_s": float(self.outage_start_s[k]),
-                        "end_s": float(self.outage_end_s[k]), "rsu": self.rsu_names[self.outage_rsu[k]]})
+            out.append(
+                {
+                    "kind": "rsu_outage",
+                    "index": k,
+                    "start_s": float(self.outage_start_s[k]),
+                    "end_s": float(self.outage_end_s[k]),
+                    "rsu": self.rsu_names[self.outage_rsu[k]],
+                }
+            )
         return out

@@ -26,14 +26,24 @@ class Fleet:
     @classmethod
     def empty(cls, n: int) -> Fleet:
         return cls(
-            phase=np.zeros(n, np.int8), phase_since_s=np.zeros(n), pickup=np.full(n, -1, np.int64),
-            dropoff=np.full(n, -1, np.int64), next_edge=np.full(n, -1, np.int64), pending=np.zeros(n, bool),
-            dwell_until_s=np.zeros(n), task_start_s=np.full(n, np.nan), task_pickup_s=np.full(n, np.nan),
+            phase=np.zeros(n, np.int8),
+            phase_since_s=np.zeros(n),
+            pickup=np.full(n, -1, np.int64),
+            dropoff=np.full(n, -1, np.int64),
+            next_edge=np.full(n, -1, np.int64),
+            pending=np.zeros(n, bool),
+            dwell_until_s=np.zeros(n),
+            task_start_s=np.full(n, np.nan),
+            task_pickup_s=np.full(n, np.nan),
         )
 
     def target(self) -> np.ndarray:
         """(C,) node each CAV is driving to: pickup when empty, drop-off when loaded, -1 else."""
-        return np.where(self.phase == TO_PICKUP, self.pickup, np.where(self.phase == TO_DROPOFF, self.dropoff, -1))
+        return np.where(
+            self.phase == TO_PICKUP,
+            self.pickup,
+            np.where(self.phase == TO_DROPOFF, self.dropoff, -1),
+        )
 
     def set_phase(self, cavs, phase: int, t: float) -> None:
         self.phase[cavs] = phase
@@ -48,7 +58,16 @@ class TaskLog:
 
     COLUMNS = ("cav", "pickup_node", "dropoff_node", "start_s", "pickup_s", "dropoff_s", "phase")
 
-    def add(self, cav: int, pickup: int, dropoff: int, start: float, picked: float, dropped: float, phase: int) -> None:
+    def add(
+        self,
+        cav: int,
+        pickup: int,
+        dropoff: int,
+        start: float,
+        picked: float,
+        dropped: float,
+        phase: int,
+    ) -> None:
         self.rows.append((cav, pickup, dropoff, start, picked, dropped, phase))
 
     def __len__(self) -> int:

@@ -58,9 +58,13 @@ def load_graphml(
     if xy is not None and _is_lonlat(graph, xy, path):
         _project(graph, xy, path)
     return from_networkx(
-        graph, k_max_vpm=k_max_vpm, default_lanes=default_lanes,
-        default_speed_mps=default_speed_mps, disconnected=disconnected,
-        max_out_degree=max_out_degree, name=path.stem,
+        graph,
+        k_max_vpm=k_max_vpm,
+        default_lanes=default_lanes,
+        default_speed_mps=default_speed_mps,
+        disconnected=disconnected,
+        max_out_degree=max_out_degree,
+        name=path.stem,
     )
 
 
@@ -122,5 +126,6 @@ def _project(graph: nx.Graph, xy: dict, path: Path) -> None:
     warnings.warn(
         f"'{path.name}': node coordinates are lon/lat degrees; projected them to metres (local"
         f" equirectangular projection around lat {lat0:.6f}, lon {lon0:.6f})",
-        UserWarning, stacklevel=3,
+        UserWarning,
+        stacklevel=3,
     )

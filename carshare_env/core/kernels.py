@@ -38,7 +38,9 @@ def user_cache_dir() -> str:
     if given:
         return given
     if sys.platform == "win32":
-        base = os.environ.get("LOCALAPPDATA") or os.path.join(os.path.expanduser("~"), "AppData", "Local")
+        base = os.environ.get("LOCALAPPDATA") or os.path.join(
+            os.path.expanduser("~"), "AppData", "Local"
+        )
     elif sys.platform == "darwin":
         base = os.path.join(os.path.expanduser("~"), "Library", "Caches")
     else:
@@ -84,6 +86,7 @@ except ImportError:  # numba missing (or disabled): the numpy reference code run
 
     def jit(f):
         return f
+
 
 #: the simulator uses the compiled loops when True (tests switch it off to compare paths)
 ENABLED = AVAILABLE
@@ -189,8 +192,30 @@ def _relocate(r, edge, pos, wait, active, capacity, counts, rng):
 
 @jit
 def traffic_tick(
-    edge, pos, wait, active, n_cavs, stalled0, cav_next_edge, cav_moving, capacity, lanes_eff, vfree_eff,
-    length, k_max, v_min, dt, max_wait, succ, weight, rng, counts, speed, entered, scratch_i, scratch_e,
+    edge,
+    pos,
+    wait,
+    active,
+    n_cavs,
+    stalled0,
+    cav_next_edge,
+    cav_moving,
+    capacity,
+    lanes_eff,
+    vfree_eff,
+    length,
+    k_max,
+    v_min,
+    dt,
+    max_wait,
+    succ,
+    weight,
+    rng,
+    counts,
+    speed,
+    entered,
+    scratch_i,
+    scratch_e,
 ):
     """One tick of :meth:`Traffic.tick`; fills ``counts`` (after), ``speed`` (used) and
     ``entered`` (C,); returns the number of background teleports."""
@@ -335,8 +360,24 @@ def _segment_distance(x, y, ax, ay, bx, by):
 
 @jit
 def sense(
-    t, counts, cav_edge, cav_xy, candidates, radius, rsu_edges, rsu_covered, node_xy, edge_src, edge_dst,
-    length, lanes, u_obs, k_hat, u_prime, gain, n_sensors,
+    t,
+    counts,
+    cav_edge,
+    cav_xy,
+    candidates,
+    radius,
+    rsu_edges,
+    rsu_covered,
+    node_xy,
+    edge_src,
+    edge_dst,
+    length,
+    lanes,
+    u_obs,
+    k_hat,
+    u_prime,
+    gain,
+    n_sensors,
 ):
     """:meth:`DigitalTwin.sense` without misses or delay; ``gain`` (C,) is overwritten,
     ``n_sensors`` (E,) is scratch that must be zero (left zero)."""
@@ -354,7 +395,11 @@ def sense(
                 continue
             if m != e:
                 dist = _segment_distance(
-                    x, y, node_xy[edge_src[m], 0], node_xy[edge_src[m], 1], node_xy[edge_dst[m], 0],
+                    x,
+                    y,
+                    node_xy[edge_src[m], 0],
+                    node_xy[edge_src[m], 1],
+                    node_xy[edge_dst[m], 0],
                     node_xy[edge_dst[m], 1],
                 )
                 if not dist <= radius:
@@ -390,8 +435,22 @@ def _observe(m, t, counts, length, lanes, u_obs, k_hat, u_prime):
 
 @jit
 def record(
-    i, t, phase_starts, u_prime, aoi_edges, k_hat, counts, length, lanes, tasks, m_time, m_phase, m_aoi,
-    m_err, m_tasks, buf,
+    i,
+    t,
+    phase_starts,
+    u_prime,
+    aoi_edges,
+    k_hat,
+    counts,
+    length,
+    lanes,
+    tasks,
+    m_time,
+    m_phase,
+    m_aoi,
+    m_err,
+    m_tasks,
+    buf,
 ):
     n_a = len(aoi_edges)
     for j in range(n_a):
@@ -414,22 +473,82 @@ def record(
 
 @jit
 def advance(
-    ticks0, dt, t0, max_after_s, stop_at_s, no_start_s,
+    ticks0,
+    dt,
+    t0,
+    max_after_s,
+    stop_at_s,
+    no_start_s,
     # traffic
-    edge, pos, wait, active, n_cavs, stalled0, capacity, lanes_eff, vfree_eff, length, k_max, v_min,
-    max_wait, succ, weight, rng, counts, speed,
+    edge,
+    pos,
+    wait,
+    active,
+    n_cavs,
+    stalled0,
+    capacity,
+    lanes_eff,
+    vfree_eff,
+    length,
+    k_max,
+    v_min,
+    max_wait,
+    succ,
+    weight,
+    rng,
+    counts,
+    speed,
     # fleet and simulator accumulators
-    next_edge, phase, pickup, dropoff, dwell_until, legal_by_edge, odometer, empty_m, idle_next_decision,
+    next_edge,
+    phase,
+    pickup,
+    dropoff,
+    dwell_until,
+    legal_by_edge,
+    odometer,
+    empty_m,
+    idle_next_decision,
     gain_acc,
     # twin
-    candidates, radius, rsu_edges, rsu_covered, node_xy, edge_src, edge_dst, lanes, u_obs, k_hat, u_prime,
+    candidates,
+    radius,
+    rsu_edges,
+    rsu_covered,
+    node_xy,
+    edge_src,
+    edge_dst,
+    lanes,
+    u_obs,
+    k_hat,
+    u_prime,
     # metrics
-    phase_starts, aoi_edges, tasks, m_time, m_phase, m_aoi, m_err, m_tasks, m_n,
+    phase_starts,
+    aoi_edges,
+    tasks,
+    m_time,
+    m_phase,
+    m_aoi,
+    m_err,
+    m_tasks,
+    m_n,
     # the autopilot (see autopilot_in_loop); auto_beta < 0: every autopilot decision in Python
-    auto_beta, exp_table, controlled_phase, controlled_cavs, idle_interval, legal_heads, t_free, v_free_map,
-    csr_indptr, csr_indices, csr_perm,
+    auto_beta,
+    exp_table,
+    controlled_phase,
+    controlled_cavs,
+    idle_interval,
+    legal_heads,
+    t_free,
+    v_free_map,
+    csr_indptr,
+    csr_indices,
+    csr_perm,
     # task events: pickups start boarding here; decisions left to the controller
-    phase_since, task_pickup, pickups_acc, dwell_s, pending,
+    phase_since,
+    task_pickup,
+    pickups_acc,
+    dwell_s,
+    pending,
 ):
     """Simulator ticks in the order of :meth:`Simulator.tick`, at least one.
 
@@ -475,8 +594,30 @@ def advance(
             empty[i] = phase[i] == IDLE or phase[i] == TO_PICKUP
             moving[i] = phase[i] != DWELL
         teleports += traffic_tick(
-            edge, pos, wait, active, c, stalled0, next_edge, moving, capacity, lanes_eff, vfree_eff, length,
-            k_max, v_min, dt, max_wait, succ, weight, rng, counts, speed, entered, scratch_i, scratch_e,
+            edge,
+            pos,
+            wait,
+            active,
+            c,
+            stalled0,
+            next_edge,
+            moving,
+            capacity,
+            lanes_eff,
+            vfree_eff,
+            length,
+            k_max,
+            v_min,
+            dt,
+            max_wait,
+            succ,
+            weight,
+            rng,
+            counts,
+            speed,
+            entered,
+            scratch_i,
+            scratch_e,
         )
         for i in range(c):
             if entered[i]:
@@ -496,8 +637,24 @@ def advance(
             for d in range(2):
                 xy[i, d] = node_xy[a, d] + frac * (node_xy[b, d] - node_xy[a, d])
         sense(
-            t, counts, edge[:c], xy, candidates, radius, rsu_edges, rsu_covered, node_xy, edge_src,
-            edge_dst, length, lanes, u_obs, k_hat, u_prime, gain, n_sensors,
+            t,
+            counts,
+            edge[:c],
+            xy,
+            candidates,
+            radius,
+            rsu_edges,
+            rsu_covered,
+            node_xy,
+            edge_src,
+            edge_dst,
+            length,
+            lanes,
+            u_obs,
+            k_hat,
+            u_prime,
+            gain,
+            n_sensors,
         )
         arrived = False
         n_auto = 0
@@ -525,8 +682,14 @@ def advance(
                     phase_since[i] = t
                     pickups_acc[i] += 1
                     continue
-            elif ph == DWELL and node != dropoff[i] and (
-                n_legal == 1 or auto_beta >= 0.0 and not (controlled_phase[TO_DROPOFF] and controlled_cavs[i])
+            elif (
+                ph == DWELL
+                and node != dropoff[i]
+                and (
+                    n_legal == 1
+                    or auto_beta >= 0.0
+                    and not (controlled_phase[TO_DROPOFF] and controlled_cavs[i])
+                )
             ):
                 phase[i] = TO_DROPOFF  # boarding over; the next edge below, as for any loaded CAV
                 phase_since[i] = t
@@ -536,7 +699,9 @@ def advance(
                     next_edge[i] = only
                     continue
                 if controlled_phase[ph] and controlled_cavs[i]:
-                    pending[i] = True  # a decision for the external controller: the loop ends after this tick
+                    pending[i] = (
+                        True  # a decision for the external controller: the loop ends after this tick
+                    )
                     n_pending += 1
                     continue
                 if auto_beta >= 0.0:
@@ -545,17 +710,52 @@ def advance(
                     continue
             arrived = True
         if n_auto > 0 and not autopilot_in_loop(
-            auto[:n_auto], t, dt, auto_beta, exp_table, phase, pickup, dropoff, edge, next_edge,
-            idle_next_decision, idle_interval, legal_by_edge, legal_heads, t_free, length, v_free_map, k_max,
-            v_min, k_hat, u_prime, csr_indptr, csr_indices, csr_perm,
+            auto[:n_auto],
+            t,
+            dt,
+            auto_beta,
+            exp_table,
+            phase,
+            pickup,
+            dropoff,
+            edge,
+            next_edge,
+            idle_next_decision,
+            idle_interval,
+            legal_by_edge,
+            legal_heads,
+            t_free,
+            length,
+            v_free_map,
+            k_max,
+            v_min,
+            k_hat,
+            u_prime,
+            csr_indptr,
+            csr_indices,
+            csr_perm,
         ):
             arrived = True  # an AoI outside the table: Python decides
         k += 1
         if arrived:
             return k, ARRIVED, teleports
         record(
-            m_n + k - 1, t, phase_starts, u_prime, aoi_edges, k_hat, counts, length, lanes, tasks, m_time,
-            m_phase, m_aoi, m_err, m_tasks, buf,
+            m_n + k - 1,
+            t,
+            phase_starts,
+            u_prime,
+            aoi_edges,
+            k_hat,
+            counts,
+            length,
+            lanes,
+            tasks,
+            m_time,
+            m_phase,
+            m_aoi,
+            m_err,
+            m_tasks,
+            buf,
         )
         if n_pending > 0 or t - t0 + dt > max_after_s or t >= stop_at_s:
             return k, BUDGET, teleports
@@ -656,7 +856,9 @@ def slot_costs(exits, heads, weights, dist):
 
 
 @jit
-def route_weights(t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, out):
+def route_weights(
+    t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, out
+):
     """The twin's eq. 2 weights (:meth:`DigitalTwin.t_weighted`) into ``out``; False if an
     AoI is not a whole number of ticks inside ``exp_table`` (then Python computes them).
 
@@ -678,8 +880,30 @@ def route_weights(t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_m
 
 @jit
 def autopilot_in_loop(
-    cavs, t, dt, beta, exp_table, phase, pickup, dropoff, edge, next_edge, idle_next_decision, idle_interval,
-    legal_by_edge, legal_heads, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, indptr, indices, perm,
+    cavs,
+    t,
+    dt,
+    beta,
+    exp_table,
+    phase,
+    pickup,
+    dropoff,
+    edge,
+    next_edge,
+    idle_next_decision,
+    idle_interval,
+    legal_by_edge,
+    legal_heads,
+    t_free,
+    length,
+    v_free_map,
+    k_max,
+    v_min,
+    k_hat,
+    u_prime,
+    indptr,
+    indices,
+    perm,
 ):
     """:meth:`Simulator.autopilot` for CAVs at a node away from their target: β = ``beta``
     when empty, 0 when loaded; one reverse search per (β, target), stopped once the heads of
@@ -700,7 +924,20 @@ def autopilot_in_loop(
     ):
         return False
     if need_loaded:
-        route_weights(t, dt, 0.0, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, w_loaded)
+        route_weights(
+            t,
+            dt,
+            0.0,
+            exp_table,
+            t_free,
+            length,
+            v_free_map,
+            k_max,
+            v_min,
+            k_hat,
+            u_prime,
+            w_loaded,
+        )
     done = np.zeros(len(cavs), np.bool_)
     dist = np.empty((1, n_nodes))
     src = np.empty(1, np.int64)
@@ -716,7 +953,11 @@ def autopilot_in_loop(
         n_need = 0  # the group: same β and target
         for b in range(a, len(cavs)):
             j = cavs[b]
-            if not done[b] and (phase[j] == TO_PICKUP) == empty and (pickup[j] if empty else dropoff[j]) == target:
+            if (
+                not done[b]
+                and (phase[j] == TO_PICKUP) == empty
+                and (pickup[j] if empty else dropoff[j]) == target
+            ):
                 for s in range(n_slots):
                     if legal_heads[edge[j], s] >= 0:
                         need[n_need] = legal_heads[edge[j], s]
@@ -726,7 +967,11 @@ def autopilot_in_loop(
         dijkstra(indptr, indices, perm, w, src, n_nodes, dist, need_ptr, need[:n_need])
         for b in range(a, len(cavs)):
             j = cavs[b]
-            if done[b] or (phase[j] == TO_PICKUP) != empty or (pickup[j] if empty else dropoff[j]) != target:
+            if (
+                done[b]
+                or (phase[j] == TO_PICKUP) != empty
+                or (pickup[j] if empty else dropoff[j]) != target
+            ):
                 continue
             done[b] = True
             best, best_cost = 0, np.inf
@@ -743,8 +988,27 @@ def autopilot_in_loop(
 
 @jit
 def decision_costs(
-    cavs, targets, t, dt, beta, exp_table, edge, legal_by_edge, legal_heads, t_free, length, v_free_map, k_max,
-    v_min, k_hat, u_prime, indptr, indices, perm, cost0, costb,
+    cavs,
+    targets,
+    t,
+    dt,
+    beta,
+    exp_table,
+    edge,
+    legal_by_edge,
+    legal_heads,
+    t_free,
+    length,
+    v_free_map,
+    k_max,
+    v_min,
+    k_hat,
+    u_prime,
+    indptr,
+    indices,
+    perm,
+    cost0,
+    costb,
 ):
     """:meth:`Simulator.slot_costs` under β = 0 and β for the CAVs ``cavs`` at a node, into
     ``cost0`` / ``costb`` (m, S): one search per (β, target), stopped once the heads of the
@@ -754,9 +1018,13 @@ def decision_costs(
     n_slots = legal_by_edge.shape[1]
     w0 = np.empty(n_edges)
     wb = np.empty(n_edges)
-    if not route_weights(t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, wb):
+    if not route_weights(
+        t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, wb
+    ):
         return False
-    route_weights(t, dt, 0.0, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, w0)
+    route_weights(
+        t, dt, 0.0, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, w0
+    )
     m = len(cavs)
     done = np.zeros(m, np.bool_)
     dist = np.empty((1, n_nodes))
@@ -831,5 +1099,7 @@ def compile_notice() -> str | None:
     if cache_is_warm():
         return None
     where = CACHE_DIR or "nowhere (no writable cache folder: every run compiles)"
-    return (f"carshare-env: compiling the simulator's loops (numba) once, about {COMPILE_S} s (longer on a busy machine);"
-            f" later runs load them from the cache in {where}")
+    return (
+        f"carshare-env: compiling the simulator's loops (numba) once, about {COMPILE_S} s (longer on a busy machine);"
+        f" later runs load them from the cache in {where}"
+    )

@@ -36,7 +36,9 @@ def memory_budget_bytes() -> int:
     try:
         gib = float(raw) if raw else DEFAULT_BUDGET_GIB
     except ValueError:
-        raise ConfigError(f"CARSHARE_ENV_MEMORY_BUDGET_GIB must be a number of GiB, got {raw!r}") from None
+        raise ConfigError(
+            f"CARSHARE_ENV_MEMORY_BUDGET_GIB must be a number of GiB, got {raw!r}"
+        ) from None
     if not (gib > 0 and math.isfinite(gib)):
         raise ConfigError(f"CARSHARE_ENV_MEMORY_BUDGET_GIB must be > 0, got {raw!r}")
     return int(gib * 2**30)
@@ -64,12 +66,18 @@ def episode_sizes(cfg: CarShareConfig, net: RoadNetwork) -> dict[str, float]:
     vehicles = max([t.n_vehicles] + [v.n_vehicles for v in t.volume]) + cfg.fleet.n_cavs
     rate = requests_rate_per_s(cfg)
     requests = rate * cfg.horizon_s
-    waiting = rate * (cfg.demand.max_wait_s + cfg.demand.dispatch_interval_s)  # held by one dispatch
+    waiting = rate * (
+        cfg.demand.max_wait_s + cfg.demand.dispatch_interval_s
+    )  # held by one dispatch
     return {
-        "ticks": ticks, "tick_bytes": ticks * TICK_BYTES,
-        "vehicles": vehicles, "vehicle_bytes": vehicles * VEHICLE_BYTES,
-        "requests": requests, "request_bytes": requests * REQUEST_BYTES,
-        "waiting": waiting, "dispatch_bytes": waiting * (net.num_nodes + cfg.fleet.n_cavs) * 8,
+        "ticks": ticks,
+        "tick_bytes": ticks * TICK_BYTES,
+        "vehicles": vehicles,
+        "vehicle_bytes": vehicles * VEHICLE_BYTES,
+        "requests": requests,
+        "request_bytes": requests * REQUEST_BYTES,
+        "waiting": waiting,
+        "dispatch_bytes": waiting * (net.num_nodes + cfg.fleet.n_cavs) * 8,
     }
 
 
@@ -79,14 +87,26 @@ def check_limits(cfg: CarShareConfig, net: RoadNetwork) -> None:
     s = episode_sizes(cfg, net)
     t, d = cfg.traffic, cfg.demand
     checks = [
-        ("tick_bytes", f"horizon_s = {cfg.horizon_s:g} and traffic.warmup_s = {t.warmup_s:g} at traffic.dt_s ="
-                       f" {t.dt_s:g} make {s['ticks']:,.0f} ticks, whose per-tick records need"),
-        ("vehicle_bytes", f"traffic.n_vehicles / traffic.volume and fleet.n_cavs make {s['vehicles']:,.0f} vehicles,"
-                          " whose arrays need"),
-        ("request_bytes", f"demand.rate_per_min / demand.zones (peak {s['requests'] / cfg.horizon_s * 60:g} per min)"
-                          f" over horizon_s = {cfg.horizon_s:g} book about {s['requests']:,.0f} requests, which need"),
-        ("dispatch_bytes", f"demand.rate_per_min / demand.zones with demand.max_wait_s = {d.max_wait_s:g} keep about"
-                           f" {s['waiting']:,.0f} requests waiting, whose dispatch cost matrix needs"),
+        (
+            "tick_bytes",
+            f"horizon_s = {cfg.horizon_s:g} and traffic.warmup_s = {t.warmup_s:g} at traffic.dt_s ="
+            f" {t.dt_s:g} make {s['ticks']:,.0f} ticks, whose per-tick records need",
+        ),
+        (
+            "vehicle_bytes",
+            f"traffic.n_vehicles / traffic.volume and fleet.n_cavs make {s['vehicles']:,.0f} vehicles,"
+            " whose arrays need",
+        ),
+        (
+            "request_bytes",
+            f"demand.rate_per_min / demand.zones (peak {s['requests'] / cfg.horizon_s * 60:g} per min)"
+            f" over horizon_s = {cfg.horizon_s:g} book about {s['requests']:,.0f} requests, which need",
+        ),
+        (
+            "dispatch_bytes",
+            f"demand.rate_per_min / demand.zones with demand.max_wait_s = {d.max_wait_s:g} keep about"
+            f" {s['waiting']:,.0f} requests waiting, whose dispatch cost matrix needs",
+        ),
     ]
     for key, text in checks:
         if s[key] > budget:
@@ -96,8 +116,9 @@ def check_limits(cfg: CarShareConfig, net: RoadNetwork) -> None:
             )
 
 
-def check_fleet_fits(cfg: CarShareConfig, net: RoadNetwork, start_nodes: np.ndarray | None,
-                     pool: np.ndarray | None) -> None:
+def check_fleet_fits(
+    cfg: CarShareConfig, net: RoadNetwork, start_nodes: np.ndarray | None, pool: np.ndarray | None
+) -> None:
     """Raise :class:`ConfigError` if the CAVs cannot stand on the edges into their start nodes
     (explicit ``start_nodes``, or nodes drawn from ``pool``) without exceeding their capacity."""
     cap_in = np.zeros(net.num_nodes, np.int64)

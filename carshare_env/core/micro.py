@@ -83,7 +83,9 @@ class MicroTraffic(BackgroundPopulation):
         self.turns = TurnTable.build(net, tw.straight, tw.left, tw.right)
         self.n_sub = max(1, int(round(cfg.dt_s / cfg.micro.step_s)))
         self.step_s = cfg.dt_s / self.n_sub  # [s] integration step
-        self.jam_spacing_m = 1.0 / net.k_max_vpm  # (E,) [m] IDM standstill distance, centre to centre
+        self.jam_spacing_m = (
+            1.0 / net.k_max_vpm
+        )  # (E,) [m] IDM standstill distance, centre to centre
         d = net.node_xy[net.edge_dst] - net.node_xy[net.edge_src]
         norm = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)
         self._dir = d / norm[:, None]  # (E, 2) unit direction of each edge on the map
@@ -143,10 +145,13 @@ class MicroTraffic(BackgroundPopulation):
         self._place_jams(t)
         # speed limits: free speed x speed_factor, and on an edge with a queue the Greenshields
         # speed of the queue's density (the queue's vehicles do not drive; the others pass them)
-        queued = np.bincount(self.veh.edge[self._stalled[self.veh.active[self._stalled]]], minlength=net.num_edges)
+        queued = np.bincount(
+            self.veh.edge[self._stalled[self.veh.active[self._stalled]]], minlength=net.num_edges
+        )
         k_queue = queued / (net.length_m * self.lanes_eff)
-        self.speed_limit_mps = greenshields_speed(net.speed_mps * self.speed_factor, k_queue, net.k_max_vpm,
-                                                  self.cfg.v_min_mps)
+        self.speed_limit_mps = greenshields_speed(
+            net.speed_mps * self.speed_factor, k_queue, net.k_max_vpm, self.cfg.v_min_mps
+        )
         for e in range(net.num_edges):
             limit = float(self.speed_limit_mps[e])
             for k, lane in enumerate(self.road.lanes[e]):
@@ -157,7 +162,9 @@ class MicroTraffic(BackgroundPopulation):
     def _inserted(self, rows: np.ndarray, edges: np.ndarray) -> None:
         """A lane for each new vehicle, drawn after its place (at rest)."""
         lanes = self.open_lanes[edges]
-        self._lane_pref[rows] = np.floor(self.rng.uniform(0.0, 1.0, len(rows)) * lanes).astype(np.int64)
+        self._lane_pref[rows] = np.floor(self.rng.uniform(0.0, 1.0, len(rows)) * lanes).astype(
+            np.int64
+        )
 
     def speeds(self, counts: np.ndarray | None = None) -> np.ndarray:
         """(E,) [m/s] the mean speed of the vehicles on each edge now (parked CAVs excluded),
@@ -192,7 +199,9 @@ class MicroTraffic(BackgroundPopulation):
             lane = hv.lane
             si, li = lane.local_coordinates(hv.position)
             s[i] = si
-            lat[i] = li - (hv.lane_no + 0.5) * self._mr.LANE_WIDTH_M  # from the edge's centreline (left +)
+            lat[i] = (
+                li - (hv.lane_no + 0.5) * self._mr.LANE_WIDTH_M
+            )  # from the edge's centreline (left +)
             dh[i] = hv.heading - lane.heading
         net = self.net
         a, b = net.node_xy[net.edge_src[e]], net.node_xy[net.edge_dst[e]]
@@ -205,7 +214,14 @@ class MicroTraffic(BackgroundPopulation):
         hv = self._hv[r]
         if hv is None:
             hv = self._mr.GraphVehicle(
-                self.road, int(r), e, lane, s, 0.0, float(self.jam_spacing_m[e]), self.cfg.micro.lane_changes,
+                self.road,
+                int(r),
+                e,
+                lane,
+                s,
+                0.0,
+                float(self.jam_spacing_m[e]),
+                self.cfg.micro.lane_changes,
             )
             self._hv[r] = hv
         else:
@@ -249,7 +265,8 @@ class MicroTraffic(BackgroundPopulation):
         or by the schedule: rows that appeared, moved or left."""
         veh = self.veh
         changed = np.flatnonzero(
-            (veh.active != self._act_c) | (veh.active & ((veh.edge != self._edge_c) | (veh.pos_m != self._pos_c)))
+            (veh.active != self._act_c)
+            | (veh.active & ((veh.edge != self._edge_c) | (veh.pos_m != self._pos_c)))
         )
         for r in changed:
             if veh.active[r]:
@@ -258,7 +275,9 @@ class MicroTraffic(BackgroundPopulation):
                 self._on_road[r] = False
                 self._act_c[r] = False
         if len(changed):
-            self.road.vehicles = [self._hv[r] for r in np.flatnonzero(self._on_road[: self._first_stalled])]
+            self.road.vehicles = [
+                self._hv[r] for r in np.flatnonzero(self._on_road[: self._first_stalled])
+            ]
             self.road.index()
 
     # ------------------------------------------------------------------ one tick
@@ -326,7 +345,9 @@ class MicroTraffic(BackgroundPopulation):
         self._measure_speeds(moving)
         return entered[:c].copy()
 
-    def _junctions(self, moving: list, cnt: np.ndarray, entered: np.ndarray, at_end: np.ndarray) -> None:
+    def _junctions(
+        self, moving: list, cnt: np.ndarray, entered: np.ndarray, at_end: np.ndarray
+    ) -> None:
         """Vehicles past the end of their edge enter the next one, or stop at its end."""
         length = self._len
         over = [v for v in moving if v.s >= length[v.edge]]
@@ -385,8 +406,12 @@ class MicroTraffic(BackgroundPopulation):
             return
         k, gap = self._entry_lane(target, 0.0)
         if gap < self.jam_spacing_m[target] or self.count()[target] >= self.capacity[target]:
-            blockers = [v for kk in range(int(self.open_lanes[target])) for v in self.road.lane_vehicles(target, kk)
-                        if v.row >= self.n_cavs]
+            blockers = [
+                v
+                for kk in range(int(self.open_lanes[target]))
+                for v in self.road.lane_vehicles(target, kk)
+                if v.row >= self.n_cavs
+            ]
             if not blockers:
                 return
             self._relocate(min(blockers, key=lambda v: v.s).row)

@@ -59,10 +59,17 @@ class GraphRoad(Road):
             row, keys = [], []
             for i in range(n):
                 start = a[e] - (i + 0.5) * LANE_WIDTH_M * left
-                lines = (LineType.STRIPED if i > 0 else LineType.CONTINUOUS,
-                         LineType.STRIPED if i < n - 1 else LineType.CONTINUOUS)
-                lane = StraightLane(start, start + d * net.length_m[e], width=LANE_WIDTH_M, line_types=lines,
-                                    speed_limit=float(net.speed_mps[e]))
+                lines = (
+                    LineType.STRIPED if i > 0 else LineType.CONTINUOUS,
+                    LineType.STRIPED if i < n - 1 else LineType.CONTINUOUS,
+                )
+                lane = StraightLane(
+                    start,
+                    start + d * net.length_m[e],
+                    width=LANE_WIDTH_M,
+                    line_types=lines,
+                    speed_limit=float(net.speed_mps[e]),
+                )
                 network.add_lane(u, v, lane)
                 row.append(lane)
                 keys.append((u, v, i))
@@ -71,7 +78,9 @@ class GraphRoad(Road):
         super().__init__(network=network, vehicles=[], np_random=np.random.RandomState(seed))
         self.length_m = net.length_m.tolist()  # (E,) [m] python floats: read per vehicle step
         self.n_lanes = [len(r) for r in self.lanes]
-        self._lists: dict[tuple[int, int], list[GraphVehicle]] = {}  # (edge, lane) -> vehicles, rear first
+        self._lists: dict[
+            tuple[int, int], list[GraphVehicle]
+        ] = {}  # (edge, lane) -> vehicles, rear first
         self._s: dict[tuple[int, int], list[float]] = {}  # (edge, lane) -> their positions [m]
 
     # ------------------------------------------------------------------ neighbours
@@ -149,11 +158,26 @@ class GraphVehicle(IDMVehicle):
 
     TARGET_SPEED_MPS = 70.0  # [m/s] above every speed limit: the lane's limit is the desired speed
 
-    def __init__(self, road: GraphRoad, row: int, edge: int, lane_no: int, s_m: float, speed_mps: float,
-                 jam_spacing_m: float, lane_changes: bool) -> None:
+    def __init__(
+        self,
+        road: GraphRoad,
+        row: int,
+        edge: int,
+        lane_no: int,
+        s_m: float,
+        speed_mps: float,
+        jam_spacing_m: float,
+        lane_changes: bool,
+    ) -> None:
         lane = road.lanes[edge][lane_no]
-        super().__init__(None, lane.position(s_m, 0.0), heading=lane.heading, speed=speed_mps,
-                         target_speed=self.TARGET_SPEED_MPS, enable_lane_change=lane_changes)
+        super().__init__(
+            None,
+            lane.position(s_m, 0.0),
+            heading=lane.heading,
+            speed=speed_mps,
+            target_speed=self.TARGET_SPEED_MPS,
+            enable_lane_change=lane_changes,
+        )
         self.road = road
         self.row = row
         self.DISTANCE_WANTED = jam_spacing_m  # IDM jam distance (centre to centre): the map's k_max
@@ -202,7 +226,9 @@ class GraphVehicle(IDMVehicle):
         acc = self.acceleration(ego_vehicle=self, front_vehicle=front, rear_vehicle=rear)
         if self.lane_index != self.target_lane_index:
             front, rear = self.road.neighbour_vehicles(self, self.target_lane_index)
-            acc = min(acc, self.acceleration(ego_vehicle=self, front_vehicle=front, rear_vehicle=rear))
+            acc = min(
+                acc, self.acceleration(ego_vehicle=self, front_vehicle=front, rear_vehicle=rear)
+            )
         self.action = {"steering": steering, "acceleration": _clip(acc, self.ACC_MAX)}
 
     def steering_control(self, target_lane_index) -> float:
@@ -214,7 +240,9 @@ class GraphVehicle(IDMVehicle):
         heading_command = math.asin(_clip(lateral_speed_command / utils.not_zero(self.speed), 1.0))
         heading_ref = future_heading + _clip(heading_command, math.pi / 4)
         heading_rate_command = self.KP_HEADING * utils.wrap_to_pi(heading_ref - self.heading)
-        slip_angle = math.asin(_clip(self.LENGTH / 2 / utils.not_zero(self.speed) * heading_rate_command, 1.0))
+        slip_angle = math.asin(
+            _clip(self.LENGTH / 2 / utils.not_zero(self.speed) * heading_rate_command, 1.0)
+        )
         return float(_clip(math.atan(2 * math.tan(slip_angle)), self.MAX_STEERING_ANGLE))
 
     def step(self, dt: float) -> None:
@@ -235,8 +263,10 @@ class GraphVehicle(IDMVehicle):
         if self.lane_index != self.target_lane_index:
             if self.lane_index[:2] == self.target_lane_index[:2]:
                 for v in self.road.edge_vehicles(self.edge):
-                    if v is not self and v.lane_index != self.target_lane_index and (
-                        v.target_lane_index == self.target_lane_index
+                    if (
+                        v is not self
+                        and v.lane_index != self.target_lane_index
+                        and (v.target_lane_index == self.target_lane_index)
                     ):
                         d = v.s - self.s
                         if 0 < d < self.desired_gap(self, v):

@@ -49,7 +49,9 @@ class RoadNetwork:
     reverse_edge: np.ndarray = field(init=False)  # (E,) index of (dst, src), or -1
     capacity: np.ndarray = field(init=False)  # (E,) int: max vehicles held, >= 1
     t_free_s: np.ndarray = field(init=False)  # (E,) [s] l / v_free
-    slot_of_edge: np.ndarray = field(init=False)  # (E,) position of the edge among its source's exits
+    slot_of_edge: np.ndarray = field(
+        init=False
+    )  # (E,) position of the edge among its source's exits
 
     def __post_init__(self) -> None:
         n, e = self.num_nodes, len(self.edge_src)
@@ -108,10 +110,16 @@ class RoadNetwork:
                     return self._node_index[cand]
             except TypeError:  # unhashable (a list, a dict): no node label
                 continue
-        if isinstance(label, str) and label.lstrip("-").isdigit() and int(label) in self._node_index:
+        if (
+            isinstance(label, str)
+            and label.lstrip("-").isdigit()
+            and int(label) in self._node_index
+        ):
             return self._node_index[int(label)]
         sample = ", ".join(map(str, self.node_ids[:8]))
-        raise NetworkError(f"unknown node '{label}' in network '{self.name}' (nodes: {sample}, ...)")
+        raise NetworkError(
+            f"unknown node '{label}' in network '{self.name}' (nodes: {sample}, ...)"
+        )
 
     def edge_index(self, u: Any, v: Any) -> int:
         """Index of the edge from node label ``u`` to node label ``v``."""
@@ -136,7 +144,11 @@ class RoadNetwork:
             order = np.lexsort((self.edge_src, self.edge_dst))
             indptr = np.searchsorted(self.edge_dst[order], np.arange(n + 1))
             csr = sp.csr_matrix(
-                (self.t_free_s[order].copy(), self.edge_src[order].astype(np.int32), indptr.astype(np.int32)),
+                (
+                    self.t_free_s[order].copy(),
+                    self.edge_src[order].astype(np.int32),
+                    indptr.astype(np.int32),
+                ),
                 shape=(n, n),
             )
             self._reverse_csr, self._reverse_perm = csr, order
@@ -164,8 +176,14 @@ class RoadNetwork:
         for e in range(self.num_edges):
             u, v = self.edge_label(e)
             g.add_edge(
-                u, v, length=float(self.length_m[e]), speed_mps=float(self.speed_mps[e]),
-                lanes=int(self.lanes[e]), k_max_vpm=float(self.k_max_vpm[e]), weight=float(w[e]), index=e,
+                u,
+                v,
+                length=float(self.length_m[e]),
+                speed_mps=float(self.speed_mps[e]),
+                lanes=int(self.lanes[e]),
+                k_max_vpm=float(self.k_max_vpm[e]),
+                weight=float(w[e]),
+                index=e,
             )
         return g
 
@@ -200,13 +218,17 @@ def from_networkx(
             try:
                 val = float(data[key])
             except (TypeError, ValueError):
-                raise NetworkError(f"node '{node}' has a non-numeric '{key}': {data[key]!r}") from None
+                raise NetworkError(
+                    f"node '{node}' has a non-numeric '{key}': {data[key]!r}"
+                ) from None
             if not math.isfinite(val):
                 raise NetworkError(f"node '{node}' has a non-finite '{key}': {data[key]!r}")
 
     best: dict[tuple, dict] = {}
     self_loops = 0
-    unreadable: dict[str, list] = {}  # attribute -> (u, v, value, what was used instead) of messy edges
+    unreadable: dict[
+        str, list
+    ] = {}  # attribute -> (u, v, value, what was used instead) of messy edges
     for u, v, data in g.edges(data=True):
         if u == v:
             self_loops += 1
@@ -219,7 +241,8 @@ def from_networkx(
         more = f" (and {len(cases) - 1} more edge(s))" if len(cases) > 1 else ""
         warnings.warn(
             f"network '{name}': edge ({u!r}, {v!r}) has an unusable '{attr}' {value!r}{more}; {used}",
-            UserWarning, stacklevel=2,
+            UserWarning,
+            stacklevel=2,
         )
     if self_loops:
         warnings.warn(f"network '{name}': dropped {self_loops} self-loop edge(s)", stacklevel=2)
@@ -243,7 +266,9 @@ def from_networkx(
         )
         dg = dg.subgraph(comps[0]).copy()
         if dg.number_of_edges() == 0:
-            raise NetworkError(f"network '{name}': the largest strongly connected component has no edges")
+            raise NetworkError(
+                f"network '{name}': the largest strongly connected component has no edges"
+            )
 
     labels = list(dg.nodes())
     index = {label: i for i, label in enumerate(labels)}
@@ -296,8 +321,15 @@ def _given(value: Any) -> bool:
     return value is not None and str(value).strip().strip("[]").strip() != ""
 
 
-def _edge_attrs(u, v, data: dict, default_lanes: int, default_speed: float, k_max: float,
-                unreadable: dict[str, list] | None = None) -> dict:
+def _edge_attrs(
+    u,
+    v,
+    data: dict,
+    default_lanes: int,
+    default_speed: float,
+    k_max: float,
+    unreadable: dict[str, list] | None = None,
+) -> dict:
     """One edge's attributes. Missing speeds, lanes and jam densities take the defaults;
     present but unusable ones (``speed_kph="fast"``, ``lanes="many"``, ``lanes="0"``) do too,
     and are listed in ``unreadable`` (attribute -> edges) for one warning per attribute."""
@@ -314,7 +346,9 @@ def _edge_attrs(u, v, data: dict, default_lanes: int, default_speed: float, k_ma
             continue
         num = _first_number(raw)
         if num is None:
-            bad.setdefault(attr, []).append((u, v, raw, "the next speed attribute or the default speed is used"))
+            bad.setdefault(attr, []).append(
+                (u, v, raw, "the next speed attribute or the default speed is used")
+            )
             continue
         speed = num * scale
         break
@@ -325,7 +359,9 @@ def _edge_attrs(u, v, data: dict, default_lanes: int, default_speed: float, k_ma
     lanes = _first_number(raw)
     if lanes is None or not math.isfinite(lanes) or round(lanes) < 1:
         if _given(raw):
-            bad.setdefault("lanes", []).append((u, v, raw, f"network.default_lanes ({default_lanes}) is used"))
+            bad.setdefault("lanes", []).append(
+                (u, v, raw, f"network.default_lanes ({default_lanes}) is used")
+            )
         lanes = float(default_lanes)
     else:
         lanes = float(round(lanes))
@@ -336,13 +372,20 @@ def _edge_attrs(u, v, data: dict, default_lanes: int, default_speed: float, k_ma
     kmax = k_max if kmax is None else kmax
     if not math.isfinite(kmax) or kmax <= 0:
         raise NetworkError(f"edge ({u!r}, {v!r}) has k_max_vpm {kmax}; it must be > 0")
-    return {"length": float(length), "speed_mps": float(speed), "lanes": lanes, "k_max_vpm": float(kmax)}
+    return {
+        "length": float(length),
+        "speed_mps": float(speed),
+        "lanes": lanes,
+        "k_max_vpm": float(kmax),
+    }
 
 
 # ---------------------------------------------------------------------- generators
 
 
-def grid_graph(rows: int, cols: int, block_m: float, lanes: int, speed_mps: float, two_way: bool) -> nx.DiGraph:
+def grid_graph(
+    rows: int, cols: int, block_m: float, lanes: int, speed_mps: float, two_way: bool
+) -> nx.DiGraph:
     """A Manhattan grid; one-way streets alternate direction by row and by column."""
     g = nx.DiGraph(name=f"grid_{rows}x{cols}")
     for r in range(rows):
@@ -367,8 +410,10 @@ def grid_graph(rows: int, cols: int, block_m: float, lanes: int, speed_mps: floa
     if not two_way:
         # alternating one-way streets leave the outer ring broken at some corners; close it
         ring = (
-            [(0, c) for c in range(cols)] + [(r, cols - 1) for r in range(1, rows)]
-            + [(rows - 1, c) for c in range(cols - 2, -1, -1)] + [(r, 0) for r in range(rows - 2, 0, -1)]
+            [(0, c) for c in range(cols)]
+            + [(r, cols - 1) for r in range(1, rows)]
+            + [(rows - 1, c) for c in range(cols - 2, -1, -1)]
+            + [(r, 0) for r in range(rows - 2, 0, -1)]
         )
         for (r1, c1), (r2, c2) in zip(ring, ring[1:] + ring[:1]):
             a, b = r1 * cols + c1, r2 * cols + c2
@@ -385,19 +430,38 @@ def grid_graph(rows: int, cols: int, block_m: float, lanes: int, speed_mps: floa
 # drives on it sees it.
 _CAMPUS_NODES: dict[str, tuple[float, float]] = {
     # west campus (pickup area)
-    "W00": (-200, -100), "W01": (-100, -100), "W02": (0, -100),
-    "W10": (-200, 0), "W11": (-100, 0), "W12": (0, 0),
-    "W20": (-200, 100), "W21": (-100, 100), "W22": (0, 100),
+    "W00": (-200, -100),
+    "W01": (-100, -100),
+    "W02": (0, -100),
+    "W10": (-200, 0),
+    "W11": (-100, 0),
+    "W12": (0, 0),
+    "W20": (-200, 100),
+    "W21": (-100, 100),
+    "W22": (0, 100),
     # main road
-    "M1": (160, 0), "M2": (300, -10), "M3": (440, 0), "M4": (580, 10),
+    "M1": (160, 0),
+    "M2": (300, -10),
+    "M3": (440, 0),
+    "M4": (580, 10),
     # east campus (drop-off area)
-    "E00": (740, -100), "E01": (840, -100), "E02": (940, -100),
-    "E10": (740, 0), "E11": (840, 0), "E12": (940, 0),
-    "E20": (740, 100), "E21": (840, 100), "E22": (940, 100),
+    "E00": (740, -100),
+    "E01": (840, -100),
+    "E02": (940, -100),
+    "E10": (740, 0),
+    "E11": (840, 0),
+    "E12": (940, 0),
+    "E20": (740, 100),
+    "E21": (840, 100),
+    "E22": (940, 100),
     # northern alternative
-    "N1": (60, 310), "N2": (220, 380), "N3": (440, 390), "N4": (640, 320),
+    "N1": (60, 310),
+    "N2": (220, 380),
+    "N3": (440, 390),
+    "N4": (640, 320),
     # side streets: a car park south of the main road (a dead end), the library north
-    "P1": (300, -150), "L1": (340, 490),
+    "P1": (300, -150),
+    "L1": (340, 490),
 }
 _CAMPUS_STREETS: list[tuple[list[str], int, float]] = [
     # (chain of nodes, lanes, free speed [m/s]); every street is two-way
@@ -405,10 +469,18 @@ _CAMPUS_STREETS: list[tuple[list[str], int, float]] = [
     (["W22", "N1", "N2", "N3", "N4", "E20"], 1, 13.9),
     (["M2", "P1"], 1, 5.6),
     (["N2", "L1", "N3"], 1, 8.3),
-    (["W00", "W01", "W02"], 1, 8.3), (["W10", "W11", "W12"], 1, 8.3), (["W20", "W21", "W22"], 1, 8.3),
-    (["W00", "W10", "W20"], 1, 8.3), (["W01", "W11", "W21"], 1, 8.3), (["W02", "W12", "W22"], 1, 8.3),
-    (["E00", "E01", "E02"], 1, 8.3), (["E10", "E11", "E12"], 1, 8.3), (["E20", "E21", "E22"], 1, 8.3),
-    (["E00", "E10", "E20"], 1, 8.3), (["E01", "E11", "E21"], 1, 8.3), (["E02", "E12", "E22"], 1, 8.3),
+    (["W00", "W01", "W02"], 1, 8.3),
+    (["W10", "W11", "W12"], 1, 8.3),
+    (["W20", "W21", "W22"], 1, 8.3),
+    (["W00", "W10", "W20"], 1, 8.3),
+    (["W01", "W11", "W21"], 1, 8.3),
+    (["W02", "W12", "W22"], 1, 8.3),
+    (["E00", "E01", "E02"], 1, 8.3),
+    (["E10", "E11", "E12"], 1, 8.3),
+    (["E20", "E21", "E22"], 1, 8.3),
+    (["E00", "E10", "E20"], 1, 8.3),
+    (["E01", "E11", "E21"], 1, 8.3),
+    (["E02", "E12", "E22"], 1, 8.3),
 ]
 CAMPUS_PICKUP_NODES = ("W00", "W01", "W10", "W11", "W20", "W21")
 CAMPUS_DROPOFF_NODES = ("E01", "E02", "E11", "E12", "E21", "E22")
@@ -429,7 +501,9 @@ def campus_graph() -> nx.DiGraph:
     return g
 
 
-def planar_graph(n_nodes: int, area_m: float, max_degree: int, lanes: int, speed_mps: float, map_seed: int) -> nx.DiGraph:
+def planar_graph(
+    n_nodes: int, area_m: float, max_degree: int, lanes: int, speed_mps: float, map_seed: int
+) -> nx.DiGraph:
     """A random planar city: a Delaunay triangulation of random points, thinned to
     ``max_degree`` streets per intersection by removing the longest streets that keep it connected."""
     from scipy.spatial import Delaunay
@@ -439,8 +513,13 @@ def planar_graph(n_nodes: int, area_m: float, max_degree: int, lanes: int, speed
     side = int(math.ceil(math.sqrt(n_nodes)))
     cells = rng.permutation(side * side)[:n_nodes]
     cell = area_m / side
-    xy = np.stack([(cells % side + rng.uniform(0.2, 0.8, n_nodes)) * cell,
-                   (cells // side + rng.uniform(0.2, 0.8, n_nodes)) * cell], axis=1)
+    xy = np.stack(
+        [
+            (cells % side + rng.uniform(0.2, 0.8, n_nodes)) * cell,
+            (cells // side + rng.uniform(0.2, 0.8, n_nodes)) * cell,
+        ],
+        axis=1,
+    )
     tri = Delaunay(xy)
     und = nx.Graph()
     und.add_nodes_from(range(n_nodes))
@@ -466,8 +545,11 @@ def planar_graph(n_nodes: int, area_m: float, max_degree: int, lanes: int, speed
 def build_network(cfg: NetworkConfig, max_out_degree: int | None = 6) -> RoadNetwork:
     """Build the network a config names; ``max_out_degree`` is the env's ``max_slots``."""
     common = dict(
-        k_max_vpm=cfg.k_max_vpm, default_lanes=cfg.default_lanes, default_speed_mps=cfg.default_speed_mps,
-        disconnected=cfg.disconnected, max_out_degree=max_out_degree,
+        k_max_vpm=cfg.k_max_vpm,
+        default_lanes=cfg.default_lanes,
+        default_speed_mps=cfg.default_speed_mps,
+        disconnected=cfg.disconnected,
+        max_out_degree=max_out_degree,
     )
     if cfg.source == "campus":
         return from_networkx(campus_graph(), name="campus", **common)
@@ -485,4 +567,6 @@ def build_network(cfg: NetworkConfig, max_out_degree: int | None = 6) -> RoadNet
         from carshare_env.core.graphml import load_graphml
 
         return load_graphml(cfg.graphml_path, **common)
-    raise NetworkError(f"unknown network.source '{cfg.source}'")  # pragma: no cover - config rejects it
+    raise NetworkError(
+        f"unknown network.source '{cfg.source}'"
+    )  # pragma: no cover - config rejects it

@@ -27,14 +27,26 @@ class RequestBook:
     """Every request of the episode, as growable numpy columns."""
 
     COLUMNS = (
-        "request_id", "pickup_node", "dropoff_node", "request_s", "earliest_s", "max_wait_s", "status",
-        "cav", "assign_s", "pickup_s", "dropoff_s", "dropped_s",
+        "request_id",
+        "pickup_node",
+        "dropoff_node",
+        "request_s",
+        "earliest_s",
+        "max_wait_s",
+        "status",
+        "cav",
+        "assign_s",
+        "pickup_s",
+        "dropoff_s",
+        "dropped_s",
     )
     _INT = ("request_id", "pickup_node", "dropoff_node", "status", "cav")
 
     def __init__(self, capacity: int = 64) -> None:
         self.n = 0
-        self._cols = {c: np.zeros(capacity, np.int64 if c in self._INT else np.float64) for c in self.COLUMNS}
+        self._cols = {
+            c: np.zeros(capacity, np.int64 if c in self._INT else np.float64) for c in self.COLUMNS
+        }
 
     def __len__(self) -> int:
         return self.n
@@ -45,8 +57,14 @@ class RequestBook:
             return cols[name][: self.__dict__["n"]]
         raise AttributeError(name)
 
-    def add(self, pickup: np.ndarray, dropoff: np.ndarray, request_s: float, earliest_s: np.ndarray,
-            max_wait_s: float) -> np.ndarray:
+    def add(
+        self,
+        pickup: np.ndarray,
+        dropoff: np.ndarray,
+        request_s: float,
+        earliest_s: np.ndarray,
+        max_wait_s: float,
+    ) -> np.ndarray:
         k = len(pickup)
         if self.n + k > len(self._cols["status"]):
             grow = max(2 * len(self._cols["status"]), self.n + k)
@@ -58,7 +76,11 @@ class RequestBook:
         cols = self._cols
         cols["request_id"][ids] = ids
         cols["pickup_node"][ids], cols["dropoff_node"][ids] = pickup, dropoff
-        cols["request_s"][ids], cols["earliest_s"][ids], cols["max_wait_s"][ids] = request_s, earliest_s, max_wait_s
+        cols["request_s"][ids], cols["earliest_s"][ids], cols["max_wait_s"][ids] = (
+            request_s,
+            earliest_s,
+            max_wait_s,
+        )
         cols["status"][ids], cols["cav"][ids] = WAITING, -1
         for c in ("assign_s", "pickup_s", "dropoff_s", "dropped_s"):
             cols[c][ids] = np.nan
@@ -106,9 +128,13 @@ class PoissonRequests:
         else:
             self.origins, w = _node_set(net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes")
             self.rate_per_s = cfg.rate_per_min / 60.0 * w
-        self.dests, self.d_w = _node_set(net, cfg.dropoff_nodes, cfg.dropoff_weights, "dropoff_nodes")
+        self.dests, self.d_w = _node_set(
+            net, cfg.dropoff_nodes, cfg.dropoff_weights, "dropoff_nodes"
+        )
         if len(np.union1d(self.origins, self.dests)) < 2:
-            raise ConfigError("demand: on_demand needs at least two distinct nodes among origins and drop-offs")
+            raise ConfigError(
+                "demand: on_demand needs at least two distinct nodes among origins and drop-offs"
+            )
         self.multiplier = np.array([cfg.rate_profile.get(name, 1.0) for name in phase_names])
         self.rng = np.random.default_rng(0)
 

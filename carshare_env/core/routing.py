@@ -27,10 +27,16 @@ class Router:
         every = np.arange(net.num_edges)
         self.legal_by_edge = self.legal_exits(net.edge_dst[every], every)
         # (E, S) head node of each of those exits (-1 padded)
-        self.legal_heads_by_edge = np.where(self.legal_by_edge >= 0, net.edge_dst[self.legal_by_edge], -1)
+        self.legal_heads_by_edge = np.where(
+            self.legal_by_edge >= 0, net.edge_dst[self.legal_by_edge], -1
+        )
 
     def costs_to(
-        self, targets: np.ndarray, weights: np.ndarray, limit: float = np.inf, need: list | None = None,
+        self,
+        targets: np.ndarray,
+        weights: np.ndarray,
+        limit: float = np.inf,
+        need: list | None = None,
     ) -> np.ndarray:
         """(len(targets), N): cost [s] from every node to each target under ``weights`` (E,).
 
@@ -40,7 +46,9 @@ class Router:
         targets = np.atleast_1d(np.asarray(targets, dtype=np.int64))
         n = self.net.num_nodes
         if len(targets) and (targets.min() < 0 or targets.max() >= n):
-            raise ValueError(f"route targets must be node indices in [0, {n}), got {targets.tolist()}")
+            raise ValueError(
+                f"route targets must be node indices in [0, {n}), got {targets.tolist()}"
+            )
         if need is not None and any(len(x) and (np.min(x) < 0 or np.max(x) >= n) for x in need):
             raise ValueError(f"needed nodes must be node indices in [0, {n})")
         if kernels.ENABLED and limit == np.inf:
@@ -51,9 +59,19 @@ class Router:
             else:
                 sizes = [len(x) for x in need]
                 ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-                flat = np.concatenate(need).astype(np.int64) if sum(sizes) else np.zeros(0, np.int64)
+                flat = (
+                    np.concatenate(need).astype(np.int64) if sum(sizes) else np.zeros(0, np.int64)
+                )
             kernels.dijkstra(
-                self._indptr, self._indices, self._perm, weights, targets, self.net.num_nodes, out, ptr, flat,
+                self._indptr,
+                self._indices,
+                self._perm,
+                weights,
+                targets,
+                self.net.num_nodes,
+                out,
+                ptr,
+                flat,
             )
             return out
         self._csr.data[:] = weights[self._perm]
@@ -69,7 +87,11 @@ class Router:
         return np.where(valid & (~uturn | only), ex, -1)
 
     def slot_costs(
-        self, nodes: np.ndarray, in_edges: np.ndarray, targets: np.ndarray, weights: np.ndarray,
+        self,
+        nodes: np.ndarray,
+        in_edges: np.ndarray,
+        targets: np.ndarray,
+        weights: np.ndarray,
         dist: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Cost-to-target via each legal exit slot: (m, S) costs (inf where illegal) and exits."""

@@ -47,14 +47,21 @@ class Service:
         self.next_dispatch_s = 0.0
 
     # ------------------------------------------------------------------ booking
-    def book_ride(self, pickup: Any, dropoff: Any, earliest_s: float | None = None,
-                  max_wait_s: float | None = None) -> int:
+    def book_ride(
+        self,
+        pickup: Any,
+        dropoff: Any,
+        earliest_s: float | None = None,
+        max_wait_s: float | None = None,
+    ) -> int:
         """Book a ride (node labels); returns the request id. Raises :class:`BookingError`:
         an unknown node, pickup equal to drop-off, a time that is not a number, in the past or
         at or after the episode's end, or a booking into an episode that has ended."""
         sim = self.sim
         if sim.done:
-            raise BookingError(f"booking: the episode has ended (t = {sim.t:g} s = horizon_s); call reset() first")
+            raise BookingError(
+                f"booking: the episode has ended (t = {sim.t:g} s = horizon_s); call reset() first"
+            )
         try:
             p, d = sim.net.node_index(pickup), sim.net.node_index(dropoff)
         except ConfigError as exc:
@@ -63,14 +70,20 @@ class Service:
             raise BookingError(f"booking: pickup and drop-off are the same node '{pickup}'")
         earliest = sim.t if earliest_s is None else _seconds("earliest_s", earliest_s)
         if earliest < sim.t - 1e-9:
-            raise BookingError(f"booking: earliest_s = {earliest_s!r} is in the past (now t = {sim.t:g} s)")
+            raise BookingError(
+                f"booking: earliest_s = {earliest_s!r} is in the past (now t = {sim.t:g} s)"
+            )
         if earliest >= sim.horizon_s - 1e-9:
-            raise BookingError(f"booking: earliest_s = {earliest_s!r} is at or after the episode's end"
-                               f" (horizon_s = {sim.horizon_s:g} s); nobody could pick it up")
+            raise BookingError(
+                f"booking: earliest_s = {earliest_s!r} is at or after the episode's end"
+                f" (horizon_s = {sim.horizon_s:g} s); nobody could pick it up"
+            )
         wait = self.cfg.max_wait_s if max_wait_s is None else _seconds("max_wait_s", max_wait_s)
         if wait <= 0:
             raise BookingError(f"booking: max_wait_s must be > 0, got {max_wait_s!r}")
-        return int(self.book.add(np.array([p]), np.array([d]), sim.t, np.array([earliest]), wait)[0])
+        return int(
+            self.book.add(np.array([p]), np.array([d]), sim.t, np.array([earliest]), wait)[0]
+        )
 
     def table(self) -> dict[str, np.ndarray]:
         """Every request of the episode, one row each, with node labels (see :meth:`RequestBook.table`)."""
@@ -85,7 +98,9 @@ class Service:
             book.add(pickups, drops, t, np.full(len(pickups), t), self.cfg.max_wait_s)
         if len(book):
             st = book.status
-            late = np.flatnonzero(((st == WAITING) | (st == ASSIGNED)) & (t > book.earliest_s + book.max_wait_s))
+            late = np.flatnonzero(
+                ((st == WAITING) | (st == ASSIGNED)) & (t > book.earliest_s + book.max_wait_s)
+            )
             if len(late):
                 for cav in book.cav[late][book.status[late] == ASSIGNED]:
                     self._release(int(cav))
@@ -194,8 +209,12 @@ class Service:
 
 def _seconds(name: str, value: Any) -> float:
     """A finite time [s] given to the booking API (ints, floats, numpy numbers; not bools or strings)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise BookingError(f"booking: {name} must be a number of seconds, got {type(value).__name__} {value!r}")
+    if isinstance(value, (bool, np.bool_)) or not isinstance(
+        value, (int, float, np.integer, np.floating)
+    ):
+        raise BookingError(
+            f"booking: {name} must be a number of seconds, got {type(value).__name__} {value!r}"
+        )
     if not np.isfinite(value):
         raise BookingError(f"booking: {name} must be finite, got {value!r}")
     return float(value)

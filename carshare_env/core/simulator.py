@@ -42,7 +42,9 @@ from carshare_env.core.traffic import Traffic
 from carshare_env.core.twin import DigitalTwin
 
 SUBSYSTEMS = ("traffic", "demand", "sensing", "fleet")
-EARLY_STOP_MIN_NODES = 1000  # maps from this size stop route searches once the needed nodes are settled
+EARLY_STOP_MIN_NODES = (
+    1000  # maps from this size stop route searches once the needed nodes are settled
+)
 
 
 @dataclass
@@ -58,7 +60,9 @@ class Metrics:
 
     @classmethod
     def empty(cls, n: int) -> Metrics:
-        return cls(np.zeros(n), np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros(n, np.int64))
+        return cls(
+            np.zeros(n), np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros(n, np.int64)
+        )
 
     def reserve(self, k: int) -> None:
         """Room for ``k`` more records."""
@@ -77,8 +81,11 @@ class Metrics:
     def as_dict(self) -> dict[str, np.ndarray]:
         n = self.n
         return {
-            "time_s": self.time_s[:n], "phase": self.phase[:n], "mean_aoi_s": self.mean_aoi_s[:n],
-            "twin_error": self.twin_error[:n], "tasks_completed": self.tasks_completed[:n],
+            "time_s": self.time_s[:n],
+            "phase": self.phase[:n],
+            "mean_aoi_s": self.mean_aoi_s[:n],
+            "twin_error": self.twin_error[:n],
+            "tasks_completed": self.tasks_completed[:n],
         }
 
 
@@ -90,12 +97,18 @@ class Simulator:
     """
 
     def __init__(
-        self, config: CarShareConfig | str | None = None, network: RoadNetwork | None = None,
-        controlled_phases: tuple[int, ...] = (), controlled_cavs: np.ndarray | None = None,
+        self,
+        config: CarShareConfig | str | None = None,
+        network: RoadNetwork | None = None,
+        controlled_phases: tuple[int, ...] = (),
+        controlled_cavs: np.ndarray | None = None,
     ) -> None:
         # a config object is validated again: one changed by model_copy(update=...) is not trusted
-        cfg = validated(config) if isinstance(config, CarShareConfig) else load_config(
-            "paper_campus" if config is None else config)
+        cfg = (
+            validated(config)
+            if isinstance(config, CarShareConfig)
+            else load_config("paper_campus" if config is None else config)
+        )
         self.cfg = cfg
         self.net = network if network is not None else build_network(cfg.network, cfg.env.max_slots)
         limits.check_limits(cfg, self.net)
@@ -106,14 +119,20 @@ class Simulator:
         self._controlled_phase = np.isin(np.arange(4), self.controlled_phases)  # (phases,) lookup
         # (C,) bool: whose decisions an external controller takes (default: every CAV)
         self.controlled_cavs = (
-            np.ones(cfg.fleet.n_cavs, bool) if controlled_cavs is None else np.asarray(controlled_cavs, bool)
+            np.ones(cfg.fleet.n_cavs, bool)
+            if controlled_cavs is None
+            else np.asarray(controlled_cavs, bool)
         )
         self.router = Router(self.net)
         self.traffic = make_traffic(cfg.traffic, self.net, self.n_cavs)
-        self._meso = type(self.traffic) is Traffic  # the compiled loops know the mesoscopic model only
+        self._meso = (
+            type(self.traffic) is Traffic
+        )  # the compiled loops know the mesoscopic model only
         self.twin = DigitalTwin(cfg.sensing, self.net, cfg.traffic.v_min_mps)
         # disruptions drawn per episode (config 'disruptions'): schedule entries the traffic reads
-        self.disruptions = Disruptions(cfg, self.net, self.traffic.schedule.static_breakpoints, self.twin.rsu_covered)
+        self.disruptions = Disruptions(
+            cfg, self.net, self.traffic.schedule.static_breakpoints, self.twin.rsu_covered
+        )
         self.traffic.schedule.attach_drawn(self.disruptions)
         self._outages = self.disruptions.max_outages > 0
         self.tasks_source = make_task_source(cfg.demand, self.net)
@@ -126,22 +145,30 @@ class Simulator:
         exact_clock = dt == 2.0 ** round(np.log2(dt))
         self._auto_beta = beta if exact_clock and cfg.demand.idle_policy != "aoi_patrol" else -1.0
         n_tab = int(np.ceil((self.horizon_s + cfg.traffic.warmup_s) / dt)) + 2
-        self._exp_table = np.exp(-beta * (np.arange(n_tab) * dt)) if self._auto_beta >= 0 else np.ones(1)
+        self._exp_table = (
+            np.exp(-beta * (np.arange(n_tab) * dt)) if self._auto_beta >= 0 else np.ones(1)
+        )
         self.service = Service(self) if cfg.demand.mode == "on_demand" else None
         self._start_nodes = None
         if cfg.fleet.start_nodes is not None:
             try:
-                self._start_nodes = np.array([self.net.node_index(x) for x in cfg.fleet.start_nodes])
+                self._start_nodes = np.array(
+                    [self.net.node_index(x) for x in cfg.fleet.start_nodes]
+                )
             except ConfigError as exc:
                 raise ConfigError(f"fleet.start_nodes: {exc}") from None
         limits.check_fleet_fits(
-            cfg, self.net, self._start_nodes,
+            cfg,
+            self.net,
+            self._start_nodes,
             None if isinstance(self.tasks_source, ScriptedTrips) else self._start_pool(),
         )
         self._n_ticks = int(np.ceil(self.horizon_s / self.dt - 1e-9))
         self.t = 0.0
         self._route_cache: dict = {}
-        self.compiled_loop = True  # False: tick by tick in Python (same results; for probes of tick())
+        self.compiled_loop = (
+            True  # False: tick by tick in Python (same results; for probes of tick())
+        )
         self.reset(0)
 
     # ------------------------------------------------------------------ reset
@@ -161,7 +188,9 @@ class Simulator:
         self.tasks_source.reset(rngs["demand"])
         if self.service is not None:
             self.service.reset(rngs["demand"])
-        self.idle_next_decision_s = np.zeros(c)  # [s] an idle CAV waiting at a node decides again then
+        self.idle_next_decision_s = np.zeros(
+            c
+        )  # [s] an idle CAV waiting at a node decides again then
         self.idle_target = np.full(c, -1, np.int64)  # aoi_patrol: node an idle CAV drives to
         self.odometer_m = np.zeros(c)  # [m] distance driven this episode
         self.empty_m = np.zeros(c)  # [m] of it without a passenger (idle or to a pickup)
@@ -207,13 +236,24 @@ class Simulator:
                 # a node drawn again whose edges CAVs fill: the nearest pool node in index order with room
                 # (fits: check_fleet_fits bounds n_cavs by the pool's capacity)
                 pool = np.unique(self._start_pool())
-                ok = [v for v in pool if (cavs_in[net.in_edges[net.in_ptr[v]: net.in_ptr[v + 1]]]
-                                          < self.traffic.capacity[net.in_edges[net.in_ptr[v]: net.in_ptr[v + 1]]]).any()]
+                ok = [
+                    v
+                    for v in pool
+                    if (
+                        cavs_in[net.in_edges[net.in_ptr[v] : net.in_ptr[v + 1]]]
+                        < self.traffic.capacity[net.in_edges[net.in_ptr[v] : net.in_ptr[v + 1]]]
+                    ).any()
+                ]
                 node = ok[int(np.searchsorted(ok, node)) % len(ok)]
                 ins = net.in_edges[net.in_ptr[node] : net.in_ptr[node + 1]]
-            room = ins[(counts[ins] < self.traffic.capacity[ins]) & (cavs_in[ins] < self.traffic.capacity[ins])]
+            room = ins[
+                (counts[ins] < self.traffic.capacity[ins])
+                & (cavs_in[ins] < self.traffic.capacity[ins])
+            ]
             if not len(room):
-                room = ins[cavs_in[ins] < self.traffic.capacity[ins]]  # full of background: one gives way
+                room = ins[
+                    cavs_in[ins] < self.traffic.capacity[ins]
+                ]  # full of background: one gives way
                 room = room if len(room) else ins
             e = int(rng.choice(room if len(room) else ins))
             if counts[e] >= self.traffic.capacity[e]:
@@ -321,8 +361,13 @@ class Simulator:
                     f.set_phase(i, TO_DROPOFF, t)
                 elif ph == TO_DROPOFF and node == f.dropoff[i]:
                     self.task_log.add(
-                        int(i), int(f.pickup[i]), int(f.dropoff[i]), float(f.task_start_s[i]),
-                        float(f.task_pickup_s[i]), t, self.traffic.schedule.phase_index(t),
+                        int(i),
+                        int(f.pickup[i]),
+                        int(f.dropoff[i]),
+                        float(f.task_start_s[i]),
+                        float(f.task_pickup_s[i]),
+                        t,
+                        self.traffic.schedule.phase_index(t),
                     )
                     self.dropoffs_acc[i] += 1
                     self.cav_tasks[i] += 1
@@ -336,7 +381,9 @@ class Simulator:
                 else:
                     break
             f.pending[i] = f.phase[i] in (TO_PICKUP, TO_DROPOFF) or (
-                f.phase[i] == IDLE and self.service is not None and t >= self.idle_next_decision_s[i] - 1e-9
+                f.phase[i] == IDLE
+                and self.service is not None
+                and t >= self.idle_next_decision_s[i] - 1e-9
             )
         self._resolve_pending()
 
@@ -379,7 +426,9 @@ class Simulator:
             cache[key] = (self.twin.t_weighted(self.t, beta), {})
         return cache[key][0]
 
-    def cost_rows(self, beta: float, targets: np.ndarray, need: np.ndarray | None = None) -> np.ndarray:
+    def cost_rows(
+        self, beta: float, targets: np.ndarray, need: np.ndarray | None = None
+    ) -> np.ndarray:
         """(len(targets), N) cost [s] from every node to each target under β (cached per tick).
 
         With ``need`` ((len(targets), k) nodes, -1 padded), only the costs of row ``j``'s
@@ -387,7 +436,9 @@ class Simulator:
         stops once the needed nodes are settled). Rows are read-only (shared within the tick).
         """
         w = self.route_weights(beta)
-        rows = self._route_cache[(self.t, float(beta))][1]  # target -> (row, nodes it is exact on or None: all)
+        rows = self._route_cache[(self.t, float(beta))][
+            1
+        ]  # target -> (row, nodes it is exact on or None: all)
         targets = np.asarray(targets, dtype=np.int64).reshape(-1).tolist()
         if need is not None and (self.net.num_nodes < EARLY_STOP_MIN_NODES or not kernels.ENABLED):
             need = None  # small maps: a full search costs no more than the bookkeeping
@@ -408,7 +459,9 @@ class Simulator:
             exact = [wanted[g] for g in missing]
             full = any(x is None for x in exact)
             need_arg = None if full else [np.fromiter(x, np.int64, len(x)) for x in exact]
-            for g, x, row in zip(missing, exact, self.router.costs_to(np.array(missing, np.int64), w, need=need_arg)):
+            for g, x, row in zip(
+                missing, exact, self.router.costs_to(np.array(missing, np.int64), w, need=need_arg)
+            ):
                 row.flags.writeable = False  # shared by every caller of this tick
                 rows[g] = (row, None if full else x)
         if len(targets) == 1:
@@ -418,7 +471,9 @@ class Simulator:
             out[j] = rows[g][0]
         return out
 
-    def slot_costs(self, cavs: np.ndarray, beta: float, targets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def slot_costs(
+        self, cavs: np.ndarray, beta: float, targets: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(m, S) cost-to-target [s] via each legal exit slot (inf where illegal) and the exits."""
         cavs = np.asarray(cavs, dtype=np.int64)
         targets = self.fleet.target()[cavs] if targets is None else targets
@@ -441,7 +496,10 @@ class Simulator:
         targets = f.target()[cavs]
         if patrol.any():
             targets[patrol] = self._patrol_targets(cavs[patrol])
-        for b, mask in ((beta, (f.phase[cavs] == TO_PICKUP) | patrol), (0.0, f.phase[cavs] == TO_DROPOFF)):
+        for b, mask in (
+            (beta, (f.phase[cavs] == TO_PICKUP) | patrol),
+            (0.0, f.phase[cavs] == TO_DROPOFF),
+        ):
             if mask.any():
                 cost, ex = self.slot_costs(cavs[mask], b, targets[mask])
                 out[mask] = ex[np.arange(int(mask.sum())), np.argmin(cost, axis=1)]
@@ -461,7 +519,9 @@ class Simulator:
             stalest = np.flatnonzero(aoi >= aoi.max() - 1e-9)
             heads = np.unique(net.edge_dst[stalest])
             here_nodes = net.edge_dst[self.cav_edge[need]]
-            cost = self.cost_rows(self.cfg.routing.beta, heads, need=np.tile(here_nodes, (len(heads), 1)))[:, here_nodes]  # (H, m)
+            cost = self.cost_rows(
+                self.cfg.routing.beta, heads, need=np.tile(here_nodes, (len(heads), 1))
+            )[:, here_nodes]  # (H, m)
             cost[heads[:, None] == net.edge_dst[self.cav_edge[need]][None, :]] = np.inf
             self.idle_target[need] = heads[np.argmin(cost, axis=0)]
         return self.idle_target[cavs]
@@ -476,7 +536,9 @@ class Simulator:
         cavs = np.atleast_1d(np.asarray(cavs, dtype=np.int64))
         edges = np.atleast_1d(np.asarray(edges, dtype=np.int64))
         if len(cavs) and (cavs.min() < 0 or cavs.max() >= self.n_cavs):
-            raise ValueError(f"set_next_edges: CAV indices must be in [0, {self.n_cavs}), got {cavs.tolist()}")
+            raise ValueError(
+                f"set_next_edges: CAV indices must be in [0, {self.n_cavs}), got {cavs.tolist()}"
+            )
         if len(cavs) != len(edges):
             raise ValueError(f"set_next_edges: {len(cavs)} CAVs but {len(edges)} edges")
         if not check:
@@ -515,7 +577,9 @@ class Simulator:
         moved = np.where(entered, self.net.length_m[e0] - p0 + veh.pos_m[:c], veh.pos_m[:c] - p0)
         self.odometer_m += moved
         self.empty_m += np.where(empty, moved, 0.0)
-        self.idle_next_decision_s[entered & (f.phase == IDLE)] = 0.0  # a driving idle CAV decides at the next node
+        self.idle_next_decision_s[entered & (f.phase == IDLE)] = (
+            0.0  # a driving idle CAV decides at the next node
+        )
         self._ticks += 1
         self.t = self._ticks * self.dt  # no float drift over long episodes
         gain = self.twin.sense(self.t, self.sensor_counts(), self.cav_edge, self.cav_xy())
@@ -558,7 +622,11 @@ class Simulator:
         the mesoscopic backend, and no per-tick Python subsystem (on-demand service,
         detection misses or delays)."""
         return (
-            kernels.ENABLED and self.compiled_loop and self._meso and self.service is None and self.twin.compiled
+            kernels.ENABLED
+            and self.compiled_loop
+            and self._meso
+            and self.service is None
+            and self.twin.compiled
         )
 
     def route_inputs(self) -> tuple:
@@ -567,8 +635,18 @@ class Simulator:
         twin's k_hat and u', and the reversed graph (CSR index pointers, indices, edge order)."""
         net, tw, r = self.net, self.twin, self.router
         return (
-            r.legal_by_edge, r.legal_heads_by_edge, net.t_free_s, net.length_m, net.speed_mps, net.k_max_vpm,
-            tw.v_min_mps, tw.k_hat, tw.u_prime, r._indptr, r._indices, r._perm,
+            r.legal_by_edge,
+            r.legal_heads_by_edge,
+            net.t_free_s,
+            net.length_m,
+            net.speed_mps,
+            net.k_max_vpm,
+            tw.v_min_mps,
+            tw.k_hat,
+            tw.u_prime,
+            r._indptr,
+            r._indices,
+            r._perm,
         )
 
     def _advance(self, t0: float, max_after_s: float, stop_at_s: float) -> None:
@@ -580,15 +658,27 @@ class Simulator:
         if f.pending.any():  # undecided by the controller: the autopilot, compiled where it can
             rows = np.flatnonzero(f.pending)
             if self._auto_beta >= 0 and kernels.autopilot_in_loop(
-                rows, self.t, self.dt, self._auto_beta, self._exp_table, f.phase, f.pickup, f.dropoff,
-                tr.veh.edge, f.next_edge, self.idle_next_decision_s,
-                float(self.cfg.demand.idle_decision_interval_s), *self.route_inputs(),
+                rows,
+                self.t,
+                self.dt,
+                self._auto_beta,
+                self._exp_table,
+                f.phase,
+                f.pickup,
+                f.dropoff,
+                tr.veh.edge,
+                f.next_edge,
+                self.idle_next_decision_s,
+                float(self.cfg.demand.idle_decision_interval_s),
+                *self.route_inputs(),
             ):
                 f.pending[rows] = False
             else:
                 self._apply_autopilot(rows)
         if f.next_edge.max() >= net.num_edges:  # the compiled loop indexes with it unchecked
-            raise ValueError(f"fleet.next_edge holds an edge >= {net.num_edges}; use set_next_edges()")
+            raise ValueError(
+                f"fleet.next_edge holds an edge >= {net.num_edges}; use set_next_edges()"
+            )
         self._apply_schedule()
         bp = tr.schedule.breakpoints
         nxt = tr._segment  # = searchsorted(bp, t, "right"): the next breakpoint's index
@@ -602,21 +692,76 @@ class Simulator:
         n_live = tr.n_live  # rows past it are inactive until the next schedule change
         counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
         done, why, teleports = kernels.advance(
-            self._ticks, self.dt, t0, max_after_s, stop_at_s, no_start_s,
-            veh.edge[:n_live], veh.pos_m[:n_live], veh.wait_s[:n_live], veh.active[:n_live], self.n_cavs, tr.stalled0,
-            tr.capacity, tr.lanes_eff,
-            tr.vfree_eff, net.length_m, net.k_max_vpm, tr.cfg.v_min_mps, tr.cfg.max_wait_s, tr.turns.succ,
-            tr.turns.weight, tr.rng, counts, speed,
-            f.next_edge, f.phase, f.pickup, f.dropoff, f.dwell_until_s, self.router.legal_by_edge,
-            self.odometer_m, self.empty_m, self.idle_next_decision_s, self.info_gain_acc,
-            tw.candidate_table, tw.cfg.cav_radius_m, tw._rsu_edges, tw.rsu_covered, net.node_xy, net.edge_src,
-            net.edge_dst, net.lanes, tw._u_obs, tw.k_hat, tw.u_prime,
-            self._phase_starts, tw._aoi_edges, len(self.task_log), m.time_s, m.phase,
-            m.mean_aoi_s, m.twin_error, m.tasks_completed, m.n,
-            self._auto_beta, self._exp_table, self._controlled_phase, self.controlled_cavs,
-            float(self.cfg.demand.idle_decision_interval_s), self.router.legal_heads_by_edge, net.t_free_s,
-            net.speed_mps, self.router._indptr, self.router._indices, self.router._perm,
-            f.phase_since_s, f.task_pickup_s, self.pickups_acc, float(self.cfg.fleet.dwell_s), f.pending,
+            self._ticks,
+            self.dt,
+            t0,
+            max_after_s,
+            stop_at_s,
+            no_start_s,
+            veh.edge[:n_live],
+            veh.pos_m[:n_live],
+            veh.wait_s[:n_live],
+            veh.active[:n_live],
+            self.n_cavs,
+            tr.stalled0,
+            tr.capacity,
+            tr.lanes_eff,
+            tr.vfree_eff,
+            net.length_m,
+            net.k_max_vpm,
+            tr.cfg.v_min_mps,
+            tr.cfg.max_wait_s,
+            tr.turns.succ,
+            tr.turns.weight,
+            tr.rng,
+            counts,
+            speed,
+            f.next_edge,
+            f.phase,
+            f.pickup,
+            f.dropoff,
+            f.dwell_until_s,
+            self.router.legal_by_edge,
+            self.odometer_m,
+            self.empty_m,
+            self.idle_next_decision_s,
+            self.info_gain_acc,
+            tw.candidate_table,
+            tw.cfg.cav_radius_m,
+            tw._rsu_edges,
+            tw.rsu_covered,
+            net.node_xy,
+            net.edge_src,
+            net.edge_dst,
+            net.lanes,
+            tw._u_obs,
+            tw.k_hat,
+            tw.u_prime,
+            self._phase_starts,
+            tw._aoi_edges,
+            len(self.task_log),
+            m.time_s,
+            m.phase,
+            m.mean_aoi_s,
+            m.twin_error,
+            m.tasks_completed,
+            m.n,
+            self._auto_beta,
+            self._exp_table,
+            self._controlled_phase,
+            self.controlled_cavs,
+            float(self.cfg.demand.idle_decision_interval_s),
+            self.router.legal_heads_by_edge,
+            net.t_free_s,
+            net.speed_mps,
+            self.router._indptr,
+            self.router._indices,
+            self.router._perm,
+            f.phase_since_s,
+            f.task_pickup_s,
+            self.pickups_acc,
+            float(self.cfg.fleet.dwell_s),
+            f.pending,
         )
         tr.counts, tr.speed_mps = counts, speed
         tr.teleports += teleports
@@ -664,15 +809,31 @@ class Simulator:
             m.reserve(1)
             tr, tw, net = self.traffic, self.twin, self.net
             kernels.record(
-                m.n, float(t), self._phase_starts, tw.u_prime, tw._aoi_edges, tw.k_hat, tr.counts, net.length_m,
-                net.lanes, len(self.task_log), m.time_s, m.phase, m.mean_aoi_s, m.twin_error, m.tasks_completed,
+                m.n,
+                float(t),
+                self._phase_starts,
+                tw.u_prime,
+                tw._aoi_edges,
+                tw.k_hat,
+                tr.counts,
+                net.length_m,
+                net.lanes,
+                len(self.task_log),
+                m.time_s,
+                m.phase,
+                m.mean_aoi_s,
+                m.twin_error,
+                m.tasks_completed,
                 self._record_buf,
             )
             m.n += 1
             return
         k_true = self.traffic.density()
         m.record(
-            t, self.traffic.schedule.phase_index(t), self.twin.mean_aoi(t), self.twin.error(k_true),
+            t,
+            self.traffic.schedule.phase_index(t),
+            self.twin.mean_aoi(t),
+            self.twin.error(k_true),
             len(self.task_log),
         )
 
@@ -682,8 +843,11 @@ class Simulator:
         tasks = self.task_log.table()
         sched = self.traffic.schedule
         out = {
-            "phases": {}, "total_tasks": int(len(self.task_log)), "sim_time_s": float(self.t),
-            "empty_km": float(self.empty_m.sum() / 1000.0), "total_km": float(self.odometer_m.sum() / 1000.0),
+            "phases": {},
+            "total_tasks": int(len(self.task_log)),
+            "sim_time_s": float(self.t),
+            "empty_km": float(self.empty_m.sum() / 1000.0),
+            "total_km": float(self.odometer_m.sum() / 1000.0),
         }
         if self.service is not None:
             out["service"] = self.service.metrics()
@@ -695,7 +859,9 @@ class Simulator:
             sel = m["phase"] == p
             n_tasks = int((tasks["phase"] == p).sum())
             out["phases"][name] = {
-                "start_s": float(start), "end_s": float(end), "tasks": n_tasks,
+                "start_s": float(start),
+                "end_s": float(end),
+                "tasks": n_tasks,
                 "tasks_per_min": n_tasks / ((end - start) / 60.0),
                 "peak_mean_aoi_s": float(m["mean_aoi_s"][sel].max()) if sel.any() else float("nan"),
                 "mean_aoi_s": float(m["mean_aoi_s"][sel].mean()) if sel.any() else float("nan"),
@@ -705,8 +871,14 @@ class Simulator:
 
 def _time_arg(name: str, value: object, allow_inf: bool = False) -> float:
     """A time [s] given to the run methods: a real number (not a bool or a string), not NaN."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number of seconds, got {type(value).__name__} {value!r}")
+    if isinstance(value, (bool, np.bool_)) or not isinstance(
+        value, (int, float, np.integer, np.floating)
+    ):
+        raise ValueError(
+            f"{name} must be a number of seconds, got {type(value).__name__} {value!r}"
+        )
     if value != value or (not allow_inf and not math.isfinite(value)):
-        raise ValueError(f"{name} must be {'a number, not NaN' if allow_inf else 'finite'}, got {value!r}")
+        raise ValueError(
+            f"{name} must be {'a number, not NaN' if allow_inf else 'finite'}, got {value!r}"
+        )
     return float(value)

@@ -68,20 +68,33 @@ VERSION = 1
 try:  # scipy sparse matrices and arrays (the router's CSR structure)
     from scipy.sparse import issparse as _issparse
 except ImportError:  # pragma: no cover - scipy is a core dependency
+
     def _issparse(x: Any) -> bool:
         return False
+
 
 # objects that a tick never changes: built from the config when the simulator is made
 STATIC_TYPES: tuple[type, ...] = (RoadNetwork, BaseModel, Router, Schedule, TurnTable)
 # build-time tables and controller settings, by class name (a class may also declare ``_snapshot_static``)
 STATIC_ATTRS: dict[str, frozenset[str]] = {
-    "Simulator": frozenset({  # set by the env that drives it (checked); build-time lookups; scratch
-        "controlled_phases", "controlled_cavs", "_controlled_phase", "_phase_starts", "_record_buf",
-    }),
-    "DigitalTwin": frozenset({  # (rsu_covered, _always_seen, _rsu_edges, aoi_mask, _aoi_edges change with RSU outages: stored)
-        "rsu_table", "candidates", "candidate_table", "compiled",
-        "_n_sensors",  # scratch of the compiled sensing, zero between calls
-    }),
+    "Simulator": frozenset(
+        {  # set by the env that drives it (checked); build-time lookups; scratch
+            "controlled_phases",
+            "controlled_cavs",
+            "_controlled_phase",
+            "_phase_starts",
+            "_record_buf",
+        }
+    ),
+    "DigitalTwin": frozenset(
+        {  # (rsu_covered, _always_seen, _rsu_edges, aoi_mask, _aoi_edges change with RSU outages: stored)
+            "rsu_table",
+            "candidates",
+            "candidate_table",
+            "compiled",
+            "_n_sensors",  # scratch of the compiled sensing, zero between calls
+        }
+    ),
     "Traffic": frozenset({"_scratch"}),  # scratch of the compiled tick
     "RepeatedTasks": frozenset({"pickups", "p_w", "dropoffs", "d_w"}),
     "ScriptedTrips": frozenset({"trips"}),
@@ -95,17 +108,31 @@ _IMMUTABLE = (type(None), bool, int, float, complex, str, bytes, np.generic, ran
 _CORE = "carshare_env.core."
 _OWN = "carshare_env."  # the only modules whose classes a restore rebuilds
 # the numpy bit generators a snapshot may name
-BIT_GENERATORS = {name: getattr(np.random, name) for name in ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")}
+BIT_GENERATORS = {
+    name: getattr(np.random, name) for name in ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
+}
 # the top-level keys of a simulator snapshot
-REQUIRED_KEYS = ("format", "version", "config_name", "config", "config_fingerprint", "network_fingerprint",
-                 "controlled_phases", "controlled_cavs", "sim_time_s", "objects")
+REQUIRED_KEYS = (
+    "format",
+    "version",
+    "config_name",
+    "config",
+    "config_fingerprint",
+    "network_fingerprint",
+    "controlled_phases",
+    "controlled_cavs",
+    "sim_time_s",
+    "objects",
+)
 
 
 def bit_generator(name: Any) -> type:
     """The numpy bit-generator class a snapshot names (only numpy's own)."""
     klass = BIT_GENERATORS.get(name) if isinstance(name, str) else None
     if klass is None:
-        raise ValueError(f"snapshot: unknown bit generator {name!r} (one of {', '.join(BIT_GENERATORS)})")
+        raise ValueError(
+            f"snapshot: unknown bit generator {name!r} (one of {', '.join(BIT_GENERATORS)})"
+        )
     return klass
 
 
@@ -113,12 +140,16 @@ def own_class(name: Any, where: str) -> type:
     """The class ``module.Qualname`` of this package that a snapshot names; any other is refused
     (the loader never imports a module the data names outside ``carshare_env``)."""
     if not isinstance(name, str) or not name.startswith(_OWN) or "." not in name:
-        raise ValueError(f"snapshot: {where} names class {name!r}, which is not one of carshare_env's")
+        raise ValueError(
+            f"snapshot: {where} names class {name!r}, which is not one of carshare_env's"
+        )
     module, _, qual = name.rpartition(".")
     try:
         klass = getattr(importlib.import_module(module), qual)
     except (ImportError, AttributeError):
-        raise ValueError(f"snapshot: {where} names class {name!r}, which this version does not have") from None
+        raise ValueError(
+            f"snapshot: {where} names class {name!r}, which this version does not have"
+        ) from None
     if not isinstance(klass, type):
         raise ValueError(f"snapshot: {where} names {name!r}, which is not a class")
     return klass
@@ -183,14 +214,19 @@ def _is_container(v: Any) -> bool:
     """An object of a core class that a restore updates in place (frozen dataclasses such as a
     ``Trip`` are values: copied, never written into)."""
     return (
-        type(v).__module__.startswith(_CORE) and hasattr(v, "__dict__") and not _static_type(v)
-        and not isinstance(v, type) and not getattr(getattr(v, "__dataclass_params__", None), "frozen", False)
+        type(v).__module__.startswith(_CORE)
+        and hasattr(v, "__dict__")
+        and not _static_type(v)
+        and not isinstance(v, type)
+        and not getattr(getattr(v, "__dataclass_params__", None), "frozen", False)
     )
 
 
 def _skipped(v: Any) -> bool:
     """Static at attribute level: static types and code (functions, methods, compiled kernels)."""
-    return _static_type(v) or (callable(v) and not _is_container(v) and not isinstance(v, np.ndarray))
+    return _static_type(v) or (
+        callable(v) and not _is_container(v) and not isinstance(v, np.ndarray)
+    )
 
 
 def _join(path: str, name: str) -> str:
@@ -272,8 +308,10 @@ class _Exporter:
         elif type(v) in (set, frozenset):
             out = type(v)(self(x, where) for x in v)
         elif _static_type(v):
-            raise TypeError(f"snapshot: {where} holds a static {type(v).__name__} that is not an attribute of the"
-                            " simulator's subsystems; it cannot be referenced")
+            raise TypeError(
+                f"snapshot: {where} holds a static {type(v).__name__} that is not an attribute of the"
+                " simulator's subsystems; it cannot be referenced"
+            )
         elif hasattr(v, "__dict__") and not isinstance(v, type) and not callable(v):
             out = ObjectState(type(v), {})
             self.memo[i] = out
@@ -295,7 +333,9 @@ class _Exporter:
         while isinstance(root.base, np.ndarray):
             root = root.base
         if root is v or v.dtype.hasobject or root.dtype.hasobject:
-            return copy.deepcopy(v) if v.dtype.hasobject else v.copy(order="K")  # "K": same strides as v
+            return (
+                copy.deepcopy(v) if v.dtype.hasobject else v.copy(order="K")
+            )  # "K": same strides as v
         base = self(root, where)  # the base is copied once and shared by all its views
         offset = v.__array_interface__["data"][0] - root.__array_interface__["data"][0]
         return ArrayView(base, int(offset), tuple(v.shape), tuple(v.strides), v.dtype)
@@ -317,14 +357,18 @@ class _Importer:
             return self.memo[i]
         if isinstance(v, ContainerRef):
             if v.path not in self.containers:
-                raise ValueError(f"snapshot: a reference names the object '{v.path}', which the snapshot does not hold")
+                raise ValueError(
+                    f"snapshot: a reference names the object '{v.path}', which the snapshot does not hold"
+                )
             out: Any = self.containers[v.path]
         elif isinstance(v, StaticRef):
             out = _resolve(self.sim, v.path)
             if out is None:
                 raise ValueError(f"snapshot: this simulator has no static object at '{v.path}'")
         elif isinstance(v, np.ndarray):
-            out = copy.deepcopy(v) if v.dtype.hasobject else v.copy(order="K")  # never alias the snapshot
+            out = (
+                copy.deepcopy(v) if v.dtype.hasobject else v.copy(order="K")
+            )  # never alias the snapshot
         elif isinstance(v, ArrayView):
             base = self(v.base)
             out = np.ndarray(v.shape, v.dtype, buffer=base, offset=v.offset, strides=v.strides)
@@ -348,8 +392,10 @@ class _Importer:
             out = type(v)(self(x) for x in v)
         elif isinstance(v, ObjectState):
             if not (isinstance(v.cls, type) and v.cls.__module__.startswith(_OWN)):
-                raise ValueError(f"snapshot: an object of class {getattr(v.cls, '__module__', '?')}."
-                                 f"{getattr(v.cls, '__qualname__', v.cls)!r} is not one of carshare_env's")
+                raise ValueError(
+                    f"snapshot: an object of class {getattr(v.cls, '__module__', '?')}."
+                    f"{getattr(v.cls, '__qualname__', v.cls)!r} is not one of carshare_env's"
+                )
             out = object.__new__(v.cls)
             self.memo[i] = out
             out.__dict__.update({k: self(x) for k, x in v.state.items()})
@@ -366,13 +412,23 @@ _fingerprints: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 def config_fingerprint(cfg: BaseModel) -> str:
     """SHA-256 of the config's canonical JSON."""
-    return hashlib.sha256(json.dumps(cfg.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
+    return hashlib.sha256(
+        json.dumps(cfg.model_dump(mode="json"), sort_keys=True).encode()
+    ).hexdigest()
 
 
 def network_fingerprint(net: RoadNetwork) -> str:
     """SHA-256 of the network's arrays (so a changed GraphML file is noticed)."""
     h = hashlib.sha256()
-    for arr in (net.node_xy, net.edge_src, net.edge_dst, net.length_m, net.speed_mps, net.lanes, net.k_max_vpm):
+    for arr in (
+        net.node_xy,
+        net.edge_src,
+        net.edge_dst,
+        net.length_m,
+        net.speed_mps,
+        net.lanes,
+        net.k_max_vpm,
+    ):
         h.update(np.ascontiguousarray(arr).tobytes())
     h.update(repr(list(net.node_ids)).encode())
     return h.hexdigest()
@@ -391,20 +447,26 @@ def _identity(sim: Simulator) -> dict[str, Any]:
 
 def rng_state(gen: np.random.Generator) -> dict[str, Any]:
     """A ``Generator``'s state as plain data (its bit generator's name and state)."""
-    return {"bit_generator": type(gen.bit_generator).__name__, "state": copy.deepcopy(gen.bit_generator.state)}
+    return {
+        "bit_generator": type(gen.bit_generator).__name__,
+        "state": copy.deepcopy(gen.bit_generator.state),
+    }
 
 
 def rng_from_state(state: dict[str, Any]) -> np.random.Generator:
     """A new ``Generator`` in the state :func:`rng_state` recorded."""
     if not isinstance(state, dict) or "bit_generator" not in state or "state" not in state:
-        raise ValueError(f"snapshot: a generator state must be a dict with 'bit_generator' and 'state', got {state!r}"[:200])
+        raise ValueError(
+            f"snapshot: a generator state must be a dict with 'bit_generator' and 'state', got {state!r}"[
+                :200
+            ]
+        )
     gen = np.random.Generator(bit_generator(state["bit_generator"])())
     try:
         gen.bit_generator.state = copy.deepcopy(state["state"])
     except (TypeError, ValueError, KeyError) as exc:
         raise ValueError(f"snapshot: a malformed {state['bit_generator']} state ({exc})") from None
     return gen
-
 
 
 def capture(sim: Simulator) -> dict[str, Any]:
@@ -423,33 +485,54 @@ def capture(sim: Simulator) -> dict[str, Any]:
         cls = type(obj)
         objects[path] = {"class": f"{cls.__module__}.{cls.__qualname__}", "state": state}
     return {
-        "format": FORMAT, "version": VERSION, "config_name": sim.cfg.name,
-        "config": sim.cfg.model_dump(mode="json"), **_identity(sim),
+        "format": FORMAT,
+        "version": VERSION,
+        "config_name": sim.cfg.name,
+        "config": sim.cfg.model_dump(mode="json"),
+        **_identity(sim),
         "controlled_phases": [int(p) for p in sim.controlled_phases],
         "controlled_cavs": np.asarray(sim.controlled_cavs, bool).tolist(),
-        "sim_time_s": float(sim.t), "objects": objects,
+        "sim_time_s": float(sim.t),
+        "objects": objects,
     }
 
 
 def check(sim: Simulator, snap: Any) -> None:
     """Raise ``ValueError`` unless ``snap`` is a snapshot that fits ``sim``."""
     if not isinstance(snap, dict) or snap.get("format") != FORMAT:
-        got = type(snap).__name__ if not isinstance(snap, dict) else f"a dict with format {snap.get('format')!r}"
-        raise ValueError(f"not a carshare-env simulator snapshot (got {got}); make one with state_dict()")
+        got = (
+            type(snap).__name__
+            if not isinstance(snap, dict)
+            else f"a dict with format {snap.get('format')!r}"
+        )
+        raise ValueError(
+            f"not a carshare-env simulator snapshot (got {got}); make one with state_dict()"
+        )
     if snap.get("version") != VERSION:
-        raise ValueError(f"snapshot format version {snap.get('version')!r} is not supported (this version reads {VERSION})")
+        raise ValueError(
+            f"snapshot format version {snap.get('version')!r} is not supported (this version reads {VERSION})"
+        )
     missing = [k for k in REQUIRED_KEYS if k not in snap]
     if missing:
-        raise ValueError(f"snapshot is missing key(s) {missing} (a truncated or edited snapshot?); make one with"
-                         " state_dict()")
+        raise ValueError(
+            f"snapshot is missing key(s) {missing} (a truncated or edited snapshot?); make one with"
+            " state_dict()"
+        )
     if not isinstance(snap["objects"], dict) or "" not in snap["objects"]:
         raise ValueError("snapshot: 'objects' must be a dict holding the simulator ('')")
     ident = _identity(sim)
     if snap["config_fingerprint"] != ident["config_fingerprint"]:
-        mine, theirs = dotted_items(sim.cfg.model_dump(mode="json")), dotted_items(snap.get("config", {}))
-        diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k, "<unset>") != theirs.get(k, "<unset>"))
-        shown = ", ".join(f"{k} ({theirs.get(k, '<unset>')!r} in the snapshot, {mine.get(k, '<unset>')!r} here)"
-                          for k in diff[:5])
+        mine, theirs = (
+            dotted_items(sim.cfg.model_dump(mode="json")),
+            dotted_items(snap.get("config", {})),
+        )
+        diff = sorted(
+            k for k in set(mine) | set(theirs) if mine.get(k, "<unset>") != theirs.get(k, "<unset>")
+        )
+        shown = ", ".join(
+            f"{k} ({theirs.get(k, '<unset>')!r} in the snapshot, {mine.get(k, '<unset>')!r} here)"
+            for k in diff[:5]
+        )
         more = f" and {len(diff) - 5} more" if len(diff) > 5 else ""
         raise ValueError(
             f"snapshot of config '{snap.get('config_name')}' does not fit this simulator's config"
@@ -481,20 +564,30 @@ def restore(sim: Simulator, snap: dict[str, Any]) -> None:
     targets: dict[str, Any] = {}
     for path in sorted(objects, key=lambda p: (str(p).count(".") + bool(p), str(p))):
         rec = objects[path]
-        if not isinstance(rec, dict) or not isinstance(rec.get("state"), dict) or "class" not in rec:
+        if (
+            not isinstance(rec, dict)
+            or not isinstance(rec.get("state"), dict)
+            or "class" not in rec
+        ):
             raise ValueError(f"snapshot: object '{path}' must be a dict with 'class' and 'state'")
         obj = _resolve(sim, path)
         cls_name = f"{type(obj).__module__}.{type(obj).__qualname__}" if obj is not None else None
         if obj is None or cls_name != rec["class"]:
             if obj is not None and not _is_container(obj):
-                raise ValueError(f"snapshot: '{path}' is a {cls_name} here, a {rec['class']} in the snapshot")
+                raise ValueError(
+                    f"snapshot: '{path}' is a {cls_name} here, a {rec['class']} in the snapshot"
+                )
             klass = own_class(rec["class"], f"object '{path}'")
-            obj = object.__new__(klass)  # a container this simulator does not have (yet): rebuilt from state
+            obj = object.__new__(
+                klass
+            )  # a container this simulator does not have (yet): rebuilt from state
         else:
             _check_names(obj, path, rec["state"])
         targets[path] = obj
     load = _Importer(targets, sim)
-    states = {path: {name: load(v) for name, v in rec["state"].items()} for path, rec in objects.items()}
+    states = {
+        path: {name: load(v) for name, v in rec["state"].items()} for path, rec in objects.items()
+    }
     snapshot_schema.validate(sim, targets, states)  # nothing is written before this passes
     for path, state in states.items():
         obj = targets[path]
@@ -509,11 +602,19 @@ def _check_names(obj: Any, path: str, state: dict[str, Any]) -> None:
     """The snapshot holds exactly the attributes a capture of ``obj`` would (none missing, none foreign)."""
     static_names = _names(STATIC_ATTRS, "_snapshot_static", obj)
     derived = _names(DERIVED_ATTRS, "_snapshot_derived", obj)
-    want = {n for n, v in vars(obj).items() if n not in static_names and n not in derived and not _skipped(v)}
+    want = {
+        n
+        for n, v in vars(obj).items()
+        if n not in static_names and n not in derived and not _skipped(v)
+    }
     missing, extra = sorted(want - set(state)), sorted(set(state) - want - static_names - derived)
     where = f"'{path}'" if path else "the simulator"
     if missing:
-        raise ValueError(f"snapshot: {where} lacks attribute(s) {missing} (a truncated or edited snapshot?)")
+        raise ValueError(
+            f"snapshot: {where} lacks attribute(s) {missing} (a truncated or edited snapshot?)"
+        )
     foreign = extra  # e.g. a name that would shadow a method, or an attribute of another version
     if foreign:
-        raise ValueError(f"snapshot: {where} holds attribute(s) {foreign} that this version does not have")
+        raise ValueError(
+            f"snapshot: {where} holds attribute(s) {foreign} that this version does not have"
+        )

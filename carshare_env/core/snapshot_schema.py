@@ -57,36 +57,64 @@ _TIME = ArraySpec(nan=True)
 _COUNT = ArraySpec(0)
 SCHEMA: dict[str, dict[str, ArraySpec]] = {
     "Simulator": {
-        "t": _COUNT, "_ticks": _COUNT, "idle_target": ArraySpec(-1, "N"), "odometer_m": ArraySpec(0.0),
-        "empty_m": ArraySpec(0.0), "pickups_acc": _COUNT, "dropoffs_acc": _COUNT, "cav_tasks": _COUNT,
-        "_auto_beta": ArraySpec(-1.0), "info_gain_acc": ArraySpec(0.0), "n_cavs": ArraySpec("C", "C+1"),
+        "t": _COUNT,
+        "_ticks": _COUNT,
+        "idle_target": ArraySpec(-1, "N"),
+        "odometer_m": ArraySpec(0.0),
+        "empty_m": ArraySpec(0.0),
+        "pickups_acc": _COUNT,
+        "dropoffs_acc": _COUNT,
+        "cav_tasks": _COUNT,
+        "_auto_beta": ArraySpec(-1.0),
+        "info_gain_acc": ArraySpec(0.0),
+        "n_cavs": ArraySpec("C", "C+1"),
     },
     "Vehicles": {"edge": ArraySpec(0, "E"), "pos_m": ArraySpec(0.0), "wait_s": ArraySpec(0.0)},
     "Traffic": {
-        "_bg": ArraySpec(0, "V"), "_stalled": ArraySpec(0, "V"), "counts": _COUNT, "capacity": _COUNT,
-        "_segment": ArraySpec(-1), "teleports": _COUNT, "speed_mps": ArraySpec(0.0),
+        "_bg": ArraySpec(0, "V"),
+        "_stalled": ArraySpec(0, "V"),
+        "counts": _COUNT,
+        "capacity": _COUNT,
+        "_segment": ArraySpec(-1),
+        "teleports": _COUNT,
+        "speed_mps": ArraySpec(0.0),
         "stalled0": ArraySpec(0, "V+1"),
     },
     "DigitalTwin": {
-        "k_hat": ArraySpec(0.0), "_edge_dir": ArraySpec(-1.0, 1.0),
+        "k_hat": ArraySpec(0.0),
+        "_edge_dir": ArraySpec(-1.0, 1.0),
         # live RSU coverage and the `uncovered` AoI set change size with RSU outages
-        "_rsu_edges": ArraySpec(0, "E", grows=True), "_aoi_edges": ArraySpec(0, "E", grows=True),
+        "_rsu_edges": ArraySpec(0, "E", grows=True),
+        "_aoi_edges": ArraySpec(0, "E", grows=True),
     },
     # the drawn schedule's sorted breakpoints are padded with +inf up to the ranges' maxima
-    "Disruptions": {"breakpoints": ArraySpec(0.0, inf=True), "static_points": ArraySpec(0.0, inf=True)},
+    "Disruptions": {
+        "breakpoints": ArraySpec(0.0, inf=True),
+        "static_points": ArraySpec(0.0, inf=True),
+    },
     "Fleet": {
-        "phase": ArraySpec(0, 4), "pickup": ArraySpec(-1, "N"), "dropoff": ArraySpec(-1, "N"),
-        "next_edge": ArraySpec(-1, "E"), "task_start_s": _TIME, "task_pickup_s": _TIME,
+        "phase": ArraySpec(0, 4),
+        "pickup": ArraySpec(-1, "N"),
+        "dropoff": ArraySpec(-1, "N"),
+        "next_edge": ArraySpec(-1, "E"),
+        "task_start_s": _TIME,
+        "task_pickup_s": _TIME,
     },
     "Metrics": {
-        "time_s": ArraySpec(grows=True), "phase": ArraySpec(0, "P", grows=True), "n": _COUNT,
-        "mean_aoi_s": ArraySpec(0.0, grows=True), "twin_error": ArraySpec(grows=True),
+        "time_s": ArraySpec(grows=True),
+        "phase": ArraySpec(0, "P", grows=True),
+        "n": _COUNT,
+        "mean_aoi_s": ArraySpec(0.0, grows=True),
+        "twin_error": ArraySpec(grows=True),
         "tasks_completed": ArraySpec(0, grows=True),
     },
     "RequestBook": {
-        "n": _COUNT, "_cols.*": ArraySpec(nan=True, grows=True),
-        "_cols.pickup_node": ArraySpec(0, "N", grows=True), "_cols.dropoff_node": ArraySpec(0, "N", grows=True),
-        "_cols.status": ArraySpec(0, 5, grows=True), "_cols.cav": ArraySpec(-1, "C", grows=True),
+        "n": _COUNT,
+        "_cols.*": ArraySpec(nan=True, grows=True),
+        "_cols.pickup_node": ArraySpec(0, "N", grows=True),
+        "_cols.dropoff_node": ArraySpec(0, "N", grows=True),
+        "_cols.status": ArraySpec(0, 5, grows=True),
+        "_cols.cav": ArraySpec(-1, "C", grows=True),
     },
     "Service": {"cav_request": ArraySpec(-1, "R")},
 }
@@ -95,8 +123,12 @@ SCHEMA: dict[str, dict[str, ArraySpec]] = {
 def _sizes(sim: Simulator, states: dict[str, dict[str, Any]]) -> dict[str, int]:
     book = states.get("service.book", {})
     return {
-        "E": sim.net.num_edges, "N": sim.net.num_nodes, "C": sim.n_cavs, "V": len(sim.traffic.veh.edge),
-        "P": len(sim.phase_names), "R": int(book.get("n", 0)) if isinstance(book.get("n", 0), int) else 0,
+        "E": sim.net.num_edges,
+        "N": sim.net.num_nodes,
+        "C": sim.n_cavs,
+        "V": len(sim.traffic.veh.edge),
+        "P": len(sim.phase_names),
+        "R": int(book.get("n", 0)) if isinstance(book.get("n", 0), int) else 0,
     }
 
 
@@ -121,11 +153,22 @@ def _check_values(where: str, v: Any, spec: ArraySpec, sizes: dict[str, int]) ->
     bad value is looked for only then)."""
     lo, hi = _bound(spec.lo, sizes), _bound(spec.hi, sizes)
     if not isinstance(v, np.ndarray):  # a Python number
-        if isinstance(v, float) and not math.isfinite(v) and not (spec.nan and math.isnan(v)) \
-                and not (spec.inf and v == math.inf):
-            raise ValueError(f"snapshot: {where} is {v!r}; it must be finite" + ("" if spec.nan else " (NaN is not allowed)"))
-        if (lo is not None and v < lo) or (hi is not None and (v >= hi if isinstance(v, int) else v > hi)):
-            raise ValueError(f"snapshot: {where} is {v!r}, outside {_span(lo, hi, isinstance(v, int))}")
+        if (
+            isinstance(v, float)
+            and not math.isfinite(v)
+            and not (spec.nan and math.isnan(v))
+            and not (spec.inf and v == math.inf)
+        ):
+            raise ValueError(
+                f"snapshot: {where} is {v!r}; it must be finite"
+                + ("" if spec.nan else " (NaN is not allowed)")
+            )
+        if (lo is not None and v < lo) or (
+            hi is not None and (v >= hi if isinstance(v, int) else v > hi)
+        ):
+            raise ValueError(
+                f"snapshot: {where} is {v!r}, outside {_span(lo, hi, isinstance(v, int))}"
+            )
         return
     if v.size == 0 or v.dtype.kind not in "iuf":
         return
@@ -135,8 +178,10 @@ def _check_values(where: str, v: Any, spec: ArraySpec, sizes: dict[str, int]) ->
         bad = (np.isinf(v) & ~(spec.inf & (v > 0))) | (np.isnan(v) if not spec.nan else False)
         if bad.any():
             i = np.argwhere(bad)[0]
-            raise ValueError(f"snapshot: {where}{_at(i)} is {_shown(v[tuple(i)])}; it must be finite"
-                             + ("" if spec.nan else " (NaN is not allowed)"))
+            raise ValueError(
+                f"snapshot: {where}{_at(i)} is {_shown(v[tuple(i)])}; it must be finite"
+                + ("" if spec.nan else " (NaN is not allowed)")
+            )
         has_nan = True  # allowed NaNs (and +inf padding): the range test skips them
     if lo is None and hi is None:
         return
@@ -147,14 +192,19 @@ def _check_values(where: str, v: Any, spec: ArraySpec, sizes: dict[str, int]) ->
         high = hi is not None and (vmax >= hi if is_int else vmax > hi)
         if not (low or high):
             return
-        bad = (v < lo if lo is not None else False) | ((v >= hi if is_int else v > hi) if hi is not None else False)
+        bad = (v < lo if lo is not None else False) | (
+            (v >= hi if is_int else v > hi) if hi is not None else False
+        )
     i = tuple(np.argwhere(bad)[0])
-    raise ValueError(f"snapshot: {where}{_at(i)} is {_shown(v[i])}, outside {_span(lo, hi, is_int)}")
+    raise ValueError(
+        f"snapshot: {where}{_at(i)} is {_shown(v[i])}, outside {_span(lo, hi, is_int)}"
+    )
 
 
 def _span(lo: float | None, hi: float | None, is_int: bool) -> str:
-    return (f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}"
-            + (")" if is_int and hi is not None else "]"))
+    return f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}" + (
+        ")" if is_int and hi is not None else "]"
+    )
 
 
 def _check_nested(where: str, v: Any) -> None:
@@ -182,25 +232,41 @@ def _kind(x: Any) -> str | None:
     return None
 
 
-def check_value(where: str, v: Any, current: Any, spec: ArraySpec | None, sizes: dict[str, int]) -> None:
+def check_value(
+    where: str, v: Any, current: Any, spec: ArraySpec | None, sizes: dict[str, int]
+) -> None:
     """One attribute's value ``v`` against the target's ``current`` value and its spec."""
     if isinstance(current, np.ndarray):
         if not isinstance(v, np.ndarray):
-            raise ValueError(f"snapshot: {where} must be an array ({current.dtype}, shape {current.shape}),"
-                             f" got {type(v).__name__}")
+            raise ValueError(
+                f"snapshot: {where} must be an array ({current.dtype}, shape {current.shape}),"
+                f" got {type(v).__name__}"
+            )
         if v.dtype != current.dtype:
-            raise ValueError(f"snapshot: {where} has dtype {v.dtype}; this simulator's is {current.dtype}")
+            raise ValueError(
+                f"snapshot: {where} has dtype {v.dtype}; this simulator's is {current.dtype}"
+            )
         grows = spec is not None and spec.grows
-        if (v.shape[1:] != current.shape[1:] or v.ndim != current.ndim) if grows else v.shape != current.shape:
-            raise ValueError(f"snapshot: {where} has shape {v.shape}; this simulator's is {current.shape}")
+        if (
+            (v.shape[1:] != current.shape[1:] or v.ndim != current.ndim)
+            if grows
+            else v.shape != current.shape
+        ):
+            raise ValueError(
+                f"snapshot: {where} has shape {v.shape}; this simulator's is {current.shape}"
+            )
         _check_values(where, v, spec or ArraySpec(), sizes)
         return
     k_now, k_new = _kind(current), _kind(v)
     if k_now is not None:
         if k_new != k_now and not (k_now == "float" and k_new == "int"):
-            raise ValueError(f"snapshot: {where} must be {'an' if k_now == 'int' else 'a'} {k_now}, got {type(v).__name__} {_shown(v)}")
+            raise ValueError(
+                f"snapshot: {where} must be {'an' if k_now == 'int' else 'a'} {k_now}, got {type(v).__name__} {_shown(v)}"
+            )
         if k_new in ("int", "float"):
-            _check_values(where, v.item() if isinstance(v, np.generic) else v, spec or ArraySpec(), sizes)
+            _check_values(
+                where, v.item() if isinstance(v, np.generic) else v, spec or ArraySpec(), sizes
+            )
         return
     if isinstance(current, dict) and isinstance(v, dict) and spec is None:
         return  # dicts of arrays are checked per entry by the caller
@@ -232,8 +298,10 @@ def _vehicles(sim: Simulator, st: dict[str, Any], path: str) -> None:
     over = active & (pos > sim.net.length_m[edge] + 1e-6)
     if over.any():
         i = int(np.flatnonzero(over)[0])
-        raise ValueError(f"snapshot: {path}.pos_m[{i}] = {pos[i]!r} lies beyond the end of its edge {int(edge[i])}"
-                         f" ({sim.net.length_m[edge[i]]:g} m)")
+        raise ValueError(
+            f"snapshot: {path}.pos_m[{i}] = {pos[i]!r} lies beyond the end of its edge {int(edge[i])}"
+            f" ({sim.net.length_m[edge[i]]:g} m)"
+        )
 
 
 def _fleet(sim: Simulator, st: dict[str, Any], states: dict[str, dict[str, Any]]) -> None:
@@ -246,36 +314,56 @@ def _fleet(sim: Simulator, st: dict[str, Any], states: dict[str, dict[str, Any]]
     wrong = go[sim.net.edge_src[nxt[go]] != sim.net.edge_dst[edge[:c][go]]]
     if len(wrong):
         i = int(wrong[0])
-        raise ValueError(f"snapshot: fleet.next_edge[{i}] = {int(nxt[i])} does not leave the node CAV {i}'s edge"
-                         f" {int(edge[i])} leads to")
+        raise ValueError(
+            f"snapshot: fleet.next_edge[{i}] = {int(nxt[i])} does not leave the node CAV {i}'s edge"
+            f" {int(edge[i])} leads to"
+        )
 
 
 def _buffer(st: dict[str, Any], path: str, count: str, arrays: list[np.ndarray]) -> None:
     n = st.get(count)
     if isinstance(n, int) and arrays and any(n > len(a) for a in arrays):
-        raise ValueError(f"snapshot: {path}.{count} = {n} exceeds its buffers' length {min(len(a) for a in arrays)}")
+        raise ValueError(
+            f"snapshot: {path}.{count} = {n} exceeds its buffers' length {min(len(a) for a in arrays)}"
+        )
 
 
 def _clock(sim: Simulator, st: dict[str, Any]) -> None:
     t, ticks = st.get("t"), st.get("_ticks")
-    if isinstance(t, (int, float)) and isinstance(ticks, int) and abs(t - ticks * sim.dt) > 1e-6 * max(1.0, abs(t)):
-        raise ValueError(f"snapshot: the clock t = {t!r} s is not _ticks ({ticks}) times dt ({sim.dt:g} s)")
+    if (
+        isinstance(t, (int, float))
+        and isinstance(ticks, int)
+        and abs(t - ticks * sim.dt) > 1e-6 * max(1.0, abs(t))
+    ):
+        raise ValueError(
+            f"snapshot: the clock t = {t!r} s is not _ticks ({ticks}) times dt ({sim.dt:g} s)"
+        )
 
 
 def _queue(sim: Simulator, st: dict[str, Any], path: str) -> None:
     for entry in st.get("_queue") or ():
         edges = entry[2] if isinstance(entry, tuple) and len(entry) == 4 else None
-        if isinstance(edges, np.ndarray) and len(edges) and (edges.min() < 0 or edges.max() >= sim.net.num_edges):
-            raise ValueError(f"snapshot: {path}._queue holds an edge id outside [0, {sim.net.num_edges})")
+        if (
+            isinstance(edges, np.ndarray)
+            and len(edges)
+            and (edges.min() < 0 or edges.max() >= sim.net.num_edges)
+        ):
+            raise ValueError(
+                f"snapshot: {path}._queue holds an edge id outside [0, {sim.net.num_edges})"
+            )
 
 
-INVARIANTS: dict[str, Callable[[Simulator, dict[str, Any], str, dict[str, dict[str, Any]]], None]] = {
+INVARIANTS: dict[
+    str, Callable[[Simulator, dict[str, Any], str, dict[str, dict[str, Any]]], None]
+] = {
     "Vehicles": lambda sim, st, path, states: _vehicles(sim, st, path),
     "Fleet": lambda sim, st, path, states: _fleet(sim, st, states),
     "Metrics": lambda sim, st, path, states: _buffer(
-        st, path, "n", [v for v in st.values() if isinstance(v, np.ndarray)]),
+        st, path, "n", [v for v in st.values() if isinstance(v, np.ndarray)]
+    ),
     "RequestBook": lambda sim, st, path, states: _buffer(
-        st, path, "n", list((st.get("_cols") or {}).values())),
+        st, path, "n", list((st.get("_cols") or {}).values())
+    ),
     "Simulator": lambda sim, st, path, states: _clock(sim, st),
     "DigitalTwin": lambda sim, st, path, states: _queue(sim, st, path),
 }
@@ -292,9 +380,15 @@ def validate(sim: Simulator, targets: dict[str, Any], states: dict[str, dict[str
         for name, v in state.items():
             where = f"{path}.{name}" if path else name
             now = current.get(name)
-            if isinstance(v, dict) and isinstance(now, dict) and any(isinstance(x, np.ndarray) for x in now.values()):
+            if (
+                isinstance(v, dict)
+                and isinstance(now, dict)
+                and any(isinstance(x, np.ndarray) for x in now.values())
+            ):
                 for key, x in v.items():
-                    check_value(f"{where}[{key!r}]", x, now.get(key), _spec(specs, f"{name}.{key}"), sizes)
+                    check_value(
+                        f"{where}[{key!r}]", x, now.get(key), _spec(specs, f"{name}.{key}"), sizes
+                    )
                 continue
             check_value(where, v, now, _spec(specs, name), sizes)
         check = INVARIANTS.get(type(obj).__name__)

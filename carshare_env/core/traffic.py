@@ -89,7 +89,8 @@ class Schedule:
         self.volume_times = np.array([0.0] + [v.time_s for v in cfg.volume if v.time_s > 0])
         first = [v.n_vehicles for v in cfg.volume if v.time_s == 0]
         self.volume_levels = np.array(
-            [first[0] if first else cfg.n_vehicles] + [v.n_vehicles for v in cfg.volume if v.time_s > 0]
+            [first[0] if first else cfg.n_vehicles]
+            + [v.n_vehicles for v in cfg.volume if v.time_s > 0]
         )
         self.incidents = []
         self._net_capacity_max = int(net.capacity.max(initial=1))
@@ -99,14 +100,23 @@ class Schedule:
             except ValueError as exc:
                 raise type(exc)(f"traffic.incidents[{i}] ('{inc.name}'): {exc}") from None
             self.incidents.append(
-                (inc.start_s, inc.end_s, edges, inc.speed_factor, inc.capacity_factor, inc.jam_fraction)
+                (
+                    inc.start_s,
+                    inc.end_s,
+                    edges,
+                    inc.speed_factor,
+                    inc.capacity_factor,
+                    inc.jam_fraction,
+                )
             )
         self.max_vehicles = int(max(self.volume_levels.max(), cfg.n_vehicles))
         # stopped vehicles of incidents with a jam_fraction: rows reserved after the background
         self.max_stalled = self._fixed_stalled = int(
             sum(np.ceil(inc[5] * net.capacity[inc[2]]).sum() for inc in self.incidents)
         )
-        self.max_surge = 0  # rows of drawn volume surges (between the background and the stopped rows)
+        self.max_surge = (
+            0  # rows of drawn volume surges (between the background and the stopped rows)
+        )
         points = {0.0, *self.volume_times.tolist()}
         for start, end, *_ in self.incidents:
             points.update((start, end))
@@ -121,7 +131,9 @@ class Schedule:
             return
         jam_hi = drawn.cfg.disruptions.incidents.jam_fraction[1]
         per_edge = int(np.ceil(jam_hi * self._net_capacity_max))
-        self.max_stalled = self._fixed_stalled + drawn.max_incidents * drawn.max_inc_edges * per_edge
+        self.max_stalled = (
+            self._fixed_stalled + drawn.max_incidents * drawn.max_inc_edges * per_edge
+        )
         self.max_surge = drawn.max_surges * drawn.max_surge_vehicles
 
     @property
@@ -136,7 +148,9 @@ class Schedule:
         return int(np.searchsorted(self.phase_starts, t, side="right") - 1) if t >= 0 else 0
 
     def volume(self, t: float) -> int:
-        return int(self.volume_levels[max(0, np.searchsorted(self.volume_times, t, side="right") - 1)])
+        return int(
+            self.volume_levels[max(0, np.searchsorted(self.volume_times, t, side="right") - 1)]
+        )
 
     def factors(self, t: float, num_edges: int) -> tuple[np.ndarray, np.ndarray]:
         speed = np.ones(num_edges)
@@ -149,7 +163,9 @@ class Schedule:
 
     def jams(self, t: float) -> list[tuple[np.ndarray, float]]:
         """(edges, jam_fraction) of the incidents active at ``t`` that hold stopped vehicles."""
-        return [(inc[2], inc[5]) for inc in self.all_incidents() if inc[5] > 0 and inc[0] <= t < inc[1]]
+        return [
+            (inc[2], inc[5]) for inc in self.all_incidents() if inc[5] > 0 and inc[0] <= t < inc[1]
+        ]
 
     def segment(self, t: float) -> int:
         """Index of the schedule segment containing ``t`` (changes when anything changes)."""
@@ -168,8 +184,11 @@ class Vehicles:
     def empty(cls, n_cavs: int, n_background: int) -> Vehicles:
         v = n_cavs + n_background
         return cls(
-            edge=np.zeros(v, dtype=np.int64), pos_m=np.zeros(v), wait_s=np.zeros(v),
-            active=np.zeros(v, dtype=bool), n_cavs=n_cavs,
+            edge=np.zeros(v, dtype=np.int64),
+            pos_m=np.zeros(v),
+            wait_s=np.zeros(v),
+            active=np.zeros(v, dtype=bool),
+            n_cavs=n_cavs,
         )
 
 
@@ -237,15 +256,23 @@ class BackgroundPopulation:
                 groups = [edges]
             for grp in groups:
                 cap = self.capacity[grp]
-                n = np.minimum(np.floor(frac * cap), np.maximum(0, cap - counts[grp])).astype(np.int64)
+                n = np.minimum(np.floor(frac * cap), np.maximum(0, cap - counts[grp])).astype(
+                    np.int64
+                )
                 total = int(n.sum())
                 if not total:
                     continue
                 rows = self._stalled[used : used + total]
                 used += total
                 e = np.repeat(grp, n)
-                k = np.arange(total) - np.repeat(np.cumsum(n) - n, n)  # index within its edge's queue
-                veh.edge[rows], veh.pos_m[rows], veh.active[rows] = e, net.length_m[e] * (k + 0.5) / n.repeat(n), True
+                k = np.arange(total) - np.repeat(
+                    np.cumsum(n) - n, n
+                )  # index within its edge's queue
+                veh.edge[rows], veh.pos_m[rows], veh.active[rows] = (
+                    e,
+                    net.length_m[e] * (k + 0.5) / n.repeat(n),
+                    True,
+                )
                 veh.wait_s[rows] = 0.0
                 counts[grp] += n
         # rows past the queues in use are inactive until the next schedule change: the compiled
@@ -281,10 +308,16 @@ class Traffic(BackgroundPopulation):
         n_bg = self.schedule.max_vehicles
         n_surge = self.schedule.max_surge
         self.veh = Vehicles.empty(n_cavs, n_bg + n_surge + self.schedule.max_stalled)
-        self._surge_rows = np.arange(n_cavs + n_bg, n_cavs + n_bg + n_surge)  # rows of drawn surges' vehicles
+        self._surge_rows = np.arange(
+            n_cavs + n_bg, n_cavs + n_bg + n_surge
+        )  # rows of drawn surges' vehicles
         drawn = self.schedule.drawn
-        self._surge_epoch = np.full(drawn.max_surges if drawn else 0, -1, np.int64)  # (S,) batch of each surge now
-        self._stalled = np.arange(n_cavs + n_bg + n_surge, len(self.veh.edge))  # rows of stopped vehicles
+        self._surge_epoch = np.full(
+            drawn.max_surges if drawn else 0, -1, np.int64
+        )  # (S,) batch of each surge now
+        self._stalled = np.arange(
+            n_cavs + n_bg + n_surge, len(self.veh.edge)
+        )  # rows of stopped vehicles
         self.speed_factor = np.ones(net.num_edges)
         self.vfree_eff = net.speed_mps * self.speed_factor  # [m/s] free speed under incidents
         self.capacity_factor = np.ones(net.num_edges)
@@ -298,7 +331,9 @@ class Traffic(BackgroundPopulation):
         self.stalled0 = n_cavs + n_bg + n_surge  # first row of the stopped vehicles
         v = len(self.veh.edge)
         self._scratch = (np.empty(v, np.int64), np.empty(v))  # for the compiled tick
-        self.n_live = self.stalled0  # rows the compiled loops visit (every row from n_live on is inactive)
+        self.n_live = (
+            self.stalled0
+        )  # rows the compiled loops visit (every row from n_live on is inactive)
 
     # ------------------------------------------------------------------ schedule
     def apply_schedule(self, t: float) -> None:
@@ -354,7 +389,9 @@ class Traffic(BackgroundPopulation):
     def speeds(self, counts: np.ndarray) -> np.ndarray:
         net = self.net
         k_eff = counts / (net.length_m * self.lanes_eff)
-        return greenshields_speed(net.speed_mps * self.speed_factor, k_eff, net.k_max_vpm, self.cfg.v_min_mps)
+        return greenshields_speed(
+            net.speed_mps * self.speed_factor, k_eff, net.k_max_vpm, self.cfg.v_min_mps
+        )
 
     # ------------------------------------------------------------------ one tick
     def tick(self, cav_next_edge: np.ndarray, cav_moving: np.ndarray) -> np.ndarray:
@@ -365,7 +402,9 @@ class Traffic(BackgroundPopulation):
         Returns a (C,) bool array: the CAVs that entered a new edge this tick.
         """
         if kernels.ENABLED:
-            return self._tick_compiled(np.asarray(cav_next_edge, np.int64), np.asarray(cav_moving, bool))
+            return self._tick_compiled(
+                np.asarray(cav_next_edge, np.int64), np.asarray(cav_moving, bool)
+            )
         veh, net, dt = self.veh, self.net, self.cfg.dt_s
         c = veh.n_cavs
         counts = self.count()
@@ -417,11 +456,29 @@ class Traffic(BackgroundPopulation):
         entered = np.zeros(veh.n_cavs, dtype=bool)
         n = self.n_live
         self.teleports += kernels.traffic_tick(
-            veh.edge[:n], veh.pos_m[:n], veh.wait_s[:n], veh.active[:n], veh.n_cavs, self.stalled0, cav_next_edge,
+            veh.edge[:n],
+            veh.pos_m[:n],
+            veh.wait_s[:n],
+            veh.active[:n],
+            veh.n_cavs,
+            self.stalled0,
+            cav_next_edge,
             cav_moving,
-            self.capacity, self.lanes_eff, self.vfree_eff, net.length_m, net.k_max_vpm, self.cfg.v_min_mps,
-            self.cfg.dt_s, self.cfg.max_wait_s, self.turns.succ, self.turns.weight, self.rng, counts, speed,
-            entered, *self._scratch,
+            self.capacity,
+            self.lanes_eff,
+            self.vfree_eff,
+            net.length_m,
+            net.k_max_vpm,
+            self.cfg.v_min_mps,
+            self.cfg.dt_s,
+            self.cfg.max_wait_s,
+            self.turns.succ,
+            self.turns.weight,
+            self.rng,
+            counts,
+            speed,
+            entered,
+            *self._scratch,
         )
         self.counts, self.speed_mps = counts, speed
         return entered
@@ -452,7 +509,9 @@ class Traffic(BackgroundPopulation):
                 if target < 0:
                     continue
                 others = np.flatnonzero(veh.active & (veh.edge == target))
-                others = others[(others >= c) & (others < self._stalled[0] if len(self._stalled) else True)]
+                others = others[
+                    (others >= c) & (others < self._stalled[0] if len(self._stalled) else True)
+                ]
                 if self.count()[target] >= self.capacity[target]:
                     if len(others) == 0:
                         continue

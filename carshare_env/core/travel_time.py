@@ -14,7 +14,9 @@ def greenshields_speed(v_free_mps, k_vpm, k_max_vpm, v_min_mps):
     ``k`` and ``k_max`` are per lane [veh/m per lane].
     """
     # the floor never lifts a slow street above its own free speed
-    return np.maximum(np.minimum(v_min_mps, v_free_mps), v_free_mps * (1.0 - np.asarray(k_vpm) / k_max_vpm))
+    return np.maximum(
+        np.minimum(v_min_mps, v_free_mps), v_free_mps * (1.0 - np.asarray(k_vpm) / k_max_vpm)
+    )
 
 
 def t_free(length_m, v_free_mps):

@@ -57,12 +57,17 @@ def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.n
     return np.sqrt(((p - (a + t[:, None] * ab)) ** 2).sum(-1))
 
 
-def segment_segment_distance(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray) -> np.ndarray:
+def segment_segment_distance(
+    a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray
+) -> np.ndarray:
     """(P,) distance [m] between segments ``a1 b1`` and ``a2 b2`` (each (P, 2)); 0 if they cross."""
+
     def orient(p, q, r):
         return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
 
-    crossing = (orient(a1, b1, a2) * orient(a1, b1, b2) < 0) & (orient(a2, b2, a1) * orient(a2, b2, b1) < 0)
+    crossing = (orient(a1, b1, a2) * orient(a1, b1, b2) < 0) & (
+        orient(a2, b2, a1) * orient(a2, b2, b1) < 0
+    )
     d = np.minimum(
         np.minimum(_point_segment_distance(a1, a2, b2), _point_segment_distance(b1, a2, b2)),
         np.minimum(_point_segment_distance(a2, a1, b1), _point_segment_distance(b2, a1, b1)),
@@ -84,7 +89,9 @@ def sensing_candidates(net: RoadNetwork, radius_m: float, chunk: int = 1 << 18) 
     # two segments within radius_m have midpoints within radius_m + both half lengths (the
     # straight segments: a map's length_m may be shorter than the drawn segment)
     seg = float(max(np.hypot(*(b - a).T).max(initial=0.0), net.length_m.max(initial=0.0)))
-    tol = 1e-9 * max(1.0, float(np.abs(net.node_xy).max(initial=0.0))) + 1e-6  # relative: big coordinates
+    tol = (
+        1e-9 * max(1.0, float(np.abs(net.node_xy).max(initial=0.0))) + 1e-6
+    )  # relative: big coordinates
     pairs = cKDTree(mid).query_pairs(radius_m + seg + tol, output_type="ndarray")
     keep = np.zeros(len(pairs), dtype=bool)
     for lo in range(0, len(pairs), chunk):  # bounded memory on big maps
@@ -105,14 +112,20 @@ def sensing_candidates(net: RoadNetwork, radius_m: float, chunk: int = 1 << 18) 
 class DigitalTwin:
     """The cloud twin: per-edge ``k_hat``, ``u'`` and the derived travel times."""
 
-    MATCH_HEADING_M = 10.0  # [m] added per unit of 1 - cos(heading mismatch): 20 m for a reversed heading
+    MATCH_HEADING_M = (
+        10.0  # [m] added per unit of 1 - cos(heading mismatch): 20 m for a reversed heading
+    )
 
     def __init__(self, cfg: SensingConfig, net: RoadNetwork, v_min_mps: float) -> None:
         self.cfg, self.net, self.v_min_mps = cfg, net, v_min_mps
         self.rsu_table = rsu_coverage_table(cfg, net)  # (R, E) bool: each RSU's edges
-        self.rsu_covered = self.rsu_table.any(0)  # (E,) bool: covered by a working RSU (outages: set_rsus_down)
+        self.rsu_covered = self.rsu_table.any(
+            0
+        )  # (E,) bool: covered by a working RSU (outages: set_rsus_down)
         self._set_always_seen()
-        self.candidates = sensing_candidates(net, cfg.cav_radius_m) if cfg.cav_radius_m > 0 else None
+        self.candidates = (
+            sensing_candidates(net, cfg.cav_radius_m) if cfg.cav_radius_m > 0 else None
+        )
         if isinstance(cfg.aoi_edges, str):
             mask = np.ones(net.num_edges, bool) if cfg.aoi_edges == "all" else ~self.rsu_covered
         else:
@@ -128,11 +141,15 @@ class DigitalTwin:
         self.rsus_down = np.zeros(len(cfg.rsus), bool)  # (R,) RSUs out of service now
         # for the compiled sensing: candidate table (a CAV sees its own edge at radius 0)
         e = net.num_edges
-        self.candidate_table = self.candidates if self.candidates is not None else np.arange(e)[:, None]
+        self.candidate_table = (
+            self.candidates if self.candidates is not None else np.arange(e)[:, None]
+        )
         self.compiled = cfg.miss_prob == 0 and cfg.delay_s == 0  # misses and delays: numpy only
         self._n_sensors = np.zeros(e, np.int64)
         # mapping detected positions onto edges (used by the micro backend)
-        self.match_range_m = 4.0 * float(net.lanes.max()) + 2.0  # [m] farthest a detection may be from its edge
+        self.match_range_m = (
+            4.0 * float(net.lanes.max()) + 2.0
+        )  # [m] farthest a detection may be from its edge
         d = net.node_xy[net.edge_dst] - net.node_xy[net.edge_src]
         self._edge_dir = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]  # (E, 2)
         self._match = None
@@ -156,7 +173,9 @@ class DigitalTwin:
         if np.array_equal(down, self.rsus_down):
             return
         self.rsus_down = down.copy()
-        self.rsu_covered = self.rsu_table[~down].any(0) if len(down) else np.zeros(self.net.num_edges, bool)
+        self.rsu_covered = (
+            self.rsu_table[~down].any(0) if len(down) else np.zeros(self.net.num_edges, bool)
+        )
         self._set_always_seen()
         if self.cfg.aoi_edges == "uncovered":
             self.aoi_mask = ~self.rsu_covered
@@ -165,11 +184,15 @@ class DigitalTwin:
     def _set_always_seen(self) -> None:
         """Edges observed every tick: the working RSUs' (``full_information``: every edge, while
         ``rsu_covered`` keeps the physical RSUs for the observation's flag and the 'uncovered' set)."""
-        self._always_seen = np.ones(self.net.num_edges, bool) if self.cfg.full_information else self.rsu_covered
+        self._always_seen = (
+            np.ones(self.net.num_edges, bool) if self.cfg.full_information else self.rsu_covered
+        )
         self._rsu_edges = np.flatnonzero(self._always_seen)
 
     # ------------------------------------------------------------------ sensing
-    def sense(self, t: float, counts: np.ndarray, cav_edge: np.ndarray, cav_xy: np.ndarray) -> np.ndarray:
+    def sense(
+        self, t: float, counts: np.ndarray, cav_edge: np.ndarray, cav_xy: np.ndarray
+    ) -> np.ndarray:
         """Observe at time ``t``; returns each CAV's information gain [s] (the AoI it reset).
 
         ``counts`` (E,) vehicles per edge; ``cav_edge`` (C,) and ``cav_xy`` (C, 2) the CAVs'
@@ -181,10 +204,24 @@ class DigitalTwin:
         if kernels.ENABLED and self.compiled:
             gain = np.empty(c)
             kernels.sense(
-                float(t), counts, np.asarray(cav_edge, np.int64), np.ascontiguousarray(cav_xy, np.float64),
-                self.candidate_table, self.cfg.cav_radius_m, self._rsu_edges, self.rsu_covered, net.node_xy,
-                net.edge_src, net.edge_dst, net.length_m, net.lanes, self._u_obs, self.k_hat, self.u_prime,
-                gain, self._n_sensors,
+                float(t),
+                counts,
+                np.asarray(cav_edge, np.int64),
+                np.ascontiguousarray(cav_xy, np.float64),
+                self.candidate_table,
+                self.cfg.cav_radius_m,
+                self._rsu_edges,
+                self.rsu_covered,
+                net.node_xy,
+                net.edge_src,
+                net.edge_dst,
+                net.length_m,
+                net.lanes,
+                self._u_obs,
+                self.k_hat,
+                self.u_prime,
+                gain,
+                self._n_sensors,
             )
             return gain
         if self.candidates is not None:
@@ -217,7 +254,9 @@ class DigitalTwin:
         return gain
 
     # ------------------------------------------------------------------ detected positions
-    def counts_from_positions(self, xy: np.ndarray, heading_rad: np.ndarray | None = None) -> np.ndarray:
+    def counts_from_positions(
+        self, xy: np.ndarray, heading_rad: np.ndarray | None = None
+    ) -> np.ndarray:
         """(E,) vehicles per edge from detected positions (P, 2) [m] and headings (P,) [rad, from
         the x axis], each mapped onto an edge by :meth:`edges_at`; unmatched detections count nowhere."""
         e = self.edges_at(xy, heading_rad)

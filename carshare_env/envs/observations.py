@@ -21,9 +21,23 @@ from carshare_env.core.fleet import NUM_PHASES
 from carshare_env.core.simulator import Simulator
 from carshare_env.envs.route_features import RouteFeatures
 
-OWN_FEATURES = ("phase_idle", "phase_to_pickup", "phase_dwell", "phase_to_dropoff", "time_in_phase", "at_decision")
+OWN_FEATURES = (
+    "phase_idle",
+    "phase_to_pickup",
+    "phase_dwell",
+    "phase_to_dropoff",
+    "time_in_phase",
+    "at_decision",
+)
 SLOT_FEATURES = (
-    "valid", "t_free", "t_dynamic", "aoi", "rsu", "other_cavs", "cost_to_target_beta0", "cost_to_target_beta",
+    "valid",
+    "t_free",
+    "t_dynamic",
+    "aoi",
+    "rsu",
+    "other_cavs",
+    "cost_to_target_beta0",
+    "cost_to_target_beta",
 )
 GLOBAL_FEATURES = ("mean_aoi", "stale_fraction", "traffic_phase", "episode_progress")
 # graph mode
@@ -46,11 +60,16 @@ def squash(x: np.ndarray, scale: float) -> np.ndarray:
 class SlotObservation:
     """Builds the (C, obs_size) observation matrix of every CAV from the simulator's state."""
 
-    def __init__(self, sim: Simulator, max_slots: int, time_scale_s: float, stale_threshold_s: float) -> None:
+    def __init__(
+        self, sim: Simulator, max_slots: int, time_scale_s: float, stale_threshold_s: float
+    ) -> None:
         self.sim, self.S, self.scale, self.stale = sim, max_slots, time_scale_s, stale_threshold_s
         self.base_size = obs_size(max_slots)
-        self.route = (RouteFeatures(sim, max_slots, time_scale_s, stale_threshold_s)
-                      if sim.cfg.observation.features == "route_aoi" else None)
+        self.route = (
+            RouteFeatures(sim, max_slots, time_scale_s, stale_threshold_s)
+            if sim.cfg.observation.features == "route_aoi"
+            else None
+        )
         self.size = self.base_size + (self.route.size if self.route is not None else 0)
         n_phases = len(sim.phase_names)
         self._phase_div = max(1, n_phases - 1)
@@ -78,7 +97,9 @@ class SlotObservation:
         obs[:, g0 + 2] = sim.traffic.schedule.phase_index(t) / self._phase_div
         obs[:, g0 + 3] = min(1.0, max(0.0, t / sim.horizon_s))
         if len(deciding):
-            obs[deciding, len(OWN_FEATURES):g0] = self._slots(deciding, exits, aoi).reshape(len(deciding), -1)
+            obs[deciding, len(OWN_FEATURES) : g0] = self._slots(deciding, exits, aoi).reshape(
+                len(deciding), -1
+            )
         return obs
 
     def _build_compiled(self, deciding: np.ndarray, exits: np.ndarray) -> np.ndarray:
@@ -88,19 +109,51 @@ class SlotObservation:
         cost0 = np.full((m, self.S), np.inf)
         costb = np.full((m, self.S), np.inf)
         target = f.target()
-        if m and not (sim._auto_beta >= 0 and kernels.decision_costs(
-            deciding, target[deciding], sim.t, sim.dt, sim._auto_beta, sim._exp_table, sim.cav_edge,
-            *sim.route_inputs(), cost0, costb,
-        )):
+        if m and not (
+            sim._auto_beta >= 0
+            and kernels.decision_costs(
+                deciding,
+                target[deciding],
+                sim.t,
+                sim.dt,
+                sim._auto_beta,
+                sim._exp_table,
+                sim.cav_edge,
+                *sim.route_inputs(),
+                cost0,
+                costb,
+            )
+        ):
             c0, _ = sim.slot_costs(deciding, 0.0)
             cb, _ = sim.slot_costs(deciding, sim.cfg.routing.beta)
             cost0[:, : c0.shape[1]], costb[:, : cb.shape[1]] = c0, cb
         obs = np.zeros((sim.n_cavs, self.base_size), dtype=np.float32)
         _fill_obs(
-            obs, sim.t, self.scale, self.stale, f.phase, f.phase_since_s, f.next_edge, target, sim.cav_edge,
-            deciding, exits, cost0, costb, net.t_free_s, net.length_m, net.speed_mps, net.k_max_vpm,
-            sim.twin.v_min_mps, twin.k_hat, twin.u_prime, twin.rsu_covered, twin._aoi_edges,
-            sim.traffic.schedule.phase_index(sim.t) / self._phase_div, sim.horizon_s, len(SLOT_FEATURES),
+            obs,
+            sim.t,
+            self.scale,
+            self.stale,
+            f.phase,
+            f.phase_since_s,
+            f.next_edge,
+            target,
+            sim.cav_edge,
+            deciding,
+            exits,
+            cost0,
+            costb,
+            net.t_free_s,
+            net.length_m,
+            net.speed_mps,
+            net.k_max_vpm,
+            sim.twin.v_min_mps,
+            twin.k_hat,
+            twin.u_prime,
+            twin.rsu_covered,
+            twin._aoi_edges,
+            sim.traffic.schedule.phase_index(sim.t) / self._phase_div,
+            sim.horizon_s,
+            len(SLOT_FEATURES),
         )
         return obs
 
@@ -144,15 +197,40 @@ def _squash(x, scale):
 
 @kernels.jit
 def _fill_obs(
-    obs, t, scale, stale, phase, phase_since, next_edge, target, cav_edge, deciding, exits, cost0, costb, t_free,
-    length, v_free, k_max, v_min, k_hat, u_prime, rsu_covered, aoi_edges, traffic_phase, horizon, n_feat,
+    obs,
+    t,
+    scale,
+    stale,
+    phase,
+    phase_since,
+    next_edge,
+    target,
+    cav_edge,
+    deciding,
+    exits,
+    cost0,
+    costb,
+    t_free,
+    length,
+    v_free,
+    k_max,
+    v_min,
+    k_hat,
+    u_prime,
+    rsu_covered,
+    aoi_edges,
+    traffic_phase,
+    horizon,
+    n_feat,
 ):
     """:meth:`SlotObservation.build`'s arithmetic, in its order."""
     c, n_slots = len(phase), exits.shape[1]
     gathered = np.empty(len(aoi_edges))
     for j in range(len(aoi_edges)):
         gathered[j] = u_prime[aoi_edges[j]]
-    mean_aoi = max(0.0, t - (0.0 + kernels.pairwise_sum(gathered, 0, len(gathered))) / len(gathered))
+    mean_aoi = max(
+        0.0, t - (0.0 + kernels.pairwise_sum(gathered, 0, len(gathered))) / len(gathered)
+    )
     n_own = NUM_PHASES + 2
     g0 = n_own + n_slots * n_feat
     n_edges = len(u_prime)
@@ -215,7 +293,9 @@ class GraphObservation:
     each, shared by all agents' observations of a step (copy before writing).
     """
 
-    def __init__(self, sim: Simulator, max_slots: int, time_scale_s: float, stale_threshold_s: float) -> None:
+    def __init__(
+        self, sim: Simulator, max_slots: int, time_scale_s: float, stale_threshold_s: float
+    ) -> None:
         self.sim, self.S, self.scale, self.stale = sim, max_slots, time_scale_s, stale_threshold_s
         net = sim.net
         self.N, self.E = net.num_nodes, net.num_edges
@@ -233,7 +313,9 @@ class GraphObservation:
         starts or ends: the twin then holds a new coverage array)."""
         net = self.sim.net
         rsu = self._rsu_seen = self.sim.twin.rsu_covered
-        touching = np.bincount(net.edge_src, minlength=self.N) + np.bincount(net.edge_dst, minlength=self.N)
+        touching = np.bincount(net.edge_src, minlength=self.N) + np.bincount(
+            net.edge_dst, minlength=self.N
+        )
         covered = np.bincount(net.edge_src, weights=rsu, minlength=self.N) + np.bincount(
             net.edge_dst, weights=rsu, minlength=self.N
         )
@@ -244,24 +326,28 @@ class GraphObservation:
     def space(self) -> spaces.Dict:
         """One agent's observation space."""
         n, e, s = self.N, self.E, self.S
-        return spaces.Dict({
-            "node_features": spaces.Box(0.0, 1.0, (n, len(NODE_FEATURES)), np.float32),
-            "edge_features": spaces.Box(0.0, 1.0, (e, len(EDGE_FEATURES)), np.float32),
-            "edge_index": spaces.Box(0, n - 1, (2, e), np.int64),
-            "slot_edges": spaces.Box(-1, e - 1, (s,), np.int64),
-            "context": spaces.Box(0.0, 1.0, (len(CONTEXT_FEATURES),), np.float32),
-            "action_mask": spaces.Box(0, 1, (1 + s,), np.int8),
-        })
+        return spaces.Dict(
+            {
+                "node_features": spaces.Box(0.0, 1.0, (n, len(NODE_FEATURES)), np.float32),
+                "edge_features": spaces.Box(0.0, 1.0, (e, len(EDGE_FEATURES)), np.float32),
+                "edge_index": spaces.Box(0, n - 1, (2, e), np.int64),
+                "slot_edges": spaces.Box(-1, e - 1, (s,), np.int64),
+                "context": spaces.Box(0.0, 1.0, (len(CONTEXT_FEATURES),), np.float32),
+                "action_mask": spaces.Box(0, 1, (1 + s,), np.int8),
+            }
+        )
 
     def state_space(self, n_cavs: int) -> spaces.Dict:
         """The fleet-wide graph (for centralised critics)."""
         n, e = self.N, self.E
-        return spaces.Dict({
-            "node_features": spaces.Box(0.0, 1.0, (n, len(STATE_NODE_FEATURES)), np.float32),
-            "edge_features": spaces.Box(0.0, 1.0, (e, len(EDGE_FEATURES)), np.float32),
-            "edge_index": spaces.Box(0, n - 1, (2, e), np.int64),
-            "context": spaces.Box(0.0, 1.0, (n_cavs, len(CONTEXT_FEATURES)), np.float32),
-        })
+        return spaces.Dict(
+            {
+                "node_features": spaces.Box(0.0, 1.0, (n, len(STATE_NODE_FEATURES)), np.float32),
+                "edge_features": spaces.Box(0.0, 1.0, (e, len(EDGE_FEATURES)), np.float32),
+                "edge_index": spaces.Box(0, n - 1, (2, e), np.int64),
+                "context": spaces.Box(0.0, 1.0, (n_cavs, len(CONTEXT_FEATURES)), np.float32),
+            }
+        )
 
     def build(self, deciding: np.ndarray) -> dict[str, np.ndarray]:
         """Batched arrays of every CAV: ``node_features`` (C, N, 3), ``edge_features`` (E, 6),
@@ -295,13 +381,24 @@ class GraphObservation:
         ctx[:, g0 + 1] = float((aoi > self.stale).mean())
         ctx[:, g0 + 2] = sim.traffic.schedule.phase_index(t) / self._phase_div
         ctx[:, g0 + 3] = min(1.0, max(0.0, t / sim.horizon_s))
-        return {"node_features": nodes, "edge_features": edges, "context": ctx, "current": current, "target": target}
+        return {
+            "node_features": nodes,
+            "edge_features": edges,
+            "context": ctx,
+            "current": current,
+            "target": target,
+        }
 
-    def agent_obs(self, built: dict[str, np.ndarray], i: int, exits: np.ndarray, mask: np.ndarray) -> dict:
+    def agent_obs(
+        self, built: dict[str, np.ndarray], i: int, exits: np.ndarray, mask: np.ndarray
+    ) -> dict:
         """CAV ``i``'s observation from :meth:`build` (its exit slots ``exits`` (S,), mask (1 + S,))."""
         return {
-            "node_features": built["node_features"][i], "edge_features": built["edge_features"],
-            "edge_index": self.edge_index, "slot_edges": exits.copy(), "context": built["context"][i],
+            "node_features": built["node_features"][i],
+            "edge_features": built["edge_features"],
+            "edge_index": self.edge_index,
+            "slot_edges": exits.copy(),
+            "context": built["context"][i],
             "action_mask": mask.copy(),
         }
 
@@ -314,6 +411,8 @@ class GraphObservation:
             nodes[:, k] = cnt / (cnt + 1.0)
         nodes[:, 2] = self.node_rsu
         return {
-            "node_features": nodes, "edge_features": built["edge_features"], "edge_index": self.edge_index,
+            "node_features": nodes,
+            "edge_features": built["edge_features"],
+            "edge_index": self.edge_index,
             "context": built["context"].copy(),
         }

@@ -23,18 +23,50 @@ from carshare_env.envs.observations import (
 from carshare_env.envs.rewards import COMPONENTS, reward_components
 
 ENV_SNAPSHOT_FORMAT = "carshare_env.env_snapshot"
-ENV_SNAPSHOT_KEYS = ("sim", "agents", "steps", "invalid_actions", "np_random", "np_random_seed", "deciding", "masks",
-                     "exits", "obs_matrix")
+ENV_SNAPSHOT_KEYS = (
+    "sim",
+    "agents",
+    "steps",
+    "invalid_actions",
+    "np_random",
+    "np_random_seed",
+    "deciding",
+    "masks",
+    "exits",
+    "obs_matrix",
+)
 # the info keys of each env.infos mode (action_mask only where env.action_mask puts it in infos)
 INFO_KEYS = (  # full (v0): nested reward components, phase names
-    "action_mask", "reward_components", "dt_s", "sim_time_s", "phase", "tasks_completed", "mean_aoi_s",
-    "twin_error", "invalid_actions", "cav_phase", "cav_tasks_completed", "requests_served",
-    "requests_dropped", "requests_waiting",
+    "action_mask",
+    "reward_components",
+    "dt_s",
+    "sim_time_s",
+    "phase",
+    "tasks_completed",
+    "mean_aoi_s",
+    "twin_error",
+    "invalid_actions",
+    "cav_phase",
+    "cav_tasks_completed",
+    "requests_served",
+    "requests_dropped",
+    "requests_waiting",
 )
 FLAT_INFO_KEYS = (  # flat: numbers only; phases as indices into traffic_phase_names / cav_phase_names
-    "action_mask", *(f"reward_{c}" for c in COMPONENTS), "dt_s", "sim_time_s", "traffic_phase", "tasks_completed",
-    "mean_aoi_s", "twin_error", "invalid_actions", "cav_phase", "cav_tasks_completed", "requests_served",
-    "requests_dropped", "requests_waiting",
+    "action_mask",
+    *(f"reward_{c}" for c in COMPONENTS),
+    "dt_s",
+    "sim_time_s",
+    "traffic_phase",
+    "tasks_completed",
+    "mean_aoi_s",
+    "twin_error",
+    "invalid_actions",
+    "cav_phase",
+    "cav_tasks_completed",
+    "requests_served",
+    "requests_dropped",
+    "requests_waiting",
 )
 LEAN_INFO_KEYS = ("action_mask", "dt_s", "invalid_actions")  # lean: what a trainer needs
 
@@ -188,29 +220,44 @@ class CarShareParallelEnv(ParallelEnv):
     """
 
     metadata = {
-        "name": "carshare_env_v1", "render_modes": ["human", "rgb_array"], "render_fps": 10, "is_parallelizable": True,
+        "name": "carshare_env_v1",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
     }
 
     def __init__(
-        self, scenario: str = "paper_campus", config: CarShareConfig | dict | None = None,
-        render_mode: str | None = None, max_cycles: int | None = None, _controlled_cavs=None, **overrides: Any,
+        self,
+        scenario: str = "paper_campus",
+        config: CarShareConfig | dict | None = None,
+        render_mode: str | None = None,
+        max_cycles: int | None = None,
+        _controlled_cavs=None,
+        **overrides: Any,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode {render_mode!r} is not supported (supported: None, "
-                + ", ".join(repr(m) for m in self.metadata["render_modes"]) + ")"
+                + ", ".join(repr(m) for m in self.metadata["render_modes"])
+                + ")"
             )
         if max_cycles is not None and (
-            isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1
+            isinstance(max_cycles, bool)
+            or not isinstance(max_cycles, (int, np.integer))
+            or max_cycles < 1
         ):
             raise ValueError(f"max_cycles must be a positive int or None, got {max_cycles!r}")
         self.config = load_config(config if config is not None else scenario, overrides or None)
         self.render_mode = render_mode
         self.max_cycles = max_cycles
         cfg = self.config
-        phases = (TO_PICKUP,) if cfg.env.transport_control == "autopilot" else (TO_PICKUP, TO_DROPOFF)
+        phases = (
+            (TO_PICKUP,) if cfg.env.transport_control == "autopilot" else (TO_PICKUP, TO_DROPOFF)
+        )
         if cfg.demand.mode == "on_demand":
-            phases += (IDLE,)  # idle CAVs reposition: at every node, or every idle_decision_interval_s
+            phases += (
+                IDLE,
+            )  # idle CAVs reposition: at every node, or every idle_decision_interval_s
         self.sim = Simulator(cfg, controlled_phases=phases, controlled_cavs=_controlled_cavs)
         n = cfg.fleet.n_cavs
         self.possible_agents = [f"cav_{i}" for i in range(n)]
@@ -219,15 +266,21 @@ class CarShareParallelEnv(ParallelEnv):
         self.max_slots = cfg.env.max_slots
         self.observation_mode = cfg.observation.mode
         if self.observation_mode == "graph":
-            self.obs_builder = GraphObservation(self.sim, self.max_slots, cfg.env.time_scale_s, cfg.env.stale_threshold_s)
+            self.obs_builder = GraphObservation(
+                self.sim, self.max_slots, cfg.env.time_scale_s, cfg.env.stale_threshold_s
+            )
             obs_space = self.obs_builder.space()
             self.state_space = self.obs_builder.state_space(n)
         else:
-            self.obs_builder = SlotObservation(self.sim, self.max_slots, cfg.env.time_scale_s, cfg.env.stale_threshold_s)
-            obs_space = spaces.Dict({
-                "observation": spaces.Box(0.0, 1.0, (self.obs_builder.size,), np.float32),
-                "action_mask": spaces.Box(0, 1, (1 + self.max_slots,), np.int8),
-            })
+            self.obs_builder = SlotObservation(
+                self.sim, self.max_slots, cfg.env.time_scale_s, cfg.env.stale_threshold_s
+            )
+            obs_space = spaces.Dict(
+                {
+                    "observation": spaces.Box(0.0, 1.0, (self.obs_builder.size,), np.float32),
+                    "action_mask": spaces.Box(0, 1, (1 + self.max_slots,), np.int8),
+                }
+            )
             self.state_space = spaces.Box(0.0, 1.0, (n * self.obs_builder.size,), np.float32)
         self.infos_mode = cfg.env.infos
         self.mask_placement = cfg.env.action_mask
@@ -240,12 +293,18 @@ class CarShareParallelEnv(ParallelEnv):
         # PettingZoo's space dicts: the same cached objects as observation_space(a) / action_space(a)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: spaces.Discrete(1 + self.max_slots) for a in self.possible_agents}
-        self.traffic_phase_names = tuple(self.sim.phase_names)  # infos' traffic_phase indexes these (flat)
+        self.traffic_phase_names = tuple(
+            self.sim.phase_names
+        )  # infos' traffic_phase indexes these (flat)
         self.cav_phase_names = tuple(PHASE_NAMES)  # infos' cav_phase indexes these (flat)
-        self.last_reward_components = {c: np.zeros(n) for c in COMPONENTS}  # per CAV, of the last step
+        self.last_reward_components = {
+            c: np.zeros(n) for c in COMPONENTS
+        }  # per CAV, of the last step
         self._np_random: np.random.Generator | None = None
         self._np_random_seed: int | None = None
-        self._obs_matrix = np.zeros((n, 0 if self.observation_mode == "graph" else self.obs_builder.size), np.float32)
+        self._obs_matrix = np.zeros(
+            (n, 0 if self.observation_mode == "graph" else self.obs_builder.size), np.float32
+        )
         self._graph: dict[str, np.ndarray] = {}
         self._masks = np.zeros((n, 1 + self.max_slots), np.int8)
         self._exits = np.full((n, self.max_slots), -1, np.int64)
@@ -270,7 +329,9 @@ class CarShareParallelEnv(ParallelEnv):
 
     def _check_agent(self, agent: str) -> str:
         if agent not in self._index:
-            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents[0]} … {self.possible_agents[-1]}")
+            raise KeyError(
+                f"unknown agent {agent!r}; agents are {self.possible_agents[0]} … {self.possible_agents[-1]}"
+            )
         return agent
 
     @property
@@ -283,9 +344,15 @@ class CarShareParallelEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         if options is not None:
             if not isinstance(options, dict):
-                warnings.warn(f"reset(options=...) expects a dict, got {type(options).__name__}; ignored", stacklevel=2)
+                warnings.warn(
+                    f"reset(options=...) expects a dict, got {type(options).__name__}; ignored",
+                    stacklevel=2,
+                )
             elif options:
-                warnings.warn(f"reset(options=...) has no options; ignoring {sorted(map(str, options))}", stacklevel=2)
+                warnings.warn(
+                    f"reset(options=...) has no options; ignoring {sorted(map(str, options))}",
+                    stacklevel=2,
+                )
         seed = check_seed(seed)  # ints and numpy integers >= 0; never a bool (True is not seed 1)
         if seed is not None:
             self._np_random, self._np_random_seed = seeding.np_random(seed)
@@ -317,13 +384,17 @@ class CarShareParallelEnv(ParallelEnv):
         sim, cfg = self.sim, self.config
         for agent in actions:
             if agent not in self._index:
-                raise ValueError(f"unknown agent {agent!r} in actions; agents are {', '.join(self.agents)}")
+                raise ValueError(
+                    f"unknown agent {agent!r} in actions; agents are {', '.join(self.agents)}"
+                )
         self._apply_actions(actions)
         n0 = sim.metrics.n
         dt = sim.run_until_decision(cfg.env.max_step_s)
         self._steps += 1
         aoi_int = float(sim.metrics.mean_aoi_s[n0 : sim.metrics.n].sum() * sim.dt)
-        comps = reward_components(cfg.env.rewards, sim.dropoffs_acc, sim.pickups_acc, dt, sim.info_gain_acc, aoi_int)
+        comps = reward_components(
+            cfg.env.rewards, sim.dropoffs_acc, sim.pickups_acc, dt, sim.info_gain_acc, aoi_int
+        )
         # consume the accumulators after reading them, so that events of reset() (e.g. a scripted
         # CAV that starts at its pickup) are rewarded in the first step instead of being dropped
         sim.info_gain_acc[:] = 0.0
@@ -388,7 +459,10 @@ class CarShareParallelEnv(ParallelEnv):
     def _obs_dict(self) -> dict:
         if self.observation_mode == "graph":
             b = self.obs_builder
-            out = {a: b.agent_obs(self._graph, i, self._exits[i], self._masks[i]) for i, a in enumerate(self.agents)}
+            out = {
+                a: b.agent_obs(self._graph, i, self._exits[i], self._masks[i])
+                for i, a in enumerate(self.agents)
+            }
             if not self._mask_in_obs:
                 for o in out.values():
                     del o[MASK_KEY]
@@ -404,7 +478,10 @@ class CarShareParallelEnv(ParallelEnv):
         """Per-agent infos of ``env.infos`` (full / flat / lean); fleet-wide entries computed once per step."""
         if self.infos_mode == "lean":
             invalid = self._invalid.tolist()
-            out = {a: {"dt_s": float(dt), "invalid_actions": invalid[self._index[a]]} for a in self.agents}
+            out = {
+                a: {"dt_s": float(dt), "invalid_actions": invalid[self._index[a]]}
+                for a in self.agents
+            }
         elif self.infos_mode == "flat":
             out = self._full_infos(components, dt, flat=True)
         else:
@@ -414,14 +491,20 @@ class CarShareParallelEnv(ParallelEnv):
                 info[MASK_KEY] = self._masks[self._index[a]].copy()
         return out
 
-    def _full_infos(self, components: dict[str, np.ndarray] | None, dt: float, flat: bool) -> dict[str, dict]:
+    def _full_infos(
+        self, components: dict[str, np.ndarray] | None, dt: float, flat: bool
+    ) -> dict[str, dict]:
         sim = self.sim
         t, f, n = sim.t, sim.fleet, sim.metrics.n
         traffic_phase = sim.traffic.schedule.phase_index(t)
         shared = {
             "dt_s": float(dt),
             "sim_time_s": float(t),
-            **({"traffic_phase": int(traffic_phase)} if flat else {"phase": sim.phase_names[traffic_phase]}),
+            **(
+                {"traffic_phase": int(traffic_phase)}
+                if flat
+                else {"phase": sim.phase_names[traffic_phase]}
+            ),
             "tasks_completed": len(sim.task_log),
             "mean_aoi_s": float(sim.metrics.mean_aoi_s[n - 1]),
             "twin_error": float(sim.metrics.twin_error[n - 1]),
@@ -435,14 +518,20 @@ class CarShareParallelEnv(ParallelEnv):
         }
         shared.update(service)
         # plain Python numbers, converted once for all agents
-        comps = {k: np.asarray(v, dtype=np.float64).tolist() for k, v in components.items()} if components else None
+        comps = (
+            {k: np.asarray(v, dtype=np.float64).tolist() for k, v in components.items()}
+            if components
+            else None
+        )
         invalid, phases, tasks = self._invalid.tolist(), f.phase.tolist(), sim.cav_tasks.tolist()
         out = {}
         for a in self.agents:
             i = self._index[a]
             rc = {k: v[i] for k, v in comps.items()} if comps else dict.fromkeys(COMPONENTS, 0.0)
             out[a] = {
-                **({f"reward_{k}": v for k, v in rc.items()} if flat else {"reward_components": rc}),
+                **(
+                    {f"reward_{k}": v for k, v in rc.items()} if flat else {"reward_components": rc}
+                ),
                 **shared,
                 "invalid_actions": invalid[i],
                 "cav_phase": phases[i] if flat else PHASE_NAMES[phases[i]],
@@ -451,7 +540,9 @@ class CarShareParallelEnv(ParallelEnv):
         return out
 
     # ------------------------------------------------------------------ on-demand service
-    def book(self, pickup, dropoff, earliest_s: float | None = None, max_wait_s: float | None = None) -> int:
+    def book(
+        self, pickup, dropoff, earliest_s: float | None = None, max_wait_s: float | None = None
+    ) -> int:
         """Book a ride into the running episode, as the paper's reservation app does.
 
         ``pickup`` / ``dropoff`` are node labels, ``earliest_s`` the earliest pickup time
@@ -494,13 +585,19 @@ class CarShareParallelEnv(ParallelEnv):
         agents, step counter, invalid-action counts, the generator of unseeded resets). A plain
         dict of copies that pickles; the env runs on unchanged. See :meth:`load_state_dict`."""
         return {
-            "format": ENV_SNAPSHOT_FORMAT, "version": 1, "sim": self.sim.state_dict(),
-            "agents": list(self.agents), "steps": int(self._steps), "invalid_actions": self._invalid.copy(),
+            "format": ENV_SNAPSHOT_FORMAT,
+            "version": 1,
+            "sim": self.sim.state_dict(),
+            "agents": list(self.agents),
+            "steps": int(self._steps),
+            "invalid_actions": self._invalid.copy(),
             "np_random": None if self._np_random is None else snapshot.rng_state(self._np_random),
             "np_random_seed": self._np_random_seed,
             # the current observation (vector mode; graph arrays are rebuilt on load, cheaply):
             # restoring it spares the routing that computing it again would take
-            "deciding": self._deciding.copy(), "masks": self._masks.copy(), "exits": self._exits.copy(),
+            "deciding": self._deciding.copy(),
+            "masks": self._masks.copy(),
+            "exits": self._exits.copy(),
             "obs_matrix": self._obs_matrix.copy(),
         }
 
@@ -510,12 +607,21 @@ class CarShareParallelEnv(ParallelEnv):
         observations and infos of the restored state, as :meth:`reset` does (reward components
         0). ``ValueError`` if the snapshot is not one, or was taken with another config."""
         if not isinstance(state, dict) or state.get("format") != ENV_SNAPSHOT_FORMAT:
-            hint = " (a Simulator snapshot: use env.sim.load_state_dict)" if isinstance(state, dict) and state.get(
-                "format") == snapshot.FORMAT else ""
-            raise ValueError(f"not a carshare-env env snapshot{hint}; make one with env.state_dict()")
+            hint = (
+                " (a Simulator snapshot: use env.sim.load_state_dict)"
+                if isinstance(state, dict) and state.get("format") == snapshot.FORMAT
+                else ""
+            )
+            raise ValueError(
+                f"not a carshare-env env snapshot{hint}; make one with env.state_dict()"
+            )
         if state.get("version") != 1:
-            raise ValueError(f"env snapshot version {state.get('version')!r} is not supported (this version reads 1)")
-        rng, deciding = self._check_env_snapshot(state)  # everything checked before anything is written
+            raise ValueError(
+                f"env snapshot version {state.get('version')!r} is not supported (this version reads 1)"
+            )
+        rng, deciding = self._check_env_snapshot(
+            state
+        )  # everything checked before anything is written
         self.sim.load_state_dict(state["sim"])  # atomic itself: checked, then written
         self.agents = list(state["agents"])
         self._steps = int(state["steps"])
@@ -531,30 +637,52 @@ class CarShareParallelEnv(ParallelEnv):
             self._obs_matrix = np.array(state["obs_matrix"], np.float32)
         return self._obs_dict(), self._infos(None, 0.0)
 
-    def _check_env_snapshot(self, state: dict[str, Any]) -> tuple[np.random.Generator | None, np.ndarray]:
+    def _check_env_snapshot(
+        self, state: dict[str, Any]
+    ) -> tuple[np.random.Generator | None, np.ndarray]:
         """``ValueError`` naming the first key or value of an env snapshot that does not fit this
         env; returns its generator of unseeded resets and its deciding CAVs."""
         missing = [k for k in ENV_SNAPSHOT_KEYS if k not in state]
         if missing:
-            raise ValueError(f"env snapshot is missing key(s) {missing} (a truncated or edited snapshot?)")
+            raise ValueError(
+                f"env snapshot is missing key(s) {missing} (a truncated or edited snapshot?)"
+            )
         snapshot.check(self.sim, state["sim"])  # of this config and network, first
         agents = state["agents"]
         if not isinstance(agents, list) or not all(isinstance(a, str) for a in agents):
-            raise ValueError(f"env snapshot: agents must be a list of agent names, got {agents!r}"[:200])
+            raise ValueError(
+                f"env snapshot: agents must be a list of agent names, got {agents!r}"[:200]
+            )
         unknown = [a for a in agents if a not in self._index]
         if unknown:
-            raise ValueError(f"snapshot names unknown agents {unknown}; agents are {self.possible_agents}")
+            raise ValueError(
+                f"snapshot names unknown agents {unknown}; agents are {self.possible_agents}"
+            )
         sizes = {"E": self.sim.net.num_edges, "C": len(self.possible_agents)}
         for name, now, spec in (
-            ("steps", self._steps, ArraySpec(0)), ("invalid_actions", self._invalid, ArraySpec(0)),
-            ("masks", self._masks, ArraySpec(0, 2)), ("exits", self._exits, ArraySpec(-1, "E")),
+            ("steps", self._steps, ArraySpec(0)),
+            ("invalid_actions", self._invalid, ArraySpec(0)),
+            ("masks", self._masks, ArraySpec(0, 2)),
+            ("exits", self._exits, ArraySpec(-1, "E")),
             ("obs_matrix", self._obs_matrix, ArraySpec(0.0, 1.0)),
         ):
             check_value(f"env.{name}", state[name], now, spec, sizes)
         deciding = state["deciding"]
-        if not isinstance(deciding, np.ndarray) or deciding.ndim != 1 or deciding.dtype.kind not in "iu":
-            raise ValueError(f"snapshot: env.deciding must be a 1-d int array, got {deciding!r}"[:200])
-        check_value("env.deciding", deciding.astype(np.int64), deciding.astype(np.int64), ArraySpec(0, "C"), sizes)
+        if (
+            not isinstance(deciding, np.ndarray)
+            or deciding.ndim != 1
+            or deciding.dtype.kind not in "iu"
+        ):
+            raise ValueError(
+                f"snapshot: env.deciding must be a 1-d int array, got {deciding!r}"[:200]
+            )
+        check_value(
+            "env.deciding",
+            deciding.astype(np.int64),
+            deciding.astype(np.int64),
+            ArraySpec(0, "C"),
+            sizes,
+        )
         seed = state["np_random_seed"]
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise ValueError(f"snapshot: env.np_random_seed must be an int or None, got {seed!r}")
@@ -577,8 +705,10 @@ class CarShareParallelEnv(ParallelEnv):
         """
         mode = self.render_mode
         if mode is None:
-            self._warn_once("render() called without a render_mode; create the env with"
-                            " render_mode='rgb_array' or 'human'")
+            self._warn_once(
+                "render() called without a render_mode; create the env with"
+                " render_mode='rgb_array' or 'human'"
+            )
             return None
         if mode == "human":
             if self._window is None and not self._window_tried:
@@ -587,9 +717,15 @@ class CarShareParallelEnv(ParallelEnv):
                 self._window_tried = True
                 self._window = Window.open((720, 960), f"carshare_env: {self.config.name}")
                 if self._window is None:
-                    why = "no display" if not has_display() else "no interactive matplotlib backend could open a window"
-                    self._warn_once(f"render_mode='human': {why}; nothing is drawn"
-                                    " (render_mode='rgb_array' returns frames)")
+                    why = (
+                        "no display"
+                        if not has_display()
+                        else "no interactive matplotlib backend could open a window"
+                    )
+                    self._warn_once(
+                        f"render_mode='human': {why}; nothing is drawn"
+                        " (render_mode='rgb_array' returns frames)"
+                    )
             if self._window is not None and not self._window.show(self._frame()):
                 self._window.close()  # closed by the user: not reopened
                 self._window = None
@@ -624,11 +760,15 @@ def _as_action(act: Any) -> int | None:
         return int(act)
     try:
         arr = np.asarray(act)
-        if arr.size != 1 or not np.issubdtype(arr.dtype, np.integer) and not (
-            np.issubdtype(arr.dtype, np.floating) and float(arr.reshape(())) == int(arr.reshape(()))
+        if (
+            arr.size != 1
+            or not np.issubdtype(arr.dtype, np.integer)
+            and not (
+                np.issubdtype(arr.dtype, np.floating)
+                and float(arr.reshape(())) == int(arr.reshape(()))
+            )
         ):
             return None
         return int(arr.reshape(()))
     except (TypeError, ValueError, OverflowError):
         return None
-

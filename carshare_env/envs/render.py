@@ -44,7 +44,12 @@ PHASE_COLORS = {
     DWELL: "#9467bd",  # purple
     TO_DROPOFF: "#2ca02c",  # green
 }
-PHASE_LABELS = {IDLE: "idle", TO_PICKUP: "to pickup (empty)", DWELL: "dwell (boarding)", TO_DROPOFF: "loaded"}
+PHASE_LABELS = {
+    IDLE: "idle",
+    TO_PICKUP: "to pickup (empty)",
+    DWELL: "dwell (boarding)",
+    TO_DROPOFF: "loaded",
+}
 CASING = "#dcdcdc"  # light grey road casing
 RSU_COLOR = "#4d4d4d"  # neutral, so that no phase colour is confused with coverage
 RSU_CASING = "#8a8a8a"  # dark casing: an edge an RSU covers
@@ -87,7 +92,9 @@ def _no_renderer():
     return None
 
 
-def planned_route(sim: Simulator, cav: int, beta: float, target: int, max_hops: int = 200) -> list[int]:
+def planned_route(
+    sim: Simulator, cav: int, beta: float, target: int, max_hops: int = 200
+) -> list[int]:
     """Edges of the autopilot's path of CAV ``cav`` to node ``target`` under β (at most
     ``max_hops``): next hops from the head of its edge, on the twin's current weights
     (``sim.cost_rows`` and the router's legal exits, as the autopilot decides)."""
@@ -103,7 +110,9 @@ def planned_route(sim: Simulator, cav: int, beta: float, target: int, max_hops: 
         return edges
     w = sim.route_weights(beta)
     dist = sim.cost_rows(beta, np.array([target]))[0]
-    seen = {e_in}  # a repeated edge would repeat forever (a node may repeat: around a block to turn)
+    seen = {
+        e_in
+    }  # a repeated edge would repeat forever (a node may repeat: around a block to turn)
     while node != target and len(edges) < max_hops:
         ex = sim.router.legal_exits(np.array([node]), np.array([e_in]))[0]
         ex = ex[ex >= 0]
@@ -128,16 +137,30 @@ class Renderer:
     Routes are drawn for at most ``max_routes`` CAVs, labels for at most 20.
     """
 
-    def __init__(self, sim: Simulator, color: str = "aoi", size: tuple[int, int] = (960, 720), dpi: int = 100,
-                 max_routes: int = 30) -> None:
+    def __init__(
+        self,
+        sim: Simulator,
+        color: str = "aoi",
+        size: tuple[int, int] = (960, 720),
+        dpi: int = 100,
+        max_routes: int = 30,
+    ) -> None:
         if color not in COLOR_MODES:
             raise ValueError(f"render color must be one of {sorted(COLOR_MODES)}, got {color!r}")
-        self.sim, self.color, self.size, self.dpi, self.max_routes = sim, color, tuple(size), dpi, max_routes
+        self.sim, self.color, self.size, self.dpi, self.max_routes = (
+            sim,
+            color,
+            tuple(size),
+            dpi,
+            max_routes,
+        )
         self._mpl = _matplotlib()
         self._built = False
         self._background = None
 
-    def __reduce__(self):  # copies and pickles of an env drop the figure; a new one is built on demand
+    def __reduce__(
+        self,
+    ):  # copies and pickles of an env drop the figure; a new one is built on demand
         return (_no_renderer, ())
 
     # ------------------------------------------------------------------ geometry
@@ -190,28 +213,71 @@ class Renderer:
         # RSU ranges, road casings (dark where an RSU covers the edge), node labels
         for xy, rng, _ in self._rsus():
             if rng is not None:
-                ax.add_patch(Circle(xy, rng, facecolor=RSU_COLOR, alpha=0.08, edgecolor=RSU_COLOR, lw=1.0,
-                                    ls="--", zorder=0))
+                ax.add_patch(
+                    Circle(
+                        xy,
+                        rng,
+                        facecolor=RSU_COLOR,
+                        alpha=0.08,
+                        edgecolor=RSU_COLOR,
+                        lw=1.0,
+                        ls="--",
+                        zorder=0,
+                    )
+                )
         covered = sim.twin.rsu_covered
-        casing = np.where(covered[:, None], mcolors.to_rgba_array(RSU_CASING), mcolors.to_rgba_array(CASING))
-        ax.add_collection(LineCollection(self.segments, colors=casing, linewidths=self.lw_edges + 0.8 * self.lw,
-                                         capstyle="round", zorder=1))
+        casing = np.where(
+            covered[:, None], mcolors.to_rgba_array(RSU_CASING), mcolors.to_rgba_array(CASING)
+        )
+        ax.add_collection(
+            LineCollection(
+                self.segments,
+                colors=casing,
+                linewidths=self.lw_edges + 0.8 * self.lw,
+                capstyle="round",
+                zorder=1,
+            )
+        )
         rsus = self._rsus()
         if rsus:
             xy = np.array([r[0] for r in rsus])
-            ax.scatter(xy[:, 0], xy[:, 1], marker="^", s=90, c=RSU_COLOR, edgecolors="white", linewidths=1.0,
-                       zorder=6)
+            ax.scatter(
+                xy[:, 0],
+                xy[:, 1],
+                marker="^",
+                s=90,
+                c=RSU_COLOR,
+                edgecolors="white",
+                linewidths=1.0,
+                zorder=6,
+            )
             if len(rsus) <= 12:  # names on a white box, pasted back over the roads each frame
                 self.rsu_labels = [
-                    ax.annotate(name, pos, xytext=(0, -10), textcoords="offset points", ha="center", va="top",
-                                fontsize=8, color=RSU_COLOR, zorder=6,
-                                bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85))
+                    ax.annotate(
+                        name,
+                        pos,
+                        xytext=(0, -10),
+                        textcoords="offset points",
+                        ha="center",
+                        va="top",
+                        fontsize=8,
+                        color=RSU_COLOR,
+                        zorder=6,
+                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85),
+                    )
                     for pos, _, name in rsus
                 ]
         if net.num_nodes <= 40:
             for i, label in enumerate(net.node_ids):
-                ax.annotate(str(label), net.node_xy[i], xytext=(4, 4), textcoords="offset points", fontsize=6.5,
-                            color="#8a8a8a", zorder=2)
+                ax.annotate(
+                    str(label),
+                    net.node_xy[i],
+                    xytext=(4, 4),
+                    textcoords="offset points",
+                    fontsize=6.5,
+                    color="#8a8a8a",
+                    zorder=2,
+                )
 
         # colour bar of the edge colouring
         cmap_name, label, extend = COLOR_MODES[self.color]
@@ -234,49 +300,154 @@ class Renderer:
         cb.ax.tick_params(labelsize=8)
         if self.color == "aoi":
             cb.ax.axhline(cfg.env.stale_threshold_s, color="black", lw=1.2)
-            cb.ax.text(-0.25, cfg.env.stale_threshold_s / vmax, "stale", transform=cb.ax.transAxes, fontsize=7.5,
-                       va="center", ha="right")
+            cb.ax.text(
+                -0.25,
+                cfg.env.stale_threshold_s / vmax,
+                "stale",
+                transform=cb.ax.transAxes,
+                fontsize=7.5,
+                va="center",
+                ha="right",
+            )
 
         # legend
-        handles = [Line2D([], [], ls="", marker="o", ms=9, mfc=PHASE_COLORS[p], mec="black", label=PHASE_LABELS[p])
-                   for p in (IDLE, TO_PICKUP, DWELL, TO_DROPOFF)]
+        handles = [
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker="o",
+                ms=9,
+                mfc=PHASE_COLORS[p],
+                mec="black",
+                label=PHASE_LABELS[p],
+            )
+            for p in (IDLE, TO_PICKUP, DWELL, TO_DROPOFF)
+        ]
         handles += [
-            Line2D([], [], lw=7, color=PHASE_COLORS[TO_PICKUP], alpha=0.6, ls=(0, (1.0, 0.45)),
-                   label="planned route"),
-            Line2D([], [], ls="", marker="o", ms=11, mfc="none", mec=PHASE_COLORS[TO_PICKUP], mew=2,
-                   label="waiting pickup"),
-            Line2D([], [], ls="", marker="s", ms=10, mfc="none", mec=PHASE_COLORS[TO_DROPOFF], mew=2,
-                   label="drop-off target"),
-            Line2D([], [], ls="", marker="^", ms=9, mfc=RSU_COLOR, mec="white", label="RSU (range; dark casing = covered)"),
-            Line2D([], [], ls="", marker=".", ms=6, color=VEHICLE_COLOR, label="background vehicle"),
+            Line2D(
+                [],
+                [],
+                lw=7,
+                color=PHASE_COLORS[TO_PICKUP],
+                alpha=0.6,
+                ls=(0, (1.0, 0.45)),
+                label="planned route",
+            ),
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker="o",
+                ms=11,
+                mfc="none",
+                mec=PHASE_COLORS[TO_PICKUP],
+                mew=2,
+                label="waiting pickup",
+            ),
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker="s",
+                ms=10,
+                mfc="none",
+                mec=PHASE_COLORS[TO_DROPOFF],
+                mew=2,
+                label="drop-off target",
+            ),
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker="^",
+                ms=9,
+                mfc=RSU_COLOR,
+                mec="white",
+                label="RSU (range; dark casing = covered)",
+            ),
+            Line2D(
+                [], [], ls="", marker=".", ms=6, color=VEHICLE_COLOR, label="background vehicle"
+            ),
         ]
         self.disrupted = sim.disruptions.enabled
         if self.disrupted:
             handles += [
                 Line2D([], [], lw=6, color=INCIDENT_COLOR, label="incident (drawn)"),
                 Line2D([], [], lw=1.5, ls="--", color=SURGE_COLOR, label="volume surge area"),
-                Line2D([], [], ls="", marker="x", ms=9, mew=2.5, color=OUTAGE_COLOR, label="RSU out"),
+                Line2D(
+                    [], [], ls="", marker="x", ms=9, mew=2.5, color=OUTAGE_COLOR, label="RSU out"
+                ),
             ]
-        fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8, frameon=False,
-                   bbox_to_anchor=(0.45, 0.0), handletextpad=0.4, columnspacing=1.2)
+        fig.legend(
+            handles=handles,
+            loc="lower center",
+            ncol=5,
+            fontsize=8,
+            frameon=False,
+            bbox_to_anchor=(0.45, 0.0),
+            handletextpad=0.4,
+            columnspacing=1.2,
+        )
 
         # dynamic artists (animated: drawn per frame over the saved background)
-        self.route_lc = LineCollection([], linewidths=self.lw_edges.max() + 2.0 * self.lw, alpha=0.6, capstyle="butt",
-                                       linestyles=(0, (1.0, 0.45)), zorder=3, animated=True)
-        self.edge_lc = LineCollection(self.segments, cmap=self.cmap, norm=self.norm, linewidths=self.lw_edges,
-                                      capstyle="butt", zorder=4, animated=True)
+        self.route_lc = LineCollection(
+            [],
+            linewidths=self.lw_edges.max() + 2.0 * self.lw,
+            alpha=0.6,
+            capstyle="butt",
+            linestyles=(0, (1.0, 0.45)),
+            zorder=3,
+            animated=True,
+        )
+        self.edge_lc = LineCollection(
+            self.segments,
+            cmap=self.cmap,
+            norm=self.norm,
+            linewidths=self.lw_edges,
+            capstyle="butt",
+            zorder=4,
+            animated=True,
+        )
         ax.add_collection(self.route_lc)
         ax.add_collection(self.edge_lc)
         small = net.num_edges >= 3000
-        self.veh_sc = ax.scatter([], [], s=3 if small else 9, c=VEHICLE_COLOR, linewidths=0, zorder=5, animated=True)
-        self.pick_sc = ax.scatter([], [], s=190, facecolors="none", edgecolors=PHASE_COLORS[TO_PICKUP],
-                                  linewidths=2.2, zorder=7, animated=True)
-        self.drop_sc = ax.scatter([], [], s=170, marker="s", facecolors="none", edgecolors=PHASE_COLORS[TO_DROPOFF],
-                                  linewidths=2.2, zorder=7, animated=True)
+        self.veh_sc = ax.scatter(
+            [], [], s=3 if small else 9, c=VEHICLE_COLOR, linewidths=0, zorder=5, animated=True
+        )
+        self.pick_sc = ax.scatter(
+            [],
+            [],
+            s=190,
+            facecolors="none",
+            edgecolors=PHASE_COLORS[TO_PICKUP],
+            linewidths=2.2,
+            zorder=7,
+            animated=True,
+        )
+        self.drop_sc = ax.scatter(
+            [],
+            [],
+            s=170,
+            marker="s",
+            facecolors="none",
+            edgecolors=PHASE_COLORS[TO_DROPOFF],
+            linewidths=2.2,
+            zorder=7,
+            animated=True,
+        )
         c = sim.n_cavs
         big = c <= 20
-        self.cav_sc = ax.scatter(np.zeros(c), np.zeros(c), s=150 if big else 25, c=np.zeros((c, 4)),
-                                 edgecolors="black", linewidths=1.2 if big else 0.4, zorder=8, animated=True)
+        self.cav_sc = ax.scatter(
+            np.zeros(c),
+            np.zeros(c),
+            s=150 if big else 25,
+            c=np.zeros((c, 4)),
+            edgecolors="black",
+            linewidths=1.2 if big else 0.4,
+            zorder=8,
+            animated=True,
+        )
         # CAV numbers as glyph-path markers in one collection (one draw, however many CAVs)
         from matplotlib.collections import PathCollection
         from matplotlib.markers import MarkerStyle
@@ -286,22 +457,39 @@ class Renderer:
         for i in range(c if big else 0):
             m = MarkerStyle(f"${i}$")
             paths.append(m.get_path().transformed(m.get_transform()))
-        self.cav_num = PathCollection(paths, sizes=np.full(len(paths), 30.0 if len(paths) and c <= 10 else 22.0),
-                                      offsets=np.zeros((len(paths), 2)), offset_transform=ax.transData,
-                                      facecolors="white", edgecolors="none", zorder=9, animated=True)
+        self.cav_num = PathCollection(
+            paths,
+            sizes=np.full(len(paths), 30.0 if len(paths) and c <= 10 else 22.0),
+            offsets=np.zeros((len(paths), 2)),
+            offset_transform=ax.transData,
+            facecolors="white",
+            edgecolors="none",
+            zorder=9,
+            animated=True,
+        )
         self.cav_num.set_transform(IdentityTransform())
         ax.add_collection(self.cav_num, autolim=False)
         # header: the title and the labels are static (drawn into the background); only the
         # values are drawn per frame, in a monospace font at fixed columns (text is the
         # costliest artist: matplotlib rasterises every glyph on each draw)
-        self.title_txt = fig.text(0.015, 0.975, "", ha="left", va="top", fontsize=12, fontweight="bold")
+        self.title_txt = fig.text(
+            0.015, 0.975, "", ha="left", va="top", fontsize=12, fontweight="bold"
+        )
         mono = dict(ha="left", va="top", fontsize=10.5, family="monospace")
         probe = fig.text(0, 0, "M" * 40, **mono)
         char_w = probe.get_window_extent(renderer=self.canvas.get_renderer()).width / 40 / w
         probe.remove()
         width = {"phase": max(len(p) for p in sim.phase_names), "tasks": 5, "n": len(str(c))}
-        line1 = ["t = ", ("clock", 5), f" / {_clock(sim.horizon_s)}   phase: ", ("phase", width["phase"]),
-                 "   mean AoI: ", ("aoi", 6), " s   tasks done: ", ("tasks", width["tasks"])]
+        line1 = [
+            "t = ",
+            ("clock", 5),
+            f" / {_clock(sim.horizon_s)}   phase: ",
+            ("phase", width["phase"]),
+            "   mean AoI: ",
+            ("aoi", 6),
+            " s   tasks done: ",
+            ("tasks", width["tasks"]),
+        ]
         line2 = ["CAVs "]
         for p in (IDLE, TO_PICKUP, DWELL, TO_DROPOFF):
             line2 += [f" {PHASE_NAMES[p]}: ", (f"n{p}", width["n"]), " "]
@@ -314,32 +502,73 @@ class Renderer:
                     col += len(item)
                 else:
                     key, n = item
-                    self.value_txt[key] = fig.text(0.015 + col * char_w, y, "", animated=True, **mono)
+                    self.value_txt[key] = fig.text(
+                        0.015 + col * char_w, y, "", animated=True, **mono
+                    )
                     template += " " * n
                     col += n
             self.header_txt.append(fig.text(0.015, y, template, **mono))
-        self.route_txt = fig.text(0.015 + (len(self.header_txt[1].get_text()) + 1) * char_w, 0.888, "", **mono)
+        self.route_txt = fig.text(
+            0.015 + (len(self.header_txt[1].get_text()) + 1) * char_w, 0.888, "", **mono
+        )
         self._static_key = None
-        self._dynamic = [self.route_lc, self.edge_lc, self.veh_sc, self.pick_sc, self.drop_sc, self.cav_sc,
-                         self.cav_num, *self.value_txt.values()]
-        if self.disrupted:  # active disruptions: under the edges (halo, rings), over the RSUs (crosses)
-            self.incident_lc = LineCollection([], colors=INCIDENT_COLOR, linewidths=self.lw_edges.max() + 4.0 * self.lw,
-                                              alpha=0.85, capstyle="round", zorder=3, animated=True)
-            self.surge_lc = LineCollection([], colors=SURGE_COLOR, linewidths=1.6, linestyles="--", zorder=3,
-                                           animated=True)
-            self.outage_sc = ax.scatter([], [], s=220, marker="x", c=OUTAGE_COLOR, linewidths=3.0, zorder=7,
-                                        animated=True)
+        self._dynamic = [
+            self.route_lc,
+            self.edge_lc,
+            self.veh_sc,
+            self.pick_sc,
+            self.drop_sc,
+            self.cav_sc,
+            self.cav_num,
+            *self.value_txt.values(),
+        ]
+        if (
+            self.disrupted
+        ):  # active disruptions: under the edges (halo, rings), over the RSUs (crosses)
+            self.incident_lc = LineCollection(
+                [],
+                colors=INCIDENT_COLOR,
+                linewidths=self.lw_edges.max() + 4.0 * self.lw,
+                alpha=0.85,
+                capstyle="round",
+                zorder=3,
+                animated=True,
+            )
+            self.surge_lc = LineCollection(
+                [], colors=SURGE_COLOR, linewidths=1.6, linestyles="--", zorder=3, animated=True
+            )
+            self.outage_sc = ax.scatter(
+                [], [], s=220, marker="x", c=OUTAGE_COLOR, linewidths=3.0, zorder=7, animated=True
+            )
             ax.add_collection(self.incident_lc)
             ax.add_collection(self.surge_lc)
-            self.disruption_txt = fig.text(0.985, 0.975, "", ha="right", va="top", fontsize=10, color=INCIDENT_COLOR,
-                                           family="monospace", animated=True)
-            self._dynamic = [self.incident_lc, self.surge_lc, *self._dynamic, self.outage_sc, self.disruption_txt]
+            self.disruption_txt = fig.text(
+                0.985,
+                0.975,
+                "",
+                ha="right",
+                va="top",
+                fontsize=10,
+                color=INCIDENT_COLOR,
+                family="monospace",
+                animated=True,
+            )
+            self._dynamic = [
+                self.incident_lc,
+                self.surge_lc,
+                *self._dynamic,
+                self.outage_sc,
+                self.disruption_txt,
+            ]
             self._rsu_xy = self._rsu_positions()
         self._built = True
 
     def _rsus(self) -> list[tuple[np.ndarray, float | None, str]]:
-        return [(xy, rsu.range_m, rsu.name) for rsu, xy in zip(self.sim.cfg.sensing.rsus, self._rsu_positions())
-                if np.isfinite(xy).all()]
+        return [
+            (xy, rsu.range_m, rsu.name)
+            for rsu, xy in zip(self.sim.cfg.sensing.rsus, self._rsu_positions())
+            if np.isfinite(xy).all()
+        ]
 
     def _rsu_positions(self) -> np.ndarray:
         """(R, 2) where each RSU is drawn: its node or position, an edge-list RSU at the middle
@@ -373,8 +602,11 @@ class Renderer:
         down = down[np.isfinite(down).all(1)]
         self.outage_sc.set_offsets(down if len(down) else np.zeros((0, 2)))
         n_out = int(sim.twin.rsus_down.sum())
-        parts = [f"{n} {name}" for n, name in ((len(incidents), "incident"), (len(rings), "surge"), (n_out, "RSU out"))
-                 if n]
+        parts = [
+            f"{n} {name}"
+            for n, name in ((len(incidents), "incident"), (len(rings), "surge"), (n_out, "RSU out"))
+            if n
+        ]
         self.disruption_txt.set_text("active: " + ", ".join(parts) if parts else "")
 
     # ------------------------------------------------------------------ per frame
@@ -410,7 +642,11 @@ class Renderer:
                 target, beta = int(f.pickup[i]), float(beta_empty[i])
             elif ph in (DWELL, TO_DROPOFF):
                 target, beta = int(f.dropoff[i]), 0.0
-            elif ph == IDLE and sim.idle_target[i] >= 0 and sim.cfg.demand.idle_policy == "aoi_patrol":
+            elif (
+                ph == IDLE
+                and sim.idle_target[i] >= 0
+                and sim.cfg.demand.idle_policy == "aoi_patrol"
+            ):
                 target, beta = int(sim.idle_target[i]), float(beta_empty[i])
             else:
                 continue
@@ -430,8 +666,12 @@ class Renderer:
             st = svc.book.status
             pick += list(svc.book.pickup_node[(st == 0) | (st == 1)])  # waiting, assigned
         drop = list(f.dropoff[(f.phase == DWELL) | (f.phase == TO_DROPOFF)])
-        self.pick_sc.set_offsets(net.node_xy[np.unique(np.asarray(pick, np.int64))] if pick else np.zeros((0, 2)))
-        self.drop_sc.set_offsets(net.node_xy[np.unique(np.asarray(drop, np.int64))] if drop else np.zeros((0, 2)))
+        self.pick_sc.set_offsets(
+            net.node_xy[np.unique(np.asarray(pick, np.int64))] if pick else np.zeros((0, 2))
+        )
+        self.drop_sc.set_offsets(
+            net.node_xy[np.unique(np.asarray(drop, np.int64))] if drop else np.zeros((0, 2))
+        )
 
         # clock and headline numbers (the labels are static)
         t = sim.t
@@ -456,7 +696,11 @@ class Renderer:
         """Texts of the background; a change redraws it once."""
         sim = self.sim
         b = self._route_betas(route_beta)
-        route = f"  route β (empty) = {b[0]:g} 1/s" if np.all(b == b[0]) else "  route β (empty): per CAV"
+        route = (
+            f"  route β (empty) = {b[0]:g} 1/s"
+            if np.all(b == b[0])
+            else "  route β (empty): per CAV"
+        )
         key = (title if title is not None else f"{sim.cfg.name} ({sim.net.name})", route)
         if key != self._static_key:
             self._static_key = key
@@ -480,8 +724,10 @@ class Renderer:
             canvas.draw()  # the static artists (animated ones are skipped)
             self._background = canvas.copy_from_bbox(self.fig.bbox)
             r = canvas.get_renderer()
-            self._label_regions = [canvas.copy_from_bbox(a.get_bbox_patch().get_window_extent(r))
-                                   for a in self.rsu_labels]
+            self._label_regions = [
+                canvas.copy_from_bbox(a.get_bbox_patch().get_window_extent(r))
+                for a in self.rsu_labels
+            ]
         else:
             canvas.restore_region(self._background)
         for art in self._dynamic:
@@ -592,12 +838,23 @@ class VideoWriter:
             import imageio.v2 as iio
 
             self.path = stem.with_suffix(".mp4")
-            self._writer = iio.get_writer(self.path, format="FFMPEG", mode="I", fps=self.fps, codec="libx264",
-                                          quality=7, pixelformat="yuv420p", macro_block_size=16,
-                                          ffmpeg_log_level="error")
+            self._writer = iio.get_writer(
+                self.path,
+                format="FFMPEG",
+                mode="I",
+                fps=self.fps,
+                codec="libx264",
+                quality=7,
+                pixelformat="yuv420p",
+                macro_block_size=16,
+                ffmpeg_log_level="error",
+            )
             self._gif = None
         else:
-            warnings.warn(f"no MP4 encoder (imageio-ffmpeg) found; writing GIF instead. {VIDEO_HINT}", stacklevel=2)
+            warnings.warn(
+                f"no MP4 encoder (imageio-ffmpeg) found; writing GIF instead. {VIDEO_HINT}",
+                stacklevel=2,
+            )
             self.path = stem.with_suffix(".gif")
             self._writer = None
             self._gif: list | None = []
@@ -609,7 +866,9 @@ class VideoWriter:
         else:
             from PIL import Image
 
-            self._gif.append(Image.fromarray(frame).quantize(colors=255, method=Image.Quantize.MEDIANCUT))
+            self._gif.append(
+                Image.fromarray(frame).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+            )
         self.n_frames += 1
 
     def close(self) -> Path:
@@ -618,11 +877,25 @@ class VideoWriter:
             self._writer = None
         elif self._gif is not None:
             if self._gif:
-                self._gif[0].save(self.path, save_all=True, append_images=self._gif[1:], loop=0,
-                                  duration=int(round(1000.0 / self.fps)))
+                self._gif[0].save(
+                    self.path,
+                    save_all=True,
+                    append_images=self._gif[1:],
+                    loop=0,
+                    duration=int(round(1000.0 / self.fps)),
+                )
             self._gif = None
         return self.path
 
 
-__all__ = ["COLOR_MODES", "INSTALL_HINT", "PHASE_COLORS", "Renderer", "VideoWriter", "Window", "ffmpeg_available",
-           "has_display", "planned_route"]
+__all__ = [
+    "COLOR_MODES",
+    "INSTALL_HINT",
+    "PHASE_COLORS",
+    "Renderer",
+    "VideoWriter",
+    "Window",
+    "ffmpeg_available",
+    "has_display",
+    "planned_route",
+]

@@ -22,7 +22,11 @@ COMPONENTS = ("delivery", "pickup", "time_cost", "info_gain", "team_aoi")
 
 
 def reward_components(
-    w: RewardConfig, dropoffs: np.ndarray, pickups: np.ndarray, dt_s: float, info_gain_s: np.ndarray,
+    w: RewardConfig,
+    dropoffs: np.ndarray,
+    pickups: np.ndarray,
+    dt_s: float,
+    info_gain_s: np.ndarray,
     aoi_integral_s2: float,
 ) -> dict[str, np.ndarray]:
     """(C,) arrays per component, weighted."""

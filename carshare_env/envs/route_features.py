@@ -38,7 +38,9 @@ def route_features_size(max_slots: int) -> int:
 class RouteFeatures:
     """Builds the (C, route_features_size) extra columns of every CAV from the simulator's twin."""
 
-    def __init__(self, sim: Simulator, max_slots: int, time_scale_s: float, stale_threshold_s: float) -> None:
+    def __init__(
+        self, sim: Simulator, max_slots: int, time_scale_s: float, stale_threshold_s: float
+    ) -> None:
         self.sim, self.S, self.scale, self.stale = sim, max_slots, time_scale_s, stale_threshold_s
         self.size = route_features_size(max_slots)
 
@@ -64,7 +66,9 @@ class RouteFeatures:
         edge = exits[pair_cav, pair_slot]  # (k,) the current edge of each route
         goal = targets[rows][pair_cav]
         uniq, row_of = np.unique(goal, return_inverse=True)
-        dist = sim.cost_rows(0.0, uniq)  # (len(uniq), N) [s] cost to each target under the latest data
+        dist = sim.cost_rows(
+            0.0, uniq
+        )  # (len(uniq), N) [s] cost to each target under the latest data
         weights = sim.route_weights(0.0)
         legal, heads = sim.router.legal_by_edge, sim.router.legal_heads_by_edge
         aoi_sum = np.zeros(len(edge))
@@ -81,7 +85,11 @@ class RouteFeatures:
             idx = np.flatnonzero(live)
             arrived = net.edge_dst[e] == goal[idx]
             ex, hd = legal[e], heads[e]  # (k, S) next exits after this edge
-            cost = np.where(ex >= 0, weights[np.maximum(ex, 0)] + dist[row_of[idx][:, None], np.maximum(hd, 0)], np.inf)
+            cost = np.where(
+                ex >= 0,
+                weights[np.maximum(ex, 0)] + dist[row_of[idx][:, None], np.maximum(hd, 0)],
+                np.inf,
+            )
             best = np.argmin(cost, axis=1)
             stuck = ~np.isfinite(cost[np.arange(len(idx)), best])
             live[idx[arrived | stuck]] = False

@@ -28,8 +28,12 @@ class CarShareSingleAgentEnv(gym.Env):
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10, "name": "CarShare-v1"}
 
     def __init__(
-        self, scenario: str = "paper_campus", config: CarShareConfig | dict | None = None,
-        render_mode: str | None = None, max_cycles: int | None = None, **overrides: Any,
+        self,
+        scenario: str = "paper_campus",
+        config: CarShareConfig | dict | None = None,
+        render_mode: str | None = None,
+        max_cycles: int | None = None,
+        **overrides: Any,
     ) -> None:
         super().__init__()
         probe = CarShareParallelEnv(scenario, config, render_mode, max_cycles, **overrides)
@@ -52,24 +56,41 @@ class CarShareSingleAgentEnv(gym.Env):
 
     def step(self, action):
         obs, rew, term, trunc, infos = self.par.step({self.agent: action})
-        return obs[self.agent], rew[self.agent], term[self.agent], trunc[self.agent], infos[self.agent]
+        return (
+            obs[self.agent],
+            rew[self.agent],
+            term[self.agent],
+            trunc[self.agent],
+            infos[self.agent],
+        )
 
     def state_dict(self) -> dict[str, Any]:
         """A snapshot of the episode (the parallel env's, plus this view's generator of unseeded
         resets); see :meth:`CarShareParallelEnv.state_dict`."""
         rng = self._np_random
-        return {"format": SINGLE_SNAPSHOT_FORMAT, "version": 1, "par": self.par.state_dict(),
-                "np_random": None if rng is None else snapshot.rng_state(rng), "np_random_seed": self._np_random_seed}
+        return {
+            "format": SINGLE_SNAPSHOT_FORMAT,
+            "version": 1,
+            "par": self.par.state_dict(),
+            "np_random": None if rng is None else snapshot.rng_state(rng),
+            "np_random_seed": self._np_random_seed,
+        }
 
     def load_state_dict(self, state: dict[str, Any]):
         """Restore a :meth:`state_dict`; returns ``cav_0``'s observation and info (None, {} after
         the episode's end). ``ValueError`` if the snapshot does not fit."""
         if not isinstance(state, dict) or state.get("format") != SINGLE_SNAPSHOT_FORMAT:
-            raise ValueError("not a carshare-env single-agent snapshot; make one with env.state_dict()")
+            raise ValueError(
+                "not a carshare-env single-agent snapshot; make one with env.state_dict()"
+            )
         missing = [k for k in ("par", "np_random", "np_random_seed") if k not in state]
         if missing:
-            raise ValueError(f"single-agent snapshot is missing key(s) {missing} (a truncated or edited snapshot?)")
-        rng = None if state["np_random"] is None else snapshot.rng_from_state(state["np_random"])  # before any write
+            raise ValueError(
+                f"single-agent snapshot is missing key(s) {missing} (a truncated or edited snapshot?)"
+            )
+        rng = (
+            None if state["np_random"] is None else snapshot.rng_from_state(state["np_random"])
+        )  # before any write
         obs, infos = self.par.load_state_dict(state["par"])
         self._np_random = rng
         self._np_random_seed = state["np_random_seed"]

@@ -15,6 +15,13 @@ from carshare_env.evaluation.policy import (
 from carshare_env.evaluation.runner import aggregate, run_episode, run_jobs
 
 __all__ = [
-    "Policy", "PolicyError", "aggregate", "make_policy", "policy_names", "register_checkpoint_loader",
-    "register_policy", "run_episode", "run_jobs",
+    "Policy",
+    "PolicyError",
+    "aggregate",
+    "make_policy",
+    "policy_names",
+    "register_checkpoint_loader",
+    "register_policy",
+    "run_episode",
+    "run_jobs",
 ]

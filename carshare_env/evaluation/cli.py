@@ -48,7 +48,12 @@ def _progress(done: int, total: int) -> None:
     stream = sys.stderr
     if getattr(stream, "isatty", lambda: False)():
         bar = "#" * int(30 * done / total)
-        print(f"\r[{bar:<30}] {done}/{total} episodes", end="\n" if done == total else "", file=stream, flush=True)
+        print(
+            f"\r[{bar:<30}] {done}/{total} episodes",
+            end="\n" if done == total else "",
+            file=stream,
+            flush=True,
+        )
     else:
         print(f"carshare-evaluate: {done}/{total} episodes done", file=stream, flush=True)
 
@@ -87,45 +92,103 @@ def check_baseline(policies: Sequence[str], baseline: str | None) -> str | None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="carshare-evaluate", description="Evaluate routing policies over seeds.")
+    ap = argparse.ArgumentParser(
+        prog="carshare-evaluate", description="Evaluate routing policies over seeds."
+    )
     ap.add_argument("--scenario", default="paper_campus", help="shipped scenario name or YAML path")
-    ap.add_argument("--policies", default="aoi_shortest_path,shortest_path",
-                    help="comma-separated registry names or checkpoint paths")
+    ap.add_argument(
+        "--policies",
+        default="aoi_shortest_path,shortest_path",
+        help="comma-separated registry names or checkpoint paths",
+    )
     ap.add_argument("--seeds", type=int, default=5, help="number of seeds")
     ap.add_argument("--seed-offset", type=int, default=0, help="first seed")
     add_out_arguments(ap, default="runs/eval")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field")
-    ap.add_argument("--policy-map", default=None, help="cav_0=NAME,... (overrides evaluation.policy_map)")
-    ap.add_argument("--sweep", default=None, metavar="KEY=V1,V2,...", help="evaluate once per value of a field")
-    ap.add_argument("--tune", default=None, metavar="KEY=V1,V2,...",
-                    help="tune a field of aoi_shortest_path (or of the one policy of --policies) on train seeds:"
-                         " most total deliveries, ties broken by lower peak mean AoI; writes <out>/tune.json")
-    ap.add_argument("--tune-seeds", type=int, default=MIN_TUNE_SEEDS,
-                    help=f"train seeds of --tune (at least {MIN_TUNE_SEEDS}), from the task's train range"
-                         " (seeds 1000+ for a scenario without a task section)")
-    ap.add_argument("--workers", type=int, default=None,
-                    help="worker processes, or the CPUs of a local Ray with --engine ray (default: all cores)")
-    ap.add_argument("--engine", choices=("process", "ray"), default="process",
-                    help="process: a local process pool; ray: one Ray task per (policy, seed) (the rllib extra)")
-    ap.add_argument("--address", default=None, metavar="ADDR",
-                    help="with --engine ray: a running Ray cluster (HOST:PORT or ray://HOST:PORT); default: a local Ray")
-    ap.add_argument("--baseline", default=None, metavar="NAME",
-                    help="the policy the others are compared with, seed by seed (default: the first policy)")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field"
+    )
+    ap.add_argument(
+        "--policy-map", default=None, help="cav_0=NAME,... (overrides evaluation.policy_map)"
+    )
+    ap.add_argument(
+        "--sweep", default=None, metavar="KEY=V1,V2,...", help="evaluate once per value of a field"
+    )
+    ap.add_argument(
+        "--tune",
+        default=None,
+        metavar="KEY=V1,V2,...",
+        help="tune a field of aoi_shortest_path (or of the one policy of --policies) on train seeds:"
+        " most total deliveries, ties broken by lower peak mean AoI; writes <out>/tune.json",
+    )
+    ap.add_argument(
+        "--tune-seeds",
+        type=int,
+        default=MIN_TUNE_SEEDS,
+        help=f"train seeds of --tune (at least {MIN_TUNE_SEEDS}), from the task's train range"
+        " (seeds 1000+ for a scenario without a task section)",
+    )
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes, or the CPUs of a local Ray with --engine ray (default: all cores)",
+    )
+    ap.add_argument(
+        "--engine",
+        choices=("process", "ray"),
+        default="process",
+        help="process: a local process pool; ray: one Ray task per (policy, seed) (the rllib extra)",
+    )
+    ap.add_argument(
+        "--address",
+        default=None,
+        metavar="ADDR",
+        help="with --engine ray: a running Ray cluster (HOST:PORT or ray://HOST:PORT); default: a local Ray",
+    )
+    ap.add_argument(
+        "--baseline",
+        default=None,
+        metavar="NAME",
+        help="the policy the others are compared with, seed by seed (default: the first policy)",
+    )
     ap.add_argument("--no-plots", action="store_true", help="skip the figures")
-    ap.add_argument("--list-policies", action="store_true", help="print the registered policies and exit")
-    ap.add_argument("--video", type=int, default=0, metavar="N",
-                    help="record the first N seeds of each policy to <out>/videos/ (MP4; GIF without ffmpeg)")
-    ap.add_argument("--side-by-side", action="store_true",
-                    help="with --video N and exactly two policies: also one two-panel video per seed")
+    ap.add_argument(
+        "--list-policies", action="store_true", help="print the registered policies and exit"
+    )
+    ap.add_argument(
+        "--video",
+        type=int,
+        default=0,
+        metavar="N",
+        help="record the first N seeds of each policy to <out>/videos/ (MP4; GIF without ffmpeg)",
+    )
+    ap.add_argument(
+        "--side-by-side",
+        action="store_true",
+        help="with --video N and exactly two policies: also one two-panel video per seed",
+    )
     add_suite_arguments(ap)
     return ap
 
 
-def evaluate(scenario: str, policies: Sequence[str], seeds: Sequence[int], out: Path, overrides: dict | None = None,
-             workers: int | None = None, plots: bool = True, argv: Sequence[str] | None = None,
-             plugins: Sequence[str] = DEFAULT_PLUGINS, progress=_progress, video: int = 0,
-             side_by_side: bool = False, engine: str = "process", address: str | None = None,
-             baseline: str | None = None, resume: bool = False) -> dict:
+def evaluate(
+    scenario: str,
+    policies: Sequence[str],
+    seeds: Sequence[int],
+    out: Path,
+    overrides: dict | None = None,
+    workers: int | None = None,
+    plots: bool = True,
+    argv: Sequence[str] | None = None,
+    plugins: Sequence[str] = DEFAULT_PLUGINS,
+    progress=_progress,
+    video: int = 0,
+    side_by_side: bool = False,
+    engine: str = "process",
+    address: str | None = None,
+    baseline: str | None = None,
+    resume: bool = False,
+) -> dict:
     """Run and write one evaluation; returns the metrics.json document.
 
     ``video``: record the first ``video`` seeds of each policy to ``<out>/videos/<policy>_seed<k>.mp4``;
@@ -150,8 +213,10 @@ def evaluate(scenario: str, policies: Sequence[str], seeds: Sequence[int], out: 
     if video < 0:
         raise ConfigError(f"--video expects a number of seeds >= 0, got {video}")
     if side_by_side and (video <= 0 or len(policies) != 2):
-        raise ConfigError(f"--side-by-side needs --video N (N >= 1) and exactly two policies, got --video {video}"
-                          f" and {len(policies)} policies")
+        raise ConfigError(
+            f"--side-by-side needs --video N (N >= 1) and exactly two policies, got --video {video}"
+            f" and {len(policies)} policies"
+        )
     cfg = load_config(scenario, overrides)
     plugins = _importable(plugins)
     out = Path(out)
@@ -168,19 +233,45 @@ def evaluate(scenario: str, policies: Sequence[str], seeds: Sequence[int], out: 
                 data = store.load(policy_label(p), s)
                 if data is not None:
                     finished[(p, s)] = EpisodeResult(**data)
-    results = run_jobs(cfg, policies, seeds, workers=workers, plugins=plugins, progress=progress, videos=videos,
-                       engine=engine, address=address, finished=finished, on_result=store.save)
+    results = run_jobs(
+        cfg,
+        policies,
+        seeds,
+        workers=workers,
+        plugins=plugins,
+        progress=progress,
+        videos=videos,
+        engine=engine,
+        address=address,
+        finished=finished,
+        on_result=store.save,
+    )
     if side_by_side:
-        run_side_by_side_jobs(cfg, policies, {s: str(side_by_side_stem(out, s)) for s in recorded}, workers,
-                              plugins, engine=engine, address=address)
+        run_side_by_side_jobs(
+            cfg,
+            policies,
+            {s: str(side_by_side_stem(out, s)) for s in recorded},
+            workers,
+            plugins,
+            engine=engine,
+            address=address,
+        )
     metrics = aggregate(cfg, Path(str(scenario)).stem, seeds, results, baseline=baseline_label)
     write_all(out, cfg, metrics, results, argv=argv, plots=plots)
     return metrics
 
 
-def tune(scenario: str, key: str, values: Sequence, n_seeds: int = MIN_TUNE_SEEDS, policy: str = "aoi_shortest_path",
-         overrides: dict | None = None, workers: int | None = None, plugins: Sequence[str] = DEFAULT_PLUGINS,
-         progress=_progress) -> dict:
+def tune(
+    scenario: str,
+    key: str,
+    values: Sequence,
+    n_seeds: int = MIN_TUNE_SEEDS,
+    policy: str = "aoi_shortest_path",
+    overrides: dict | None = None,
+    workers: int | None = None,
+    plugins: Sequence[str] = DEFAULT_PLUGINS,
+    progress=_progress,
+) -> dict:
     """Evaluate ``policy`` once per value of ``key`` on the first ``n_seeds`` train seeds and
     choose the value with the most mean total deliveries; ties (equal means) go to the lower
     mean peak spatial mean AoI (the largest per-phase peak of an episode), then to the earlier
@@ -189,23 +280,50 @@ def tune(scenario: str, key: str, values: Sequence, n_seeds: int = MIN_TUNE_SEED
         raise ConfigError(f"--tune {key}: no values")
     overrides = dict(overrides or {})
     base = load_config(scenario, overrides)
-    train = base.task.seeds.train if base.task is not None else SeedRange(start=DEFAULT_TRAIN_START, stop=2**31)
+    train = (
+        base.task.seeds.train
+        if base.task is not None
+        else SeedRange(start=DEFAULT_TRAIN_START, stop=2**31)
+    )
     seeds = list(train.seeds(n_seeds))
-    if base.task is not None and key == "routing.beta":  # the task pins its tuned beta; free it while tuning
+    if (
+        base.task is not None and key == "routing.beta"
+    ):  # the task pins its tuned beta; free it while tuning
         overrides = deep_merge(overrides, {"task": {"tuned_beta": None}})
     plugins = _importable(plugins)
     rows = []
     for v in values:
         cfg = load_config(scenario, deep_merge(overrides, parse_set([f"{key}={v}"])))
-        results = run_jobs(cfg, [policy], seeds, workers=workers, plugins=plugins, progress=progress)
+        results = run_jobs(
+            cfg, [policy], seeds, workers=workers, plugins=plugins, progress=progress
+        )
         totals = [float(r.summary["total_tasks"]) for r in results]
-        peaks = [max((ph["peak_mean_aoi_s"] for ph in r.summary["phases"].values()), default=0.0) for r in results]
-        rows.append({"value": v, "total_tasks": float(np.mean(totals)), "peak_mean_aoi_s": float(np.mean(peaks)),
-                     "per_seed_total_tasks": totals})
-    best = min(range(len(rows)), key=lambda i: (-round(rows[i]["total_tasks"], 9), round(rows[i]["peak_mean_aoi_s"], 9), i))
-    return {"key": key, "policy": policy, "seed_range": "train", "seeds": seeds, "values": list(values),
-            "objective": "max mean total_tasks, ties: min mean peak spatial mean AoI [s]", "results": rows,
-            "chosen": rows[best]["value"]}
+        peaks = [
+            max((ph["peak_mean_aoi_s"] for ph in r.summary["phases"].values()), default=0.0)
+            for r in results
+        ]
+        rows.append(
+            {
+                "value": v,
+                "total_tasks": float(np.mean(totals)),
+                "peak_mean_aoi_s": float(np.mean(peaks)),
+                "per_seed_total_tasks": totals,
+            }
+        )
+    best = min(
+        range(len(rows)),
+        key=lambda i: (-round(rows[i]["total_tasks"], 9), round(rows[i]["peak_mean_aoi_s"], 9), i),
+    )
+    return {
+        "key": key,
+        "policy": policy,
+        "seed_range": "train",
+        "seeds": seeds,
+        "values": list(values),
+        "objective": "max mean total_tasks, ties: min mean peak spatial mean AoI [s]",
+        "results": rows,
+        "chosen": rows[best]["value"],
+    }
 
 
 def _importable(plugins: Sequence[str]) -> tuple[str, ...]:
@@ -224,11 +342,15 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.seeds < 1:
         raise ConfigError(f"--seeds must be >= 1 (the number of seeds), got {args.seeds}")
     if args.seed_offset < 0:
-        raise ConfigError(f"--seed-offset must be >= 0 (seeds are non-negative), got {args.seed_offset}")
+        raise ConfigError(
+            f"--seed-offset must be >= 0 (seeds are non-negative), got {args.seed_offset}"
+        )
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     if not [p for p in args.policies.split(",") if p.strip()]:
-        raise ConfigError(f"--policies names no policy (got {args.policies!r}); e.g. --policies aoi_shortest_path")
+        raise ConfigError(
+            f"--policies names no policy (got {args.policies!r}); e.g. --policies aoi_shortest_path"
+        )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -242,7 +364,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.suite:
         return suite_main(args, full_argv, _importable(DEFAULT_PLUGINS))
     if args.quick or args.policies_file or args.references:
-        print("carshare-evaluate: error: --quick, --policies-file and --references need --suite", file=sys.stderr)
+        print(
+            "carshare-evaluate: error: --quick, --policies-file and --references need --suite",
+            file=sys.stderr,
+        )
         return 2
     try:
         _check_args(args)
@@ -252,26 +377,41 @@ def main(argv: Sequence[str] | None = None) -> int:
             overrides = deep_merge(overrides, {"evaluation": {"policy_map": pmap}})
         policies = [p.strip() for p in args.policies.split(",") if p.strip()]
         seeds = list(range(args.seed_offset, args.seed_offset + args.seeds))
-        load_config(args.scenario, overrides)  # a bad scenario or --set fails before the folder is touched
+        load_config(
+            args.scenario, overrides
+        )  # a bad scenario or --set fails before the folder is touched
         if args.tune:
             key, _, raw = args.tune.partition("=")
             values = [yaml.safe_load(v) for v in raw.split(",") if v.strip()]
             if not key or not values:
                 raise ConfigError(f"--tune expects dotted.key=v1,v2,..., got '{args.tune}'")
             if args.tune_seeds < MIN_TUNE_SEEDS:
-                raise ConfigError(f"--tune-seeds must be at least {MIN_TUNE_SEEDS}, got {args.tune_seeds}")
+                raise ConfigError(
+                    f"--tune-seeds must be at least {MIN_TUNE_SEEDS}, got {args.tune_seeds}"
+                )
             given = "--policies" in full_argv or any(a.startswith("--policies=") for a in full_argv)
             if given and len(policies) != 1:
                 raise ConfigError(f"--tune tunes one policy, got --policies {args.policies}")
             out = prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume)
-            doc = tune(args.scenario, key, values, args.tune_seeds, policies[0] if given else "aoi_shortest_path",
-                       overrides, args.workers)
+            doc = tune(
+                args.scenario,
+                key,
+                values,
+                args.tune_seeds,
+                policies[0] if given else "aoi_shortest_path",
+                overrides,
+                args.workers,
+            )
             (out / "tune.json").write_text(json.dumps(doc, indent=2))
             for row in doc["results"]:
-                print(f"{key}={row['value']}: total tasks {row['total_tasks']:.2f},"
-                      f" peak mean AoI {row['peak_mean_aoi_s']:.1f} s")
-            print(f"chosen on train seeds {doc['seeds'][0]}..{doc['seeds'][-1]}: {key}={doc['chosen']}"
-                  f" ({out / 'tune.json'})")
+                print(
+                    f"{key}={row['value']}: total tasks {row['total_tasks']:.2f},"
+                    f" peak mean AoI {row['peak_mean_aoi_s']:.1f} s"
+                )
+            print(
+                f"chosen on train seeds {doc['seeds'][0]}..{doc['seeds'][-1]}: {key}={doc['chosen']}"
+                f" ({out / 'tune.json'})"
+            )
             return 0
         out = prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume)
         _first_run_notice()
@@ -283,22 +423,55 @@ def main(argv: Sequence[str] | None = None) -> int:
             entries = []
             for v in values:
                 sub = deep_merge(overrides, parse_set([f"{key}={v}"]))
-                m = evaluate(args.scenario, policies, seeds, out / f"{key}={v}", sub, args.workers,
-                             not args.no_plots, full_argv, video=args.video, side_by_side=args.side_by_side,
-                             engine=args.engine, address=args.address, baseline=args.baseline, resume=args.resume)
+                m = evaluate(
+                    args.scenario,
+                    policies,
+                    seeds,
+                    out / f"{key}={v}",
+                    sub,
+                    args.workers,
+                    not args.no_plots,
+                    full_argv,
+                    video=args.video,
+                    side_by_side=args.side_by_side,
+                    engine=args.engine,
+                    address=args.address,
+                    baseline=args.baseline,
+                    resume=args.resume,
+                )
                 entries.append({"value": v, **m})
-            (out / "sweep.json").write_text(json.dumps({"key": key, "values": values, "entries": entries}, indent=2))
+            (out / "sweep.json").write_text(
+                json.dumps({"key": key, "values": values, "entries": entries}, indent=2)
+            )
             if not args.no_plots:
                 plot_sweep(out, key, values, entries)
             print(f"sweep of {key} over {values}: {out / 'sweep.json'}")
         else:
-            evaluate(args.scenario, policies, seeds, out, overrides, args.workers, not args.no_plots, full_argv,
-                     video=args.video, side_by_side=args.side_by_side, engine=args.engine, address=args.address,
-                     baseline=args.baseline, resume=args.resume)
+            evaluate(
+                args.scenario,
+                policies,
+                seeds,
+                out,
+                overrides,
+                args.workers,
+                not args.no_plots,
+                full_argv,
+                video=args.video,
+                side_by_side=args.side_by_side,
+                engine=args.engine,
+                address=args.address,
+                baseline=args.baseline,
+                resume=args.resume,
+            )
             print((out / "summary.md").read_text())
             if args.video:
-                print("videos:", *sorted(str(p) for p in (out / "videos").glob("*") if p.suffix in (".mp4", ".gif")),
-                      sep="\n  ")
+                print(
+                    "videos:",
+                    *sorted(
+                        str(p) for p in (out / "videos").glob("*") if p.suffix in (".mp4", ".gif")
+                    ),
+                    sep="\n  ",
+                )
             print(f"outputs in {out}/")
     except (ConfigError, PolicyError) as exc:
         print(f"carshare-evaluate: error: {exc}", file=sys.stderr)

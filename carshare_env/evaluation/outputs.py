@@ -21,14 +21,22 @@ from carshare_env.evaluation.stats import BRACKETS, fmt_interval, fmt_value
 
 # The paper's Tables III and IV (delivery rate, peak spatial mean AoI per phase).
 PAPER = {
-    "proposal": {"throughput_tasks_per_min": [0.53, 0.33, 0.48], "peak_mean_aoi_s": [24.7, 49.4, 49.8]},
-    "conventional": {"throughput_tasks_per_min": [0.53, 0.30, 0.32], "peak_mean_aoi_s": [24.4, 64.2, 50.9]},
+    "proposal": {
+        "throughput_tasks_per_min": [0.53, 0.33, 0.48],
+        "peak_mean_aoi_s": [24.7, 49.4, 49.8],
+    },
+    "conventional": {
+        "throughput_tasks_per_min": [0.53, 0.30, 0.32],
+        "peak_mean_aoi_s": [24.4, 64.2, 50.9],
+    },
 }
 
 
 def schema() -> dict:
     """The JSON Schema of ``metrics.json``."""
-    text = (importlib.resources.files("carshare_env") / "evaluation" / "metrics.schema.json").read_text()
+    text = (
+        importlib.resources.files("carshare_env") / "evaluation" / "metrics.schema.json"
+    ).read_text()
     return json.loads(text)
 
 
@@ -42,32 +50,55 @@ def _fmt(stat: dict, digits: int) -> str:
 
 
 # (metric, label, digits) of the paired tables, phase metrics first
-PAIRED_ROWS = (("throughput_tasks_per_min", "tasks/min", 2), ("peak_mean_aoi_s", "peak mean AoI [s]", 1),
-               ("mean_aoi_s", "mean AoI [s]", 1))
-PAIRED_TOTALS = (("total_tasks", "total tasks", 1), ("mean_task_time_s", "mean task time [s]", 1),
-                 ("mean_travel_time_s", "mean travel time [s]", 1), ("empty_km", "empty km", 2))
+PAIRED_ROWS = (
+    ("throughput_tasks_per_min", "tasks/min", 2),
+    ("peak_mean_aoi_s", "peak mean AoI [s]", 1),
+    ("mean_aoi_s", "mean AoI [s]", 1),
+)
+PAIRED_TOTALS = (
+    ("total_tasks", "total tasks", 1),
+    ("mean_task_time_s", "mean task time [s]", 1),
+    ("mean_travel_time_s", "mean travel time [s]", 1),
+    ("empty_km", "empty km", 2),
+)
 
 
 def _paired_row(label: str, st: dict, digits: int) -> str:
     diff = f"{fmt_value(st['mean_diff'], digits, signed=True)} {fmt_interval(st['ci95'], digits, signed=True)}"
     rel = st["relative_change"]
     rel_ci = st["relative_ci95"]
-    rel_txt = "n/a" if rel is None else f"{100 * rel:+.1f} % " + (
-        "[n/a]" if rel_ci is None else f"[{100 * rel_ci[0]:+.1f}, {100 * rel_ci[1]:+.1f}]")
+    rel_txt = (
+        "n/a"
+        if rel is None
+        else f"{100 * rel:+.1f} % "
+        + ("[n/a]" if rel_ci is None else f"[{100 * rel_ci[0]:+.1f}, {100 * rel_ci[1]:+.1f}]")
+    )
     wtl = "–" if st["wins"] is None else f"{st['wins']}/{st['ties']}/{st['losses']}"
     prob = "–" if st["prob_improvement"] is None else f"{st['prob_improvement']:.2f}"
-    return (f"| {label} | {st['direction']} | {fmt_value(st['baseline_mean'], digits)} |"
-            f" {fmt_value(st['policy_mean'], digits)} | {diff} | {rel_txt} | {wtl} | {prob} | {st['note'] or ''} |")
+    return (
+        f"| {label} | {st['direction']} | {fmt_value(st['baseline_mean'], digits)} |"
+        f" {fmt_value(st['policy_mean'], digits)} | {diff} | {rel_txt} | {wtl} | {prob} | {st['note'] or ''} |"
+    )
 
 
 def paired_markdown(paired: dict, phases: Sequence[str]) -> list[str]:
     """The paired tables of summary.md: every policy against the baseline, seed by seed."""
-    lines = [f"## Paired against {paired['baseline']} (policy − baseline on the same seeds)", "", BRACKETS,
-             "`better`: the direction of an improvement; W/T/L: seeds won / tied / lost; P(better): the paired"
-             " probability of improvement, (W + T/2) / n.", ""]
+    lines = [
+        f"## Paired against {paired['baseline']} (policy − baseline on the same seeds)",
+        "",
+        BRACKETS,
+        "`better`: the direction of an improvement; W/T/L: seeds won / tied / lost; P(better): the paired"
+        " probability of improvement, (W + T/2) / n.",
+        "",
+    ]
     for name, block in paired["policies"].items():
-        lines += [f"### {name}", "", "| metric | better | baseline | policy | difference [95 % CI] |"
-                  " relative change [95 % CI] | W/T/L | P(better) | note |", "|---" * 9 + "|"]
+        lines += [
+            f"### {name}",
+            "",
+            "| metric | better | baseline | policy | difference [95 % CI] |"
+            " relative change [95 % CI] | W/T/L | P(better) | note |",
+            "|---" * 9 + "|",
+        ]
         for ph in phases:
             for key, label, digits in PAIRED_ROWS:
                 st = block.get("phases", {}).get(ph, {}).get(key)
@@ -83,13 +114,21 @@ def paired_markdown(paired: dict, phases: Sequence[str]) -> list[str]:
 
 
 def score_markdown(score: dict) -> list[str]:
-    lines = [f"## Normalised delivery score ({score['zero']} = 0, {score['one']} = 1)", "",
-             f"From the task-level means of {score['metric']}; brackets: the 95 % {score['interval']} interval"
-             f" ({score['resamples']:,} joint resamples of the seeds); n/a where the references' gap has an"
-             " interval that includes 0.", "", "| policy | score [95 % CI] | note |", "|---|---|---|"]
+    lines = [
+        f"## Normalised delivery score ({score['zero']} = 0, {score['one']} = 1)",
+        "",
+        f"From the task-level means of {score['metric']}; brackets: the 95 % {score['interval']} interval"
+        f" ({score['resamples']:,} joint resamples of the seeds); n/a where the references' gap has an"
+        " interval that includes 0.",
+        "",
+        "| policy | score [95 % CI] | note |",
+        "|---|---|---|",
+    ]
     for name, st in score["policies"].items():
-        lines.append(f"| {name} | {fmt_value(st['score'], 2)} {fmt_interval(st['ci95'], 2) if st['score'] is not None else ''}"
-                     f" | {st['note'] or ''} |")
+        lines.append(
+            f"| {name} | {fmt_value(st['score'], 2)} {fmt_interval(st['ci95'], 2) if st['score'] is not None else ''}"
+            f" | {st['note'] or ''} |"
+        )
     return lines + [""]
 
 
@@ -98,26 +137,55 @@ def summary_markdown(metrics: dict, paper_reference: bool = False) -> str:
     the paired comparison against the baseline. ``paper_reference``: add the paper's rows
     (the scenario's ``evaluation.paper_reference``)."""
     phases = [p["name"] for p in metrics["phases"]]
-    lines = [f"# {metrics['scenario']}: seeds {metrics['seeds'][0]}..{metrics['seeds'][-1]} ({len(metrics['seeds'])})", "",
-             "Brackets in the per-policy tables: the 95 % t-interval of the mean over seeds (n/a with one seed).", ""]
-    for key, title, digits in (("throughput_tasks_per_min", "Delivery rate [tasks/min] (Table III)", 2),
-                               ("peak_mean_aoi_s", "Peak spatial mean AoI [s] (Table IV)", 1)):
-        lines += [f"## {title}", "", "| policy | " + " | ".join(phases) + " |", "|---" * (len(phases) + 1) + "|"]
+    lines = [
+        f"# {metrics['scenario']}: seeds {metrics['seeds'][0]}..{metrics['seeds'][-1]} ({len(metrics['seeds'])})",
+        "",
+        "Brackets in the per-policy tables: the 95 % t-interval of the mean over seeds (n/a with one seed).",
+        "",
+    ]
+    for key, title, digits in (
+        ("throughput_tasks_per_min", "Delivery rate [tasks/min] (Table III)", 2),
+        ("peak_mean_aoi_s", "Peak spatial mean AoI [s] (Table IV)", 1),
+    ):
+        lines += [
+            f"## {title}",
+            "",
+            "| policy | " + " | ".join(phases) + " |",
+            "|---" * (len(phases) + 1) + "|",
+        ]
         for name, entry in metrics["policies"].items():
-            lines.append(f"| {name} | " + " | ".join(_fmt(entry["phases"][p][key], digits) for p in phases) + " |")
+            lines.append(
+                f"| {name} | "
+                + " | ".join(_fmt(entry["phases"][p][key], digits) for p in phases)
+                + " |"
+            )
         if paper_reference:
             for label, vals in PAPER.items():
-                lines.append(f"| paper: {label} | " + " | ".join(f"{v:g}" for v in vals[key]) + " |")
+                lines.append(
+                    f"| paper: {label} | " + " | ".join(f"{v:g}" for v in vals[key]) + " |"
+                )
         lines.append("")
-    lines += ["## Totals", "", "| policy | total tasks | mean task time [s] | mean travel time [s] | empty km |",
-              "|---|---|---|---|---|"]
+    lines += [
+        "## Totals",
+        "",
+        "| policy | total tasks | mean task time [s] | mean travel time [s] | empty km |",
+        "|---|---|---|---|---|",
+    ]
     for name, e in metrics["policies"].items():
-        lines.append(f"| {name} | {_fmt(e['total_tasks'], 1)} | {_fmt(e['mean_task_time_s'], 1)} |"
-                     f" {_fmt(e['mean_travel_time_s'], 1)} | {_fmt(e['empty_km'], 2)} |")
+        lines.append(
+            f"| {name} | {_fmt(e['total_tasks'], 1)} | {_fmt(e['mean_task_time_s'], 1)} |"
+            f" {_fmt(e['mean_travel_time_s'], 1)} | {_fmt(e['empty_km'], 2)} |"
+        )
     services = {n: e["service"] for n, e in metrics["policies"].items() if "service" in e}
     if services:
         keys = list(next(iter(services.values())))
-        lines += ["", "## Service (on demand)", "", "| policy | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+        lines += [
+            "",
+            "## Service (on demand)",
+            "",
+            "| policy | " + " | ".join(keys) + " |",
+            "|---" * (len(keys) + 1) + "|",
+        ]
         for name, svc in services.items():
             lines.append(f"| {name} | " + " | ".join(_fmt(svc[k], 1) for k in keys) + " |")
     if metrics.get("paired"):
@@ -131,19 +199,49 @@ def write_csvs(out: Path, metrics: dict, results: Sequence[EpisodeResult]) -> No
     phases = [p["name"] for p in metrics["phases"]]
     with open(out / "metrics.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["policy", "seed", "phase", "throughput_tasks_per_min", "peak_mean_aoi_s", "mean_aoi_s", "tasks"])
+        w.writerow(
+            [
+                "policy",
+                "seed",
+                "phase",
+                "throughput_tasks_per_min",
+                "peak_mean_aoi_s",
+                "mean_aoi_s",
+                "tasks",
+            ]
+        )
         for r in results:
             for p in phases:
                 s = r.summary["phases"].get(p, {})
-                w.writerow([r.policy, r.seed, p, s.get("tasks_per_min"), s.get("peak_mean_aoi_s"), s.get("mean_aoi_s"),
-                            s.get("tasks")])
+                w.writerow(
+                    [
+                        r.policy,
+                        r.seed,
+                        p,
+                        s.get("tasks_per_min"),
+                        s.get("peak_mean_aoi_s"),
+                        s.get("mean_aoi_s"),
+                        s.get("tasks"),
+                    ]
+                )
     with open(out / "timeseries.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["policy", "seed", "t_s", "phase", "mean_aoi_s", "tasks_completed"])
         for r in results:
             ts = r.timeseries
-            for t, ph, aoi, n in zip(ts["time_s"], ts["phase"], ts["mean_aoi_s"], ts["tasks_completed"]):
-                w.writerow([r.policy, r.seed, f"{t:g}", phases[ph] if ph < len(phases) else ph, f"{aoi:.3f}", n])
+            for t, ph, aoi, n in zip(
+                ts["time_s"], ts["phase"], ts["mean_aoi_s"], ts["tasks_completed"]
+            ):
+                w.writerow(
+                    [
+                        r.policy,
+                        r.seed,
+                        f"{t:g}",
+                        phases[ph] if ph < len(phases) else ph,
+                        f"{aoi:.3f}",
+                        n,
+                    ]
+                )
     with_requests = [r for r in results if r.requests is not None]
     if with_requests:
         cols = list(with_requests[0].requests)
@@ -160,12 +258,34 @@ def write_csvs(out: Path, metrics: dict, results: Sequence[EpisodeResult]) -> No
         for r in results:
             t = r.tasks
             for i in range(len(t["cav"])):
-                w.writerow([r.policy, r.seed, t["cav"][i], t["start_s"][i], t["pickup_s"][i], t["dropoff_s"][i],
-                            phases[t["phase"][i]]])
+                w.writerow(
+                    [
+                        r.policy,
+                        r.seed,
+                        t["cav"][i],
+                        t["start_s"][i],
+                        t["pickup_s"][i],
+                        t["dropoff_s"][i],
+                        phases[t["phase"][i]],
+                    ]
+                )
 
 
-DISRUPTION_COLUMNS = ("seed", "kind", "index", "start_s", "end_s", "edges", "jam_fraction", "speed_factor",
-                      "capacity_factor", "center", "radius_m", "vehicles", "rsu")
+DISRUPTION_COLUMNS = (
+    "seed",
+    "kind",
+    "index",
+    "start_s",
+    "end_s",
+    "edges",
+    "jam_fraction",
+    "speed_factor",
+    "capacity_factor",
+    "center",
+    "radius_m",
+    "vehicles",
+    "rsu",
+)
 
 
 def write_disruptions_csv(out: Path, results: Sequence[EpisodeResult]) -> None:
@@ -181,7 +301,11 @@ def write_disruptions_csv(out: Path, results: Sequence[EpisodeResult]) -> None:
         w.writerow(DISRUPTION_COLUMNS)
         for seed in sorted(seen):
             for rec in seen[seed]:
-                row = {**rec, "seed": seed, "edges": " ".join(f"{u}>{v}" for u, v in rec.get("edges", []))}
+                row = {
+                    **rec,
+                    "seed": seed,
+                    "edges": " ".join(f"{u}>{v}" for u, v in rec.get("edges", [])),
+                }
                 w.writerow([row.get(c, "") for c in DISRUPTION_COLUMNS])
 
 
@@ -199,8 +323,10 @@ def plot_timeseries(out: Path, metrics: dict, results: Sequence[EpisodeResult]) 
     import matplotlib.pyplot as plt
 
     files = []
-    for key, fname, ylabel, title in (("tasks_completed", "tasks.png", "completed tasks", "Total delivery tasks"),
-                                      ("mean_aoi_s", "aoi.png", "spatial mean AoI [s]", "Spatial average AoI")):
+    for key, fname, ylabel, title in (
+        ("tasks_completed", "tasks.png", "completed tasks", "Total delivery tasks"),
+        ("mean_aoi_s", "aoi.png", "spatial mean AoI [s]", "Spatial average AoI"),
+    ):
         fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
         for name in metrics["policies"]:
             runs = [r for r in results if r.policy == name]
@@ -212,11 +338,22 @@ def plot_timeseries(out: Path, metrics: dict, results: Sequence[EpisodeResult]) 
         for ph in metrics["phases"][1:]:
             ax.axvline(ph["start_s"] / 60.0, color="grey", ls="--", lw=0.8)
         for ph in metrics["phases"]:
-            ax.text((ph["start_s"] + ph["end_s"]) / 120.0, 0.98, ph["name"], ha="center", va="top", fontsize=8,
-                    color="grey", transform=ax.get_xaxis_transform())
+            ax.text(
+                (ph["start_s"] + ph["end_s"]) / 120.0,
+                0.98,
+                ph["name"],
+                ha="center",
+                va="top",
+                fontsize=8,
+                color="grey",
+                transform=ax.get_xaxis_transform(),
+            )
         ax.set_xlabel("time [min]")
         ax.set_ylabel(ylabel)
-        ax.set_title(f"{title} ({metrics['scenario']}, {len(metrics['seeds'])} seeds, mean and 95 % band)", fontsize=9)
+        ax.set_title(
+            f"{title} ({metrics['scenario']}, {len(metrics['seeds'])} seeds, mean and 95 % band)",
+            fontsize=9,
+        )
         ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(out / fname)
@@ -231,8 +368,14 @@ def write_run_info(out: Path, cfg: CarShareConfig, argv: Sequence[str] | None) -
     (out / "command.txt").write_text(" ".join(argv if argv is not None else sys.argv) + "\n")
 
 
-def write_all(out: Path, cfg: CarShareConfig, metrics: dict, results: Sequence[EpisodeResult],
-              argv: Sequence[str] | None = None, plots: bool = True) -> None:
+def write_all(
+    out: Path,
+    cfg: CarShareConfig,
+    metrics: dict,
+    results: Sequence[EpisodeResult],
+    argv: Sequence[str] | None = None,
+    plots: bool = True,
+) -> None:
     out.mkdir(parents=True, exist_ok=True)
     write_run_info(out, cfg, argv)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
@@ -253,18 +396,29 @@ def plot_sweep(out: Path, key: str, values: Sequence[Any], entries: Sequence[dic
     x = np.asarray(values, dtype=float)
     phases = [p["name"] for p in entries[0]["phases"]]
     for name in entries[0]["policies"]:
-        for ax, metric, label in ((axes[0], "throughput_tasks_per_min", "tasks/min"),
-                                  (axes[1], "peak_mean_aoi_s", "peak spatial mean AoI [s]")):
+        for ax, metric, label in (
+            (axes[0], "throughput_tasks_per_min", "tasks/min"),
+            (axes[1], "peak_mean_aoi_s", "peak spatial mean AoI [s]"),
+        ):
             for ph in phases:
                 stats_ = [e["policies"][name]["phases"][ph][metric] for e in entries]
                 y = np.array([s["mean"] if s["mean"] is not None else np.nan for s in stats_])
-                lo = np.array([s["ci95"][0] if s["ci95"][0] is not None else np.nan for s in stats_])
-                hi = np.array([s["ci95"][1] if s["ci95"][1] is not None else np.nan for s in stats_])
-                ax.errorbar(x, y, yerr=[y - lo, hi - y], marker="o", capsize=3, label=f"{name}: {ph}")
+                lo = np.array(
+                    [s["ci95"][0] if s["ci95"][0] is not None else np.nan for s in stats_]
+                )
+                hi = np.array(
+                    [s["ci95"][1] if s["ci95"][1] is not None else np.nan for s in stats_]
+                )
+                ax.errorbar(
+                    x, y, yerr=[y - lo, hi - y], marker="o", capsize=3, label=f"{name}: {ph}"
+                )
                 ax.set_xlabel(key)
                 ax.set_ylabel(label)
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"{entries[0]['scenario']}: sweep of {key} ({len(entries[0]['seeds'])} seeds, mean and 95 % CI)", fontsize=9)
+    fig.suptitle(
+        f"{entries[0]['scenario']}: sweep of {key} ({len(entries[0]['seeds'])} seeds, mean and 95 % CI)",
+        fontsize=9,
+    )
     fig.tight_layout()
     path = out / "sweep.png"
     fig.savefig(path)
@@ -287,4 +441,13 @@ def side_by_side_stem(out: Path, seed: int) -> Path:
     return Path(out) / "videos" / f"side_by_side_seed{int(seed)}"
 
 
-__all__ = ["mean_ci95", "paired_markdown", "plot_sweep", "schema", "side_by_side_stem", "summary_markdown", "video_stem", "write_all"]
+__all__ = [
+    "mean_ci95",
+    "paired_markdown",
+    "plot_sweep",
+    "schema",
+    "side_by_side_stem",
+    "summary_markdown",
+    "video_stem",
+    "write_all",
+]

@@ -26,7 +26,11 @@ import numpy as np
 @runtime_checkable
 class Policy(Protocol):
     def predict(
-        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True,
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
         **kwargs: Any,
     ) -> tuple[np.ndarray, Any]: ...
 
@@ -42,8 +46,11 @@ _PLUGINS_LOADED = False
 
 def register_policy(name: str, factory: Callable[..., Policy]) -> None:
     """Register a policy factory under ``name`` (idempotent for the same factory)."""
-    if name in _POLICIES and _POLICIES[name] is not factory and getattr(_POLICIES[name], "__qualname__", None) != getattr(
-        factory, "__qualname__", object()
+    if (
+        name in _POLICIES
+        and _POLICIES[name] is not factory
+        and getattr(_POLICIES[name], "__qualname__", None)
+        != getattr(factory, "__qualname__", object())
     ):
         raise PolicyError(f"a different policy is already registered as '{name}'")
     _POLICIES[name] = factory
@@ -104,21 +111,31 @@ def make_policy(spec: str) -> Policy:
                     return load(path)
                 except Exception as exc:  # a broken file: say which, and why, in one line
                     detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                    raise PolicyError(f"checkpoint '{spec}' could not be loaded ({name} loader):"
-                                      f" {type(exc).__name__}: {detail}") from None
+                    raise PolicyError(
+                        f"checkpoint '{spec}' could not be loaded ({name} loader):"
+                        f" {type(exc).__name__}: {detail}"
+                    ) from None
         if not _LOADERS:
-            raise PolicyError(f"no checkpoint loader is installed for '{spec}' (pip install '.[train]' for SB3"
-                              " checkpoints, '.[rllib]' for RLlib ones)")
+            raise PolicyError(
+                f"no checkpoint loader is installed for '{spec}' (pip install '.[train]' for SB3"
+                " checkpoints, '.[rllib]' for RLlib ones)"
+            )
         raise PolicyError(
             f"no checkpoint loader ({', '.join(n for n, _, _ in _LOADERS)}) accepts '{spec}': not a checkpoint"
             " they know, or a corrupt or truncated file"
         )
     if looks_like_path(spec):
         raise PolicyError(f"checkpoint '{spec}' not found (no such file or folder)")
-    raise PolicyError(f"unknown policy '{spec}'; registered: {', '.join(sorted(_POLICIES)) or 'none'}"
-                      " (or give a checkpoint path)")
+    raise PolicyError(
+        f"unknown policy '{spec}'; registered: {', '.join(sorted(_POLICIES)) or 'none'}"
+        " (or give a checkpoint path)"
+    )
 
 
 def looks_like_path(spec: str) -> bool:
     """A policy spec that names a file or folder (a separator or a file suffix), not a registry name."""
-    return "/" in spec or "\\" in spec or Path(spec).suffix.lower() in (".zip", ".pt", ".pth", ".pkl", ".ckpt")
+    return (
+        "/" in spec
+        or "\\" in spec
+        or Path(spec).suffix.lower() in (".zip", ".pt", ".pth", ".pkl", ".ckpt")
+    )

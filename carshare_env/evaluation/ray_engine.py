@@ -43,7 +43,11 @@ def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iter
     if ray.is_initialized():
         yield ray
         return
-    kwargs: dict[str, Any] = {"include_dashboard": False, "logging_level": "WARNING", "log_to_driver": True}
+    kwargs: dict[str, Any] = {
+        "include_dashboard": False,
+        "logging_level": "WARNING",
+        "log_to_driver": True,
+    }
     if address:
         if num_cpus is not None:
             raise ValueError("num_cpus applies to a local Ray only; a cluster's size is its own")
@@ -70,8 +74,13 @@ def _client_token_auth() -> None:
         os.environ["RAY_AUTH_MODE"] = "token"
 
 
-def ray_map(fn: Callable[[Any], Any], jobs: Sequence[Any], address: str | None = None, num_cpus: int | None = None,
-            progress: Callable[[int, int], None] | None = None) -> list[Any]:
+def ray_map(
+    fn: Callable[[Any], Any],
+    jobs: Sequence[Any],
+    address: str | None = None,
+    num_cpus: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[Any]:
     """``[fn(job) for job in jobs]``, each call a Ray task with one CPU; results in job order."""
     if not jobs:
         return []

@@ -29,8 +29,17 @@ from typing import Any
 from carshare_env.config import CarShareConfig, ConfigError, dotted_items
 
 # what the evaluator writes into an output folder (files, globs and folders)
-RESULT_FILES = ("metrics.json", "metrics.csv", "timeseries.csv", "tasks.csv", "requests.csv", "summary.md",
-                "config.yaml", "command.txt", "sweep.json")
+RESULT_FILES = (
+    "metrics.json",
+    "metrics.csv",
+    "timeseries.csv",
+    "tasks.csv",
+    "requests.csv",
+    "summary.md",
+    "config.yaml",
+    "command.txt",
+    "sweep.json",
+)
 RESULT_GLOBS = ("*.png",)
 RESULT_DIRS = ("videos", "episodes")
 EPISODES = "episodes"
@@ -39,12 +48,21 @@ EPISODES = "episodes"
 def add_out_arguments(ap: argparse.ArgumentParser, default: str) -> None:
     """``--out``, ``--overwrite`` and ``--resume``, with the same names and help in every command
     that writes results (pass the parsed values to :func:`prepare_out_dir`)."""
-    ap.add_argument("--out", default=default, help="output folder (refused if it holds results, unless"
-                    " --overwrite or --resume)")
-    ap.add_argument("--overwrite", action="store_true",
-                    help="--out holds results: remove them (metrics, CSVs, figures, videos) and start clean")
-    ap.add_argument("--resume", action="store_true",
-                    help="--out holds results: keep its finished episodes and run only the missing ones")
+    ap.add_argument(
+        "--out",
+        default=default,
+        help="output folder (refused if it holds results, unless --overwrite or --resume)",
+    )
+    ap.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="--out holds results: remove them (metrics, CSVs, figures, videos) and start clean",
+    )
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="--out holds results: keep its finished episodes and run only the missing ones",
+    )
 
 
 def _is_sub_run(p: Path) -> bool:
@@ -60,13 +78,22 @@ def results_in(out: Path) -> list[Path]:
     found = [out / f for f in RESULT_FILES if (out / f).is_file()]
     for pattern in RESULT_GLOBS:
         found += sorted(out.glob(pattern))
-    found += [out / d for d in RESULT_DIRS if (out / d).is_dir() and (d != EPISODES or any((out / d).glob("*_seed*.json")))]
+    found += [
+        out / d
+        for d in RESULT_DIRS
+        if (out / d).is_dir() and (d != EPISODES or any((out / d).glob("*_seed*.json")))
+    ]
     found += sorted(p for p in out.iterdir() if _is_sub_run(p))
     return found
 
 
-def prepare_out_dir(out: str | Path, overwrite: bool = False, resume: bool = False,
-                    results: Callable[[Path], list[Path]] = results_in, what: str = "results") -> Path:
+def prepare_out_dir(
+    out: str | Path,
+    overwrite: bool = False,
+    resume: bool = False,
+    results: Callable[[Path], list[Path]] = results_in,
+    what: str = "results",
+) -> Path:
     """Check (and with ``overwrite`` clean) the output folder; returns it, created.
 
     ``results`` lists the outputs a command writes into the folder (the evaluator's by default;
@@ -75,12 +102,16 @@ def prepare_out_dir(out: str | Path, overwrite: bool = False, resume: bool = Fal
     an ``out`` that is a file. ``overwrite`` removes only those outputs."""
     out = Path(out)
     if overwrite and resume:
-        raise ConfigError("--overwrite and --resume exclude each other: start clean, or keep finished results")
+        raise ConfigError(
+            "--overwrite and --resume exclude each other: start clean, or keep finished results"
+        )
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out '{out}' is a file, not a folder")
     found = results(out)
     if found and not (overwrite or resume):
-        shown = ", ".join(p.name for p in found[:4]) + (f" and {len(found) - 4} more" if len(found) > 4 else "")
+        shown = ", ".join(p.name for p in found[:4]) + (
+            f" and {len(found) - 4} more" if len(found) > 4 else ""
+        )
         raise ConfigError(
             f"--out '{out}' already holds {what} ({shown}); pass --overwrite to start clean (removes them),"
             " --resume to keep the finished episodes and run the rest, or choose another folder"
@@ -105,15 +136,25 @@ class EpisodeStore:
         if resume and path.is_file():
             theirs = dotted_items(json.loads(path.read_text()))
             mine = dotted_items(self.cfg_json)
-            diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k, "<unset>") != theirs.get(k, "<unset>"))
+            diff = sorted(
+                k
+                for k in set(mine) | set(theirs)
+                if mine.get(k, "<unset>") != theirs.get(k, "<unset>")
+            )
             if diff:
-                shown = ", ".join(f"{k} ({theirs.get(k, '<unset>')!r} there, {mine.get(k, '<unset>')!r} now)"
-                                  for k in diff[:4])
-                raise ConfigError(f"--resume: '{self.root.parent}' was started with another config: {shown}"
-                                  + (f" and {len(diff) - 4} more" if len(diff) > 4 else "")
-                                  + "; use --overwrite or another --out")
+                shown = ", ".join(
+                    f"{k} ({theirs.get(k, '<unset>')!r} there, {mine.get(k, '<unset>')!r} now)"
+                    for k in diff[:4]
+                )
+                raise ConfigError(
+                    f"--resume: '{self.root.parent}' was started with another config: {shown}"
+                    + (f" and {len(diff) - 4} more" if len(diff) > 4 else "")
+                    + "; use --overwrite or another --out"
+                )
         elif not resume and self.root.is_dir():
-            shutil.rmtree(self.root)  # a fresh run: no episode of an earlier one may be resumed later
+            shutil.rmtree(
+                self.root
+            )  # a fresh run: no episode of an earlier one may be resumed later
         self.root.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.cfg_json, sort_keys=True))
 

@@ -31,10 +31,14 @@ class EpisodeResult:
     summary: dict  # Simulator.summary()
     timeseries: dict[str, list]  # time_s, phase, mean_aoi_s, tasks_completed
     tasks: dict[str, list]  # one row per completed task
-    travel_times_s: list[float] = field(default_factory=list)  # pickup -> drop-off of the travel_time_cavs
+    travel_times_s: list[float] = field(
+        default_factory=list
+    )  # pickup -> drop-off of the travel_time_cavs
     requests: dict[str, list] | None = None  # on demand: every request's fate (RequestBook.table())
     video: str | None = None  # the episode's video file (--video)
-    disruptions: list[dict] = field(default_factory=list)  # what the seed drew (Simulator.disruptions_table())
+    disruptions: list[dict] = field(
+        default_factory=list
+    )  # what the seed drew (Simulator.disruptions_table())
 
 
 def policy_assignment(cfg: CarShareConfig, policy: str) -> dict[str, str]:
@@ -70,7 +74,9 @@ ROUTE_BETA = {"shortest_path": 0.0}
 class _Episode:
     """One policy driving one env through an episode, step by step."""
 
-    def __init__(self, cfg: CarShareConfig, policy: str, seed: int, render_mode: str | None = None) -> None:
+    def __init__(
+        self, cfg: CarShareConfig, policy: str, seed: int, render_mode: str | None = None
+    ) -> None:
         assignment = policy_assignment(cfg, policy)
         self.instances = {spec: make_policy(spec) for spec in set(assignment.values())}
         cfg = with_policy_overrides(cfg, self.instances)
@@ -86,18 +92,26 @@ class _Episode:
         self.first = True
         if render_mode is not None:
             env.render_title = f"{policy_label(policy)}  ·  {cfg.name}  ·  seed {seed}"
-            env.render_route_beta = np.array([_route_beta(self.instances[assignment[a]], assignment[a], cfg)
-                                              for a in env.possible_agents])
+            env.render_route_beta = np.array(
+                [
+                    _route_beta(self.instances[assignment[a]], assignment[a], cfg)
+                    for a in env.possible_agents
+                ]
+            )
 
     def step(self) -> None:
         env = self.env
-        obs = {a: with_mask(o, self.infos.get(a)) for a, o in self.obs.items()}  # wherever env.action_mask puts it
+        obs = {
+            a: with_mask(o, self.infos.get(a)) for a, o in self.obs.items()
+        }  # wherever env.action_mask puts it
         actions = {}
         for spec, agents in self.groups.items():
             deciding = [a for a in agents if obs[a]["action_mask"][1:].any()]
             if not deciding:
                 continue
-            batch = {key: np.stack([obs[a][key] for a in deciding]) for key in obs[deciding[0]]}  # vector or graph
+            batch = {
+                key: np.stack([obs[a][key] for a in deciding]) for key in obs[deciding[0]]
+            }  # vector or graph
             acts, _ = self.instances[spec].predict(
                 batch, None, np.full(len(deciding), self.first), True, env=env, agents=deciding
             )
@@ -109,16 +123,23 @@ class _Episode:
         cfg, sim = self.cfg, self.env.sim
         tasks = sim.task_log.table()
         tt_cavs = cfg.evaluation.travel_time_cavs
-        sel = np.ones(len(tasks["cav"]), bool) if tt_cavs is None else np.isin(tasks["cav"], tt_cavs)
+        sel = (
+            np.ones(len(tasks["cav"]), bool) if tt_cavs is None else np.isin(tasks["cav"], tt_cavs)
+        )
         travel = (tasks["dropoff_s"] - tasks["pickup_s"])[sel]
         m = sim.metrics.as_dict()
         return EpisodeResult(
-            policy=policy_label(self.policy), seed=int(self.seed), summary=sim.summary(),
+            policy=policy_label(self.policy),
+            seed=int(self.seed),
+            summary=sim.summary(),
             timeseries={k: v.tolist() for k, v in m.items()},
             tasks={k: v.tolist() for k, v in tasks.items()},
             travel_times_s=travel.tolist(),
-            requests={k: v.tolist() for k, v in sim.service.table().items()} if sim.service is not None else None,
-            video=video, disruptions=sim.disruptions_table(),
+            requests={k: v.tolist() for k, v in sim.service.table().items()}
+            if sim.service is not None
+            else None,
+            video=video,
+            disruptions=sim.disruptions_table(),
         )
 
 
@@ -143,8 +164,13 @@ class _FrameClock:
         return True
 
 
-def run_episode(cfg: CarShareConfig, policy: str, seed: int, plugins: Sequence[str] = (),
-                video: str | None = None) -> EpisodeResult:
+def run_episode(
+    cfg: CarShareConfig,
+    policy: str,
+    seed: int,
+    plugins: Sequence[str] = (),
+    video: str | None = None,
+) -> EpisodeResult:
     """One episode of ``policy`` (for the CAVs the policy map leaves out) on ``seed``.
 
     ``video``: a file path without suffix; the episode's frames are written there (MP4, or
@@ -173,8 +199,13 @@ def run_episode(cfg: CarShareConfig, policy: str, seed: int, plugins: Sequence[s
     return ep.result(str(path))
 
 
-def run_side_by_side(cfg: CarShareConfig, policies: Sequence[str], seed: int, plugins: Sequence[str] = (),
-                     video: str = "side_by_side") -> str:
+def run_side_by_side(
+    cfg: CarShareConfig,
+    policies: Sequence[str],
+    seed: int,
+    plugins: Sequence[str] = (),
+    video: str = "side_by_side",
+) -> str:
     """One video of two (or more) policies on the same seed, one panel each, in lockstep by
     simulated time: before each frame every env steps until its clock reaches the frame's
     time (so the panels are at most one env step apart). Returns the file written."""
@@ -218,8 +249,15 @@ def _check_engine(engine: str, address: str | None) -> None:
         raise ConfigError(f"a Ray address ('{address}') needs engine 'ray' (--engine ray)")
 
 
-def _map(fn: Callable, jobs: list, workers: int | None, engine: str, address: str | None,
-         progress: Callable[[int, int], None] | None = None, on_result: Callable[[Any], None] | None = None) -> list:
+def _map(
+    fn: Callable,
+    jobs: list,
+    workers: int | None,
+    engine: str,
+    address: str | None,
+    progress: Callable[[int, int], None] | None = None,
+    on_result: Callable[[Any], None] | None = None,
+) -> list:
     """``fn`` over ``jobs`` in order: in process, in a spawned process pool, or as Ray tasks
     (``on_result`` sees each result as it is collected)."""
     if not jobs:
@@ -227,7 +265,9 @@ def _map(fn: Callable, jobs: list, workers: int | None, engine: str, address: st
     if engine == "ray":
         from carshare_env.evaluation.ray_engine import ray_map
 
-        results = ray_map(fn, jobs, address=address, num_cpus=None if address else workers, progress=progress)
+        results = ray_map(
+            fn, jobs, address=address, num_cpus=None if address else workers, progress=progress
+        )
         for res in results if on_result else ():
             on_result(res)
         return results
@@ -243,7 +283,9 @@ def _map(fn: Callable, jobs: list, workers: int | None, engine: str, address: st
         return results
     # spawn, not fork: a forked child of a process that has run torch (a checkpoint policy)
     # can deadlock in torch's thread pool
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=multiprocessing.get_context("spawn")
+    ) as pool:
         for i, res in enumerate(pool.map(fn, jobs)):
             results.append(res)
             if on_result:
@@ -254,9 +296,15 @@ def _map(fn: Callable, jobs: list, workers: int | None, engine: str, address: st
 
 
 def run_jobs(
-    cfg: CarShareConfig, policies: Sequence[str], seeds: Sequence[int], workers: int | None = None,
-    plugins: Sequence[str] = (), progress: Callable[[int, int], None] | None = None,
-    videos: dict[tuple[str, int], str] | None = None, engine: str = "process", address: str | None = None,
+    cfg: CarShareConfig,
+    policies: Sequence[str],
+    seeds: Sequence[int],
+    workers: int | None = None,
+    plugins: Sequence[str] = (),
+    progress: Callable[[int, int], None] | None = None,
+    videos: dict[tuple[str, int], str] | None = None,
+    engine: str = "process",
+    address: str | None = None,
     finished: dict[tuple[str, int], EpisodeResult] | None = None,
     on_result: Callable[[EpisodeResult], None] | None = None,
 ) -> list[EpisodeResult]:
@@ -278,7 +326,9 @@ def run_jobs(
         make_policy(p)
     videos, finished = videos or {}, finished or {}
     pairs = [(p, s) for p in policies for s in seeds]
-    jobs = [(cfg, p, s, tuple(plugins), videos.get((p, s))) for p, s in pairs if (p, s) not in finished]
+    jobs = [
+        (cfg, p, s, tuple(plugins), videos.get((p, s))) for p, s in pairs if (p, s) not in finished
+    ]
     new = iter(_map(_run_job, jobs, workers, engine, address, progress, on_result))
     return [finished[pair] if pair in finished else next(new) for pair in pairs]
 
@@ -288,8 +338,13 @@ def _run_side_by_side_job(args: tuple) -> str:
 
 
 def run_side_by_side_jobs(
-    cfg: CarShareConfig, policies: Sequence[str], videos: dict[int, str], workers: int | None = None,
-    plugins: Sequence[str] = (), engine: str = "process", address: str | None = None,
+    cfg: CarShareConfig,
+    policies: Sequence[str],
+    videos: dict[int, str],
+    workers: int | None = None,
+    plugins: Sequence[str] = (),
+    engine: str = "process",
+    address: str | None = None,
 ) -> list[str]:
     """:func:`run_side_by_side` for each seed of ``videos`` (seed -> path without suffix)."""
     _check_engine(engine, address)
@@ -316,14 +371,31 @@ def mean_ci95(values: Sequence[float]) -> dict[str, Any]:
     return {"mean": mean, "ci95": [mean - half, mean + half]}
 
 
-PHASE_METRICS = (("throughput_tasks_per_min", "tasks_per_min"), ("peak_mean_aoi_s", "peak_mean_aoi_s"),
-                 ("mean_aoi_s", "mean_aoi_s"))
-SERVICE_KEYS = ("requests", "served", "dropped", "waiting", "pickup_wait_mean_s", "pickup_wait_p95_s",
-                "in_vehicle_mean_s", "in_vehicle_p95_s")
+PHASE_METRICS = (
+    ("throughput_tasks_per_min", "tasks_per_min"),
+    ("peak_mean_aoi_s", "peak_mean_aoi_s"),
+    ("mean_aoi_s", "mean_aoi_s"),
+)
+SERVICE_KEYS = (
+    "requests",
+    "served",
+    "dropped",
+    "waiting",
+    "pickup_wait_mean_s",
+    "pickup_wait_p95_s",
+    "in_vehicle_mean_s",
+    "in_vehicle_p95_s",
+)
 
 
-def aggregate(cfg: CarShareConfig, scenario: str, seeds: Sequence[int], results: Sequence[EpisodeResult],
-              baseline: str | None = None, references: tuple[str, str] | None = None) -> dict:
+def aggregate(
+    cfg: CarShareConfig,
+    scenario: str,
+    seeds: Sequence[int],
+    results: Sequence[EpisodeResult],
+    baseline: str | None = None,
+    references: tuple[str, str] | None = None,
+) -> dict:
     """The ``metrics.json`` document (see ``metrics.schema.json``), with the paired statistics
     against ``baseline`` (default: the first policy of ``results``) and the normalised score
     between ``references`` (default: the tuned rule and the perfect-information rule)."""
@@ -331,9 +403,20 @@ def aggregate(cfg: CarShareConfig, scenario: str, seeds: Sequence[int], results:
     starts = [p.start_s for p in cfg.traffic.phases] + [cfg.horizon_s]
     for i, p in enumerate(cfg.traffic.phases):
         if starts[i] < cfg.horizon_s:
-            phase_rows.append({"name": p.name, "start_s": float(starts[i]), "end_s": float(min(starts[i + 1], cfg.horizon_s))})
-    out: dict[str, Any] = {"schema_version": SCHEMA_VERSION, "scenario": scenario, "seeds": [int(s) for s in seeds],
-                           "phases": phase_rows, "policies": {}}
+            phase_rows.append(
+                {
+                    "name": p.name,
+                    "start_s": float(starts[i]),
+                    "end_s": float(min(starts[i + 1], cfg.horizon_s)),
+                }
+            )
+    out: dict[str, Any] = {
+        "schema_version": SCHEMA_VERSION,
+        "scenario": scenario,
+        "seeds": [int(s) for s in seeds],
+        "phases": phase_rows,
+        "policies": {},
+    }
     by_policy: dict[str, list[EpisodeResult]] = {}
     for r in results:
         by_policy.setdefault(r.policy, []).append(r)
@@ -343,24 +426,36 @@ def aggregate(cfg: CarShareConfig, scenario: str, seeds: Sequence[int], results:
         for ph in phase_rows:
             pname = ph["name"]
             entry["phases"][pname] = {
-                key: mean_ci95([r.summary["phases"].get(pname, {}).get(src, float("nan")) for r in runs])
+                key: mean_ci95(
+                    [r.summary["phases"].get(pname, {}).get(src, float("nan")) for r in runs]
+                )
                 for key, src in PHASE_METRICS
             }
         entry["total_tasks"] = mean_ci95([r.summary["total_tasks"] for r in runs])
-        task_times = [np.mean(np.subtract(r.tasks["dropoff_s"], r.tasks["start_s"])) if r.tasks["cav"] else np.nan
-                      for r in runs]
+        task_times = [
+            np.mean(np.subtract(r.tasks["dropoff_s"], r.tasks["start_s"]))
+            if r.tasks["cav"]
+            else np.nan
+            for r in runs
+        ]
         entry["mean_task_time_s"] = mean_ci95(task_times)
-        entry["mean_travel_time_s"] = mean_ci95([np.mean(r.travel_times_s) if r.travel_times_s else np.nan for r in runs])
+        entry["mean_travel_time_s"] = mean_ci95(
+            [np.mean(r.travel_times_s) if r.travel_times_s else np.nan for r in runs]
+        )
         entry["empty_km"] = mean_ci95([r.summary["empty_km"] for r in runs])
         if "service" in runs[0].summary:
-            entry["service"] = {k: mean_ci95([r.summary["service"][k] for r in runs]) for k in SERVICE_KEYS}
+            entry["service"] = {
+                k: mean_ci95([r.summary["service"][k] for r in runs]) for k in SERVICE_KEYS
+            }
         entry["per_seed"] = []
         for i, r in enumerate(runs):
             row = {"seed": r.seed, "total_tasks": int(r.summary["total_tasks"]), "phases": {}}
             for ph in phase_rows:
                 src = r.summary["phases"].get(ph["name"], {})
                 row["phases"][ph["name"]] = {key: _plain(src.get(s)) for key, s in PHASE_METRICS}
-            row["mean_travel_time_s"] = _plain(np.mean(r.travel_times_s)) if r.travel_times_s else None
+            row["mean_travel_time_s"] = (
+                _plain(np.mean(r.travel_times_s)) if r.travel_times_s else None
+            )
             row["mean_task_time_s"] = _plain(task_times[i])
             row["empty_km"] = _plain(r.summary["empty_km"])
             if "service" in r.summary:

@@ -34,7 +34,9 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-SCHEMA_VERSION = 2  # metrics.json: 1 had no version key; 2 adds paired, normalised_score, no interval for 1 seed
+SCHEMA_VERSION = (
+    2  # metrics.json: 1 had no version key; 2 adds paired, normalised_score, no interval for 1 seed
+)
 CONFIDENCE = 0.95
 RESAMPLES = 10_000
 RNG_SEED = 0
@@ -65,28 +67,47 @@ SCORE_ZERO = "aoi_shortest_path"
 SCORE_ONE = "perfect_info_aoi_shortest_path"
 SCORE_METRIC = "total_tasks"
 
-BRACKETS = (f"Brackets in the paired tables: the {100 * CONFIDENCE:.0f} % {METHOD} bootstrap interval over seeds"
-            f" ({RESAMPLES:,} resamples of the seeds, generator seed {RNG_SEED}); n/a with fewer than 2 seeds.")
+BRACKETS = (
+    f"Brackets in the paired tables: the {100 * CONFIDENCE:.0f} % {METHOD} bootstrap interval over seeds"
+    f" ({RESAMPLES:,} resamples of the seeds, generator seed {RNG_SEED}); n/a with fewer than 2 seeds."
+)
 
 
 def method() -> dict[str, Any]:
     """How the intervals were computed (stored in ``metrics.json``)."""
-    return {"interval": f"{METHOD} bootstrap", "confidence": CONFIDENCE, "resamples": RESAMPLES,
-            "rng_seed": RNG_SEED, "resampling_unit": "seed"}
+    return {
+        "interval": f"{METHOD} bootstrap",
+        "confidence": CONFIDENCE,
+        "resamples": RESAMPLES,
+        "rng_seed": RNG_SEED,
+        "resampling_unit": "seed",
+    }
 
 
-def _bootstrap(data: tuple[np.ndarray, ...], statistic: Callable, paired: bool = True) -> list[float] | None:
+def _bootstrap(
+    data: tuple[np.ndarray, ...], statistic: Callable, paired: bool = True
+) -> list[float] | None:
     """The percentile interval of ``statistic`` (vectorised over ``axis=-1``), or None if not finite."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = stats.bootstrap(data, statistic, n_resamples=RESAMPLES, vectorized=True, paired=paired,
-                              confidence_level=CONFIDENCE, method=METHOD, rng=np.random.default_rng(RNG_SEED),
-                              axis=-1)
+        res = stats.bootstrap(
+            data,
+            statistic,
+            n_resamples=RESAMPLES,
+            vectorized=True,
+            paired=paired,
+            confidence_level=CONFIDENCE,
+            method=METHOD,
+            rng=np.random.default_rng(RNG_SEED),
+            axis=-1,
+        )
     lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
     return [lo, hi] if np.isfinite(lo) and np.isfinite(hi) else None
 
 
-def _finite_pairs(baseline: Sequence[float | None], policy: Sequence[float | None]) -> tuple[np.ndarray, np.ndarray]:
+def _finite_pairs(
+    baseline: Sequence[float | None], policy: Sequence[float | None]
+) -> tuple[np.ndarray, np.ndarray]:
     b = np.array([np.nan if v is None else v for v in baseline], dtype=np.float64)
     p = np.array([np.nan if v is None else v for v in policy], dtype=np.float64)
     ok = np.isfinite(b) & np.isfinite(p)
@@ -107,8 +128,9 @@ def _ratio_minus_one(b: np.ndarray, p: np.ndarray, axis: int = -1) -> np.ndarray
         return np.mean(p, axis=axis) / mb - 1.0
 
 
-def paired_difference(baseline: Sequence[float | None], policy: Sequence[float | None],
-                      direction: str = "higher") -> dict[str, Any]:
+def paired_difference(
+    baseline: Sequence[float | None], policy: Sequence[float | None], direction: str = "higher"
+) -> dict[str, Any]:
     """Policy against baseline on the same seeds (index ``i`` of both = one seed).
 
     Seeds where either value is missing (None or NaN, e.g. no task in a phase) are left out;
@@ -117,19 +139,35 @@ def paired_difference(baseline: Sequence[float | None], policy: Sequence[float |
     if direction not in ("higher", "lower", "none"):
         raise ValueError(f"direction must be 'higher', 'lower' or 'none', got {direction!r}")
     if len(baseline) != len(policy):
-        raise ValueError(f"paired values need the same seeds: {len(baseline)} baseline vs {len(policy)} policy values")
+        raise ValueError(
+            f"paired values need the same seeds: {len(baseline)} baseline vs {len(policy)} policy values"
+        )
     b, p = _finite_pairs(baseline, policy)
     n = len(b)
-    out: dict[str, Any] = {"n": n, "direction": direction, "baseline_mean": None, "policy_mean": None,
-                           "mean_diff": None, "ci95": None, "relative_change": None, "relative_ci95": None,
-                           "wins": None, "ties": None, "losses": None, "prob_improvement": None,
-                           "prob_improvement_ci95": None, "note": None}
+    out: dict[str, Any] = {
+        "n": n,
+        "direction": direction,
+        "baseline_mean": None,
+        "policy_mean": None,
+        "mean_diff": None,
+        "ci95": None,
+        "relative_change": None,
+        "relative_ci95": None,
+        "wins": None,
+        "ties": None,
+        "losses": None,
+        "prob_improvement": None,
+        "prob_improvement_ci95": None,
+        "note": None,
+    }
     if n == 0:
         out["note"] = "no seed with a value for both policies"
         return out
     d = p - b
     notes = []
-    out.update(baseline_mean=float(b.mean()), policy_mean=float(p.mean()), mean_diff=float(d.mean()))
+    out.update(
+        baseline_mean=float(b.mean()), policy_mean=float(p.mean()), mean_diff=float(d.mean())
+    )
     mb = float(b.mean())
     if mb != 0.0:
         out["relative_change"] = float(p.mean() / mb - 1.0)
@@ -140,8 +178,12 @@ def paired_difference(baseline: Sequence[float | None], policy: Sequence[float |
         tie = np.abs(d) <= 1e-9 * scale
         better = (d > 0) if direction == "higher" else (d < 0)
         score = np.where(tie, 0.5, better.astype(np.float64))  # per seed: 1 win, 1/2 tie, 0 loss
-        out.update(wins=int((better & ~tie).sum()), ties=int(tie.sum()), losses=int((~better & ~tie).sum()),
-                   prob_improvement=float(score.mean()))
+        out.update(
+            wins=int((better & ~tie).sum()),
+            ties=int(tie.sum()),
+            losses=int((~better & ~tie).sum()),
+            prob_improvement=float(score.mean()),
+        )
     if n < 2:
         notes.append("one paired seed: no interval")
         out["note"] = "; ".join(notes)
@@ -157,7 +199,9 @@ def paired_difference(baseline: Sequence[float | None], policy: Sequence[float |
         else:
             out["relative_ci95"] = _bootstrap((b, p), _ratio_minus_one)
             if out["relative_ci95"] is None:
-                notes.append("relative interval undefined: some resamples have a baseline mean of 0")
+                notes.append(
+                    "relative interval undefined: some resamples have a baseline mean of 0"
+                )
     if direction != "none":
         if np.ptp(score) == 0.0:
             out["prob_improvement_ci95"] = [out["prob_improvement"], out["prob_improvement"]]
@@ -197,13 +241,20 @@ def paired_section(metrics: Mapping, baseline: str) -> dict[str, Any] | None:
     phase and metric and for the totals (None with one policy)."""
     policies = metrics["policies"]
     if baseline not in policies:
-        raise ValueError(f"baseline {baseline!r} is not among the evaluated policies {list(policies)}")
+        raise ValueError(
+            f"baseline {baseline!r} is not among the evaluated policies {list(policies)}"
+        )
     if len(policies) < 2:
         return None
     seeds = [int(s) for s in metrics["seeds"]]
     base = _metric_series(policies[baseline], seeds)
-    out: dict[str, Any] = {"baseline": baseline, "difference": "policy - baseline, per seed", **method(),
-                           "directions": {}, "policies": {}}
+    out: dict[str, Any] = {
+        "baseline": baseline,
+        "difference": "policy - baseline, per seed",
+        **method(),
+        "directions": {},
+        "policies": {},
+    }
     for name, entry in policies.items():
         if name == baseline:
             continue
@@ -244,7 +295,9 @@ def _percentile_finite(values: np.ndarray) -> tuple[list[float] | None, int]:
     return [float(lo), float(hi)], dropped
 
 
-def normalised_score(policy: Sequence[float], zero: Sequence[float], one: Sequence[float]) -> dict[str, Any]:
+def normalised_score(
+    policy: Sequence[float], zero: Sequence[float], one: Sequence[float]
+) -> dict[str, Any]:
     """The normalised score of ``policy`` on one task: 0 = the ``zero`` reference's mean, 1 = the
     ``one`` reference's, all on the same seeds (index i = one seed).
 
@@ -255,10 +308,18 @@ def normalised_score(policy: Sequence[float], zero: Sequence[float], one: Sequen
     """
     p, z, o = (np.asarray(x, dtype=np.float64) for x in (policy, zero, one))
     if not (len(p) == len(z) == len(o)):
-        raise ValueError(f"normalised score needs the same seeds: {len(p)}, {len(z)}, {len(o)} values")
+        raise ValueError(
+            f"normalised score needs the same seeds: {len(p)}, {len(z)}, {len(o)} values"
+        )
     gap = paired_difference(z, o, "higher")
-    out: dict[str, Any] = {"score": None, "ci95": None, "gap": gap["mean_diff"], "gap_ci95": gap["ci95"], "n": len(p),
-                           "note": None}
+    out: dict[str, Any] = {
+        "score": None,
+        "ci95": None,
+        "gap": gap["mean_diff"],
+        "gap_ci95": gap["ci95"],
+        "n": len(p),
+        "note": None,
+    }
     if gap["ci95"] is None:
         out["note"] = "n/a: fewer than 2 seeds, the reference gap has no interval"
         return out
@@ -270,24 +331,37 @@ def normalised_score(policy: Sequence[float], zero: Sequence[float], one: Sequen
     ci, dropped = _percentile_finite(_ratio_of_gaps(p[idx], z[idx], o[idx]))
     out["ci95"] = ci
     if dropped:
-        out["note"] = f"{dropped} of {RESAMPLES} resamples had a zero reference gap and were dropped"
+        out["note"] = (
+            f"{dropped} of {RESAMPLES} resamples had a zero reference gap and were dropped"
+        )
     return out
 
 
-def score_section(metrics: Mapping, zero: str = SCORE_ZERO, one: str = SCORE_ONE,
-                  metric: str = SCORE_METRIC) -> dict[str, Any] | None:
+def score_section(
+    metrics: Mapping, zero: str = SCORE_ZERO, one: str = SCORE_ONE, metric: str = SCORE_METRIC
+) -> dict[str, Any] | None:
     """The ``normalised_score`` block of ``metrics.json`` (None unless both references ran)."""
     policies = metrics["policies"]
     if zero not in policies or one not in policies:
         return None
     seeds = [int(s) for s in metrics["seeds"]]
     series = {name: _metric_series(entry, seeds)[(metric,)] for name, entry in policies.items()}
-    return {"metric": metric, "zero": zero, "one": one, "from": "task-level means", **method(),
-            "resampling": "seeds jointly (policy and both references)",
-            "policies": {name: normalised_score(v, series[zero], series[one]) for name, v in series.items()}}
+    return {
+        "metric": metric,
+        "zero": zero,
+        "one": one,
+        "from": "task-level means",
+        **method(),
+        "resampling": "seeds jointly (policy and both references)",
+        "policies": {
+            name: normalised_score(v, series[zero], series[one]) for name, v in series.items()
+        },
+    }
 
 
-def add_statistics(metrics: dict, baseline: str | None = None, zero: str = SCORE_ZERO, one: str = SCORE_ONE) -> dict:
+def add_statistics(
+    metrics: dict, baseline: str | None = None, zero: str = SCORE_ZERO, one: str = SCORE_ONE
+) -> dict:
     """Add ``paired`` (every policy against ``baseline``, default the first) and, when both
     score references ran, ``normalised_score`` to a ``metrics.json`` document; returns it."""
     if not metrics["policies"]:
@@ -307,23 +381,33 @@ def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
     return stats.trim_mean(values, 0.25, axis=axis)
 
 
-def _stratified_iqm(tasks: Sequence[Sequence[Sequence[float]]], per_seed: Callable[..., np.ndarray],
-                    zero_note: str) -> dict[str, Any]:
+def _stratified_iqm(
+    tasks: Sequence[Sequence[Sequence[float]]], per_seed: Callable[..., np.ndarray], zero_note: str
+) -> dict[str, Any]:
     """The IQM of ``per_seed(*task)`` pooled over every (task, seed), with a stratified
     percentile bootstrap: each task's seeds resampled on their own, jointly over its arrays."""
     arrays = [tuple(np.asarray(x, dtype=np.float64) for x in t) for t in tasks]
     if not arrays:
         return {"iqm": None, "ci95": None, "tasks": 0, "note": "no task"}
 
-    def pooled(groups):  # per task a tuple of (..., n_task) arrays -> (...) IQM over the pooled values
+    def pooled(
+        groups,
+    ):  # per task a tuple of (..., n_task) arrays -> (...) IQM over the pooled values
         with np.errstate(divide="ignore", invalid="ignore"):
             return iqm(np.concatenate([per_seed(*g) for g in groups], axis=-1))
 
     point = float(pooled(arrays))
     if any(len(t[0]) < 2 for t in arrays):
-        return {"iqm": point, "ci95": None, "tasks": len(arrays), "note": "a task with fewer than 2 seeds: no interval"}
+        return {
+            "iqm": point,
+            "ci95": None,
+            "tasks": len(arrays),
+            "note": "a task with fewer than 2 seeds: no interval",
+        }
     rng = np.random.default_rng(RNG_SEED)
-    resampled = [tuple(x[idx] for x in t) for t in arrays for idx in [_joint_resamples(len(t[0]), rng)]]
+    resampled = [
+        tuple(x[idx] for x in t) for t in arrays for idx in [_joint_resamples(len(t[0]), rng)]
+    ]
     ci, dropped = _percentile_finite(pooled(resampled))
     note = f"{dropped} of {RESAMPLES} resamples {zero_note} and were dropped" if dropped else None
     return {"iqm": point, "ci95": ci, "tasks": len(arrays), "note": note}
@@ -338,7 +422,9 @@ def _relative_per_seed(p: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (p - b) / b.mean(axis=-1, keepdims=True)
 
 
-def iqm_normalised_scores(tasks: Sequence[tuple[Sequence[float], Sequence[float], Sequence[float]]]) -> dict[str, Any]:
+def iqm_normalised_scores(
+    tasks: Sequence[tuple[Sequence[float], Sequence[float], Sequence[float]]],
+) -> dict[str, Any]:
     """IQM across tasks of the per-seed normalised scores of one policy.
 
     ``tasks``: per task (policy, zero, one) values on that task's seeds. Per seed the score is
@@ -350,7 +436,9 @@ def iqm_normalised_scores(tasks: Sequence[tuple[Sequence[float], Sequence[float]
     return _stratified_iqm(tasks, _score_per_seed, "had a zero reference gap")
 
 
-def iqm_relative_differences(tasks: Sequence[tuple[Sequence[float], Sequence[float]]]) -> dict[str, Any]:
+def iqm_relative_differences(
+    tasks: Sequence[tuple[Sequence[float], Sequence[float]]],
+) -> dict[str, Any]:
     """IQM across tasks of the per-seed paired differences relative to the baseline's task mean,
     ``(x_s - b_s) / mean(b)`` (a task's mean of them is its relative change, a ratio of means);
     ``tasks``: per task (policy, baseline) on the same seeds. Stratified bootstrap as above."""

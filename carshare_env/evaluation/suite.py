@@ -51,7 +51,9 @@ from carshare_env.evaluation.run_folder import prepare_out_dir
 from carshare_env.evaluation.runner import EpisodeResult, aggregate, run_jobs
 
 LAYOUT_VERSION = 1
-QUICK_SEEDS = 2  # --quick: the first seeds of each task's test range (2: the fewest with an interval)
+QUICK_SEEDS = (
+    2  # --quick: the first seeds of each task's test range (2: the fewest with an interval)
+)
 
 
 # what a suite run writes into its folder (--overwrite removes these first, nothing else)
@@ -97,7 +99,9 @@ def read_policies_file(path: Path) -> tuple[dict[str, str], dict[str, dict[str, 
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f"cannot read the suite policy file {path}: {exc}") from exc
     if not isinstance(doc, dict) or set(doc) - {"policies", "tasks"}:
-        raise ConfigError(f"{path}: expected the keys 'policies' and/or 'tasks', got {sorted(doc) if isinstance(doc, dict) else doc!r}")
+        raise ConfigError(
+            f"{path}: expected the keys 'policies' and/or 'tasks', got {sorted(doc) if isinstance(doc, dict) else doc!r}"
+        )
 
     def named(value: Any, where: str) -> dict[str, str]:
         if value is None:
@@ -111,11 +115,17 @@ def read_policies_file(path: Path) -> tuple[dict[str, str], dict[str, dict[str, 
     tasks = doc.get("tasks") or {}
     if not isinstance(tasks, dict):
         raise ConfigError(f"{path}: 'tasks' must map a task to its policies")
-    return named(doc.get("policies"), "policies"), {str(k): named(v, f"tasks.{k}") for k, v in tasks.items()}
+    return named(doc.get("policies"), "policies"), {
+        str(k): named(v, f"tasks.{k}") for k, v in tasks.items()
+    }
 
 
-def task_policies(tasks: Sequence[tuple[str, CarShareConfig]], common: Mapping[str, str],
-                  per_task: Mapping[str, Mapping[str, str]], references: Sequence[str]) -> dict[str, dict[str, str]]:
+def task_policies(
+    tasks: Sequence[tuple[str, CarShareConfig]],
+    common: Mapping[str, str],
+    per_task: Mapping[str, Mapping[str, str]],
+    references: Sequence[str],
+) -> dict[str, dict[str, str]]:
     """Task scenario -> {policy name: spec}: the references first, then ``common``, then the task's own."""
     keys = {}
     for scenario, cfg in tasks:
@@ -123,7 +133,9 @@ def task_policies(tasks: Sequence[tuple[str, CarShareConfig]], common: Mapping[s
             keys[key] = scenario
     unknown = sorted(set(per_task) - set(keys))
     if unknown:
-        raise ConfigError(f"the policy file names unknown task(s) {unknown}; tasks: {[c.task.id for _, c in tasks]}")
+        raise ConfigError(
+            f"the policy file names unknown task(s) {unknown}; tasks: {[c.task.id for _, c in tasks]}"
+        )
     out: dict[str, dict[str, str]] = {scenario: {r: r for r in references} for scenario, _ in tasks}
     for scenario in out:
         out[scenario].update(common)
@@ -140,12 +152,24 @@ def _run_one(args: tuple) -> tuple[str, str, EpisodeResult]:
 
 
 def _episode_record(res: EpisodeResult) -> dict[str, Any]:
-    return {"summary": res.summary, "tasks": res.tasks, "travel_times_s": res.travel_times_s, "requests": res.requests}
+    return {
+        "summary": res.summary,
+        "tasks": res.tasks,
+        "travel_times_s": res.travel_times_s,
+        "requests": res.requests,
+    }
 
 
 def _episode_result(name: str, seed: int, rec: Mapping[str, Any]) -> EpisodeResult:
-    return EpisodeResult(policy=name, seed=int(seed), summary=rec["summary"], timeseries={}, tasks=rec["tasks"],
-                         travel_times_s=rec["travel_times_s"], requests=rec.get("requests"))
+    return EpisodeResult(
+        policy=name,
+        seed=int(seed),
+        summary=rec["summary"],
+        timeseries={},
+        tasks=rec["tasks"],
+        travel_times_s=rec["travel_times_s"],
+        requests=rec.get("requests"),
+    )
 
 
 def _write_json(path: Path, doc: Any) -> None:
@@ -159,18 +183,36 @@ def _write_json(path: Path, doc: Any) -> None:
 class _ResultsFile:
     """``results/<task>/<policy>.json``: one (task, policy), every finished seed."""
 
-    def __init__(self, out: Path, suite: str, scenario: str, cfg: CarShareConfig, name: str, spec: str,
-                 resume: bool) -> None:
+    def __init__(
+        self,
+        out: Path,
+        suite: str,
+        scenario: str,
+        cfg: CarShareConfig,
+        name: str,
+        spec: str,
+        resume: bool,
+    ) -> None:
         self.path = out / "results" / _task_dir(cfg) / f"{_file_name(name)}.json"
-        self.doc = {"layout_version": LAYOUT_VERSION, "suite": suite, "task_id": cfg.task.id,
-                    "task_version": cfg.task.version, "scenario": scenario, "policy": name, "spec": spec,
-                    "config_sha256": config_sha256(cfg), "episodes": {}}
+        self.doc = {
+            "layout_version": LAYOUT_VERSION,
+            "suite": suite,
+            "task_id": cfg.task.id,
+            "task_version": cfg.task.version,
+            "scenario": scenario,
+            "policy": name,
+            "spec": spec,
+            "config_sha256": config_sha256(cfg),
+            "episodes": {},
+        }
         if resume and self.path.is_file():
             old = json.loads(self.path.read_text())
             for key in ("task_id", "task_version", "spec", "config_sha256"):
                 if old.get(key) != self.doc[key]:
-                    raise ConfigError(f"--resume: {self.path} was written for another {key} ({old.get(key)!r},"
-                                      f" now {self.doc[key]!r}); use --overwrite or another --out")
+                    raise ConfigError(
+                        f"--resume: {self.path} was written for another {key} ({old.get(key)!r},"
+                        f" now {self.doc[key]!r}); use --overwrite or another --out"
+                    )
             self.doc["episodes"] = old["episodes"]
 
     def done(self) -> set[int]:
@@ -199,20 +241,37 @@ def _progress_bar(total: int) -> Callable[[str], None]:
             bar.update(1)
             if bar.n >= total:
                 bar.close()
+
         return step
     done = [0]
 
     def plain(label: str) -> None:
         done[0] += 1
-        print(f"\r{done[0]}/{total} episodes ({label})", end="\n" if done[0] == total else "", file=sys.stderr,
-              flush=True)
+        print(
+            f"\r{done[0]}/{total} episodes ({label})",
+            end="\n" if done[0] == total else "",
+            file=sys.stderr,
+            flush=True,
+        )
+
     return plain
 
 
-def run_suite(suite: str, out: Path, policies: Sequence[str] = (), policies_file: Path | None = None,
-              quick: bool = False, n_seeds: int | None = None, resume: bool = False, overwrite: bool = False,
-              workers: int | None = None, plugins: Sequence[str] = (), references: Sequence[str] | None = None,
-              argv: Sequence[str] | None = None, progress: bool = True) -> dict:
+def run_suite(
+    suite: str,
+    out: Path,
+    policies: Sequence[str] = (),
+    policies_file: Path | None = None,
+    quick: bool = False,
+    n_seeds: int | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
+    workers: int | None = None,
+    plugins: Sequence[str] = (),
+    references: Sequence[str] | None = None,
+    argv: Sequence[str] | None = None,
+    progress: bool = True,
+) -> dict:
     """Run (or resume) a suite and write its results, per-task documents and leaderboard.
 
     ``policies`` run on every task (registry names or checkpoints), ``policies_file`` adds
@@ -245,24 +304,57 @@ def run_suite(suite: str, out: Path, policies: Sequence[str] = (), policies_file
             n = n_seeds if n_seeds is not None else cfg.task.test_episodes
         test = cfg.task.seeds.test
         if not 1 <= n <= test.stop - test.start:
-            raise ConfigError(f"--seeds {n}: task {cfg.task.id} has {test.stop - test.start} test seeds"
-                              f" ({test.start}..{test.stop - 1})")
+            raise ConfigError(
+                f"--seeds {n}: task {cfg.task.id} has {test.stop - test.start} test seeds"
+                f" ({test.start}..{test.stop - 1})"
+            )
         seeds_of[scenario] = list(test.seeds(n))
     cfg_of = dict(tasks)
-    files = {(sc, name): _ResultsFile(out, suite, sc, cfg_of[sc], name, spec, resume)
-             for sc, specs in plan.items() for name, spec in specs.items()}
+    files = {
+        (sc, name): _ResultsFile(out, suite, sc, cfg_of[sc], name, spec, resume)
+        for sc, specs in plan.items()
+        for name, spec in specs.items()
+    }
     out.mkdir(parents=True, exist_ok=True)
-    _write_json(out / "suite.json", {
-        "layout_version": LAYOUT_VERSION, "suite": suite, "quick": quick, "references": {"zero": zero, "one": one},
-        "statistics": stats.method(), "command": " ".join(argv if argv is not None else sys.argv),
-        "tasks": [{"scenario": sc, "id": cfg.task.id, "version": cfg.task.version, "seeds": seeds_of[sc],
-                   "description": cfg.task.description, "held_out": cfg.task.held_out, "policies": plan[sc]}
-                  for sc, cfg in tasks]})
-    jobs = [(sc, name, cfg_of[sc], spec, s, tuple(plugins))
-            for sc, specs in plan.items() for name, spec in specs.items()
-            for s in seeds_of[sc] if s not in files[(sc, name)].done()]
+    _write_json(
+        out / "suite.json",
+        {
+            "layout_version": LAYOUT_VERSION,
+            "suite": suite,
+            "quick": quick,
+            "references": {"zero": zero, "one": one},
+            "statistics": stats.method(),
+            "command": " ".join(argv if argv is not None else sys.argv),
+            "tasks": [
+                {
+                    "scenario": sc,
+                    "id": cfg.task.id,
+                    "version": cfg.task.version,
+                    "seeds": seeds_of[sc],
+                    "description": cfg.task.description,
+                    "held_out": cfg.task.held_out,
+                    "policies": plan[sc],
+                }
+                for sc, cfg in tasks
+            ],
+        },
+    )
+    jobs = [
+        (sc, name, cfg_of[sc], spec, s, tuple(plugins))
+        for sc, specs in plan.items()
+        for name, spec in specs.items()
+        for s in seeds_of[sc]
+        if s not in files[(sc, name)].done()
+    ]
     step = _progress_bar(len(jobs)) if progress and jobs else (lambda label: None)
-    _run_all(jobs, workers, lambda sc, name, res: (files[(sc, name)].add(res), step(f"{_task_dir(cfg_of[sc])}: {name}")))
+    _run_all(
+        jobs,
+        workers,
+        lambda sc, name, res: (
+            files[(sc, name)].add(res),
+            step(f"{_task_dir(cfg_of[sc])}: {name}"),
+        ),
+    )
     per_task_metrics = {}
     for sc, cfg in tasks:
         results = [r for name in plan[sc] for r in files[(sc, name)].results(name, seeds_of[sc])]
@@ -270,7 +362,9 @@ def run_suite(suite: str, out: Path, policies: Sequence[str] = (), policies_file
         metrics["task"] = {"id": cfg.task.id, "version": cfg.task.version}
         folder = out / "tasks" / _task_dir(cfg)
         _write_json(folder / "metrics.json", metrics)
-        (folder / "summary.md").write_text(summary_markdown(metrics, cfg.evaluation.paper_reference))
+        (folder / "summary.md").write_text(
+            summary_markdown(metrics, cfg.evaluation.paper_reference)
+        )
         per_task_metrics[sc] = metrics
     board = leaderboard(suite, tasks, per_task_metrics, zero, one)
     _write_json(out / "leaderboard.json", board)
@@ -278,14 +372,18 @@ def run_suite(suite: str, out: Path, policies: Sequence[str] = (), policies_file
     return board
 
 
-def _run_all(jobs: list, workers: int | None, done: Callable[[str, str, EpisodeResult], None]) -> None:
+def _run_all(
+    jobs: list, workers: int | None, done: Callable[[str, str, EpisodeResult], None]
+) -> None:
     """Every job, in process (one worker) or in a spawned pool; ``done`` as each one finishes."""
     workers = min(len(jobs), workers or os.cpu_count() or 1)
     if workers <= 1:
         for job in jobs:
             done(*_run_one(job))
         return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=multiprocessing.get_context("spawn")
+    ) as pool:
         for fut in as_completed([pool.submit(_run_one, job) for job in jobs]):
             done(*fut.result())
 
@@ -296,18 +394,40 @@ SUITE_DEFAULT_POLICIES = ("random", "shortest_path")  # besides the two score re
 def add_suite_arguments(ap: argparse.ArgumentParser) -> None:
     """The suite's flags on the evaluator's parser (``--out``, ``--policies``, ``--workers`` are shared)."""
     g = ap.add_argument_group("benchmark suite (--suite)")
-    g.add_argument("--suite", default=None, metavar="NAME", help="run every task of a benchmark suite on its test seeds")
-    g.add_argument("--policies-file", default=None, metavar="YAML",
-                   help="with --suite: policies for every task and per task (name: checkpoint)")
-    g.add_argument("--quick", action="store_true", help=f"with --suite: the first {QUICK_SEEDS} test seeds of each task")
-    g.add_argument("--references", default=None, metavar="ZERO,ONE",
-                   help=f"with --suite: the normalised score's references (default {stats.SCORE_ZERO},{stats.SCORE_ONE})")
+    g.add_argument(
+        "--suite",
+        default=None,
+        metavar="NAME",
+        help="run every task of a benchmark suite on its test seeds",
+    )
+    g.add_argument(
+        "--policies-file",
+        default=None,
+        metavar="YAML",
+        help="with --suite: policies for every task and per task (name: checkpoint)",
+    )
+    g.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"with --suite: the first {QUICK_SEEDS} test seeds of each task",
+    )
+    g.add_argument(
+        "--references",
+        default=None,
+        metavar="ZERO,ONE",
+        help=f"with --suite: the normalised score's references (default {stats.SCORE_ZERO},{stats.SCORE_ONE})",
+    )
     # --resume / --overwrite: the same names and meaning as the evaluator's --out check
     if "--resume" not in ap._option_string_actions:
-        g.add_argument("--resume", action="store_true",
-                       help="continue an existing --out: finished (task, policy, seed) episodes are kept")
+        g.add_argument(
+            "--resume",
+            action="store_true",
+            help="continue an existing --out: finished (task, policy, seed) episodes are kept",
+        )
     if "--overwrite" not in ap._option_string_actions:
-        g.add_argument("--overwrite", action="store_true", help="write over an existing, non-empty --out")
+        g.add_argument(
+            "--overwrite", action="store_true", help="write over an existing, non-empty --out"
+        )
 
 
 def _given(argv: Sequence[str], flag: str) -> bool:
@@ -317,32 +437,64 @@ def _given(argv: Sequence[str], flag: str) -> bool:
 def suite_main(args: argparse.Namespace, argv: Sequence[str], plugins: Sequence[str]) -> int:
     """``evaluate.py --suite NAME ...``: run the suite, print the leaderboard."""
     try:
-        for flag in ("--scenario", "--set", "--policy-map", "--sweep", "--seed-offset", "--video", "--engine",
-                     "--address", "--baseline", "--tune"):
+        for flag in (
+            "--scenario",
+            "--set",
+            "--policy-map",
+            "--sweep",
+            "--seed-offset",
+            "--video",
+            "--engine",
+            "--address",
+            "--baseline",
+            "--tune",
+        ):
             if _given(argv, flag):
-                raise ConfigError(f"{flag} does not apply to --suite (the suite runs each task as shipped)")
-        policies = ([p.strip() for p in args.policies.split(",") if p.strip()] if _given(argv, "--policies")
-                    else list(SUITE_DEFAULT_POLICIES))
+                raise ConfigError(
+                    f"{flag} does not apply to --suite (the suite runs each task as shipped)"
+                )
+        policies = (
+            [p.strip() for p in args.policies.split(",") if p.strip()]
+            if _given(argv, "--policies")
+            else list(SUITE_DEFAULT_POLICIES)
+        )
         refs = None
         if args.references:
             refs = tuple(r.strip() for r in args.references.split(","))
             if len(refs) != 2 or not all(refs):
                 raise ConfigError(f"--references expects ZERO,ONE, got {args.references!r}")
         out = Path(args.out)
-        board = run_suite(args.suite, out, policies, Path(args.policies_file) if args.policies_file else None,
-                          quick=args.quick, n_seeds=args.seeds if _given(argv, "--seeds") else None,
-                          resume=args.resume, overwrite=args.overwrite, workers=args.workers, plugins=plugins,
-                          references=refs, argv=argv)
+        board = run_suite(
+            args.suite,
+            out,
+            policies,
+            Path(args.policies_file) if args.policies_file else None,
+            quick=args.quick,
+            n_seeds=args.seeds if _given(argv, "--seeds") else None,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            workers=args.workers,
+            plugins=plugins,
+            references=refs,
+            argv=argv,
+        )
     except (ConfigError, PolicyError, ValueError) as exc:
         print(f"carshare-evaluate: error: {exc}", file=sys.stderr)
         return 2
     print((out / "leaderboard.md").read_text())
-    print(f"outputs in {out}/ ({sum(len(r['cells']) for r in board['tasks'])} (task, policy) results files)")
+    print(
+        f"outputs in {out}/ ({sum(len(r['cells']) for r in board['tasks'])} (task, policy) results files)"
+    )
     return 0
 
 
-def leaderboard(suite: str, tasks: Sequence[tuple[str, CarShareConfig]], per_task: Mapping[str, dict],
-                zero: str, one: str) -> dict[str, Any]:
+def leaderboard(
+    suite: str,
+    tasks: Sequence[tuple[str, CarShareConfig]],
+    per_task: Mapping[str, dict],
+    zero: str,
+    one: str,
+) -> dict[str, Any]:
     """Tasks x policies: normalised scores and the mean paired difference in total tasks
     against the tuned rule; per policy the IQM of the normalised scores across tasks."""
     names: list[str] = []
@@ -355,8 +507,11 @@ def leaderboard(suite: str, tasks: Sequence[tuple[str, CarShareConfig]], per_tas
         paired = (m.get("paired") or {}).get("policies", {})
         cells = {}
         for name in m["policies"]:
-            cells[name] = {"score": score.get(name), "total_tasks": m["policies"][name]["total_tasks"],
-                           "vs_rule": paired.get(name, {}).get("total_tasks")}
+            cells[name] = {
+                "score": score.get(name),
+                "total_tasks": m["policies"][name]["total_tasks"],
+                "vs_rule": paired.get(name, {}).get("total_tasks"),
+            }
         rows.append({"task": cfg.task.id, "scenario": sc, "seeds": len(m["seeds"]), "cells": cells})
     iqm = {}
     for name in names:
@@ -367,7 +522,10 @@ def leaderboard(suite: str, tasks: Sequence[tuple[str, CarShareConfig]], per_tas
             if name not in m["policies"] or sc_score is None or sc_score["score"] is None:
                 skipped.append(m["task"]["id"])
                 continue
-            per_seed = {n: [r["total_tasks"] for r in m["policies"][n]["per_seed"]] for n in (name, zero, one)}
+            per_seed = {
+                n: [r["total_tasks"] for r in m["policies"][n]["per_seed"]]
+                for n in (name, zero, one)
+            }
             usable.append((per_seed[name], per_seed[zero], per_seed[one]))
         iqm[name] = {**stats.iqm_normalised_scores(usable), "skipped_tasks": skipped}
     relative = {}
@@ -378,39 +536,75 @@ def leaderboard(suite: str, tasks: Sequence[tuple[str, CarShareConfig]], per_tas
             if name not in m["policies"] or not m["policies"][zero]["total_tasks"]["mean"]:
                 skipped.append(m["task"]["id"])
                 continue
-            usable.append(tuple([r["total_tasks"] for r in m["policies"][n]["per_seed"]] for n in (name, zero)))
+            usable.append(
+                tuple(
+                    [r["total_tasks"] for r in m["policies"][n]["per_seed"]] for n in (name, zero)
+                )
+            )
         relative[name] = {**stats.iqm_relative_differences(usable), "skipped_tasks": skipped}
-    return {"suite": suite, "zero": zero, "one": one, "metric": stats.SCORE_METRIC, "statistics": stats.method(),
-            "policies": names, "tasks": rows, "iqm": iqm, "iqm_relative_to_zero": relative}
+    return {
+        "suite": suite,
+        "zero": zero,
+        "one": one,
+        "metric": stats.SCORE_METRIC,
+        "statistics": stats.method(),
+        "policies": names,
+        "tasks": rows,
+        "iqm": iqm,
+        "iqm_relative_to_zero": relative,
+    }
 
 
 def leaderboard_markdown(board: Mapping[str, Any]) -> str:
     names = board["policies"]
-    lines = [f"# {board['suite']}: leaderboard", "",
-             f"Normalised delivery score: {board['zero']} = 0, {board['one']} = 1, from each task's mean total tasks"
-             f" on its test seeds. Brackets: the 95 % {board['statistics']['interval']} interval"
-             f" ({board['statistics']['resamples']:,} resamples of the seeds, jointly over the policy and both"
-             " references; the IQM's stratified by task); n/a where the references' gap has an interval that"
-             " includes 0.", "",
-             "| task | seeds | " + " | ".join(names) + " |", "|---" * (len(names) + 2) + "|"]
+    lines = [
+        f"# {board['suite']}: leaderboard",
+        "",
+        f"Normalised delivery score: {board['zero']} = 0, {board['one']} = 1, from each task's mean total tasks"
+        f" on its test seeds. Brackets: the 95 % {board['statistics']['interval']} interval"
+        f" ({board['statistics']['resamples']:,} resamples of the seeds, jointly over the policy and both"
+        " references; the IQM's stratified by task); n/a where the references' gap has an interval that"
+        " includes 0.",
+        "",
+        "| task | seeds | " + " | ".join(names) + " |",
+        "|---" * (len(names) + 2) + "|",
+    ]
     for row in board["tasks"]:
         cells = []
         for n in names:
             sc = row["cells"].get(n, {}).get("score")
-            cells.append("–" if sc is None else stats.fmt_value(sc["score"], 2)
-                         + ("" if sc["score"] is None else " " + stats.fmt_interval(sc["ci95"], 2)))
+            cells.append(
+                "–"
+                if sc is None
+                else stats.fmt_value(sc["score"], 2)
+                + ("" if sc["score"] is None else " " + stats.fmt_interval(sc["ci95"], 2))
+            )
         lines.append(f"| {row['task']} | {row['seeds']} | " + " | ".join(cells) + " |")
     iqm_cells = []
     for n in names:
         q = board["iqm"][n]
-        iqm_cells.append(stats.fmt_value(q["iqm"], 2) + ("" if q["iqm"] is None else " " + stats.fmt_interval(q["ci95"], 2)))
+        iqm_cells.append(
+            stats.fmt_value(q["iqm"], 2)
+            + ("" if q["iqm"] is None else " " + stats.fmt_interval(q["ci95"], 2))
+        )
     lines.append("| **IQM** | | " + " | ".join(iqm_cells) + " |")
-    skipped = {n: board["iqm"][n]["skipped_tasks"] for n in names if board["iqm"][n]["skipped_tasks"]}
+    skipped = {
+        n: board["iqm"][n]["skipped_tasks"] for n in names if board["iqm"][n]["skipped_tasks"]
+    }
     if skipped:
-        lines += ["", "IQM without the tasks where the score is n/a: "
-                  + "; ".join(f"{n}: {', '.join(t)}" for n, t in skipped.items()) + "."]
-    lines += ["", f"## Total tasks: mean [95 % t-interval], and the paired difference against {board['zero']}", "",
-              "| task | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+        lines += [
+            "",
+            "IQM without the tasks where the score is n/a: "
+            + "; ".join(f"{n}: {', '.join(t)}" for n, t in skipped.items())
+            + ".",
+        ]
+    lines += [
+        "",
+        f"## Total tasks: mean [95 % t-interval], and the paired difference against {board['zero']}",
+        "",
+        "| task | " + " | ".join(names) + " |",
+        "|---" * (len(names) + 1) + "|",
+    ]
     for row in board["tasks"]:
         cells = []
         for n in names:
@@ -419,8 +613,11 @@ def leaderboard_markdown(board: Mapping[str, Any]) -> str:
                 cells.append("–")
                 continue
             t = c["total_tasks"]
-            text = stats.fmt_value(t["mean"], 1) + " " + (stats.fmt_interval(t["ci95"], 1) if t["ci95"][0] is not None
-                                                          else "[n/a]")
+            text = (
+                stats.fmt_value(t["mean"], 1)
+                + " "
+                + (stats.fmt_interval(t["ci95"], 1) if t["ci95"][0] is not None else "[n/a]")
+            )
             if c["vs_rule"] is not None:
                 v = c["vs_rule"]
                 text += f"; {stats.fmt_value(v['mean_diff'], 1, signed=True)} {stats.fmt_interval(v['ci95'], 1, signed=True)}"
@@ -429,12 +626,30 @@ def leaderboard_markdown(board: Mapping[str, Any]) -> str:
     rel_cells = []
     for n in names:
         q = board["iqm_relative_to_zero"][n]
-        rel_cells.append("n/a" if q["iqm"] is None else f"{100 * q['iqm']:+.1f} %"
-                         + (" [n/a]" if q["ci95"] is None else f" [{100 * q['ci95'][0]:+.1f}, {100 * q['ci95'][1]:+.1f}]"))
-    lines += ["| **IQM of the paired difference / the rule's mean** | " + " | ".join(rel_cells) + " |", "",
-              "Per seed (x − rule) / the rule's task mean, pooled over tasks and seeds; interquartile mean with a"
-              " stratified bootstrap interval."]
+        rel_cells.append(
+            "n/a"
+            if q["iqm"] is None
+            else f"{100 * q['iqm']:+.1f} %"
+            + (
+                " [n/a]"
+                if q["ci95"] is None
+                else f" [{100 * q['ci95'][0]:+.1f}, {100 * q['ci95'][1]:+.1f}]"
+            )
+        )
+    lines += [
+        "| **IQM of the paired difference / the rule's mean** | " + " | ".join(rel_cells) + " |",
+        "",
+        "Per seed (x − rule) / the rule's task mean, pooled over tasks and seeds; interquartile mean with a"
+        " stratified bootstrap interval.",
+    ]
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["QUICK_SEEDS", "check_out_folder", "leaderboard", "leaderboard_markdown", "read_policies_file", "run_suite"]
+__all__ = [
+    "QUICK_SEEDS",
+    "check_out_folder",
+    "leaderboard",
+    "leaderboard_markdown",
+    "read_policies_file",
+    "run_suite",
+]

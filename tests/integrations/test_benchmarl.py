@@ -10,8 +10,14 @@ from smoke import STRICT, check_result, require_example
 @pytest.mark.parametrize("algorithm", ["mappo", "ippo"])
 def test_benchmarl_experiment_smoke(algorithm):
     example = require_example("benchmarl", "benchmarl_mappo")
-    result = example.train(steps=200, frames_per_batch=100, max_cycles=50, algorithm=algorithm,
-                           scenario="grid_small", **STRICT)
+    result = example.train(
+        steps=200,
+        frames_per_batch=100,
+        max_cycles=50,
+        algorithm=algorithm,
+        scenario="grid_small",
+        **STRICT,
+    )
     check_result(result, "benchmarl", min_agent_steps=800)
     assert result["updates"] == 2
 

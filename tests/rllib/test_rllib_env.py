@@ -22,8 +22,10 @@ from carshare_env.config import load_config, scenario_names  # noqa: E402
 
 # city_large (100x100 grid, 200 CAVs) takes ~7 s to build: shrunk as in tests/test_env_api.py
 CITY_SHRINK = {
-    "network": {"grid": {"rows": 12, "cols": 12}}, "fleet": {"n_cavs": 6},
-    "traffic": {"n_vehicles": 200, "incidents": []}, "sensing": {"rsus": []},
+    "network": {"grid": {"rows": 12, "cols": 12}},
+    "fleet": {"n_cavs": 6},
+    "traffic": {"n_vehicles": 200, "incidents": []},
+    "sensing": {"rsus": []},
     "demand": {"pickup_nodes": None, "dropoff_nodes": None},
 }
 
@@ -38,11 +40,15 @@ def _config(name: str, **extra):
 def test_rllib_env_checker_passes_on_every_shipped_scenario(name):
     env = make_env(env_config_mapping(_config(name), 20))
     assert isinstance(env, ParallelPettingZooEnv) and isinstance(env, MultiAgentEnv)
-    check_multiagent_environments(env)  # RLlib's own checks (reset, step with sampled actions, dict keys, rewards)
+    check_multiagent_environments(
+        env
+    )  # RLlib's own checks (reset, step with sampled actions, dict keys, rewards)
     rng = np.random.default_rng(0)
     obs, _ = env.reset(seed=3)
     steps = 0
-    while True:  # our own: every observation lies in the RLlib-facing space (RLlib's checker does not look)
+    while (
+        True
+    ):  # our own: every observation lies in the RLlib-facing space (RLlib's checker does not look)
         for agent, o in obs.items():
             assert env.observation_space[agent].contains(o), (name, agent)
             assert o["action_mask"].dtype == np.float32 and o["action_mask"][0] == 1.0
@@ -55,7 +61,13 @@ def test_rllib_env_checker_passes_on_every_shipped_scenario(name):
     assert steps == 20
     stats = [i["carshare_episode"] for i in infos.values() if "carshare_episode" in i]
     assert len(stats) == 1 and stats[0]["invalid_actions"] == 0
-    assert set(stats[0]["reward_components"]) == {"delivery", "pickup", "time_cost", "info_gain", "team_aoi"}
+    assert set(stats[0]["reward_components"]) == {
+        "delivery",
+        "pickup",
+        "time_cost",
+        "info_gain",
+        "team_aoi",
+    }
 
 
 def test_wrapper_renames_keys_without_touching_the_env():
@@ -68,7 +80,9 @@ def test_wrapper_renames_keys_without_touching_the_env():
     raw, _ = carshare_env.parallel_env("grid_small", max_cycles=5).reset(seed=1)
     for a in obs:
         np.testing.assert_array_equal(obs[a]["observations"], raw[a]["observation"])
-        np.testing.assert_array_equal(obs[a]["action_mask"], raw[a]["action_mask"].astype(np.float32))
+        np.testing.assert_array_equal(
+            obs[a]["action_mask"], raw[a]["action_mask"].astype(np.float32)
+        )
     assert wrapped.sim is base.sim and wrapped.unwrapped is base
     with pytest.raises(KeyError, match="unknown agent"):
         wrapped.observation_space("car_9")
@@ -95,13 +109,21 @@ def test_registered_env_name_builds_the_env():
 
 def test_masked_module_never_samples_a_masked_action():
     env = make_env(env_config_mapping(load_config("paper_campus"), 2))
-    module = RLModuleSpec(module_class=MaskedPPOTorchRLModule, observation_space=env.observation_space["cav_0"],
-                          action_space=env.action_space["cav_0"], model_config={"fcnet_hiddens": [16]}).build()
+    module = RLModuleSpec(
+        module_class=MaskedPPOTorchRLModule,
+        observation_space=env.observation_space["cav_0"],
+        action_space=env.action_space["cav_0"],
+        model_config={"fcnet_hiddens": [16]},
+    ).build()
     rng = np.random.default_rng(0)
     masks = (rng.random((500, 7)) < 0.3).astype(np.float32)
     masks[:, 0] = 1.0
-    batch = {"obs": {"observations": torch.as_tensor(rng.random((500, 58), np.float32)),
-                     "action_mask": torch.as_tensor(masks)}}
+    batch = {
+        "obs": {
+            "observations": torch.as_tensor(rng.random((500, 58), np.float32)),
+            "action_mask": torch.as_tensor(masks),
+        }
+    }
     for forward in (module.forward_exploration, module.forward_inference, module.forward_train):
         logits = forward({"obs": dict(batch["obs"])})["action_dist_inputs"]
         dist = torch.distributions.Categorical(logits=logits)
@@ -110,7 +132,13 @@ def test_masked_module_never_samples_a_masked_action():
             assert masks[np.arange(500), acts].all()
     values = module.compute_values({"obs": dict(batch["obs"])})
     assert values.shape == (500,)
-    assert set(batch["obs"]) == {"observations", "action_mask"}  # the batch is not modified in place
+    assert set(batch["obs"]) == {
+        "observations",
+        "action_mask",
+    }  # the batch is not modified in place
     with pytest.raises(ValueError, match="'observations' and 'action_mask'"):
-        RLModuleSpec(module_class=MaskedPPOTorchRLModule, observation_space=gymnasium.spaces.Box(0, 1, (3,)),
-                     action_space=env.action_space["cav_0"]).build()
+        RLModuleSpec(
+            module_class=MaskedPPOTorchRLModule,
+            observation_space=gymnasium.spaces.Box(0, 1, (3,)),
+            action_space=env.action_space["cav_0"],
+        ).build()
