@@ -184,6 +184,18 @@ class EvaluationSettings(_Strict):
         description="rule paired against every evaluation on the same seeds (its mean and the"
         " paired difference of the metric in evaluations.jsonl); null: none",
     )
+    guard_metric: str | None = Field(
+        None,
+        description="non-inferiority guard on checkpoint selection: a checkpoint becomes best_model only"
+        " if the worse end of the paired relative CI of this metric against the baseline is within"
+        " guard_margin (e.g. total_tasks); null: no guard",
+    )
+    guard_margin: float = Field(
+        0.02,
+        ge=0.0,
+        le=1.0,
+        description="[-] the guard's margin: relative loss allowed at the CI's worse end (0.02 = -2 %)",
+    )
 
 
 class TrainConfig(_Strict):
@@ -990,7 +1002,16 @@ class _Run:
         )
         entry = metrics["policies"][label]
         value = metric_value(entry, ev.metric)
-        improved = is_better(value, self.best, ev.mode)
+        guard = None
+        if ev.guard_metric is not None and rule:
+            from carshare_agents.validation import guard_verdict
+
+            guard = guard_verdict(
+                paired_entry(metrics.get("paired"), label, ev.guard_metric),
+                ev.guard_metric,
+                ev.guard_margin,
+            )
+        improved = is_better(value, self.best, ev.mode) and (guard is None or guard["passed"])
         if improved:
             self.promote(cand)
             self.best = value
@@ -1025,6 +1046,8 @@ class _Run:
                     "note",
                 )
             }
+            if guard is not None:
+                row["guard"] = guard
         with self.history_path.open("a") as f:
             f.write(json.dumps(row) + "\n")
         if logger is not None:

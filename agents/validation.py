@@ -19,6 +19,14 @@ the row of ``evaluations.jsonl`` gets the rule's mean (``baseline_value``) and t
 difference of the primary metric (``paired``: mean, 95 % bootstrap interval, relative
 change, wins / ties / losses). The rule runs once per start or resume of a run (its episodes
 do not depend on the policy), and its per-seed results are kept in memory.
+
+**Non-inferiority guard.** ``evaluation.guard_metric`` (e.g. ``total_tasks``) with
+``evaluation.guard_margin`` (default 0.02) makes checkpoint selection constrained: a checkpoint
+becomes ``best_model`` only if its primary metric is the best so far *and* the worse end of the
+paired relative 95 % interval of the guard metric against the rule is within the margin (for
+deliveries: the lower bound ≥ −2 %). Each row of ``evaluations.jsonl`` then holds ``guard``:
+the metric, its relative change and interval, the margin and ``passed``. This is how a policy
+that lowers the peak AoI is kept from buying it with deliveries.
 """
 
 from __future__ import annotations
@@ -61,6 +69,17 @@ def resolve(cfg, env_cfg: CarShareConfig):
                 f" '{cfg.primary_metric}' (better is {direction}: mode {mode})"
             )
         update.update(metric=cfg.primary_metric, mode=mode)
+    if ev.guard_metric is not None:
+        if metric_direction(ev.guard_metric) == "none":
+            raise ConfigError(
+                f"invalid training config: evaluation.guard_metric '{ev.guard_metric}' has no"
+                " direction (better is neither higher nor lower); choose another metric"
+            )
+        if ev.baseline is None:
+            raise ConfigError(
+                "invalid training config: evaluation.guard_metric needs evaluation.baseline"
+                " (the guard is a paired comparison with the rule)"
+            )
     if ev.baseline is not None:
         from carshare_env.evaluation.policy import PolicyError, make_policy
 
@@ -107,3 +126,21 @@ def paired_entry(paired: Mapping[str, Any] | None, label: str, metric: str) -> d
         ) or {}
         return node.get(tail)
     return node.get(metric)
+
+
+def guard_verdict(pair: Mapping[str, Any] | None, metric: str, margin: float) -> dict:
+    """Whether a checkpoint is non-inferior to the rule in ``metric``: the worse end of the paired
+    relative 95 % interval (lower bound for a higher-is-better metric, upper bound otherwise) is
+    within ``margin``. No interval (fewer than 2 seeds, a zero baseline) fails the guard."""
+    pair = pair or {}
+    ci = pair.get("relative_ci95")
+    higher = metric_direction(metric) == "higher"
+    worse = None if not ci or ci[0] is None else (ci[0] if higher else ci[1])
+    passed = worse is not None and (worse >= -margin if higher else worse <= margin)
+    return {
+        "metric": metric,
+        "relative_change": pair.get("relative_change"),
+        "relative_ci95": ci,
+        "margin": margin,
+        "passed": bool(passed),
+    }

@@ -239,3 +239,38 @@ def test_rllib_configs_on_a_task_take_validation_seeds_and_a_primary_metric():
         {**base, "primary_metric": "total_tasks", "evaluation": {"validation_seeds": 3}}
     )
     assert cfg.evaluation.seeds == (500, 501, 502) and cfg.evaluation.mode == "max"
+
+
+def test_guard_verdict_reads_the_worse_end_of_the_relative_interval():
+    from carshare_agents.validation import guard_verdict
+
+    ok = {"relative_change": 0.01, "relative_ci95": [-0.019, 0.04]}
+    bad = {"relative_change": 0.0, "relative_ci95": [-0.03, 0.03]}
+    assert guard_verdict(ok, "total_tasks", 0.02)["passed"]
+    assert not guard_verdict(bad, "total_tasks", 0.02)["passed"]
+    # lower is better for AoI: the upper bound is the worse end
+    assert guard_verdict(
+        {"relative_ci95": [-0.3, 0.01]}, "disrupted.peak_mean_aoi_s", 0.02
+    )["passed"]
+    assert not guard_verdict({"relative_ci95": None}, "total_tasks", 0.02)["passed"]
+
+
+def test_a_guarded_run_promotes_only_non_inferior_checkpoints(tmp_path):
+    cfg = {
+        **TINY,
+        "primary_metric": "normal.peak_mean_aoi_s",
+        "evaluation": {
+            "every_steps": 150,
+            "validation_seeds": 2,
+            "guard_metric": "total_tasks",
+            "guard_margin": 0.0,
+        },
+    }
+    result = train(load_train_config(cfg), tmp_path / "run")
+    rows = [json.loads(x) for x in (result.run_dir / "evaluations.jsonl").read_text().splitlines()]
+    assert rows and all(r["guard"]["metric"] == "total_tasks" for r in rows)
+    assert all(r["guard"]["passed"] or not r["improved"] for r in rows)
+    with pytest.raises(ConfigError, match="guard_metric 'seeds' has no direction"):
+        load_train_config({**TINY, "evaluation": {"guard_metric": "seeds"}})
+    with pytest.raises(ConfigError, match="guard_metric needs evaluation.baseline"):
+        load_train_config({**TINY, "evaluation": {"guard_metric": "total_tasks", "baseline": None}})
