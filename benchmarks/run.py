@@ -1,9 +1,9 @@
 """Every performance target in one run: prints target, measured value and pass/fail, writes
-``benchmarks/results.json`` and ``benchmarks/results.md`` (the table the README shows
-between its ``benchmarks:start`` / ``benchmarks:end`` markers, refreshed by a full run).
+``benchmarks/results.json`` and ``benchmarks/results.md`` (the table docs/benchmarks.md
+shows between its ``benchmarks:start`` / ``benchmarks:end`` markers, refreshed by a full run).
 
     python benchmarks/run.py            # the full run, < 10 min on 2 cores
-    python benchmarks/run.py --quick    # a smoke run, < 1 min (CI), nothing in the README
+    python benchmarks/run.py --quick    # a smoke run, < 1 min (CI), nothing in the docs
 
 Each figure is the median of several repeats; each ratio comes from paired runs in this
 process (the soak runs in a second process, on the other core, while the rest runs).
@@ -34,7 +34,7 @@ from env_throughput import run as run_steps  # noqa: E402
 import carshare_env  # noqa: E402
 from carshare_env.core import kernels  # noqa: E402
 
-README = HERE.parent / "README.md"
+DOCS_PAGE = HERE.parent / "docs" / "benchmarks.md"
 START, END = "<!-- benchmarks:start -->", "<!-- benchmarks:end -->"
 
 
@@ -427,7 +427,13 @@ def main() -> None:
         action="store_true",
         help="a smoke run under a minute (numbers not representative)",
     )
-    ap.add_argument("--no-readme", action="store_true", help="do not refresh the README's table")
+    ap.add_argument(
+        "--no-docs",
+        "--no-readme",
+        dest="no_docs",
+        action="store_true",
+        help="do not refresh the table in docs/benchmarks.md",
+    )
     args = ap.parse_args()
     q = args.quick
     t_start = time.perf_counter()
@@ -473,12 +479,12 @@ def main() -> None:
     (HERE / f"{name}.json").write_text(json.dumps(res, indent=2))
     md = markdown(res)
     (HERE / f"{name}.md").write_text(md + "\n")
-    if not q and not args.no_readme and README.exists():
-        text = README.read_text()
+    if not q and not args.no_docs and DOCS_PAGE.exists():
+        text = DOCS_PAGE.read_text()
         if START in text and END in text:
             head, rest = text.split(START, 1)
             _, tail = rest.split(END, 1)
-            README.write_text(f"{head}{START}\n{md}\n{END}{tail}")
+            DOCS_PAGE.write_text(f"{head}{START}\n{md}\n{END}{tail}")
 
 
 if __name__ == "__main__":

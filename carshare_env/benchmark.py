@@ -11,7 +11,7 @@ from carshare_env.config import CarShareConfig, ConfigError, load_config
 
 # suite name -> task scenario names (each a shipped scenario with a `task:` section)
 SUITES: dict[str, tuple[str, ...]] = {
-    # the tasks whose headroom was confirmed on test seeds (README, "The benchmark"), then the
+    # the tasks whose headroom was confirmed on test seeds (docs/benchmark.md), then the
     # held-out map (the large city is configs/benchmark/large_city_incidents.yaml, run by path)
     "carshare-v0": (
         "campus_incidents",

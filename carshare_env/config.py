@@ -1068,7 +1068,11 @@ def _item_model(annotation: Any) -> type[BaseModel] | None:
 
 
 def config_table_markdown() -> str:
+    """Every field as a Markdown table (docs/configuration.md holds it; tests/test_docs.py
+    checks that it is current). Brackets in descriptions are escaped: ``[s] [lo, hi]`` would
+    otherwise be a reference link to the docs site's cross-referencer."""
     lines = ["| field | default | range | meaning [unit] |", "|---|---|---|---|"]
     for path, default, bounds, desc in config_fields():
+        desc = desc.replace("[", "\\[").replace("]", "\\]")
         lines.append(f"| `{path}` | `{default}` | {bounds} | {desc} |")
     return "\n".join(lines)

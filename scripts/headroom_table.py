@@ -1,23 +1,60 @@
 """The benchmark's headroom table from the evaluator's outputs of each task (test seeds).
 
-    python scripts/headroom_table.py docs/results/benchmark/*/metrics.json > docs/results/benchmark/headroom.md
+    python scripts/headroom_table.py docs/results/benchmark/*/metrics.json
+    python scripts/headroom_table.py --check docs/results/benchmark/*/metrics.json
 
-Writes headroom.json beside the first input's folder and prints the Markdown table: every
-reference's mean total deliveries, the paired difference of each against the tuned rule
-(``aoi_shortest_path``) in % with its 95 % percentile bootstrap CI (the evaluator's statistics), and pass/fail of the criterion.
+Writes, from the same rows:
+
+- ``headroom.json`` and ``headroom.md`` beside the inputs' task folders
+  (``docs/results/benchmark/``);
+- the full table (every reference's mean total deliveries, the paired difference of each
+  against the tuned rule (``aoi_shortest_path``) in % with its 95 % percentile bootstrap CI,
+  the evaluator's statistics, and pass/fail of the criterion) into ``docs/benchmark.md``;
+- a compact summary row per task into ``README.md``;
+
+each time between the ``<!-- headroom:start -->`` / ``<!-- headroom:end -->`` markers.
+Tasks come in the suite's order, then the others by id, whatever the order of the inputs.
+``--check`` writes nothing and exits 1 if a file's table is not the one the inputs give.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 from pathlib import Path
 
-from carshare_env.benchmark import CEILING, HEADROOM_MIN, REFERENCES, TUNED_RULE, headroom_row
+from carshare_env.benchmark import (
+    CEILING,
+    HEADROOM_MIN,
+    REFERENCES,
+    SUITES,
+    TUNED_RULE,
+    headroom_row,
+)
 from carshare_env.config import load_config
 
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+PAGE = ROOT / "docs" / "benchmark.md"
+START, END = "<!-- headroom:start -->", "<!-- headroom:end -->"
+TITLE = "# Headroom of the benchmark tasks (test seeds)"
+SHORT = {
+    "random": "random",
+    "shortest_path": "shortest_path",
+    "aoi_shortest_path": "tuned rule",
+    "perfect_info_aoi_shortest_path": "perfect info",
+    "oracle_shortest_path": "oracle",
+    "aoi_patrol": "aoi_patrol",
+}
+CAPTION = (
+    "Mean total deliveries per episode on the test seeds; the gaps are paired by seed against"
+    f" `{TUNED_RULE}` (relative change of the means, 95 % percentile bootstrap CI over seeds,"
+    " 10k resamples, generator seed 0: `carshare_env.evaluation.stats`)."
+)
 
-def main(paths: list[str]) -> int:
+
+def task_rows(paths: list[str]) -> list[dict]:
+    """One headroom row per task folder's ``metrics.json`` (with its ``config.yaml``)."""
     rows = []
     for p in paths:
         metrics = json.loads(Path(p).read_text())
@@ -26,48 +63,105 @@ def main(paths: list[str]) -> int:
         row["task"] = cfg.task.id if cfg.task else metrics["scenario"]
         row["beta"] = cfg.routing.beta
         rows.append(row)
-    out = Path(paths[0]).parent.parent / "headroom.json"
-    out.write_text(json.dumps(rows, indent=2))
-    short = {
-        "random": "random",
-        "shortest_path": "shortest_path",
-        "aoi_shortest_path": "tuned rule",
-        "perfect_info_aoi_shortest_path": "perfect info",
-        "oracle_shortest_path": "oracle",
-        "aoi_patrol": "aoi_patrol",
-    }
-    head = " | ".join(short[r] for r in REFERENCES)
-    print(
+    suite = [s for names in SUITES.values() for s in names]
+
+    def order(row: dict) -> tuple[int, str]:
+        s = row["scenario"]
+        return (suite.index(s) if s in suite else len(suite), row["task"])
+
+    return sorted(rows, key=order)
+
+
+def _pct(row: dict, name: str) -> str:
+    g = row["vs_tuned_rule"].get(name)
+    if g is None:
+        return "n/a"
+    lo, hi = g["rel_ci95"]
+    return f"{100 * g['rel']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+
+
+def _verdict(row: dict) -> str:
+    return "pass" if row["passes"] else "**fail**"
+
+
+def full_table(rows: list[dict]) -> str:
+    """Every reference of every task, and the caption (docs/benchmark.md, headroom.md)."""
+    head = " | ".join(SHORT[r] for r in REFERENCES)
+    lines = [
         f"| task | β [1/s] | test seeds | {head} | perfect info − tuned rule [deliveries] |"
-        f" perfect info − tuned rule [%] | aoi_patrol − tuned rule [%] | ≥ {HEADROOM_MIN:.0%}, CI > 0 |"
-    )
-    print("|---" * (7 + len(REFERENCES)) + "|")
+        f" perfect info − tuned rule [%] | aoi_patrol − tuned rule [%] |"
+        f" ≥ {HEADROOM_MIN:.0%}, CI > 0 |",
+        "|---" * (7 + len(REFERENCES)) + "|",
+    ]
     for r in rows:
-
-        def pct(name, r=r):
-            g = r["vs_tuned_rule"].get(name)
-            if g is None:
-                return "n/a"
-            return f"{100 * g['rel']:+.1f} [{100 * g['rel_ci95'][0]:+.1f}, {100 * g['rel_ci95'][1]:+.1f}]"
-
         vals = " | ".join(
             f"{r['total_tasks'][n]:.2f}" if n in r["total_tasks"] else "n/a" for n in REFERENCES
         )
         seeds = f"{r['seeds'][0]}–{r['seeds'][-1]}"
         g = r["vs_tuned_rule"][CEILING]
         diff = f"{g['diff']:+.2f} [{g['diff_ci95'][0]:+.2f}, {g['diff_ci95'][1]:+.2f}]"
-        print(
-            f"| `{r['task']}` | {r['beta']:g} | {seeds} | {vals} | {diff} | {pct(CEILING)} | {pct('aoi_patrol')} |"
-            f" {'pass' if r['passes'] else '**fail**'} |"
+        lines.append(
+            f"| `{r['task']}` | {r['beta']:g} | {seeds} | {vals} | {diff} | {_pct(r, CEILING)} |"
+            f" {_pct(r, 'aoi_patrol')} | {_verdict(r)} |"
         )
-    print()
-    print(
-        f"Mean total deliveries per episode on the test seeds; the gaps are paired by seed against `{TUNED_RULE}`"
-        " (relative change of the means, 95 % percentile bootstrap CI over seeds, 10k resamples, generator seed 0:"
-        " `carshare_env.evaluation.stats`)."
+    return "\n".join([*lines, "", CAPTION])
+
+
+def summary_table(rows: list[dict]) -> str:
+    """One compact row per task (README.md): the tuned rule, the ceiling and their gap."""
+    lines = [
+        f"| task | test seeds | {SHORT[TUNED_RULE]} | {SHORT[CEILING]} |"
+        f" {SHORT[CEILING]} − {SHORT[TUNED_RULE]} [%] | ≥ {HEADROOM_MIN:.0%}, CI > 0 |",
+        "|---" * 6 + "|",
+    ]
+    for r in rows:
+        t = r["total_tasks"]
+        lines.append(
+            f"| `{r['task']}` | {r['seeds'][0]}–{r['seeds'][-1]} | {t[TUNED_RULE]:.2f} |"
+            f" {t[CEILING]:.2f} | {_pct(r, CEILING)} | {_verdict(r)} |"
+        )
+    caption = (
+        "Mean total deliveries per episode; the gap is paired by seed (95 % percentile"
+        " bootstrap CI). Every reference: [the full table](docs/benchmark.md)."
     )
+    return "\n".join([*lines, "", caption])
+
+
+def replace_block(text: str, body: str, where: str) -> str:
+    """``text`` with everything between the headroom markers replaced by ``body``."""
+    if text.count(START) != 1 or text.count(END) != 1:
+        raise SystemExit(f"{where}: needs exactly one {START} and one {END}")
+    head, rest = text.split(START, 1)
+    _, tail = rest.split(END, 1)
+    return f"{head}{START}\n{body}\n{END}{tail}"
+
+
+def main(argv: list[str] | None = None, readme: Path = README, page: Path = PAGE) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("metrics", nargs="+", help="each task folder's metrics.json")
+    ap.add_argument(
+        "--check", action="store_true", help="write nothing; exit 1 if a table is out of date"
+    )
+    args = ap.parse_args(argv)
+    rows = task_rows(args.metrics)
+    out = Path(args.metrics[0]).resolve().parent.parent
+    full = full_table(rows)
+    files = {
+        out / "headroom.json": json.dumps(rows, indent=2),
+        out / "headroom.md": f"{TITLE}\n\n\n{full}\n",
+        page: replace_block(page.read_text(), full, str(page)),
+        readme: replace_block(readme.read_text(), summary_table(rows), str(readme)),
+    }
+    stale = [p for p, text in files.items() if not p.is_file() or p.read_text() != text]
+    if args.check:
+        for p in stale:
+            print(f"out of date: {p} (run: python scripts/headroom_table.py ...metrics.json)")
+        return 1 if stale else 0
+    for p in stale:
+        p.write_text(files[p])
+        print(f"wrote {p}")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1:]))
+    raise SystemExit(main())

@@ -514,6 +514,7 @@ def test_wheel_contains_scenarios_and_no_tests(tmp_path):
             ".pytest_cache",
             ".ruff_cache",
             ".venv*",
+            "site",  # the docs site, built by scripts/test.sh's docs suite
         ),
     )
     out = tmp_path / "wheel"

@@ -4,7 +4,7 @@
 # cav_radius_m: 0) and one RSU watches the west gate, so the twin learns of a queue only when
 # a CAV is in it; 8-12 standing queues (80-95 % of capacity, what the twin sees) per episode
 # sit where the fleet drives (demand placement). A twin that saw every edge every tick
-# delivers > 8 % more (README, "The benchmark"). Designed on train seeds 1000+ only.
+# delivers > 8 % more (docs/benchmark.md). Designed on train seeds 1000+ only.
 name: campus_incidents
 horizon_s: 1500            # [s] 25 min
 network:

@@ -2,7 +2,7 @@
 # in 3.4 km x 3.4 km, streets about 190 m), 20 CAVs on repeated tasks between random
 # intersections, 800 background vehicles, four sparse RSUs (150 m range, about 3 % of the
 # streets), probe sensing (cav_radius_m: 0), and 24-36 standing queues drawn per episode
-# where the fleet drives. Designed on train seeds 1000+ only (README, "The benchmark").
+# where the fleet drives. Designed on train seeds 1000+ only (docs/benchmark.md).
 name: city_incidents
 horizon_s: 900             # [s] 15 min
 network:

@@ -4,7 +4,7 @@
 # With a sensing radius that reaches the next intersection (30 m or more) a CAV sees every
 # exit before it chooses, re-routes locally at almost no cost on a grid, and the headroom
 # vanishes (about 1 % on train seeds); so the task uses probe sensing. Designed on train
-# seeds 1000+ only (README, "The benchmark").
+# seeds 1000+ only (docs/benchmark.md).
 name: grid_incidents
 horizon_s: 900             # [s] 15 min
 network:

@@ -4,7 +4,7 @@
 # queue (70 % of capacity) on the middle of the main road, which no RSU covers, from 5 to
 # 9 min. A router that ignores AoI keeps the jam it last saw and keeps taking the detour
 # long after the road has cleared; with AoI decay an empty CAV goes back to look.
-# Chosen on tuning seeds 1000-1019 (README, "Results"); reported seeds start at 0.
+# Chosen on tuning seeds 1000-1019 (docs/results.md); reported seeds start at 0.
 name: paper_campus
 horizon_s: 1500            # [s] 25 min
 network:
