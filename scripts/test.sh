@@ -6,13 +6,16 @@
 # the integration suites (examples/ trained by each MARL library, tests/integrations) in three
 # venvs: TorchRL + skrl + Tianshou together, BenchMARL (pins torchrl < 0.12) and AgileRL (pins
 # pettingzoo < 1.27) each alone. The integration suites run with CARSHARE_REQUIRE_INTEGRATIONS=1:
-# a library that does not import fails, never skips.
+# a library that does not import fails, never skips. The docs suite installs the docs extra into
+# the current Python (no torch needed) and builds the site (mkdocs.yml, docs/) into site/ with
+# warnings as errors (a broken link or anchor, a docstring the API reference cannot render).
 #
 #   bash scripts/test.sh                # every suite
 #   bash scripts/test.sh main           # the main suite only
 #   bash scripts/test.sh rllib          # the RLlib suite only
 #   bash scripts/test.sh install        # the install-order test only
 #   bash scripts/test.sh integrations   # the integration suites only
+#   bash scripts/test.sh docs           # the docs site build only
 #
 # PYTHON (default: python) is the interpreter of the main environment and creates the RLlib
 # venv; RLLIB_VENV (default: .venv-rllib in the repo, git-ignored) is that venv's folder, and
@@ -27,8 +30,10 @@ PYTHON=${PYTHON:-python}
 RLLIB_VENV=${RLLIB_VENV:-.venv-rllib}
 INT_VENV=${INT_VENV:-.venv-int}
 WHICH=${1:-all}
-case "$WHICH" in all | main | rllib | install | integrations) ;;
-  *) echo "usage: bash scripts/test.sh [all|main|rllib|install|integrations]" >&2; exit 2 ;; esac
+case "$WHICH" in all | main | rllib | install | integrations | docs) ;;
+  *) echo "usage: bash scripts/test.sh [all|main|rllib|install|integrations|docs]" >&2
+     exit 2 ;;
+esac
 
 # run_suite NAME PYTHON PYTEST_ARGS...: echoes the outcome, returns pytest's code (5 -> 1)
 run_suite() {
@@ -59,6 +64,7 @@ main_rc=0
 rllib_rc=0
 install_rc=0
 int_rc=0
+docs_rc=0
 if [ "$WHICH" = all ] || [ "$WHICH" = main ]; then
   set -e
   "$PYTHON" -m pip install --quiet torch==2.13.0
@@ -66,6 +72,13 @@ if [ "$WHICH" = all ] || [ "$WHICH" = main ]; then
   set +e
   run_suite main "$PYTHON" -q
   main_rc=$?
+fi
+if [ "$WHICH" = all ] || [ "$WHICH" = docs ]; then
+  echo "== docs suite: mkdocs build --strict"
+  "$PYTHON" -m pip install --quiet -e ".[docs]" \
+    && NO_MKDOCS_2_WARNING=1 "$PYTHON" -m mkdocs build --strict --site-dir site
+  docs_rc=$?
+  echo "== docs suite: exit $docs_rc"
 fi
 if [ "$WHICH" = all ] || [ "$WHICH" = rllib ]; then
   set -e
@@ -101,7 +114,9 @@ if [ "$WHICH" = all ] || [ "$WHICH" = integrations ]; then
   done
   echo "== integration suites: $((SECONDS - t0)) s including installs"
 fi
-if [ "$main_rc" -ne 0 ] || [ "$rllib_rc" -ne 0 ] || [ "$install_rc" -ne 0 ] || [ "$int_rc" -ne 0 ]; then
-  echo "tests failed: main suite exit $main_rc, rllib suite exit $rllib_rc, install suite exit $install_rc, integration suites $int_rc" >&2
+if [ "$main_rc" -ne 0 ] || [ "$rllib_rc" -ne 0 ] || [ "$install_rc" -ne 0 ] || [ "$int_rc" -ne 0 ] \
+  || [ "$docs_rc" -ne 0 ]; then
+  echo "tests failed: main suite exit $main_rc, rllib suite exit $rllib_rc," \
+    "install suite exit $install_rc, integration suites $int_rc, docs suite exit $docs_rc" >&2
   exit 1
 fi

@@ -55,6 +55,10 @@ def test_readme_gives_the_test_command_ci_runs():
         and '[ "$WHICH" = all ] || [ "$WHICH" = install ]' in script
     )
     assert (ROOT / "scripts" / "test_install.sh").is_file()
+    # so does the docs site, with warnings as errors, after installing the docs extra
+    assert '[ "$WHICH" = all ] || [ "$WHICH" = docs ]' in script
+    assert '-e ".[docs]"' in script and "mkdocs build --strict" in script
+    assert "--quiet --site-dir" not in script  # mkdocs --quiet hides warnings from --strict
     assert re.search(r"^strict: true$", (ROOT / "mkdocs.yml").read_text(), re.M)
 
 
