@@ -1,6 +1,7 @@
-"""Evaluate routing policies over seeds (thin CLI; the logic is in carshare_env.evaluation).
+r"""Evaluate routing policies over seeds (thin CLI; the logic is in carshare_env.evaluation).
 
-python evaluate.py --scenario paper_campus --policies aoi_shortest_path,shortest_path --seeds 5 --out runs/eval_paper
+python evaluate.py --scenario paper_campus --policies aoi_shortest_path,shortest_path \
+    --seeds 5 --out runs/eval_paper
 """
 
 import carshare_baselines  # noqa: F401  fills the policy registry

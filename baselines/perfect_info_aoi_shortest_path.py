@@ -18,5 +18,6 @@ from .aoi_shortest_path import AoIShortestPath
 
 
 class PerfectInfoAoIShortestPath(AoIShortestPath):
-    # applied by the evaluator to this policy's episodes (carshare_env.evaluation.runner.with_policy_overrides)
+    # applied by the evaluator to this policy's episodes
+    # (carshare_env.evaluation.runner.with_policy_overrides)
     env_overrides = {"sensing": {"full_information": True}}

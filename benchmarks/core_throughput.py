@@ -1,7 +1,9 @@
-"""Core throughput under the autopilot: simulated seconds per wall second, for every shipped
-scenario (not a test; numbers vary with the machine's load), and the microscopic backend (highway-env, extra 'micro') next to the default one on paper_campus.
+r"""Core throughput under the autopilot: simulated seconds per wall second, for every shipped
+scenario (not a test; numbers vary with the machine's load), and the microscopic backend
+(highway-env, extra 'micro') next to the default one on paper_campus.
 
-    python benchmarks/core_throughput.py [--sim-s 300] [--scenarios paper_campus,grid_small,city_large] [--no-micro]
+    python benchmarks/core_throughput.py [--sim-s 300] \
+        [--scenarios paper_campus,grid_small,city_large] [--no-micro]
 """
 
 from __future__ import annotations

@@ -312,7 +312,8 @@ def rows(r: dict) -> list[tuple[str, str, str, str, bool | None]]:
             "P1",
             "paper_campus env step ÷ empty ParallelEnv step",
             "≤ 10×",
-            f"{p1['ratio_to_empty']:.1f}× ({p1['env_step_us']:.0f} vs {p1['empty_step_us']:.0f} µs)",
+            f"{p1['ratio_to_empty']:.1f}×"
+            f" ({p1['env_step_us']:.0f} vs {p1['empty_step_us']:.0f} µs)",
             p1["ratio_to_empty"] <= 10,
         ),
     ]
@@ -362,7 +363,8 @@ def rows(r: dict) -> list[tuple[str, str, str, str, bool | None]]:
             "P6",
             "grid_small speed ÷ per-vehicle networkx reference",
             "≥ 50×",
-            f"{p6['speedup']:.0f}× ({p6['ours_sim_s_per_wall_s']:,.0f} vs {p6['networkx_sim_s_per_wall_s']:,.0f} sim s/s)",
+            f"{p6['speedup']:.0f}× ({p6['ours_sim_s_per_wall_s']:,.0f} vs"
+            f" {p6['networkx_sim_s_per_wall_s']:,.0f} sim s/s)",
             p6["speedup"] >= 50,
         ),
         (
@@ -398,7 +400,8 @@ def rows(r: dict) -> list[tuple[str, str, str, str, bool | None]]:
                 "soak",
                 f"paper_campus {s['steps']:,} env steps with resets: RSS growth",
                 "< 5 %",
-                f"{s['rss_growth_pct']:+.2f} % ({s['steps_per_s']:,.0f} steps/s, {s['episodes']:,} episodes)",
+                f"{s['rss_growth_pct']:+.2f} % ({s['steps_per_s']:,.0f} steps/s, {s['episodes']:,}"
+                " episodes)",
                 abs(s["rss_growth_pct"]) < 5,
             )
         )
@@ -453,7 +456,8 @@ def main() -> None:
         raise SystemExit(f"soak failed:\n{stderr}")
     res["soak"] = json.loads(soak_out.read_text())
     res["meta"] = {
-        "machine": f"{os.cpu_count()} cores, {platform.machine()}, Python {platform.python_version()}",
+        "machine": f"{os.cpu_count()} cores, {platform.machine()},"
+        f" Python {platform.python_version()}",
         "date": time.strftime("%Y-%m-%d"),
         "numba": getattr(kernels.numba, "__version__", "absent"),
         "compiled": kernels.ENABLED,

@@ -69,13 +69,14 @@ def main() -> None:
     args = ap.parse_args()
     rows = [measure(name, args.warm_s, args.repeat) for name in args.scenarios.split(",")]
     print(
-        f"{'scenario':16s} {'edges':>7s} {'CAVs':>5s} {'bytes':>11s} {'state_dict':>11s} {'dumps':>8s} {'loads':>8s} {'load':>8s}"
+        f"{'scenario':16s} {'edges':>7s} {'CAVs':>5s} {'bytes':>11s} {'state_dict':>11s}"
+        f" {'dumps':>8s} {'loads':>8s} {'load':>8s}"
     )
     for r in rows:
         print(
-            f"{r['scenario']:16s} {r['edges']:7d} {r['cavs']:5d} {r['snapshot_bytes']:11,d} "
-            f"{r['state_dict_s'] * 1e3:9.2f}ms {r['pickle_dumps_s'] * 1e3:6.2f}ms {r['pickle_loads_s'] * 1e3:6.2f}ms"
-            f" {r['load_state_dict_s'] * 1e3:6.2f}ms"
+            f"{r['scenario']:16s} {r['edges']:7d} {r['cavs']:5d} {r['snapshot_bytes']:11,d}"
+            f" {r['state_dict_s'] * 1e3:9.2f}ms {r['pickle_dumps_s'] * 1e3:6.2f}ms"
+            f" {r['pickle_loads_s'] * 1e3:6.2f}ms {r['load_state_dict_s'] * 1e3:6.2f}ms"
         )
     args.out.write_text(
         json.dumps({"warm_s": args.warm_s, "repeat": args.repeat, "results": rows}, indent=2) + "\n"

@@ -62,8 +62,9 @@ def main() -> None:
     steps, every = (20_000, 4_000) if args.quick else (args.steps, args.every)
     res = soak(args.scenario, steps, every)
     print(
-        f"{res['scenario']}: {res['steps']:,} steps, {res['episodes']} episodes, {res['steps_per_s']:.0f} steps/s,"
-        f" RSS {res['rss'][0]['rss_kb']:,} -> {res['rss'][-1]['rss_kb']:,} kB ({res['rss_growth_pct']:+.2f} %)"
+        f"{res['scenario']}: {res['steps']:,} steps, {res['episodes']} episodes,"
+        f" {res['steps_per_s']:.0f} steps/s, RSS {res['rss'][0]['rss_kb']:,} ->"
+        f" {res['rss'][-1]['rss_kb']:,} kB ({res['rss_growth_pct']:+.2f} %)"
     )
     Path(args.out).write_text(json.dumps(res, indent=2))
 

@@ -1,4 +1,5 @@
-"""carshare-env: a learning environment for digital-twin-empowered cooperative autonomous car-sharing.
+"""carshare-env: a learning environment for digital-twin-empowered cooperative autonomous
+car-sharing.
 
     import carshare_env
     env = carshare_env.parallel_env()            # PettingZoo parallel API, one agent per CAV
@@ -80,8 +81,9 @@ def _register() -> None:
         import warnings
 
         warnings.warn(
-            f"pettingzoo {getattr(pettingzoo, '__version__', '?')} has no registry (it came in 1.27): the ids"
-            f" {', '.join(ENV_IDS)} are registered in Gymnasium only; use carshare_env.parallel_env()",
+            f"pettingzoo {getattr(pettingzoo, '__version__', '?')} has no registry (it came in"
+            f" 1.27): the ids {', '.join(ENV_IDS)} are registered in Gymnasium only; use"
+            " carshare_env.parallel_env()",
             stacklevel=3,
         )
     for env_id, preset in ENV_IDS.items():

@@ -116,7 +116,8 @@ def paired_gap(base, other) -> dict:
 
     if len(base) != len(other) or len(base) < 2:
         raise ValueError(
-            f"paired_gap needs two equal-length series of >= 2 seeds, got {len(base)} and {len(other)}"
+            f"paired_gap needs two equal-length series of >= 2 seeds, got {len(base)} and"
+            f" {len(other)}"
         )
     d = stats.paired_difference(base, other, "higher")
     return {
@@ -135,7 +136,8 @@ def paired_gap(base, other) -> dict:
 def headroom_row(metrics: dict, references=REFERENCES) -> dict:
     """One task's headroom from its evaluator ``metrics.json``: each reference's mean total
     deliveries, the paired gaps against the tuned rule, and whether the task passes the
-    criterion (ceiling >= ``HEADROOM_MIN`` above the tuned rule, CI of the difference excluding 0)."""
+    criterion (ceiling >= ``HEADROOM_MIN`` above the tuned rule, CI of the difference
+    excluding 0)."""
     pol = metrics["policies"]
     per_seed = {
         name: {r["seed"]: r["total_tasks"] for r in pol[name]["per_seed"]}

@@ -118,7 +118,8 @@ class NetworkConfig(_Strict):
     )
     disconnected: Literal["largest_scc", "error"] = Field(
         "largest_scc",
-        description="a graph that is not strongly connected is reduced (with a warning) or rejected",
+        description="a graph that is not strongly connected is reduced (with a warning) or"
+        " rejected",
     )
 
 
@@ -153,7 +154,8 @@ class IncidentConfig(_Strict):
         0.0,
         ge=0.0,
         lt=1.0,
-        description="[-] share of each edge's capacity held by stopped vehicles (a queue sensors see)",
+        description="[-] share of each edge's capacity held by stopped vehicles (a queue sensors"
+        " see)",
     )
 
     @model_validator(mode="after")
@@ -175,7 +177,8 @@ class MicroConfig(_Strict):
         0.2,
         gt=0.0,
         le=1.0,
-        description="[s] micro backend: highway-env integration step (dt_s is split into round(dt_s / step_s) steps)",
+        description="[s] micro backend: highway-env integration step (dt_s is split into round(dt_s"
+        " / step_s) steps)",
     )
     lane_changes: bool = Field(
         True, description="micro backend: MOBIL lane changes on multi-lane edges"
@@ -185,7 +188,8 @@ class MicroConfig(_Strict):
 class TrafficConfig(_Strict):
     backend: Literal["meso", "micro"] = Field(
         "meso",
-        description="mesoscopic queues (numpy), or microscopic IDM vehicles on highway-env (extra 'micro')",
+        description="mesoscopic queues (numpy), or microscopic IDM vehicles on highway-env (extra"
+        " 'micro')",
     )
     micro: MicroConfig = MicroConfig()
     dt_s: Float = Field(1.0, gt=0.0, le=10.0, description="[s] simulation tick")
@@ -265,7 +269,8 @@ class SensingConfig(_Strict):
     )
     full_information: bool = Field(
         False,
-        description="the twin observes every edge every tick (AoI 0; the perfect-information reference), RSU flags unchanged",
+        description="the twin observes every edge every tick (AoI 0; the perfect-information"
+        " reference), RSU flags unchanged",
     )
 
 
@@ -301,7 +306,8 @@ class ZoneConfig(_Strict):
 class DemandConfig(_Strict):
     mode: Literal["repeated", "scripted", "on_demand"] = Field(
         "repeated",
-        description="repeated: a new task when one ends (the paper); scripted: a trip list; on_demand: Poisson requests",
+        description="repeated: a new task when one ends (the paper); scripted: a trip list;"
+        " on_demand: Poisson requests",
     )
     pickup_nodes: tuple[NodeId, ...] | None = Field(
         None, description="pickup node set (default: all nodes)"
@@ -425,17 +431,19 @@ class EnvConfig(_Strict):
     )
     render_color: Literal["aoi", "density", "speed"] = Field(
         "aoi",
-        description="rendered frames colour edges by the twin's AoI, density estimate k_hat, or speed estimate / free speed",
+        description="rendered frames colour edges by the twin's AoI, density estimate k_hat, or"
+        " speed estimate / free speed",
     )
     infos: Literal["full", "flat", "lean"] = Field(
         "flat",
-        description="per-agent infos: full (nested reward_components, phase names; v0), flat (numbers and"
-        " fixed-shape arrays only: reward_<name>, phase indices) or lean (only what a trainer needs)",
+        description="per-agent infos: full (nested reward_components, phase names; v0), flat"
+        " (numbers and fixed-shape arrays only: reward_<name>, phase indices) or lean (only what a"
+        " trainer needs)",
     )
     action_mask: Literal["both", "obs", "info"] = Field(
         "obs",
-        description="where the action mask goes: obs[agent]['action_mask'], infos[agent]['action_mask'] with a"
-        " bare observation (no action_mask key), or both (v0)",
+        description="where the action mask goes: obs[agent]['action_mask'],"
+        " infos[agent]['action_mask'] with a bare observation (no action_mask key), or both (v0)",
     )
     rewards: RewardConfig = RewardConfig()
 
@@ -443,12 +451,14 @@ class EnvConfig(_Strict):
 class ObservationConfig(_Strict):
     mode: Literal["vector", "graph"] = Field(
         "vector",
-        description="per-CAV observation: the flat slot vector, or the whole road graph (node and edge features, edge_index)",
+        description="per-CAV observation: the flat slot vector, or the whole road graph (node and"
+        " edge features, edge_index)",
     )
     features: Literal["base", "route_aoi"] = Field(
         "base",
-        description="vector features: base (58 for 6 slots), or route_aoi: + per slot the AoI and the twin's jams"
-        " along its fastest route to the target, + the shares of jammed and stale-jammed edges (78 for 6 slots)",
+        description="vector features: base (58 for 6 slots), or route_aoi: + per slot the AoI and"
+        " the twin's jams along its fastest route to the target, + the shares of jammed and"
+        " stale-jammed edges (78 for 6 slots)",
     )
 
     @model_validator(mode="after")
@@ -464,14 +474,16 @@ class ObservationConfig(_Strict):
 class EvaluationConfig(_Strict):
     policy_map: dict[str, str] = Field(
         {},
-        description="agent -> policy for CAVs that follow a fixed policy (e.g. cav_0: free_flow_shortest_path)",
+        description="agent -> policy for CAVs that follow a fixed policy (e.g. cav_0:"
+        " free_flow_shortest_path)",
     )
     travel_time_cavs: tuple[Int, ...] | None = Field(
         None, description="CAVs whose trips make mean_travel_time_s (default: every CAV)"
     )
     paper_reference: bool = Field(
         False,
-        description="summary.md adds the paper's Tables III/IV rows (the scenario reproduces its experiment)",
+        description="summary.md adds the paper's Tables III/IV rows (the scenario reproduces its"
+        " experiment)",
     )
 
 
@@ -486,7 +498,8 @@ class SeedRange(_Strict):
         return self
 
     def seeds(self, n: int | None = None) -> range:
-        """The first ``n`` seeds of the range (all of it by default); more than it holds is an error."""
+        """The first ``n`` seeds of the range (all of it by default); more than it holds is an
+        error."""
         size = self.stop - self.start
         if n is None:
             n = size
@@ -499,7 +512,8 @@ class SeedRange(_Strict):
 
 class TaskSeeds(_Strict):
     """A benchmark task's three disjoint seed ranges: training (and beta tuning) draws only from
-    ``train``, checkpoint and approach selection uses ``validation``, reported numbers use ``test``."""
+    ``train``, checkpoint and approach selection uses ``validation``, reported numbers use
+    ``test``."""
 
     train: SeedRange = SeedRange(start=1000, stop=2**31)
     validation: SeedRange = SeedRange(start=500, stop=600)
@@ -512,7 +526,8 @@ class TaskSeeds(_Strict):
             for nb, b in ranges[i + 1 :]:
                 if a.start < b.stop and b.start < a.stop:
                     raise ValueError(
-                        f"task.seeds.{na} [{a.start}, {a.stop}) overlaps task.seeds.{nb} [{b.start}, {b.stop})"
+                        f"task.seeds.{na} [{a.start}, {a.stop}) overlaps task.seeds.{nb}"
+                        f" [{b.start}, {b.stop})"
                     )
         return self
 
@@ -578,7 +593,8 @@ def _phase_field() -> Any:
 def _start_field() -> Any:
     return Field(
         None,
-        description="[s] [lo, hi] start after the window opens, >= 0 (null: uniform where the whole duration fits)",
+        description="[s] [lo, hi] start after the window opens, >= 0 (null: uniform where the whole"
+        " duration fits)",
     )
 
 
@@ -589,7 +605,8 @@ def _duration_field() -> Any:
 def _placement_field() -> Any:
     return Field(
         "demand",
-        description="where: weighted by the edges' use on free-flow fastest pickup <-> drop-off paths, or uniform",
+        description="where: weighted by the edges' use on free-flow fastest pickup <-> drop-off"
+        " paths, or uniform",
     )
 
 
@@ -626,15 +643,18 @@ class DrawnIncidents(_DrawnWindow):
     )
     jam_fraction: tuple[Float, Float] = Field(
         (0.6, 0.8),
-        description="[-] [lo, hi] standing queue, share of capacity (what sensing sees), within [0, 0.99]",
+        description="[-] [lo, hi] standing queue, share of capacity (what sensing sees),"
+        " within [0, 0.99]",
     )
     speed_factor: tuple[Float, Float] = Field(
         (1.0, 1.0),
-        description="[-] [lo, hi] multiplies free speed, within (0, 1] (invisible to the twin by itself)",
+        description="[-] [lo, hi] multiplies free speed, within (0, 1] (invisible to the twin by"
+        " itself)",
     )
     capacity_factor: tuple[Float, Float] = Field(
         (1.0, 1.0),
-        description="[-] [lo, hi] multiplies lanes, within (0, 1] (the twin sees only the queues it causes)",
+        description="[-] [lo, hi] multiplies lanes, within (0, 1] (the twin sees only the queues it"
+        " causes)",
     )
     placement: Literal["demand", "uniform"] = _placement_field()
 
@@ -660,13 +680,15 @@ class DrawnSurges(_DrawnWindow):
     )
     radius_m: tuple[Float, Float] = Field(
         (150.0, 250.0),
-        description="[m] [lo, hi] the surge's area: edges whose midpoint is this near its centre node, within (0, 1e5]",
+        description="[m] [lo, hi] the surge's area: edges whose midpoint is this near its centre"
+        " node, within (0, 1e5]",
     )
     respawn_s: Float = Field(
         60.0,
         gt=0.0,
         le=1e5,
-        description="[s] surge vehicles are trips that start in the area and leave the map after this long (then start again)",
+        description="[s] surge vehicles are trips that start in the area and leave the map after"
+        " this long (then start again)",
     )
     placement: Literal["demand", "uniform"] = _placement_field()
 
@@ -683,7 +705,8 @@ class DrawnSurges(_DrawnWindow):
 class DrawnOutages(_DrawnWindow):
     count: tuple[Int, Int] = Field(
         (0, 0),
-        description="[-] [lo, hi] RSU outages per episode, each on a different RSU, at most the RSUs (0, 0: none)",
+        description="[-] [lo, hi] RSU outages per episode, each on a different RSU, at most the"
+        " RSUs (0, 0: none)",
     )
 
     @model_validator(mode="after")
@@ -727,12 +750,14 @@ class CarShareConfig(_Strict):
     def _check(self) -> CarShareConfig:
         if self.fleet.start_nodes is not None and len(self.fleet.start_nodes) != self.fleet.n_cavs:
             raise ValueError(
-                f"fleet.start_nodes has {len(self.fleet.start_nodes)} entries for {self.fleet.n_cavs} CAVs"
+                f"fleet.start_nodes has {len(self.fleet.start_nodes)} entries for"
+                f" {self.fleet.n_cavs} CAVs"
             )
         ticks = self.horizon_s / self.traffic.dt_s
         if abs(ticks - round(ticks)) > 1e-6:
             raise ValueError(
-                f"horizon_s ({self.horizon_s}) must be a whole number of ticks of traffic.dt_s ({self.traffic.dt_s})"
+                f"horizon_s ({self.horizon_s}) must be a whole number of ticks of traffic.dt_s"
+                f" ({self.traffic.dt_s})"
             )
         unknown = set(self.demand.rate_profile) - {p.name for p in self.traffic.phases}
         if unknown:
@@ -744,12 +769,14 @@ class CarShareConfig(_Strict):
         bad = sorted(set(self.evaluation.policy_map) - agents)
         if bad:
             raise ValueError(
-                f"evaluation.policy_map names unknown agent(s) {bad}; agents are cav_0..cav_{self.fleet.n_cavs - 1}"
+                f"evaluation.policy_map names unknown agent(s) {bad}; agents are"
+                f" cav_0..cav_{self.fleet.n_cavs - 1}"
             )
         for i, cav in enumerate(self.evaluation.travel_time_cavs or ()):
             if not 0 <= cav < self.fleet.n_cavs:
                 raise ValueError(
-                    f"evaluation.travel_time_cavs[{i}] = {cav}, but there are {self.fleet.n_cavs} CAVs"
+                    f"evaluation.travel_time_cavs[{i}] = {cav}, but there are {self.fleet.n_cavs}"
+                    " CAVs"
                 )
         for i, trip in enumerate(self.demand.trips):
             if trip.cav >= self.fleet.n_cavs:
@@ -762,8 +789,9 @@ class CarShareConfig(_Strict):
             and self.task.tuned_beta != self.routing.beta
         ):
             raise ValueError(
-                f"task.tuned_beta ({self.task.tuned_beta}) must equal routing.beta ({self.routing.beta}), so that"
-                " aoi_shortest_path on a task is the tuned rule; to try another beta also set task.tuned_beta=null"
+                f"task.tuned_beta ({self.task.tuned_beta}) must equal routing.beta"
+                f" ({self.routing.beta}), so that aoi_shortest_path on a task is the tuned rule; to"
+                " try another beta also set task.tuned_beta=null"
             )
         self._check_disruptions()
         return self
@@ -781,7 +809,8 @@ class CarShareConfig(_Strict):
         n_rsus = len(self.sensing.rsus)
         if d.rsu_outages.count[1] > n_rsus:
             raise ValueError(
-                f"disruptions.rsu_outages.count goes up to {d.rsu_outages.count[1]}, but there are {n_rsus} RSUs"
+                f"disruptions.rsu_outages.count goes up to {d.rsu_outages.count[1]}, but there are"
+                f" {n_rsus} RSUs"
             )
         if d.surges.count[1] > 0 and self.traffic.backend != "meso":
             raise ValueError("disruptions.surges needs traffic.backend 'meso'")
@@ -792,7 +821,8 @@ class CarShareConfig(_Strict):
 
 def _format_loc(loc: tuple, tags: tuple[str, ...] = ()) -> str:
     """A pydantic error location as a dotted path, without pydantic's union-member tags
-    (``int``, ``str``, ``tuple[...]``, ``literal[...]``, ``function-...``, or model names in ``tags``)."""
+    (``int``, ``str``, ``tuple[...]``, ``literal[...]``, ``function-...``, or model names in
+    ``tags``)."""
     out = ""
     for part in loc:
         if isinstance(part, int):
@@ -886,7 +916,8 @@ def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str
 
 
 def dotted_items(d: Any, prefix: str = "") -> dict[str, Any]:
-    """A nested mapping (a dumped config) as ``{dotted.path: leaf}``, for field-by-field comparisons."""
+    """A nested mapping (a dumped config) as ``{dotted.path: leaf}``, for field-by-field
+    comparisons."""
     if isinstance(d, Mapping):
         out: dict[str, Any] = {}
         for k, v in d.items():

@@ -8,8 +8,8 @@ AgileRL refuses a mask inside the observation and reads it from
 ``Box`` observation). AgileRL pins ``pettingzoo < 1.27``, which has no registry, so the env
 comes from ``carshare_env.parallel_env(...)`` (the package warns once that the ids are not
 registered with PettingZoo). AgileRL 2.58 fails on any ndarray mask in the infos (see
-:class:`MaskedIPPO`, the one repair this example carries). The CAVs share one actor and one critic (AgileRL groups agents
-named ``<group>_<index>``: ``cav_0``, ``cav_1``, ...).
+:class:`MaskedIPPO`, the one repair this example carries). The CAVs share one actor and one
+critic (AgileRL groups agents named ``<group>_<index>``: ``cav_0``, ``cav_1``, ...).
 """
 
 from __future__ import annotations
@@ -58,7 +58,8 @@ def train(
     learn_step: int = 256,
     **overrides,
 ) -> dict:
-    """IPPO for ``steps`` env steps (over ``num_envs`` copies); returns agent-steps/s and invalid actions."""
+    """IPPO for ``steps`` env steps (over ``num_envs`` copies); returns agent-steps/s and invalid
+    actions."""
     torch.manual_seed(seed)
     np.random.seed(seed)
     probe = make_env(scenario, overrides)

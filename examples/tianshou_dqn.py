@@ -35,7 +35,8 @@ def train(
     batch_size: int = 64,
     **overrides,
 ) -> dict:
-    """Independent DQNs for ``steps`` agent steps (AEC turns); returns agent-steps/s and invalid actions."""
+    """Independent DQNs for ``steps`` agent steps (AEC turns); returns agent-steps/s and invalid
+    actions."""
     torch.manual_seed(seed)
     np.random.seed(seed)
     aec = carshare_env.env(scenario, **overrides)

@@ -1,10 +1,12 @@
-"""The benchmark's headroom table from the evaluator's outputs of each task (test seeds).
+r"""The benchmark's headroom table from the evaluator's outputs of each task (test seeds).
 
-    python scripts/headroom_table.py docs/results/benchmark/*/metrics.json > docs/results/benchmark/headroom.md
+    python scripts/headroom_table.py docs/results/benchmark/*/metrics.json \
+        > docs/results/benchmark/headroom.md
 
 Writes headroom.json beside the first input's folder and prints the Markdown table: every
 reference's mean total deliveries, the paired difference of each against the tuned rule
-(``aoi_shortest_path``) in % with its 95 % percentile bootstrap CI (the evaluator's statistics), and pass/fail of the criterion.
+(``aoi_shortest_path``) in % with its 95 % percentile bootstrap CI (the evaluator's statistics), and
+pass/fail of the criterion.
 """
 
 from __future__ import annotations
@@ -38,8 +40,8 @@ def main(paths: list[str]) -> int:
     }
     head = " | ".join(short[r] for r in REFERENCES)
     print(
-        f"| task | β [1/s] | test seeds | {head} | perfect info − tuned rule [deliveries] |"
-        f" perfect info − tuned rule [%] | aoi_patrol − tuned rule [%] | ≥ {HEADROOM_MIN:.0%}, CI > 0 |"
+        f"| task | β [1/s] | test seeds | {head} | perfect info − tuned rule [deliveries] | perfect"
+        f" info − tuned rule [%] | aoi_patrol − tuned rule [%] | ≥ {HEADROOM_MIN:.0%}, CI > 0 |"
     )
     print("|---" * (7 + len(REFERENCES)) + "|")
     for r in rows:
@@ -48,7 +50,10 @@ def main(paths: list[str]) -> int:
             g = r["vs_tuned_rule"].get(name)
             if g is None:
                 return "n/a"
-            return f"{100 * g['rel']:+.1f} [{100 * g['rel_ci95'][0]:+.1f}, {100 * g['rel_ci95'][1]:+.1f}]"
+            return (
+                f"{100 * g['rel']:+.1f} [{100 * g['rel_ci95'][0]:+.1f},"
+                f" {100 * g['rel_ci95'][1]:+.1f}]"
+            )
 
         vals = " | ".join(
             f"{r['total_tasks'][n]:.2f}" if n in r["total_tasks"] else "n/a" for n in REFERENCES
@@ -57,14 +62,14 @@ def main(paths: list[str]) -> int:
         g = r["vs_tuned_rule"][CEILING]
         diff = f"{g['diff']:+.2f} [{g['diff_ci95'][0]:+.2f}, {g['diff_ci95'][1]:+.2f}]"
         print(
-            f"| `{r['task']}` | {r['beta']:g} | {seeds} | {vals} | {diff} | {pct(CEILING)} | {pct('aoi_patrol')} |"
-            f" {'pass' if r['passes'] else '**fail**'} |"
+            f"| `{r['task']}` | {r['beta']:g} | {seeds} | {vals} | {diff} | {pct(CEILING)} |"
+            f" {pct('aoi_patrol')} | {'pass' if r['passes'] else '**fail**'} |"
         )
     print()
     print(
-        f"Mean total deliveries per episode on the test seeds; the gaps are paired by seed against `{TUNED_RULE}`"
-        " (relative change of the means, 95 % percentile bootstrap CI over seeds, 10k resamples, generator seed 0:"
-        " `carshare_env.evaluation.stats`)."
+        "Mean total deliveries per episode on the test seeds; the gaps are paired by seed against"
+        f" `{TUNED_RULE}` (relative change of the means, 95 % percentile bootstrap CI over seeds,"
+        " 10k resamples, generator seed 0: `carshare_env.evaluation.stats`)."
     )
     return 0
 

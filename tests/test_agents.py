@@ -32,7 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "train" / "maskable_ppo_paper.yaml"
 SHORT = {"horizon_s": 200, "traffic": {"warmup_s": 0}}
 STRICT = {**SHORT, "env": {"invalid_action": "raise"}}
-# a tiny run: 1 env copy x 3 CAVs, rollouts of 64 x 3 = 192 steps, evaluation on one short held-out seed
+# a tiny run: 1 env copy x 3 CAVs, rollouts of 64 x 3 = 192 steps, evaluation on one short held-out
+# seed
 TINY_SET = [
     "n_envs=1",
     "hyperparameters.n_steps=64",
@@ -279,7 +280,7 @@ def test_same_seed_gives_identical_weights(tmp_path):
     assert not all(th.equal(state[0][k], state[2][k]) for k in state[0])
 
 
-# ---------------------------------------------------------------------- checkpoints in the evaluator
+# --------------------------------------------------------------------- checkpoints in the evaluator
 
 
 def test_evaluator_accepts_a_checkpoint_and_a_run_folder(tiny_run, tmp_path):
@@ -472,7 +473,7 @@ def test_pretrained_checkpoint_runs_on_the_paper_campus_and_other_maps(tmp_path)
         assert "pretrained/mppo_paper_campus" in (out / "metrics.json").read_text()
 
 
-# ---------------------------------------------------------------------- independent (non-shared) policies
+# ---------------------------------------------------------------- independent (non-shared) policies
 
 
 def test_single_cav_view_steps_the_adapter_with_the_other_cavs_models():
@@ -564,7 +565,8 @@ def test_independent_policies_train_save_and_evaluate(tmp_path):
     with pytest.raises(CheckpointError, match="agent names"):
         policy.predict(batch)
 
-    # the evaluator runs the run folder and a model set under strict masks (a masked action would raise)
+    # the evaluator runs the run folder and a model set under strict masks (a masked action would
+    # raise)
     out = tmp_path / "eval"
     policies = f"{run},{run / 'checkpoints' / ckpts[0].name},aoi_shortest_path"
     assert (

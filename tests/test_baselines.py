@@ -192,7 +192,8 @@ def test_aoi_shortest_path_equals_autopilot_at_every_decision(transport_control)
 
 
 def run_episode(policy, seed, **overrides):
-    """(per-step (t, CAV edges), task table, mean-AoI series) of one episode; policy None = no-op."""
+    """(per-step (t, CAV edges), task table, mean-AoI series) of one episode; policy None =
+    no-op."""
     env = CarShareParallelEnv("paper_campus", **overrides)
     pol = None if policy is None else make_policy(policy)
     obs, _ = env.reset(seed=seed)

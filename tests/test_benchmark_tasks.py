@@ -118,7 +118,8 @@ def test_aoi_patrol_explores_in_slack():
 
 
 def _fake_runs(calls):
-    # total tasks per beta: 0 -> 10, 0.05 -> 12, 0.1 -> 12 (a tie, broken by a lower peak AoI), 0.2 -> 11
+    # total tasks per beta: 0 -> 10, 0.05 -> 12, 0.1 -> 12 (a tie, broken by a lower peak AoI),
+    # 0.2 -> 11
     table = {0.0: (10, 50.0), 0.05: (12, 40.0), 0.1: (12, 30.0), 0.2: (11, 20.0)}
 
     def run_jobs(cfg, policies, seeds, **kwargs):

@@ -1,4 +1,5 @@
-"""Discounting per simulated second (hyperparameters.gamma_per_s): the buffer's GAE, and SB3 using it."""
+"""Discounting per simulated second (hyperparameters.gamma_per_s): the buffer's GAE, and SB3
+using it."""
 
 from types import SimpleNamespace
 
@@ -24,7 +25,8 @@ GAMMA, LAM = 0.9, 0.8
 
 
 def _fill(buf, rewards, values, starts, durations=None, handed=None):
-    """Add T steps of 1 env; ``handed`` = the reward SB3 passes (with its bootstrap), else the raw one."""
+    """Add T steps of 1 env; ``handed`` = the reward SB3 passes (with its bootstrap), else the
+    raw one."""
     for t in range(len(rewards)):
         if durations is not None:
             buf.durations = SimpleNamespace(

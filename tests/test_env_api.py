@@ -137,7 +137,7 @@ def test_max_cycles(name):
     max_cycles_test(mod)
 
 
-# ---------------------------------------------------------------------------- our own whole-episode checks
+# --------------------------------------------------------------------- our own whole-episode checks
 
 
 def short_episode(name: str, **extra):
@@ -203,7 +203,7 @@ def test_unseeded_reset_after_seeded_repeats(name):
     assert [s[0] for s in a] != [s[0] for s in first]
 
 
-# ---------------------------------------------------------------------------- Gymnasium / SB3 single-agent view
+# ---------------------------------------------------------------- Gymnasium / SB3 single-agent view
 
 
 def test_gymnasium_check_env():
@@ -320,7 +320,7 @@ def test_reimport_does_not_warn_about_registration():
     assert carshare_env.ENV_ID in pettingzoo.aec_registry
 
 
-# ---------------------------------------------------------------------------- sb3-contrib MaskablePPO
+# -------------------------------------------------------------------------- sb3-contrib MaskablePPO
 
 
 def test_maskable_ppo_learns_and_predicts_legal_actions():

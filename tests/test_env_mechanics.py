@@ -36,7 +36,8 @@ SLOT0 = len(OWN_FEATURES)
 AT_DECISION = OWN_FEATURES.index("at_decision")
 
 
-# these tests read the full infos and both masks (v0's layout); tests/test_library_api.py pins the others
+# these tests read the full infos and both masks (v0's layout); tests/test_library_api.py pins the
+# others
 V0_LAYOUT = {"infos": "full", "action_mask": "both"}
 
 

@@ -155,7 +155,8 @@ def test_sb3_check_env_graph():
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        # 2-D node / edge feature matrices: SB3 advises a custom feature extractor (gnn_example has one)
+        # 2-D node / edge feature matrices: SB3 advises a custom feature extractor (gnn_example has
+        # one)
         warnings.filterwarnings("ignore", message="Your observation .* has an unconventional shape")
         check_env(CarShareSingleAgentEnv(max_cycles=30, **GRAPH), warn=True)
 

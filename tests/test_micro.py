@@ -88,7 +88,7 @@ def test_aec_api_conformance():
     api_test(carshare_env.env("grid_small", max_cycles=50, **SMALL), num_cycles=50)
 
 
-# ---------------------------------------------------------------------------- density from positions
+# --------------------------------------------------------------------------- density from positions
 
 
 def built_state():

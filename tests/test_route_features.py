@@ -1,4 +1,5 @@
-"""observation.features: route_aoi (AoI and the twin's jams along each slot's route); base stays as it was."""
+"""observation.features: route_aoi (AoI and the twin's jams along each slot's route); base stays
+as it was."""
 
 import numpy as np
 import pytest
@@ -16,7 +17,8 @@ SHORT = {"horizon_s": 400, "traffic": {"warmup_s": 0}}
 
 
 def _episode(features, seed=3, steps=None):
-    """Observations of one episode, every CAV taking the first legal exit (same actions for both builds)."""
+    """Observations of one episode, every CAV taking the first legal exit (same actions for both
+    builds)."""
     env = CarShareParallelEnv(
         config=load_config("paper_campus", {**SHORT, "observation": {"features": features}})
     )
@@ -92,7 +94,8 @@ def test_route_features_are_refused_in_graph_mode():
 
 
 def test_the_papers_incident_shows_in_the_twins_jam_features():
-    """paper_campus jams its uncovered main road from 5 to 15 min: the twin sees it through the CAVs."""
+    """paper_campus jams its uncovered main road from 5 to 15 min: the twin sees it through the
+    CAVs."""
     env = CarShareParallelEnv(
         config=load_config("paper_campus", {"observation": {"features": "route_aoi"}})
     )

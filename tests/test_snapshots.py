@@ -142,7 +142,8 @@ def test_restored_env_replays_exactly(name, extra):
     fresh = carshare_env.parallel_env(config=env.config)
     obs3, _ = fresh.load_state_dict(pickle.loads(pickle.dumps(snap)))
     assert canon(obs3) == obs_at_snap
-    fresh._observe()  # computed afresh from the restored simulator (its route cache emptied): the same
+    # computed afresh from the restored simulator (its route cache emptied): the same
+    fresh._observe()
     assert canon(fresh._obs_dict()) == obs_at_snap
     assert replay(fresh, actions) == first
     assert sim_summary(fresh) == end

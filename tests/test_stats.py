@@ -1,4 +1,5 @@
-"""Paired statistics on hand-made inputs: a known difference, degenerate data, one seed, determinism."""
+"""Paired statistics on hand-made inputs: a known difference, degenerate data, one seed,
+determinism."""
 
 import json
 

@@ -1,4 +1,5 @@
-"""Training on benchmark tasks: train-range episode seeds, validation-range evaluation, the paired rule, curves."""
+"""Training on benchmark tasks: train-range episode seeds, validation-range evaluation, the
+paired rule, curves."""
 
 import json
 
@@ -86,7 +87,8 @@ def test_episode_seeds_are_deterministic_per_run_seed_and_fill_narrow_ranges():
 
 
 def test_without_a_task_the_episode_seeds_stay_the_32_bit_stream():
-    """Runs on plain scenarios (the shipped checkpoint's among them) reproduce from their command."""
+    """Runs on plain scenarios (the shipped checkpoint's among them) reproduce from their
+    command."""
     assert episode_seed(0, 1, 2) == int(np.random.SeedSequence([0, 1, 2]).generate_state(1)[0])
     venv = CarShareVecEnv("paper_campus", n_envs=1, overrides={"horizon_s": 60}, seed=3)
     assert venv.seed_range is None
@@ -249,9 +251,9 @@ def test_guard_verdict_reads_the_worse_end_of_the_relative_interval():
     assert guard_verdict(ok, "total_tasks", 0.02)["passed"]
     assert not guard_verdict(bad, "total_tasks", 0.02)["passed"]
     # lower is better for AoI: the upper bound is the worse end
-    assert guard_verdict(
-        {"relative_ci95": [-0.3, 0.01]}, "disrupted.peak_mean_aoi_s", 0.02
-    )["passed"]
+    assert guard_verdict({"relative_ci95": [-0.3, 0.01]}, "disrupted.peak_mean_aoi_s", 0.02)[
+        "passed"
+    ]
     assert not guard_verdict({"relative_ci95": None}, "total_tasks", 0.02)["passed"]
 
 

@@ -1,14 +1,17 @@
-"""The evaluator's command line (``evaluate.py`` and the ``carshare-evaluate`` script).
+r"""The evaluator's command line (``evaluate.py`` and the ``carshare-evaluate`` script).
 
     python evaluate.py --scenario paper_campus --policies aoi_shortest_path,shortest_path \
         --seeds 5 --seed-offset 0 --out runs/eval_paper
     python evaluate.py --scenario paper_campus --policies aoi_shortest_path \
         --sweep routing.beta=0,0.01,0.02,0.05,0.1,0.2 --out runs/sweep_beta
-    python evaluate.py --suite carshare-v0 --policies random,shortest_path --out runs/suite [--quick] [--resume]
+    python evaluate.py --suite carshare-v0 --policies random,shortest_path --out runs/suite \
+        [--quick] [--resume]
     python evaluate.py --scenario paper_campus --policies aoi_shortest_path,shortest_path \
         --seeds 1 --video 1 --side-by-side --out runs/video     # MP4s in runs/video/videos/
-    python evaluate.py --engine ray [--address HOST:PORT | ray://HOST:PORT] ...   # (policy, seed) jobs as Ray tasks
-    python evaluate.py --scenario campus_incidents --tune routing.beta=0,0.01,0.02,0.05,0.1 --out runs/tune
+    python evaluate.py --engine ray [--address HOST:PORT | ray://HOST:PORT] ...
+        # (policy, seed) jobs as Ray tasks
+    python evaluate.py --scenario campus_incidents --tune routing.beta=0,0.01,0.02,0.05,0.1 \
+        --out runs/tune
         # aoi_shortest_path on >= 20 TRAIN seeds of the task; most deliveries, ties: lower peak AoI
 """
 
@@ -117,8 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--tune",
         default=None,
         metavar="KEY=V1,V2,...",
-        help="tune a field of aoi_shortest_path (or of the one policy of --policies) on train seeds:"
-        " most total deliveries, ties broken by lower peak mean AoI; writes <out>/tune.json",
+        help="tune a field of aoi_shortest_path (or of the one policy of --policies) on train"
+        " seeds: most total deliveries, ties broken by lower peak mean AoI; writes <out>/tune.json",
     )
     ap.add_argument(
         "--tune-seeds",
@@ -137,13 +140,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--engine",
         choices=("process", "ray"),
         default="process",
-        help="process: a local process pool; ray: one Ray task per (policy, seed) (the rllib extra)",
+        help="process: a local process pool; ray: one Ray task per (policy, seed) (the rllib"
+        " extra)",
     )
     ap.add_argument(
         "--address",
         default=None,
         metavar="ADDR",
-        help="with --engine ray: a running Ray cluster (HOST:PORT or ray://HOST:PORT); default: a local Ray",
+        help="with --engine ray: a running Ray cluster (HOST:PORT or ray://HOST:PORT); default: a"
+        " local Ray",
     )
     ap.add_argument(
         "--baseline",
@@ -191,7 +196,8 @@ def evaluate(
 ) -> dict:
     """Run and write one evaluation; returns the metrics.json document.
 
-    ``video``: record the first ``video`` seeds of each policy to ``<out>/videos/<policy>_seed<k>.mp4``;
+    ``video``: record the first ``video`` seeds of each policy to
+    ``<out>/videos/<policy>_seed<k>.mp4``;
     ``side_by_side`` (exactly two policies): also ``<out>/videos/side_by_side_seed<k>.mp4``.
     ``engine``: ``"process"`` (a local process pool) or ``"ray"`` (Ray tasks, locally or on the
     cluster at ``address``), with the same outputs. ``baseline``: the policy (name or checkpoint
@@ -409,8 +415,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f" peak mean AoI {row['peak_mean_aoi_s']:.1f} s"
                 )
             print(
-                f"chosen on train seeds {doc['seeds'][0]}..{doc['seeds'][-1]}: {key}={doc['chosen']}"
-                f" ({out / 'tune.json'})"
+                f"chosen on train seeds {doc['seeds'][0]}..{doc['seeds'][-1]}:"
+                f" {key}={doc['chosen']} ({out / 'tune.json'})"
             )
             return 0
         out = prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume)

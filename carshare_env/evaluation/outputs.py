@@ -64,7 +64,10 @@ PAIRED_TOTALS = (
 
 
 def _paired_row(label: str, st: dict, digits: int) -> str:
-    diff = f"{fmt_value(st['mean_diff'], digits, signed=True)} {fmt_interval(st['ci95'], digits, signed=True)}"
+    diff = (
+        f"{fmt_value(st['mean_diff'], digits, signed=True)}"
+        f" {fmt_interval(st['ci95'], digits, signed=True)}"
+    )
     rel = st["relative_change"]
     rel_ci = st["relative_ci95"]
     rel_txt = (
@@ -77,7 +80,8 @@ def _paired_row(label: str, st: dict, digits: int) -> str:
     prob = "–" if st["prob_improvement"] is None else f"{st['prob_improvement']:.2f}"
     return (
         f"| {label} | {st['direction']} | {fmt_value(st['baseline_mean'], digits)} |"
-        f" {fmt_value(st['policy_mean'], digits)} | {diff} | {rel_txt} | {wtl} | {prob} | {st['note'] or ''} |"
+        f" {fmt_value(st['policy_mean'], digits)} | {diff} | {rel_txt} | {wtl} | {prob} |"
+        f" {st['note'] or ''} |"
     )
 
 
@@ -87,8 +91,8 @@ def paired_markdown(paired: dict, phases: Sequence[str]) -> list[str]:
         f"## Paired against {paired['baseline']} (policy − baseline on the same seeds)",
         "",
         BRACKETS,
-        "`better`: the direction of an improvement; W/T/L: seeds won / tied / lost; P(better): the paired"
-        " probability of improvement, (W + T/2) / n.",
+        "`better`: the direction of an improvement; W/T/L: seeds won / tied / lost; P(better): the"
+        " paired probability of improvement, (W + T/2) / n.",
         "",
     ]
     for name, block in paired["policies"].items():
@@ -117,17 +121,18 @@ def score_markdown(score: dict) -> list[str]:
     lines = [
         f"## Normalised delivery score ({score['zero']} = 0, {score['one']} = 1)",
         "",
-        f"From the task-level means of {score['metric']}; brackets: the 95 % {score['interval']} interval"
-        f" ({score['resamples']:,} joint resamples of the seeds); n/a where the references' gap has an"
-        " interval that includes 0.",
+        f"From the task-level means of {score['metric']}; brackets: the 95 % {score['interval']}"
+        f" interval ({score['resamples']:,} joint resamples of the seeds); n/a where the"
+        " references' gap has an interval that includes 0.",
         "",
         "| policy | score [95 % CI] | note |",
         "|---|---|---|",
     ]
     for name, st in score["policies"].items():
         lines.append(
-            f"| {name} | {fmt_value(st['score'], 2)} {fmt_interval(st['ci95'], 2) if st['score'] is not None else ''}"
-            f" | {st['note'] or ''} |"
+            f"| {name} | {fmt_value(st['score'], 2)}"
+            f" {fmt_interval(st['ci95'], 2) if st['score'] is not None else ''} |"
+            f" {st['note'] or ''} |"
         )
     return lines + [""]
 
@@ -138,9 +143,11 @@ def summary_markdown(metrics: dict, paper_reference: bool = False) -> str:
     (the scenario's ``evaluation.paper_reference``)."""
     phases = [p["name"] for p in metrics["phases"]]
     lines = [
-        f"# {metrics['scenario']}: seeds {metrics['seeds'][0]}..{metrics['seeds'][-1]} ({len(metrics['seeds'])})",
+        f"# {metrics['scenario']}: seeds {metrics['seeds'][0]}..{metrics['seeds'][-1]}"
+        f" ({len(metrics['seeds'])})",
         "",
-        "Brackets in the per-policy tables: the 95 % t-interval of the mean over seeds (n/a with one seed).",
+        "Brackets in the per-policy tables: the 95 % t-interval of the mean over seeds (n/a with"
+        " one seed).",
         "",
     ]
     for key, title, digits in (
@@ -316,7 +323,8 @@ def _band(series: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def plot_timeseries(out: Path, metrics: dict, results: Sequence[EpisodeResult]) -> list[Path]:
-    """tasks.png (cumulative tasks) and aoi.png (spatial mean AoI): mean and 95 % band over seeds."""
+    """tasks.png (cumulative tasks) and aoi.png (spatial mean AoI): mean and 95 % band over
+    seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -416,7 +424,8 @@ def plot_sweep(out: Path, key: str, values: Sequence[Any], entries: Sequence[dic
                 ax.set_ylabel(label)
     axes[0].legend(fontsize=7)
     fig.suptitle(
-        f"{entries[0]['scenario']}: sweep of {key} ({len(entries[0]['seeds'])} seeds, mean and 95 % CI)",
+        f"{entries[0]['scenario']}: sweep of {key} ({len(entries[0]['seeds'])} seeds, mean and"
+        " 95 % CI)",
         fontsize=9,
     )
     fig.tight_layout()

@@ -91,7 +91,8 @@ def is_checkpoint(spec: str) -> bool:
 
 
 def policy_label(spec: str) -> str:
-    """A policy's name in outputs: its registry name, or ``run_folder/file_stem`` for a checkpoint."""
+    """A policy's name in outputs: its registry name, or ``run_folder/file_stem`` for a
+    checkpoint."""
     if is_checkpoint(spec):
         p = Path(spec)
         return f"{p.parent.name}/{p.stem}" if p.parent.name else p.stem
@@ -121,8 +122,8 @@ def make_policy(spec: str) -> Policy:
                 " checkpoints, '.[rllib]' for RLlib ones)"
             )
         raise PolicyError(
-            f"no checkpoint loader ({', '.join(n for n, _, _ in _LOADERS)}) accepts '{spec}': not a checkpoint"
-            " they know, or a corrupt or truncated file"
+            f"no checkpoint loader ({', '.join(n for n, _, _ in _LOADERS)}) accepts '{spec}': not a"
+            " checkpoint they know, or a corrupt or truncated file"
         )
     if looks_like_path(spec):
         raise PolicyError(f"checkpoint '{spec}' not found (no such file or folder)")
@@ -133,7 +134,8 @@ def make_policy(spec: str) -> Policy:
 
 
 def looks_like_path(spec: str) -> bool:
-    """A policy spec that names a file or folder (a separator or a file suffix), not a registry name."""
+    """A policy spec that names a file or folder (a separator or a file suffix), not a registry
+    name."""
     return (
         "/" in spec
         or "\\" in spec

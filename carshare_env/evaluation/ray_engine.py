@@ -30,8 +30,8 @@ def import_ray():
         import ray
     except ImportError as exc:
         raise RayUnavailableError(
-            f"the Ray engine needs ray (pip install -e '.[rllib]', in a venv of its own: ray[rllib] pins"
-            f" gymnasium 1.2.2): {exc}"
+            "the Ray engine needs ray (pip install -e '.[rllib]', in a venv of its own: ray[rllib]"
+            f" pins gymnasium 1.2.2): {exc}"
         ) from None
     return ray
 

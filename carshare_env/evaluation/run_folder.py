@@ -113,8 +113,9 @@ def prepare_out_dir(
             f" and {len(found) - 4} more" if len(found) > 4 else ""
         )
         raise ConfigError(
-            f"--out '{out}' already holds {what} ({shown}); pass --overwrite to start clean (removes them),"
-            " --resume to keep the finished episodes and run the rest, or choose another folder"
+            f"--out '{out}' already holds {what} ({shown}); pass --overwrite to start clean"
+            " (removes them), --resume to keep the finished episodes and run the rest, or choose"
+            " another folder"
         )
     if overwrite:
         for p in found:

@@ -68,8 +68,9 @@ SCORE_ONE = "perfect_info_aoi_shortest_path"
 SCORE_METRIC = "total_tasks"
 
 BRACKETS = (
-    f"Brackets in the paired tables: the {100 * CONFIDENCE:.0f} % {METHOD} bootstrap interval over seeds"
-    f" ({RESAMPLES:,} resamples of the seeds, generator seed {RNG_SEED}); n/a with fewer than 2 seeds."
+    f"Brackets in the paired tables: the {100 * CONFIDENCE:.0f} % {METHOD} bootstrap interval over"
+    f" seeds ({RESAMPLES:,} resamples of the seeds, generator seed {RNG_SEED}); n/a with fewer than"
+    " 2 seeds."
 )
 
 
@@ -87,7 +88,8 @@ def method() -> dict[str, Any]:
 def _bootstrap(
     data: tuple[np.ndarray, ...], statistic: Callable, paired: bool = True
 ) -> list[float] | None:
-    """The percentile interval of ``statistic`` (vectorised over ``axis=-1``), or None if not finite."""
+    """The percentile interval of ``statistic`` (vectorised over ``axis=-1``), or None if not
+    finite."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = stats.bootstrap(
@@ -140,7 +142,8 @@ def paired_difference(
         raise ValueError(f"direction must be 'higher', 'lower' or 'none', got {direction!r}")
     if len(baseline) != len(policy):
         raise ValueError(
-            f"paired values need the same seeds: {len(baseline)} baseline vs {len(policy)} policy values"
+            f"paired values need the same seeds: {len(baseline)} baseline vs {len(policy)} policy"
+            " values"
         )
     b, p = _finite_pairs(baseline, policy)
     n = len(b)
@@ -377,7 +380,8 @@ def add_statistics(
 
 
 def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
-    """The interquartile mean: the mean of the middle 50 % (``scipy.stats.trim_mean``, 25 % cut each side)."""
+    """The interquartile mean: the mean of the middle 50 % (``scipy.stats.trim_mean``, 25 % cut
+    each side)."""
     return stats.trim_mean(values, 0.25, axis=axis)
 
 

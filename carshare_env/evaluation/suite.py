@@ -1,8 +1,10 @@
-"""One command for a benchmark suite: every task on its test seeds, every policy, a leaderboard.
+r"""One command for a benchmark suite: every task on its test seeds, every policy, a leaderboard.
 
     python evaluate.py --suite carshare-v0 --policies random,shortest_path --out runs/suite
-    python evaluate.py --suite carshare-v0 --policies-file configs/suite_policies.yaml --out runs/suite --resume
-    python evaluate.py --suite carshare-v0 --quick --out runs/suite_quick     # 2 seeds per task (CI's smoke run)
+    python evaluate.py --suite carshare-v0 --policies-file configs/suite_policies.yaml \
+        --out runs/suite --resume
+    python evaluate.py --suite carshare-v0 --quick --out runs/suite_quick
+        # 2 seeds per task (CI's smoke run)
 
 Each task (:func:`carshare_env.benchmark.suite_tasks`) runs on the first ``task.test_episodes``
 seeds of its test range. The two references of the normalised score (the tuned rule and the
@@ -100,7 +102,8 @@ def read_policies_file(path: Path) -> tuple[dict[str, str], dict[str, dict[str, 
         raise ConfigError(f"cannot read the suite policy file {path}: {exc}") from exc
     if not isinstance(doc, dict) or set(doc) - {"policies", "tasks"}:
         raise ConfigError(
-            f"{path}: expected the keys 'policies' and/or 'tasks', got {sorted(doc) if isinstance(doc, dict) else doc!r}"
+            f"{path}: expected the keys 'policies' and/or 'tasks', got"
+            f" {sorted(doc) if isinstance(doc, dict) else doc!r}"
         )
 
     def named(value: Any, where: str) -> dict[str, str]:
@@ -126,7 +129,8 @@ def task_policies(
     per_task: Mapping[str, Mapping[str, str]],
     references: Sequence[str],
 ) -> dict[str, dict[str, str]]:
-    """Task scenario -> {policy name: spec}: the references first, then ``common``, then the task's own."""
+    """Task scenario -> {policy name: spec}: the references first, then ``common``, then the
+    task's own."""
     keys = {}
     for scenario, cfg in tasks:
         for key in (cfg.task.id, _task_dir(cfg), scenario):
@@ -134,7 +138,8 @@ def task_policies(
     unknown = sorted(set(per_task) - set(keys))
     if unknown:
         raise ConfigError(
-            f"the policy file names unknown task(s) {unknown}; tasks: {[c.task.id for _, c in tasks]}"
+            f"the policy file names unknown task(s) {unknown}; tasks:"
+            f" {[c.task.id for _, c in tasks]}"
         )
     out: dict[str, dict[str, str]] = {scenario: {r: r for r in references} for scenario, _ in tasks}
     for scenario in out:
@@ -228,7 +233,8 @@ class _ResultsFile:
 
 
 def _progress_bar(total: int) -> Callable[[str], None]:
-    """A tqdm bar (the eval extra) or a plain counter on stderr; call it once per finished episode."""
+    """A tqdm bar (the eval extra) or a plain counter on stderr; call it once per finished
+    episode."""
     try:
         from tqdm import tqdm
     except ImportError:
@@ -392,7 +398,8 @@ SUITE_DEFAULT_POLICIES = ("random", "shortest_path")  # besides the two score re
 
 
 def add_suite_arguments(ap: argparse.ArgumentParser) -> None:
-    """The suite's flags on the evaluator's parser (``--out``, ``--policies``, ``--workers`` are shared)."""
+    """The suite's flags on the evaluator's parser (``--out``, ``--policies``, ``--workers`` are
+    shared)."""
     g = ap.add_argument_group("benchmark suite (--suite)")
     g.add_argument(
         "--suite",
@@ -415,7 +422,8 @@ def add_suite_arguments(ap: argparse.ArgumentParser) -> None:
         "--references",
         default=None,
         metavar="ZERO,ONE",
-        help=f"with --suite: the normalised score's references (default {stats.SCORE_ZERO},{stats.SCORE_ONE})",
+        help="with --suite: the normalised score's references (default"
+        f" {stats.SCORE_ZERO},{stats.SCORE_ONE})",
     )
     # --resume / --overwrite: the same names and meaning as the evaluator's --out check
     if "--resume" not in ap._option_string_actions:
@@ -483,7 +491,8 @@ def suite_main(args: argparse.Namespace, argv: Sequence[str], plugins: Sequence[
         return 2
     print((out / "leaderboard.md").read_text())
     print(
-        f"outputs in {out}/ ({sum(len(r['cells']) for r in board['tasks'])} (task, policy) results files)"
+        f"outputs in {out}/ ({sum(len(r['cells']) for r in board['tasks'])} (task, policy) results"
+        " files)"
     )
     return 0
 
@@ -560,11 +569,11 @@ def leaderboard_markdown(board: Mapping[str, Any]) -> str:
     lines = [
         f"# {board['suite']}: leaderboard",
         "",
-        f"Normalised delivery score: {board['zero']} = 0, {board['one']} = 1, from each task's mean total tasks"
-        f" on its test seeds. Brackets: the 95 % {board['statistics']['interval']} interval"
-        f" ({board['statistics']['resamples']:,} resamples of the seeds, jointly over the policy and both"
-        " references; the IQM's stratified by task); n/a where the references' gap has an interval that"
-        " includes 0.",
+        f"Normalised delivery score: {board['zero']} = 0, {board['one']} = 1, from each task's mean"
+        f" total tasks on its test seeds. Brackets: the 95 % {board['statistics']['interval']}"
+        f" interval ({board['statistics']['resamples']:,} resamples of the seeds, jointly over the"
+        " policy and both references; the IQM's stratified by task); n/a where the references' gap"
+        " has an interval that includes 0.",
         "",
         "| task | seeds | " + " | ".join(names) + " |",
         "|---" * (len(names) + 2) + "|",
@@ -600,7 +609,8 @@ def leaderboard_markdown(board: Mapping[str, Any]) -> str:
         ]
     lines += [
         "",
-        f"## Total tasks: mean [95 % t-interval], and the paired difference against {board['zero']}",
+        "## Total tasks: mean [95 % t-interval], and the paired difference against"
+        f" {board['zero']}",
         "",
         "| task | " + " | ".join(names) + " |",
         "|---" * (len(names) + 1) + "|",
@@ -620,7 +630,10 @@ def leaderboard_markdown(board: Mapping[str, Any]) -> str:
             )
             if c["vs_rule"] is not None:
                 v = c["vs_rule"]
-                text += f"; {stats.fmt_value(v['mean_diff'], 1, signed=True)} {stats.fmt_interval(v['ci95'], 1, signed=True)}"
+                text += (
+                    f"; {stats.fmt_value(v['mean_diff'], 1, signed=True)}"
+                    f" {stats.fmt_interval(v['ci95'], 1, signed=True)}"
+                )
             cells.append(text)
         lines.append(f"| {row['task']} | " + " | ".join(cells) + " |")
     rel_cells = []
@@ -639,8 +652,8 @@ def leaderboard_markdown(board: Mapping[str, Any]) -> str:
     lines += [
         "| **IQM of the paired difference / the rule's mean** | " + " | ".join(rel_cells) + " |",
         "",
-        "Per seed (x − rule) / the rule's task mean, pooled over tasks and seeds; interquartile mean with a"
-        " stratified bootstrap interval.",
+        "Per seed (x − rule) / the rule's task mean, pooled over tasks and seeds; interquartile"
+        " mean with a stratified bootstrap interval.",
     ]
     return "\n".join(lines) + "\n"
 

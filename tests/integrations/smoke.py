@@ -21,7 +21,8 @@ STRICT = {"horizon_s": 300, "env": {"invalid_action": "raise"}}
 
 
 def require_example(library: str, module: str):
-    """The example module ``module`` once ``library`` imports; skip (or fail, see above) otherwise."""
+    """The example module ``module`` once ``library`` imports; skip (or fail, see above)
+    otherwise."""
     if importlib.util.find_spec(library) is None:
         message = f"{library} is not installed (pip install 'carshare-env[{library}]')"
         if os.environ.get("CARSHARE_REQUIRE_INTEGRATIONS") == "1":

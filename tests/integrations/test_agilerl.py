@@ -1,4 +1,5 @@
-"""agilerl: examples/agilerl_ippo.py trains a few hundred steps with masks and never takes an invalid action."""
+"""agilerl: examples/agilerl_ippo.py trains a few hundred steps with masks and never takes an
+invalid action."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""skrl: examples/skrl_mappo.py trains a few hundred steps with masks and never takes an invalid action."""
+"""skrl: examples/skrl_mappo.py trains a few hundred steps with masks and never takes an invalid
+action."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""tianshou: examples/tianshou_dqn.py trains a few hundred steps with masks and never takes an invalid action."""
+"""tianshou: examples/tianshou_dqn.py trains a few hundred steps with masks and never takes an
+invalid action."""
 
 from __future__ import annotations
 

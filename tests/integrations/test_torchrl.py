@@ -1,4 +1,5 @@
-"""torchrl: examples/torchrl_mappo.py trains a few hundred steps with masks and never takes an invalid action."""
+"""torchrl: examples/torchrl_mappo.py trains a few hundred steps with masks and never takes an
+invalid action."""
 
 from __future__ import annotations
 

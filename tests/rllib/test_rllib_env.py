@@ -1,4 +1,5 @@
-"""carshare-env under RLlib: RLlib's own env checks, the observation-key wrapper, the masked module."""
+"""carshare-env under RLlib: RLlib's own env checks, the observation-key wrapper, the masked
+module."""
 
 from __future__ import annotations
 

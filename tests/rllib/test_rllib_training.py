@@ -29,7 +29,8 @@ from carshare_env.evaluation.runner import aggregate, run_jobs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "configs" / "train" / "rllib_ppo_paper.yaml"
-# a tiny run: 200 s episodes (~13 env steps x 3 CAVs), 500 agent-steps per iteration, evaluation on one seed
+# a tiny run: 200 s episodes (~13 env steps x 3 CAVs), 500 agent-steps per iteration, evaluation on
+# one seed
 TINY_SET = [
     "env_overrides.horizon_s=200",
     "env_overrides.traffic.warmup_s=0",
@@ -236,7 +237,8 @@ def ray_cluster():
 
 @pytest.fixture(scope="module")
 def independent_run(ray_cluster, tmp_path_factory):
-    """train.py --engine rllib --address: one module per CAV, 500 agent-steps on the cluster above."""
+    """train.py --engine rllib --address: one module per CAV, 500 agent-steps on the cluster
+    above."""
     out = tmp_path_factory.mktemp("rllib") / "independent"
     proc = subprocess.run(
         _train_cmd(
