@@ -19,6 +19,7 @@ from carshare_agents.checkpoint import CheckpointError, IndependentPolicy, load_
 from carshare_agents.cli import main as train_main  # noqa: E402
 from carshare_agents.training import load_train_config, train  # noqa: E402
 from carshare_agents.vec_env import CarShareVecEnv, SingleCavVecEnv  # noqa: E402
+from conftest import SHORT, python_without  # noqa: E402
 from sb3_contrib import MaskablePPO  # noqa: E402
 from sb3_contrib.common.maskable.utils import get_action_masks, is_masking_supported  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
@@ -30,7 +31,6 @@ from carshare_env.evaluation.runner import run_jobs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "train" / "maskable_ppo_paper.yaml"
-SHORT = {"horizon_s": 200, "traffic": {"warmup_s": 0}}
 STRICT = {**SHORT, "env": {"invalid_action": "raise"}}
 # a tiny run: 1 env copy x 3 CAVs, rollouts of 64 x 3 = 192 steps, evaluation on one short held-out
 # seed
@@ -330,19 +330,11 @@ def test_loaded_policies_never_return_masked_actions(tmp_path):
 
 def test_import_without_torch_registers_the_loader():
     code = (
-        "import sys\n"
-        "class Block:\n"
-        "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name.split('.')[0] in ('torch', 'stable_baselines3', 'sb3_contrib', 'ray'):\n"
-        "            raise ImportError(f'blocked: {name}')\n"
-        "sys.meta_path.insert(0, Block())\n"
         "import carshare_agents\nfrom carshare_env.evaluation.policy import _LOADERS\n"
         "assert [n for n, _, _ in _LOADERS] == ['sb3', 'rllib']\n"
         "assert 'torch' not in sys.modules\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60
-    )
+    proc = python_without(("torch", "stable_baselines3", "sb3_contrib", "ray"), code)
     assert proc.returncode == 0, proc.stderr
 
 

@@ -14,6 +14,7 @@ from carshare_agents.discount import (  # noqa: E402
     StepDurations,
 )
 from carshare_agents.training import load_train_config, train  # noqa: E402
+from conftest import SHORT  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 from sb3_contrib.common.maskable.buffers import MaskableDictRolloutBuffer  # noqa: E402
 
@@ -101,7 +102,7 @@ def test_training_with_gamma_per_s_uses_the_per_second_buffer(tmp_path):
     cfg = load_train_config(
         {
             "scenario": "paper_campus",
-            "env_overrides": {"horizon_s": 200, "traffic": {"warmup_s": 0}},
+            "env_overrides": SHORT,
             "max_cycles": 5,
             "n_envs": 1,
             "total_timesteps": 96,
@@ -176,7 +177,7 @@ def test_independent_models_train_with_gamma_per_s(tmp_path):
     cfg = load_train_config(
         {
             "scenario": "paper_campus",
-            "env_overrides": {"horizon_s": 200, "traffic": {"warmup_s": 0}},
+            "env_overrides": SHORT,
             "max_cycles": 5,
             "n_envs": 1,
             "total_timesteps": 96,

@@ -7,6 +7,7 @@ import pickle
 import networkx as nx
 import numpy as np
 import pytest
+from conftest import random_masked_actions
 
 import carshare_env
 from carshare_env.config import ConfigError, load_config
@@ -423,9 +424,7 @@ def test_snapshot_restores_the_drawn_schedule_into_a_fresh_env():
     obs, _ = env.reset(seed=5)
     rng = np.random.default_rng(0)
     while env.sim.t < 450:
-        obs = env.step(
-            {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
-        )[0]
+        obs = env.step(random_masked_actions(obs, rng))[0]
     snap = pickle.loads(pickle.dumps(env.state_dict()))
     fresh = carshare_env.parallel_env(config=env.config)  # reset to seed 0 at build: other draws
     assert fresh.disruptions() != env.disruptions()
@@ -687,16 +686,12 @@ def test_replay_on_a_graphml_map_is_bit_exact(tmp_path):
     env = carshare_env.parallel_env(config=cfg)
     obs, _ = env.reset(seed=8)
     rng = np.random.default_rng(0)
-
-    def act(o):
-        return {a: int(rng.choice(np.flatnonzero(x["action_mask"]))) for a, x in o.items()}
-
     while env.sim.t < 180:
-        obs = env.step(act(obs))[0]
+        obs = env.step(random_masked_actions(obs, rng))[0]
     snap = pickle.dumps(env.state_dict())
     actions, outs = [], []
     while env.agents:
-        actions.append(act(obs))
+        actions.append(random_masked_actions(obs, rng))
         res = env.step(actions[-1])
         obs = res[0]
         outs.append(pickle.dumps(res))

@@ -14,6 +14,7 @@ from carshare_agents.cli import main as train_main
 from carshare_agents.rllib.checkpoint import accepts as rllib_accepts
 from carshare_agents.rllib.env import RLlibObservationKeys
 from carshare_agents.rllib.training import load_rllib_config
+from conftest import python_without, random_masked_actions
 
 import carshare_env
 from carshare_env.config import ConfigError
@@ -160,8 +161,7 @@ def test_rllib_observation_keys_wrapper_over_an_episode():
     rng = np.random.default_rng(0)
     while env.agents:
         assert all(space.contains(o) for o in obs.values())
-        actions = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
-        obs, _, _, truncs, infos = env.step(actions)
+        obs, _, _, truncs, infos = env.step(random_masked_actions(obs, rng))
     assert all(truncs.values())
     stats = infos["cav_0"]["carshare_episode"]
     assert (
@@ -189,16 +189,7 @@ def test_ray_client_addresses_turn_on_token_auth_when_a_token_exists(tmp_path, m
 
 def test_rllib_pieces_need_no_stable_baselines3():
     # the rllib extra does not install SB3: the RLlib wrapper, config and loader must not import it
-    import subprocess
-    import sys
-
     code = (
-        "import sys\n"
-        "class Block:\n"
-        "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name.split('.')[0] in ('stable_baselines3', 'sb3_contrib'):\n"
-        "            raise ImportError(f'blocked: {name}')\n"
-        "sys.meta_path.insert(0, Block())\n"
         "import carshare_env, carshare_agents\n"
         "from carshare_agents.rllib.env import RLlibObservationKeys\n"
         "from carshare_agents.rllib.training import load_rllib_config\n"
@@ -209,7 +200,5 @@ def test_rllib_pieces_need_no_stable_baselines3():
         "    obs, _, _, _, infos = env.step({a: 0 for a in obs})\n"
         "assert 'carshare_episode' in infos['cav_0']\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60
-    )
+    proc = python_without(("stable_baselines3", "sb3_contrib"), code)
     assert proc.returncode == 0, proc.stderr

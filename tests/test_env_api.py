@@ -13,6 +13,7 @@ import gymnasium
 import numpy as np
 import pettingzoo
 import pytest
+from conftest import make_env, random_masked_actions, shrunk
 from pettingzoo.test import (
     api_test,
     max_cycles_test,
@@ -25,16 +26,6 @@ import carshare_env
 from carshare_env.config import scenario_names
 from carshare_env.envs.single_agent import CarShareSingleAgentEnv
 
-# city_large is a 100x100 grid with 200 CAVs and 10k vehicles (~7 s to build): shrink it.
-# Its incidents, RSUs and hub nodes name nodes that do not exist on a 12x12 grid.
-CITY_SHRINK = {
-    "network": {"grid": {"rows": 12, "cols": 12}},
-    "fleet": {"n_cavs": 6},
-    "traffic": {"n_vehicles": 200, "incidents": []},
-    "sensing": {"rsus": []},
-    "demand": {"pickup_nodes": None, "dropoff_nodes": None},
-}
-
 SCENARIOS = scenario_names()
 CYCLES = 40
 
@@ -43,23 +34,12 @@ def test_shipped_scenarios():
     assert set(SCENARIOS) >= {"paper_campus", "grid_small", "city_large"}
 
 
-def scen_kwargs(name: str, **extra) -> dict:
-    kw = dict(CITY_SHRINK) if name == "city_large" else {}
-    kw.update(extra)
-    return kw
-
-
 def make_par(name: str, max_cycles: int | None = CYCLES, **extra):
-    return carshare_env.parallel_env(name, max_cycles=max_cycles, **scen_kwargs(name, **extra))
+    return make_env(name, max_cycles=max_cycles, **extra)
 
 
 def make_aec(name: str, max_cycles: int | None = CYCLES, **extra):
-    return carshare_env.env(name, max_cycles=max_cycles, **scen_kwargs(name, **extra))
-
-
-def masked_actions(obs: dict, rng: np.random.Generator) -> dict:
-    """A uniformly random legal action per agent."""
-    return {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+    return carshare_env.env(name, max_cycles=max_cycles, **shrunk(name, extra))
 
 
 def canon(x):
@@ -79,7 +59,7 @@ def rollout(env, seed: int, action_seed: int, options=None) -> list:
     obs, infos = env.reset(seed=seed, options=options)
     traj = [(canon(obs), canon(infos))]
     while env.agents:
-        obs, rew, term, trunc, infos = env.step(masked_actions(obs, rng))
+        obs, rew, term, trunc, infos = env.step(random_masked_actions(obs, rng))
         traj.append((canon(obs), canon(rew), canon(term), canon(trunc), canon(infos)))
     return traj
 
@@ -87,38 +67,25 @@ def rollout(env, seed: int, action_seed: int, options=None) -> list:
 # ---------------------------------------------------------------------------- PettingZoo checkers
 
 
-@pytest.fixture(autouse=False)
-def quiet_options_warning():
-    # parallel_api_test / api_test call reset(options={"options": 1}); the env warns that it has
-    # no options (documented behaviour), which is not a failure here.
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r"reset\(options=\.\.\.\) has no options")
-        warnings.filterwarnings("ignore", message="Observation is not a NumPy array")
-        warnings.filterwarnings(
-            "ignore", message="Observation space for each agent probably should be"
-        )
-        yield
-
-
-@pytest.mark.usefixtures("quiet_options_warning")
+@pytest.mark.usefixtures("quiet_checker_warnings")
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_parallel_api(name):
     parallel_api_test(make_par(name), num_cycles=CYCLES)
 
 
-@pytest.mark.usefixtures("quiet_options_warning")
+@pytest.mark.usefixtures("quiet_checker_warnings")
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_aec_api(name):
     api_test(make_aec(name), num_cycles=CYCLES)
 
 
-@pytest.mark.usefixtures("quiet_options_warning")
+@pytest.mark.usefixtures("quiet_checker_warnings")
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_aec_seed(name):
     seed_test(lambda: make_aec(name), num_cycles=CYCLES)
 
 
-@pytest.mark.usefixtures("quiet_options_warning")
+@pytest.mark.usefixtures("quiet_checker_warnings")
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_parallel_seed(name):
     # upstream stops after one step (it calls any() on a dict): our own determinism test below
@@ -126,10 +93,10 @@ def test_parallel_seed(name):
     parallel_seed_test(lambda: make_par(name), num_cycles=CYCLES)
 
 
-@pytest.mark.usefixtures("quiet_options_warning")
+@pytest.mark.usefixtures("quiet_checker_warnings")
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_max_cycles(name):
-    kw = scen_kwargs(name)
+    kw = shrunk(name)
     mod = types.SimpleNamespace(
         parallel_env=functools.partial(carshare_env.parallel_env, name, **kw),
         env=functools.partial(carshare_env.env, name, **kw),
@@ -163,7 +130,7 @@ def test_every_obs_and_state_in_space(name):
         assert state.shape == env.state_space.shape and state.dtype == env.state_space.dtype
         if not env.agents:
             break
-        obs, rew, term, trunc, infos = env.step(masked_actions(obs, rng))
+        obs, rew, term, trunc, infos = env.step(random_masked_actions(obs, rng))
         steps += 1
         if env.agents:
             assert set(obs) == set(env.agents)

@@ -10,6 +10,7 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import random_masked_actions
 
 import carshare_env
 from carshare_env.config import ConfigError, deep_merge
@@ -46,10 +47,6 @@ def make(scenario="grid_small", max_cycles=60, **overrides):
     return carshare_env.parallel_env(scenario, max_cycles=max_cycles, **overrides)
 
 
-def random_legal(obs, rng):
-    return {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
-
-
 def deciding_agents(obs) -> list[str]:
     return sorted(a for a, o in obs.items() if o["action_mask"][1:].any())
 
@@ -63,7 +60,7 @@ def run_to_decision(env, obs, rng, max_steps=200):
     for _ in range(max_steps):
         if deciding_agents(obs):
             return obs
-        obs, *_ = env.step(random_legal(obs, rng))
+        obs, *_ = env.step(random_masked_actions(obs, rng))
     raise AssertionError("no decision reached")
 
 
@@ -93,7 +90,7 @@ def test_step_lands_on_a_decision_or_max_step(max_step_s):
     obs, _ = env.reset(seed=1)
     kinds = {"decision": 0, "max_step": 0, "end": 0}
     while env.agents:
-        obs, _, _, trunc, infos = env.step(random_legal(obs, rng))
+        obs, _, _, trunc, infos = env.step(random_masked_actions(obs, rng))
         deciding = deciding_agents(obs)
         pending = env.sim.pending_decisions().tolist()
         # the mask and the simulator agree on who decides, always
@@ -120,7 +117,7 @@ def test_no_tick_is_skipped_before_a_decision():
     rng = np.random.default_rng(3)
     obs, _ = env.reset(seed=2)
     while env.agents:
-        actions = random_legal(obs, rng)
+        actions = random_masked_actions(obs, rng)
         shadow = copy.deepcopy(env)
         obs, _, _, trunc, infos = env.step(actions)
         dt = infos["cav_0"]["dt_s"]
@@ -163,7 +160,7 @@ def test_non_deciding_cavs_get_noop_mask_and_zero_slots():
                 assert not block.any(), (a, block)
         if not env.agents:
             break
-        obs, *_ = env.step(random_legal(obs, rng))
+        obs, *_ = env.step(random_masked_actions(obs, rng))
     assert seen_deciding and seen_non_deciding
 
 
@@ -259,7 +256,7 @@ def test_autopilot_slot_has_the_lowest_observed_cost():
             cost = np.where(block[:, 0] > 0, block[:, col[phase]], np.inf)
             assert cost[slot] <= cost.min() + 1e-6, (phase, cost, slot)
             checked[phase] += 1
-        obs, _, _, _, infos = env.step(random_legal(obs, rng))
+        obs, _, _, _, infos = env.step(random_masked_actions(obs, rng))
     assert all(checked.values()), checked
 
 
@@ -283,7 +280,7 @@ def test_exit_slots_are_legal_and_ordered_by_bearing():
             bearing = np.degrees(np.arctan2(d[:, 0], d[:, 1])) % 360.0
             assert (np.diff(bearing) > 0).all(), bearing
             checked += 1
-        obs, *_ = env.step(random_legal(obs, rng))
+        obs, *_ = env.step(random_masked_actions(obs, rng))
     assert checked > 5
 
 
@@ -301,7 +298,7 @@ def test_reward_components_sum_to_reward():
     tasks = {a: 0 for a in env.agents}
     nonzero = {k: 0 for k in COMPONENTS}
     while env.agents:
-        obs, rew, _, _, infos = env.step(random_legal(obs, rng))
+        obs, rew, _, _, infos = env.step(random_masked_actions(obs, rng))
         for a, r in rew.items():
             comps = infos[a]["reward_components"]
             assert tuple(comps) == COMPONENTS
@@ -339,7 +336,7 @@ def test_dt_sums_to_the_horizon(scenario, horizon):
     assert all(i["dt_s"] == 0.0 and i["sim_time_s"] == 0.0 for i in infos.values())
     total, steps = 0.0, 0
     while env.agents:
-        obs, _, term, trunc, infos = env.step(random_legal(obs, rng))
+        obs, _, term, trunc, infos = env.step(random_masked_actions(obs, rng))
         steps += 1
         total += infos["cav_0"]["dt_s"]
         assert infos["cav_0"]["sim_time_s"] == pytest.approx(total)
@@ -400,7 +397,7 @@ def test_masks_int8_in_obs_and_infos():
             assert m_obs is not m_info  # independent copies
         if not env.agents:
             break
-        obs, _, _, _, infos = env.step(random_legal(obs, rng))
+        obs, _, _, _, infos = env.step(random_masked_actions(obs, rng))
     # the mask samples with gymnasium's Discrete.sample(mask) (which wants int8)
     env.reset(seed=0)
     a = env.possible_agents[0]
@@ -434,7 +431,7 @@ def _dropoff_decisions(env, seed=0) -> tuple[int, int]:
                 loaded_decisions += int(obs[a]["action_mask"][1:].any())
         if not env.agents:
             break
-        obs, _, _, _, infos = env.step(random_legal(obs, rng))
+        obs, _, _, _, infos = env.step(random_masked_actions(obs, rng))
     return loaded, loaded_decisions
 
 
@@ -462,7 +459,7 @@ def _decision_state(seed=0, **overrides):
         for a in env.agents:
             if obs[a]["action_mask"][1:].any() and not obs[a]["action_mask"][1:].all() and idle:
                 return env, obs, a
-        obs, *_ = env.step(random_legal(obs, rng))
+        obs, *_ = env.step(random_masked_actions(obs, rng))
     raise AssertionError("no decision with a masked slot")
 
 
@@ -674,7 +671,7 @@ def test_pickup_and_delivery_rewards_match_the_task_log():
     pickups = np.zeros(len(env.possible_agents))
     deliveries = np.zeros(len(env.possible_agents))
     while env.agents:
-        obs, _, _, _, infos = env.step(random_legal(obs, rng))
+        obs, _, _, _, infos = env.step(random_masked_actions(obs, rng))
         for a, i in infos.items():
             k = env.possible_agents.index(a)
             pickups[k] += i["reward_components"]["pickup"] / w.pickup

@@ -7,6 +7,7 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import checker_warnings_ignored, make_env, random_masked_actions
 from pettingzoo.test import parallel_api_test
 
 import carshare_env
@@ -15,22 +16,10 @@ from carshare_env.envs.observations import CONTEXT_FEATURES, EDGE_FEATURES, NODE
 from carshare_env.envs.single_agent import CarShareSingleAgentEnv
 
 GRAPH = {"observation": {"mode": "graph"}}
-CITY_SHRINK = {  # as in test_env_api
-    "network": {"grid": {"rows": 12, "cols": 12}},
-    "fleet": {"n_cavs": 6},
-    "traffic": {"n_vehicles": 200, "incidents": []},
-    "sensing": {"rsus": []},
-    "demand": {"pickup_nodes": None, "dropoff_nodes": None},
-}
 
 
 def make(name: str, max_cycles: int | None = None, **extra):
-    kw = deep_merge(CITY_SHRINK if name == "city_large" else {}, deep_merge(GRAPH, extra))
-    return carshare_env.parallel_env(name, max_cycles=max_cycles, **kw)
-
-
-def masked(obs, rng):
-    return {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+    return make_env(name, max_cycles=max_cycles, **deep_merge(GRAPH, extra))
 
 
 def test_config_default_is_vector_and_unknown_keys_are_rejected():
@@ -74,7 +63,7 @@ def test_features_on_a_known_state():
     obs, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
     for _ in range(12):
-        obs = env.step(masked(obs, rng))[0]
+        obs = env.step(random_masked_actions(obs, rng))[0]
     sim, net, twin = env.sim, env.sim.net, env.sim.twin
     scale = env.config.env.time_scale_s
     o = obs["cav_1"]
@@ -105,7 +94,7 @@ def test_features_on_a_known_state():
     rng = np.random.default_rng(0)
     vobs = vec.reset(seed=0)[0]
     for _ in range(12):
-        vobs = vec.step(masked(vobs, rng))[0]
+        vobs = vec.step(random_masked_actions(vobs, rng))[0]
     v = vobs["cav_1"]["observation"]
     np.testing.assert_array_equal(o["context"], np.concatenate([v[:6], v[-4:]]))
 
@@ -135,18 +124,13 @@ def test_whole_episode_in_space_and_slots_match_the_mask(name):
                 )  # exits of the current node
         if not env.agents:
             break
-        obs = env.step(masked(obs, rng))[0]
+        obs = env.step(random_masked_actions(obs, rng))[0]
     assert decisions > 0
 
 
 @pytest.mark.parametrize("name", scenario_names())
 def test_parallel_api_graph(name):
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r"reset\(options=\.\.\.\) has no options")
-        warnings.filterwarnings("ignore", message="Observation is not a NumPy array")
-        warnings.filterwarnings(
-            "ignore", message="Observation space for each agent probably should be"
-        )
+    with checker_warnings_ignored():
         parallel_api_test(make(name, max_cycles=30), num_cycles=30)
 
 
@@ -217,7 +201,8 @@ def test_graph_mode_does_not_change_the_episode_and_the_evaluator_runs_it(tmp_pa
         rng = np.random.default_rng(2)
         out = []
         while env.agents:
-            obs, rew, _, _, infos = env.step(masked(obs, rng))  # masks are the same in both modes
+            # masks are the same in both modes
+            obs, rew, _, _, infos = env.step(random_masked_actions(obs, rng))
             out.append(
                 (
                     rew,

@@ -8,6 +8,7 @@ import gymnasium
 import numpy as np
 import pettingzoo
 import pytest
+from conftest import SHORT
 from pettingzoo.test import parallel_api_test
 
 import carshare_env
@@ -18,7 +19,6 @@ from carshare_env.envs.rewards import COMPONENTS
 from carshare_env.evaluation.runner import run_episode
 
 PLACEMENTS = ("both", "obs", "info")
-SHORT = {"horizon_s": 200, "traffic": {"warmup_s": 0}}
 
 
 def make(infos="flat", mask="obs", scenario="grid_small", **overrides):

@@ -4,7 +4,6 @@ density from detected positions, vehicles on the graph, incidents, determinism, 
 from __future__ import annotations
 
 import sys
-import warnings
 
 import numpy as np
 import pytest
@@ -12,6 +11,7 @@ import pytest
 pytest.importorskip("highway_env")
 
 import carshare_baselines  # noqa: E402,F401  fills the policy registry
+from conftest import random_masked_actions  # noqa: E402
 from pettingzoo.test import api_test, parallel_api_test  # noqa: E402
 
 import carshare_env  # noqa: E402
@@ -65,17 +65,6 @@ def test_missing_highway_env_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "carshare_env.core.micro_road", None)
     with pytest.raises(ConfigError, match=r"needs highway-env .*carshare-env\[micro\]"):
         Simulator(load_config("grid_small", SMALL))
-
-
-@pytest.fixture
-def quiet_checker_warnings():
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r"reset\(options=\.\.\.\) has no options")
-        warnings.filterwarnings("ignore", message="Observation is not a NumPy array")
-        warnings.filterwarnings(
-            "ignore", message="Observation space for each agent probably should be"
-        )
-        yield
 
 
 @pytest.mark.usefixtures("quiet_checker_warnings")
@@ -215,8 +204,7 @@ def rollout(seed: int, action_seed: int) -> list:
     while env.agents:
         for a, o in obs.items():
             assert o in env.observation_space(a)
-        actions = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
-        obs, rew, term, trunc, infos = env.step(actions)
+        obs, rew, term, trunc, infos = env.step(random_masked_actions(obs, rng))
         out.append(({a: o["observation"].tolist() for a, o in obs.items()}, rew, infos))
     veh = env.sim.traffic.veh
     out.append((veh.edge.tolist(), veh.pos_m.tolist()))

@@ -7,21 +7,13 @@ import pickle
 
 import numpy as np
 import pytest
+from conftest import random_masked_actions, shrunk
 
 import carshare_env
 from carshare_env.config import scenario_names
 from carshare_env.core.simulator import Simulator
 from carshare_env.envs.single_agent import CarShareSingleAgentEnv
 
-# city_large shrunk as in test_env_api (a 100x100 grid with 200 CAVs takes seconds to build);
-# its incidents, RSUs and hub nodes name nodes that do not exist on a 12x12 grid
-CITY_SHRINK = {
-    "network": {"grid": {"rows": 12, "cols": 12}},
-    "fleet": {"n_cavs": 6},
-    "traffic": {"n_vehicles": 200, "incidents": []},
-    "sensing": {"rsus": []},
-    "demand": {"pickup_nodes": None, "dropoff_nodes": None},
-}
 # shrunk horizons; paper_campus and campus_on_demand keep the incident (5-9 min) inside the
 # replayed part, so the snapshot holds a standing queue
 HORIZON = {
@@ -65,7 +57,7 @@ CASES = [(name, {}) for name in scenario_names()] + [
 
 
 def make(name: str, **extra) -> carshare_env.envs.CarShareParallelEnv:
-    kw = carshare_env.config.deep_merge(CITY_SHRINK if name == "city_large" else {}, extra)
+    kw = shrunk(name, extra)  # city_large shrunk
     kw.setdefault("horizon_s", HORIZON.get(name, 300))
     return carshare_env.parallel_env(name, **kw)
 
@@ -99,7 +91,7 @@ def record(env, obs, rng, steps: int | None = None) -> tuple[list[dict], list]:
     """Random masked actions until the episode ends (or ``steps``); the actions and every output."""
     actions, outs = [], []
     while env.agents and (steps is None or len(actions) < steps):
-        act = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+        act = random_masked_actions(obs, rng)
         actions.append(act)
         res = env.step(act)
         obs = res[0]
@@ -124,7 +116,7 @@ def test_restored_env_replays_exactly(name, extra):
     obs, _ = env.reset(seed=5)
     # warm up to past half the horizon (in the incident on the campus), then snapshot
     while env.sim.t < 0.55 * env.config.horizon_s:
-        act = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+        act = random_masked_actions(obs, rng)
         obs = env.step(act)[0]
     snap = env.state_dict()
     obs_at_snap = canon(obs)

@@ -13,6 +13,7 @@ import gymnasium  # noqa: E402
 import torch  # noqa: E402
 from carshare_agents.rllib.env import RLlibObservationKeys, env_config_mapping, make_env, register  # noqa: E402
 from carshare_agents.rllib.module import MaskedPPOTorchRLModule  # noqa: E402
+from conftest import shrunk  # noqa: E402
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec  # noqa: E402
 from ray.rllib.env.multi_agent_env import MultiAgentEnv  # noqa: E402
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv  # noqa: E402
@@ -21,20 +22,9 @@ from ray.rllib.utils.pre_checks.env import check_multiagent_environments  # noqa
 import carshare_env  # noqa: E402
 from carshare_env.config import load_config, scenario_names  # noqa: E402
 
-# city_large (100x100 grid, 200 CAVs) takes ~7 s to build: shrunk as in tests/test_env_api.py
-CITY_SHRINK = {
-    "network": {"grid": {"rows": 12, "cols": 12}},
-    "fleet": {"n_cavs": 6},
-    "traffic": {"n_vehicles": 200, "incidents": []},
-    "sensing": {"rsus": []},
-    "demand": {"pickup_nodes": None, "dropoff_nodes": None},
-}
-
 
 def _config(name: str, **extra):
-    overrides = dict(CITY_SHRINK) if name == "city_large" else {}
-    overrides.update(extra)
-    return load_config(name, overrides or None)
+    return load_config(name, shrunk(name, extra) or None)  # city_large shrunk
 
 
 @pytest.mark.parametrize("name", scenario_names())
