@@ -8,6 +8,7 @@ between its ``benchmarks:start`` / ``benchmarks:end`` markers, refreshed by a fu
 Each figure is the median of several repeats; each ratio comes from paired runs in this
 process (the soak runs in a second process, on the other core, while the rest runs).
 Timings vary with the machine's load: these are measurements, never test assertions.
+To compare two versions of the code on these workloads, interleaved, see ``ab.py``.
 """
 
 from __future__ import annotations
