@@ -1,4 +1,5 @@
-"""Discounting per simulated second (hyperparameters.gamma_per_s): the buffer's GAE, and SB3 using it."""
+"""Discounting per simulated second (hyperparameters.gamma_per_s): the buffer's GAE, and SB3
+using it."""
 
 from types import SimpleNamespace
 
@@ -13,6 +14,7 @@ from carshare_agents.discount import (  # noqa: E402
     StepDurations,
 )
 from carshare_agents.training import load_train_config, train  # noqa: E402
+from conftest import SHORT  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 from sb3_contrib.common.maskable.buffers import MaskableDictRolloutBuffer  # noqa: E402
 
@@ -24,7 +26,8 @@ GAMMA, LAM = 0.9, 0.8
 
 
 def _fill(buf, rewards, values, starts, durations=None, handed=None):
-    """Add T steps of 1 env; ``handed`` = the reward SB3 passes (with its bootstrap), else the raw one."""
+    """Add T steps of 1 env; ``handed`` = the reward SB3 passes (with its bootstrap), else the
+    raw one."""
     for t in range(len(rewards)):
         if durations is not None:
             buf.durations = SimpleNamespace(
@@ -99,7 +102,7 @@ def test_training_with_gamma_per_s_uses_the_per_second_buffer(tmp_path):
     cfg = load_train_config(
         {
             "scenario": "paper_campus",
-            "env_overrides": {"horizon_s": 200, "traffic": {"warmup_s": 0}},
+            "env_overrides": SHORT,
             "max_cycles": 5,
             "n_envs": 1,
             "total_timesteps": 96,
@@ -174,7 +177,7 @@ def test_independent_models_train_with_gamma_per_s(tmp_path):
     cfg = load_train_config(
         {
             "scenario": "paper_campus",
-            "env_overrides": {"horizon_s": 200, "traffic": {"warmup_s": 0}},
+            "env_overrides": SHORT,
             "max_cycles": 5,
             "n_envs": 1,
             "total_timesteps": 96,
