@@ -1,13 +1,14 @@
 """The training command line (``train.py`` and the ``carshare-train`` script).
 
     python train.py --config configs/train/maskable_ppo_paper.yaml --out runs/mppo
-    python train.py --config configs/train/maskable_ppo_paper.yaml --total-timesteps 20000 --seed 1 \
-        --set hyperparameters.learning_rate=1e-4 --set env_overrides.routing.beta=0.02
+    python train.py --config configs/train/maskable_ppo_paper.yaml --total-timesteps 20000 \
+        --seed 1 --set hyperparameters.learning_rate=1e-4 --set env_overrides.routing.beta=0.02
     python train.py --resume runs/mppo                      # after Ctrl-C / SIGTERM / a crash
     python train.py --resume runs/mppo --total-timesteps 300000   # extend a finished run
-    python train.py --engine rllib --config configs/train/rllib_ppo_paper.yaml --out runs/rllib_ppo \
-        [--address HOST:PORT | ray://HOST:PORT] [--num-env-runners N]   # RLlib PPO, local Ray or a cluster
-    python train.py --resume runs/rllib_ppo [--address ...]          # the engine comes from the run folder
+    # RLlib PPO, on a local Ray or a cluster:
+    python train.py --engine rllib --config configs/train/rllib_ppo_paper.yaml \
+        --out runs/rllib_ppo [--address HOST:PORT | ray://HOST:PORT] [--num-env-runners N]
+    python train.py --resume runs/rllib_ppo [--address ...]   # the engine comes from the run folder
 
 The engine is ``--engine``, else the config's ``engine`` key (``engine: rllib`` in RLlib
 configs), else SB3; on ``--resume`` it is the run folder's.
@@ -64,13 +65,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a training config field, e.g. hyperparameters.n_steps=128 or env_overrides.horizon_s=600",
+        help="override a training config field, e.g. hyperparameters.n_steps=128 or"
+        " env_overrides.horizon_s=600",
     )
     ap.add_argument(
         "--address",
         default=None,
         metavar="ADDR",
-        help="rllib: a running Ray cluster (HOST:PORT or ray://HOST:PORT); default: a local Ray on this machine's cores",
+        help="rllib: a running Ray cluster (HOST:PORT or ray://HOST:PORT); default: a local Ray on"
+        " this machine's cores",
     )
     ap.add_argument(
         "--num-env-runners",
@@ -83,7 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _engine(args) -> str:
-    from carshare_agents.training import TrainingError, read_yaml
+    from carshare_agents.config import read_yaml
+    from carshare_agents.run_loop import TrainingError
 
     if args.resume:
         cfg_path = Path(args.resume) / "config.yaml"
@@ -120,7 +124,7 @@ def _engine(args) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     full_argv = ["carshare-train", *(argv if argv is not None else sys.argv[1:])]
-    from carshare_agents.training import TrainingError
+    from carshare_agents.run_loop import TrainingError
 
     try:
         engine = _engine(args)
@@ -137,7 +141,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from carshare_agents.training import load_train_config, resume, train
     except ImportError as exc:  # the train extra is missing
         print(
-            f"carshare-train: error: training needs the train extra (pip install -e '.[train]'): {exc}",
+            "carshare-train: error: training needs the train extra (pip install -e '.[train]'):"
+            f" {exc}",
             file=sys.stderr,
         )
         return 2
@@ -169,7 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main_rllib(args, full_argv: list[str]) -> int:
     from carshare_agents.rllib.training import load_rllib_config, resume, train
-    from carshare_agents.training import TrainingError
+    from carshare_agents.run_loop import TrainingError
 
     from carshare_env.evaluation.ray_engine import RayUnavailableError
 
@@ -202,7 +207,7 @@ def _main_rllib(args, full_argv: list[str]) -> int:
 
 def _check_resume_args(args) -> None:
     """--resume continues a run as it is: no new config, seed or folder (both engines)."""
-    from carshare_agents.training import TrainingError
+    from carshare_agents.run_loop import TrainingError
 
     if args.config:
         raise TrainingError(
@@ -217,7 +222,7 @@ def _check_resume_args(args) -> None:
 
 def _fresh_run_overrides(args, overrides: dict) -> dict:
     """A new run needs --config; --total-timesteps and --seed become config overrides."""
-    from carshare_agents.training import TrainingError
+    from carshare_agents.run_loop import TrainingError
 
     if not args.config:
         raise TrainingError("give --config CONFIG.yaml (or --resume RUN)")

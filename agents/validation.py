@@ -2,7 +2,7 @@
 
 **Primary metric.** ``primary_metric`` in a training config names the one metric that
 selects checkpoints (``best_model``), declared before the run starts: ``total_tasks``,
-``PHASE.peak_mean_aoi_s`` and the other keys of :data:`carshare_agents.training.TOP_METRIC_KEYS`
+``PHASE.peak_mean_aoi_s`` and the other keys of :data:`carshare_agents.config.TOP_METRIC_KEYS`
 / ``PHASE_METRIC_KEYS``, or ``service.KEY`` on demand. It sets ``evaluation.metric``, and
 ``evaluation.mode`` follows the metric's direction in the evaluator's statistics (lower AoI
 is better, more deliveries are better). On a benchmark task it is required.
@@ -41,13 +41,15 @@ from carshare_env.evaluation.stats import DIRECTIONS
 
 
 def metric_direction(metric: str) -> str:
-    """``higher``, ``lower`` or ``none`` for a training metric name (``PHASE.KEY``, ``service.KEY`` or a total)."""
+    """``higher``, ``lower`` or ``none`` for a training metric name (``PHASE.KEY``, ``service.KEY``
+    or a total)."""
     return DIRECTIONS.get(metric.rpartition(".")[2], "none")
 
 
 def resolve(cfg, env_cfg: CarShareConfig):
     """The training config with ``primary_metric`` applied and, on a task, the validation seeds
-    resolved (``ConfigError`` for a missing primary metric on a task or seeds outside validation)."""
+    resolved (``ConfigError`` for a missing primary metric on a task or seeds outside
+    validation)."""
     ev = cfg.evaluation
     update: dict[str, Any] = {}
     if cfg.primary_metric is not None:
@@ -60,7 +62,8 @@ def resolve(cfg, env_cfg: CarShareConfig):
         mode = "max" if direction == "higher" else "min"
         if "metric" in ev.model_fields_set and ev.metric != cfg.primary_metric:
             raise ConfigError(
-                f"invalid training config: evaluation.metric '{ev.metric}' differs from primary_metric"
+                f"invalid training config: evaluation.metric '{ev.metric}' differs from"
+                " primary_metric"
                 f" '{cfg.primary_metric}'; give only primary_metric"
             )
         if "mode" in ev.model_fields_set and ev.mode != mode:
@@ -91,8 +94,10 @@ def resolve(cfg, env_cfg: CarShareConfig):
     if task is not None:
         if cfg.primary_metric is None:
             raise ConfigError(
-                f"invalid training config: scenario '{cfg.scenario}' is the benchmark task {task.id};"
-                " declare primary_metric (e.g. total_tasks or congestion.peak_mean_aoi_s) before training"
+                f"invalid training config: scenario '{cfg.scenario}' is the benchmark task"
+                f" {task.id};"
+                " declare primary_metric (e.g. total_tasks or congestion.peak_mean_aoi_s) before"
+                " training"
             )
         val = task.seeds.validation
         if "seeds" in ev.model_fields_set:
@@ -101,7 +106,8 @@ def resolve(cfg, env_cfg: CarShareConfig):
                 names = sorted({range_of(env_cfg, s) or "no range" for s in outside})
                 raise ConfigError(
                     f"invalid training config: evaluation.seeds {outside[:5]} lie outside"
-                    f" task.seeds.validation [{val.start}, {val.stop}) ({', '.join(names)}); on a task"
+                    f" task.seeds.validation [{val.start}, {val.stop}) ({', '.join(names)}); on a"
+                    " task"
                     " checkpoints are selected on validation seeds only"
                 )
         else:
@@ -113,7 +119,8 @@ def resolve(cfg, env_cfg: CarShareConfig):
 
 
 def paired_entry(paired: Mapping[str, Any] | None, label: str, metric: str) -> dict | None:
-    """The paired difference of ``metric`` for policy ``label`` in a ``metrics.json`` ``paired`` block."""
+    """The paired difference of ``metric`` for policy ``label`` in a ``metrics.json`` ``paired``
+    block."""
     if not paired:
         return None
     node: Any = (paired.get("policies") or {}).get(label)

@@ -7,9 +7,9 @@
 
 Modules: :mod:`~carshare_agents.rllib.env` (the observation-key wrapper and the env creator
 for ``ParallelPettingZooEnv``), :mod:`~carshare_agents.rllib.module` (the masked PPO
-RLModule), :mod:`~carshare_agents.rllib.training` (typed config, training loop, run
-folder), :mod:`~carshare_agents.rllib.checkpoint` (the evaluator's loader). Importing this
-package imports neither ray nor torch.
+RLModule), :mod:`~carshare_agents.rllib.training` (typed config, the RLlib engine of the
+shared :mod:`~carshare_agents.run_loop`), :mod:`~carshare_agents.rllib.checkpoint` (the
+evaluator's loader). Importing this package imports neither ray nor torch.
 """
 
 __all__: list[str] = []

@@ -27,7 +27,10 @@ configured otherwise.
 ``checkpoints/step_<N>/`` (``Algorithm.save_to_path``, written in a temporary folder and
 renamed; with ``carshare_state.json``: the step counter), ``evaluations.jsonl``,
 ``best_model/``, ``final_model/`` (algorithm checkpoints too), ``summary.json``. The
-evaluator loads any of these folders, or the run folder itself.
+evaluator loads any of these folders, or the run folder itself. The loop that writes them
+(periodic checkpoints, evaluation and progress lines after each ``Algorithm.train()``
+iteration, signals, crash-save) is the one every engine shares
+(:class:`carshare_agents.run_loop.RunLoop`).
 
 **Interruptions and resume.** The first SIGINT / SIGTERM asks training to stop after the
 current iteration, a second one raises ``KeyboardInterrupt``; either way the last
@@ -43,33 +46,33 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
-import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from carshare_agents.rllib.checkpoint import STATE_FILE, latest_checkpoint
-from carshare_agents.training import (
+from carshare_agents.config import (
     EvaluationSettings,
-    ResumableCSV,
-    TrainingError,
-    TrainResult,
-    _atomic_write_text,
-    _check_metric,
-    _finite,
-    _Run,
-    _SignalsIgnored,
-    _StopRequest,
-    _Strict,
-    _swap_dir,
-    _write_run_files,
+    StrictModel,
+    check_metric,
     env_config,
     read_run_config,
+)
+from carshare_agents.rllib.checkpoint import STATE_FILE, latest_checkpoint
+from carshare_agents.run_loop import (
+    ResumableCSV,
+    RunLoop,
+    TrainingError,
+    TrainResult,
+    check_resume,
+    checkpoint_dir,
+    complete_result,
+    finite,
+    new_run_folder,
     resume_seed,
+    swap_dir,
+    write_run_files,
 )
 from pydantic import Field, model_validator
 
@@ -82,8 +85,9 @@ SHARED_MODULE = "shared"
 # ====================================================================== config
 
 
-class PPOHyperparameters(_Strict):
-    """RLlib's PPO settings we allow (``PPOConfig.training`` and the default model's ``model_config``)."""
+class PPOHyperparameters(StrictModel):
+    """RLlib's PPO settings we allow (``PPOConfig.training`` and the default model's
+    ``model_config``)."""
 
     lr: float = Field(3e-4, gt=0.0, le=1.0, description="Adam step size")
     train_batch_size: int = Field(
@@ -146,7 +150,7 @@ class PPOHyperparameters(_Strict):
         }
 
 
-class RLlibTrainConfig(_Strict):
+class RLlibTrainConfig(StrictModel):
     engine: Literal["rllib"] = Field(
         "rllib", description="the training engine (this config: RLlib)"
     )
@@ -178,12 +182,14 @@ class RLlibTrainConfig(_Strict):
     )
     policy_sharing: Literal["shared", "independent"] = Field(
         "shared",
-        description="shared: one module for all CAVs; independent: one module (own weights) per CAV",
+        description="shared: one module for all CAVs; independent: one module (own weights) per"
+        " CAV",
     )
     hyperparameters: PPOHyperparameters = PPOHyperparameters()
     primary_metric: str | None = Field(
         None,
-        description="the metric that selects checkpoints, declared before the run (sets evaluation.metric and"
+        description="the metric that selects checkpoints, declared before the run (sets"
+        " evaluation.metric and"
         " its mode); required on a benchmark task",
     )
     evaluation: EvaluationSettings = EvaluationSettings()
@@ -214,7 +220,8 @@ def load_rllib_config(
     source: str | os.PathLike | Mapping[str, Any] | RLlibTrainConfig,
     overrides: Mapping[str, Any] | None = None,
 ) -> RLlibTrainConfig:
-    """A validated :class:`RLlibTrainConfig` from a YAML path or a mapping, with ``overrides`` deep-merged.
+    """A validated :class:`RLlibTrainConfig` from a YAML path or a mapping, with ``overrides``
+    deep-merged.
 
     Also validates the env config (``scenario`` + ``env_overrides``) and the evaluation metric.
     """
@@ -223,7 +230,7 @@ def load_rllib_config(
     cfg = read_run_config(RLlibTrainConfig, source, overrides, "RLlib training config")
     env_cfg = env_config(cfg)
     cfg = resolve(cfg, env_cfg)  # a task: validation seeds, the declared primary metric
-    _check_metric(cfg, env_cfg)
+    check_metric(cfg, env_cfg)
     return cfg
 
 
@@ -242,12 +249,14 @@ def map_to_shared(agent_id, episode=None, **kwargs) -> str:
 
 
 def map_to_own(agent_id, episode=None, **kwargs) -> str:
-    """``policy_mapping_fn`` of ``policy_sharing: independent`` (module ``cav_i`` for agent ``cav_i``)."""
+    """``policy_mapping_fn`` of ``policy_sharing: independent`` (module ``cav_i`` for agent
+    ``cav_i``)."""
     return str(agent_id)
 
 
 def on_episode_end(*, episode, metrics_logger=None, **kwargs) -> None:
-    """RLlib callback: the episode statistics the env wrapper put in the last infos -> the env runner's metrics."""
+    """RLlib callback: the episode statistics the env wrapper put in the last infos -> the env
+    runner's metrics."""
     if metrics_logger is None:
         return
     for info in episode.get_infos(-1).values():
@@ -418,22 +427,9 @@ def record_result(
 # ====================================================================== run
 
 
-class _RLlibRun(_Run):
-    """Evaluation bookkeeping of an RLlib run (candidates are algorithm checkpoints)."""
-
-    def __init__(self, cfg, env_cfg, run_dir, steps) -> None:
-        super().__init__(cfg, env_cfg, run_dir)
-        self.steps = steps
-
-    def save_candidate(self, algo) -> tuple[Path, int]:
-        step = int(self.steps())
-        return save_checkpoint(
-            algo, self.run_dir / "eval" / "candidate", {"num_timesteps": step}
-        ), step
-
-
 def save_checkpoint(algo, folder: Path, state: Mapping[str, Any]) -> Path:
-    """``algo.save_to_path`` into a temporary folder, plus ``carshare_state.json``, then renamed to ``folder``."""
+    """``algo.save_to_path`` into a temporary folder, plus ``carshare_state.json``, then
+    renamed to ``folder``."""
     folder = Path(folder).resolve()
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = folder.with_name(f".{folder.name}.{os.getpid()}.tmp")
@@ -443,12 +439,8 @@ def save_checkpoint(algo, folder: Path, state: Mapping[str, Any]) -> Path:
         shutil.rmtree(tmp)
     algo.save_to_path(str(tmp))
     (tmp / STATE_FILE).write_text(json.dumps(dict(state), indent=2) + "\n")
-    _swap_dir(tmp, folder)
+    swap_dir(tmp, folder)
     return folder
-
-
-def checkpoint_dir(run_dir: Path, step: int) -> Path:
-    return Path(run_dir) / "checkpoints" / f"step_{int(step):09d}"
 
 
 def read_state(ckpt: Path) -> dict[str, Any]:
@@ -463,32 +455,6 @@ def read_state(ckpt: Path) -> dict[str, Any]:
         raise TrainingError(f"cannot resume: '{path}' is unreadable: {exc}") from None
 
 
-@dataclass
-class _Shares:
-    t0: float
-    sample_s: float = 0.0
-    learn_s: float = 0.0
-    eval_s: float = 0.0
-
-    def add(self, result: Mapping[str, Any], iteration_s: float) -> None:
-        """One iteration's wall time, split between sampling and learning by RLlib's timers."""
-        timers = result.get("timers") or {}
-        sample = float(timers.get("env_runner_sampling_timer", 0.0) or 0.0)
-        learn = float(timers.get("learner_update_timer", 0.0) or 0.0)
-        if sample + learn > 0:
-            self.sample_s += iteration_s * sample / (sample + learn)
-            self.learn_s += iteration_s * learn / (sample + learn)
-
-    def fractions(self, steps: int) -> dict[str, float]:
-        wall = max(time.perf_counter() - self.t0, 1e-9)
-        return {
-            "steps_per_s": steps / wall,
-            "sample_fraction": self.sample_s / wall,
-            "train_fraction": self.learn_s / wall,
-            "eval_fraction": self.eval_s / wall,
-        }
-
-
 def train(
     cfg: RLlibTrainConfig,
     out: str | os.PathLike,
@@ -496,12 +462,7 @@ def train(
     address: str | None = None,
 ) -> TrainResult:
     """Train from scratch into the new run folder ``out``."""
-    run_dir = Path(out)
-    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
-        raise TrainingError(
-            f"run folder '{run_dir}' already exists; continue it with --resume {run_dir},"
-            " or choose another --out"
-        )
+    run_dir = new_run_folder(out)
     env_cfg = env_config(cfg)
     return _run(cfg, env_cfg, run_dir, argv, address=address, resume_from=None)
 
@@ -514,19 +475,8 @@ def resume(
     address: str | None = None,
 ) -> TrainResult:
     """Continue the RLlib run in ``run_dir`` from its latest checkpoint."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise TrainingError(f"cannot resume: run folder '{run_dir}' does not exist")
-    if not (run_dir / "config.yaml").is_file():
-        raise TrainingError(
-            f"cannot resume: '{run_dir}' is not a training run folder (no config.yaml)"
-        )
-    extra = dict(overrides or {})
-    if total_timesteps is not None:
-        extra["total_timesteps"] = int(total_timesteps)
-    if "seed" in extra:
-        raise TrainingError("cannot resume with another seed: the seed belongs to the run")
-    cfg = load_rllib_config(run_dir / "config.yaml", extra or None)
+    run_dir, extra = check_resume(run_dir, total_timesteps, overrides)
+    cfg = load_rllib_config(run_dir / "config.yaml", extra)
     ckpt = latest_checkpoint(run_dir)
     if ckpt is None:
         raise TrainingError(
@@ -534,21 +484,15 @@ def resume(
         )
     env_cfg = env_config(cfg)
     done = int(read_state(ckpt).get("num_timesteps", 0))
-    if done >= cfg.total_timesteps and (run_dir / "final_model").is_dir():
-        print(
-            f"[carshare-train] '{run_dir}' is complete ({done:,} >= total_timesteps {cfg.total_timesteps:,});"
-            " extend it with --total-timesteps N",
-            file=sys.stderr,
-            flush=True,
-        )
-        best = run_dir / "best_model"
-        return TrainResult(
-            run_dir=run_dir,
-            num_timesteps=done,
+    final = run_dir / "final_model"
+    if done >= cfg.total_timesteps and final.is_dir():
+        return complete_result(
+            run_dir,
+            cfg.total_timesteps,
+            done,
             last_checkpoint=ckpt,
-            final_model=run_dir / "final_model",
-            best_model=best if best.is_dir() else None,
-            best_value=_Run(cfg, env_cfg, run_dir).best,
+            final_model=final,
+            best_model=run_dir / "best_model",
         )
     return _run(cfg, env_cfg, run_dir, argv, address=address, resume_from=ckpt)
 
@@ -561,7 +505,8 @@ def _check_checkpoint_modules(cfg: RLlibTrainConfig, env_cfg: CarShareConfig, ck
     if saved != wanted:
         raise TrainingError(
             f"cannot resume: checkpoint '{ckpt}' holds the modules {saved}, but the run config"
-            f" (policy_sharing: {cfg.policy_sharing}, fleet.n_cavs: {env_cfg.fleet.n_cavs}) needs {wanted}"
+            f" (policy_sharing: {cfg.policy_sharing}, fleet.n_cavs: {env_cfg.fleet.n_cavs})"
+            f" needs {wanted}"
         )
 
 
@@ -588,147 +533,131 @@ def _run(
                 _check_checkpoint_modules(cfg, env_cfg, resume_from)
                 algo.restore_from_path(str(resume_from.resolve()))
             run_dir.mkdir(parents=True, exist_ok=True)
-            _write_run_files(run_dir, cfg, env_cfg, argv, resumed=resume_from is not None)
-            return _loop(cfg, env_cfg, run_dir, algo, done0, ray)
+            write_run_files(run_dir, cfg, env_cfg, argv, resumed=resume_from is not None)
+            return _RLlibRun(cfg, env_cfg, run_dir, algo, done0, ray).run()
         finally:
             algo.stop()
 
 
-def _loop(
-    cfg: RLlibTrainConfig, env_cfg: CarShareConfig, run_dir: Path, algo, done0: int, ray
-) -> TrainResult:
-    logger = ScalarLogger(run_dir)
-    steps = done0
-    run = _RLlibRun(cfg, env_cfg, run_dir, lambda: steps)
-    stop = _StopRequest()
-    shares = _Shares(time.perf_counter())
+class _RLlibRun(RunLoop):
+    """An RLlib run: one ``Algorithm.train()`` iteration per unit, the loop's periodic work
+    after each; checkpoints and evaluation candidates are algorithm checkpoints."""
 
-    def next_mark(every: int) -> int | None:
-        return (steps // every + 1) * every if every else None
+    writes_learning_curve = False
 
-    def state() -> dict[str, Any]:
+    def __init__(
+        self,
+        cfg: RLlibTrainConfig,
+        env_cfg: CarShareConfig,
+        run_dir: Path,
+        algo,
+        done0: int,
+        ray,
+    ) -> None:
+        super().__init__(cfg, env_cfg, run_dir)
+        self.logger = ScalarLogger(run_dir)
+        self.algo, self.ray = algo, ray
+        self.n = done0  # the lifetime agent-step counter after the last iteration
+        self.sample_s = 0.0  # [s] wall time of the iterations spent sampling
+        self.learn_s = 0.0  # [s] ... and learning
+        self.last: dict[str, float] = {}  # the latest episode statistics
+
+    def steps(self) -> int:
+        return self.n
+
+    def state(self) -> dict[str, Any]:
         return {
-            "num_timesteps": steps,
-            "training_iteration": int(algo.iteration),
+            "num_timesteps": self.n,
+            "training_iteration": int(self.algo.iteration),
             "engine": "rllib",
-            "policy_sharing": cfg.policy_sharing,
+            "policy_sharing": self.cfg.policy_sharing,
         }
 
-    ev_every = cfg.evaluation.every_steps if cfg.evaluation.seeds else 0
-    next_ck, next_ev, next_pr = (
-        next_mark(cfg.checkpoint_every_steps),
-        next_mark(ev_every),
-        next_mark(cfg.progress_every_steps),
-    )
-    last_eval, last = None, {}
-    interrupted, signum = False, None
-    try:
-        with stop:
-            while steps < cfg.total_timesteps and stop.signum is None:
-                t_it = time.perf_counter()
-                result = algo.train()
-                shares.add(result, time.perf_counter() - t_it)
-                steps = agent_steps(result)
-                last = record_result(logger, result, steps, shares.fractions(steps - done0)) or last
-                if next_ev is not None and steps >= next_ev:
-                    t_ev = time.perf_counter()
-                    run.evaluate(algo, logger)
-                    shares.eval_s += time.perf_counter() - t_ev
-                    last_eval, next_ev = steps, next_mark(ev_every)
-                logger.dump(steps)
-                if next_ck is not None and steps >= next_ck:
-                    save_checkpoint(algo, checkpoint_dir(run_dir, steps), state())
-                    next_ck = next_mark(cfg.checkpoint_every_steps)
-                if next_pr is not None and steps >= next_pr:
-                    f = shares.fractions(steps - done0)
-                    msg = (
-                        f"[carshare-train] step {steps:,}/{cfg.total_timesteps:,}  {f['steps_per_s']:.0f} steps/s"
-                        f"  sample {100 * f['sample_fraction']:.0f}% train {100 * f['train_fraction']:.0f}%"
-                        f" eval {100 * f['eval_fraction']:.0f}%"
-                    )
-                    if "delivery_rate_tasks_per_min" in last:
-                        msg += (
-                            f"  delivery {last['delivery_rate_tasks_per_min']:.2f} tasks/min"
-                            f"  mean AoI {last.get('mean_aoi_s', float('nan')):.1f} s"
-                        )
-                    if run.best is not None:
-                        msg += f"  best {cfg.evaluation.metric} {run.best:.3g}"
-                    print(msg, file=sys.stderr, flush=True)
-                    next_pr = next_mark(cfg.progress_every_steps)
-            signum = stop.signum
-            interrupted = signum is not None
-    except KeyboardInterrupt:
-        interrupted, signum = True, stop.signum or signal.SIGINT
-    except Exception:  # a crash: keep what was learned, then re-raise
-        with _SignalsIgnored():
-            try:
-                path = save_checkpoint(algo, checkpoint_dir(run_dir, steps), state())
-                print(
-                    f"[carshare-train] training failed at step {steps:,}; checkpoint {path};"
-                    f" continue with --resume {run_dir}",
-                    file=sys.stderr,
-                    flush=True,
-                )
-            except Exception:  # noqa: BLE001  the original error matters more
-                pass
-            logger.close()
-        raise
-    fractions = shares.fractions(steps - done0)
-    wall = time.perf_counter() - shares.t0
-    result = TrainResult(
-        run_dir=run_dir,
-        num_timesteps=steps,
-        interrupted=interrupted,
-        signum=int(signum) if signum is not None else None,
-    )
-    with _SignalsIgnored():
-        result.last_checkpoint = save_checkpoint(algo, checkpoint_dir(run_dir, steps), state())
-        if interrupted:
-            print(
-                f"[carshare-train] interrupted at step {steps:,}; checkpoint {result.last_checkpoint};"
-                f" continue with --resume {run_dir}",
-                file=sys.stderr,
-                flush=True,
-            )
-        else:
-            result.final_model = save_checkpoint(algo, run_dir / "final_model", state())
-            if cfg.evaluation.seeds and last_eval != steps:
-                t_ev = time.perf_counter()
-                run.evaluate(algo, logger)
-                shares.eval_s += time.perf_counter() - t_ev
-                logger.dump(steps)
-        result.timing = {
-            "wall_s": wall,
-            "steps": steps - done0,
-            **fractions,
-            "eval_fraction": shares.eval_s / max(wall, 1e-9),
-            "iterations": int(algo.iteration),
+    def learn(self) -> None:
+        while self.running():
+            t_it = time.perf_counter()
+            result = self.algo.train()
+            self._add_times(result, time.perf_counter() - t_it)
+            self.n = agent_steps(result)
+            shares = self.fractions()
+            self.last = record_result(self.logger, result, self.n, shares) or self.last
+            self.tick()
+            self.logger.dump(self.n)
+
+    def _add_times(self, result: Mapping[str, Any], iteration_s: float) -> None:
+        """One iteration's wall time, split between sampling and learning by RLlib's timers."""
+        timers = result.get("timers") or {}
+        sample = float(timers.get("env_runner_sampling_timer", 0.0) or 0.0)
+        learn = float(timers.get("learner_update_timer", 0.0) or 0.0)
+        if sample + learn > 0:
+            self.sample_s += iteration_s * sample / (sample + learn)
+            self.learn_s += iteration_s * learn / (sample + learn)
+
+    def fractions(self) -> dict[str, float]:
+        wall = max(time.perf_counter() - self.t0, 1e-9)
+        return {
+            "steps_per_s": (self.n - self.n0) / wall,
+            "sample_fraction": self.sample_s / wall,
+            "train_fraction": self.learn_s / wall,
+            "eval_fraction": self.eval_s / wall,
         }
-        logger.close()
-        best = run_dir / "best_model"
-        result.best_model = best if best.is_dir() else None
-        result.best_value = run.best
-        resources = ray.cluster_resources()
-        summary = {
+
+    def save_checkpoint(self) -> Path:
+        return save_checkpoint(self.algo, checkpoint_dir(self.run_dir, self.n), self.state())
+
+    def save_final(self) -> Path:
+        return save_checkpoint(self.algo, self.run_dir / "final_model", self.state())
+
+    def save_candidate(self) -> Path:
+        folder = self.run_dir / "eval" / "candidate"
+        return save_checkpoint(self.algo, folder, {"num_timesteps": self.n})
+
+    def eval_logger(self, final: bool) -> ScalarLogger:
+        return self.logger
+
+    def progress_detail(self) -> str:
+        f = self.fractions()
+        return (
+            f"  {f['steps_per_s']:.0f} steps/s  sample {100 * f['sample_fraction']:.0f}%"
+            f" train {100 * f['train_fraction']:.0f}% eval {100 * f['eval_fraction']:.0f}%"
+        )
+
+    def last_stats(self) -> Mapping[str, float]:
+        return self.last
+
+    def time_fractions(self, wall_s: float) -> dict[str, float]:
+        return {
+            "sample_fraction": self.sample_s / max(wall_s, 1e-9),
+            "train_fraction": self.learn_s / max(wall_s, 1e-9),
+        }
+
+    def counters(self) -> dict[str, int]:
+        return {"iterations": int(self.algo.iteration)}
+
+    def close_loggers(self) -> None:
+        self.logger.close()
+
+    def finish_logging(self) -> None:
+        if self.logger.values:  # the final evaluation's scalars: a row of their own
+            self.logger.dump(self.n)
+        self.logger.close()
+
+    def done_notes(self) -> tuple[str, str]:
+        return "", f", {self.cfg.num_env_runners} env runners"
+
+    def summary(self, result: TrainResult) -> dict[str, Any]:
+        resources = self.ray.cluster_resources()
+        return {
             "engine": "rllib",
-            "num_timesteps": steps,
-            "policy_sharing": cfg.policy_sharing,
-            "interrupted": interrupted,
-            "best_metric": cfg.evaluation.metric,
-            "best_value": _finite(run.best) if run.best is not None else None,
+            "num_timesteps": result.num_timesteps,
+            "policy_sharing": self.cfg.policy_sharing,
+            "interrupted": result.interrupted,
+            "best_metric": self.cfg.evaluation.metric,
+            "best_value": finite(result.best_value),
             "last_session": result.timing,
             "ray": {
                 "cpus": resources.get("CPU"),
-                "nodes": len(ray.nodes()),
-                "num_env_runners": cfg.num_env_runners,
+                "nodes": len(self.ray.nodes()),
+                "num_env_runners": self.cfg.num_env_runners,
             },
         }
-        _atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
-    if not interrupted:
-        print(
-            f"[carshare-train] done: {steps:,} steps in {wall:.0f} s ({fractions['steps_per_s']:.0f} steps/s,"
-            f" {cfg.num_env_runners} env runners); outputs in {run_dir}/",
-            file=sys.stderr,
-            flush=True,
-        )
-    return result
