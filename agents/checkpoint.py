@@ -6,10 +6,10 @@ else the latest ``checkpoints/step_*.zip``. A run with independent policies
 (``policy_sharing: independent``) holds *model sets* instead: folders of one zip per CAV
 (``best_model/cav_0.zip``, ``final_model/cav_<k>.zip``, ``checkpoints/step_<N>/cav_<k>.zip``);
 such a folder (or its run folder) loads as one :class:`IndependentPolicy` that routes each
-agent's rows to its own model (``cav_i`` -> model ``i mod n``). The loaded :class:`SB3Policy` answers the
-evaluator's ``predict`` protocol on a batch of agents' observations and never returns a
-masked action: MaskablePPO predicts with ``action_masks``, PPO's logits are masked before
-the arg-max (or the sample).
+agent's rows to its own model (``cav_i`` -> model ``i mod n``). The loaded
+:class:`SB3Policy` answers the evaluator's ``predict`` protocol on a batch of agents'
+observations and never returns a masked action: MaskablePPO predicts with ``action_masks``,
+PPO's logits are masked before the arg-max (or the sample).
 
 Heavy imports (torch, SB3) happen inside functions, so ``import carshare_agents`` works
 without the training extra.
@@ -80,7 +80,8 @@ def steps_in(run_dir: Path, pattern: re.Pattern, keep) -> list[tuple[int, Path]]
 
 
 def checkpoints_in(run_dir: Path) -> list[tuple[int, Path]]:
-    """``(step, path)`` of the run's ``checkpoints/step_*.zip`` (or ``step_*/`` model sets), oldest first."""
+    """``(step, path)`` of the run's ``checkpoints/step_*.zip`` (or ``step_*/`` model sets), oldest
+    first."""
     return steps_in(
         run_dir,
         CHECKPOINT_RE,
@@ -94,7 +95,8 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
 
 
 def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """The ``.zip`` (or model-set folder) a checkpoint spec stands for (a file, a model set, or a run folder)."""
+    """The ``.zip`` (or model-set folder) a checkpoint spec stands for (a file, a model set, or a
+    run folder)."""
     p = Path(path)
     if p.is_dir():
         if is_model_set(p):
@@ -210,7 +212,8 @@ def check_spaces(meta: dict, obs_space, act_space, what: str = "this env") -> No
         raise CheckpointError(
             f"checkpoint '{meta['path']}' does not fit {what}: it was trained on"
             f" {describe_spaces(meta['observation_space'], meta['action_space'])}, but {what} has"
-            f" {describe_spaces(obs_space, act_space)} (different env.max_slots, or another policy_sharing?)"
+            f" {describe_spaces(obs_space, act_space)} (different env.max_slots, or another"
+            " policy_sharing?)"
         )
 
 
@@ -248,14 +251,16 @@ class SB3Policy:
         ):
             raise CheckpointError(
                 f"checkpoint '{self.path}' was trained on observations of size {self.obs_dim} with"
-                f" {self.n_actions} actions, but this env gives observations of shape {tuple(obs.shape[1:])} with"
+                f" {self.n_actions} actions, but this env gives observations of shape"
+                f" {tuple(obs.shape[1:])} with"
                 f" {masks.shape[-1]} actions (a different env.max_slots?)"
             )
 
     def _role_rows(self, n: int, agents) -> np.ndarray:
         if agents is None or len(agents) != n:
             raise CheckpointError(
-                f"checkpoint '{self.path}' is agent-conditioned (policy_sharing: role_conditioned) and needs"
+                f"checkpoint '{self.path}' is agent-conditioned (policy_sharing: role_conditioned)"
+                " and needs"
                 " the agent names of the rows (predict(..., agents=[...]))"
             )
         role = np.zeros((n, self.roles), np.float32)
@@ -358,7 +363,8 @@ def load(path: Path) -> SB3Policy | IndependentPolicy:
         raise
     except ImportError as exc:
         raise CheckpointError(
-            f"loading '{path}' needs the training extra (torch, stable-baselines3, sb3-contrib): {exc}"
+            f"loading '{path}' needs the training extra (torch, stable-baselines3, sb3-contrib):"
+            f" {exc}"
         ) from None
     return SB3Policy(model, meta["algorithm"], meta["path"])
 

@@ -40,7 +40,8 @@ def read_evaluations(run_dir: str | Path) -> list[dict[str, Any]]:
 
 
 def learning_curve(run_dir: str | Path, out: str | Path | None = None) -> Path:
-    """Plot the run's validation metric against steps into ``out`` (default ``RUN_DIR/learning_curve.png``)."""
+    """Plot the run's validation metric against steps into ``out`` (default
+    ``RUN_DIR/learning_curve.png``)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)

@@ -118,11 +118,13 @@ class _PerSecond:
 
 
 class PerSecondDictRolloutBuffer(_PerSecond, DictRolloutBuffer):
-    """SB3's ``DictRolloutBuffer`` (PPO, Dict observations) with discounting per simulated second."""
+    """SB3's ``DictRolloutBuffer`` (PPO, Dict observations) with discounting per simulated
+    second."""
 
 
 class PerSecondMaskableDictRolloutBuffer(_PerSecond, MaskableDictRolloutBuffer):
-    """sb3-contrib's ``MaskableDictRolloutBuffer`` (MaskablePPO) with discounting per simulated second."""
+    """sb3-contrib's ``MaskableDictRolloutBuffer`` (MaskablePPO) with discounting per simulated
+    second."""
 
 
 def buffer_class(algorithm: str) -> type:
@@ -134,7 +136,8 @@ def buffer_class(algorithm: str) -> type:
 
 
 def attach(model, venv: StepDurations) -> None:
-    """Link ``model``'s per-second rollout buffer to the wrapper it reads ``dt_s`` from (no-op without one)."""
+    """Link ``model``'s per-second rollout buffer to the wrapper it reads ``dt_s`` from (no-op
+    without one)."""
     buf = getattr(model, "rollout_buffer", None)
     if isinstance(buf, _PerSecond):
         if not isinstance(venv, StepDurations):

@@ -1,4 +1,5 @@
-"""Episode statistics of a finished carshare-env episode (shared by the SB3 and RLlib adapters; no RL library)."""
+"""Episode statistics of a finished carshare-env episode (shared by the SB3 and RLlib adapters; no
+RL library)."""
 
 from __future__ import annotations
 

@@ -45,14 +45,16 @@ def _mlp(n_in: int, n_out: int) -> nn.Sequential:
 
 
 class GraphFeaturesExtractor(BaseFeaturesExtractor):
-    """Message passing over ``edge_index`` (see the module docstring); ``hidden`` units, ``rounds`` rounds."""
+    """Message passing over ``edge_index`` (see the module docstring); ``hidden`` units, ``rounds``
+    rounds."""
 
     def __init__(self, observation_space: spaces.Dict, hidden: int = 32, rounds: int = 2) -> None:
         need = {"node_features", "edge_features", "edge_index", "slot_edges", "context"}
         missing = need - set(observation_space.spaces)
         if missing:
             raise ValueError(
-                f"GraphFeaturesExtractor needs graph observations (observation.mode: graph); missing keys {sorted(missing)}"
+                "GraphFeaturesExtractor needs graph observations (observation.mode: graph);"
+                f" missing keys {sorted(missing)}"
             )
         n_node = observation_space["node_features"].shape[-1]
         n_edge = observation_space["edge_features"].shape[-1]
@@ -69,7 +71,8 @@ class GraphFeaturesExtractor(BaseFeaturesExtractor):
     def forward(self, obs: Mapping[str, th.Tensor]) -> th.Tensor:
         x = obs["node_features"]  # (B, N, Fn)
         ef = obs["edge_features"]  # (B, E, Fe)
-        # the graph is fixed for an env: every row carries the same edge_index (SB3 casts it to float)
+        # the graph is fixed for an env: every row carries the same edge_index
+        # (SB3 casts it to float)
         src, dst = obs["edge_index"][0].long()  # (E,), (E,)
         b, n, _ = x.shape
         h = self.node_in(x)  # (B, N, H)
@@ -131,7 +134,8 @@ def make_model(
 
 
 def greedy_episode(model, scenario: str, overrides: Mapping[str, Any], seed: int) -> dict[str, Any]:
-    """One episode of the parallel env with the model's deterministic masked actions; its statistics."""
+    """One episode of the parallel env with the model's deterministic masked actions; its
+    statistics."""
     from carshare_agents.vec_env import episode_stats
 
     import carshare_env

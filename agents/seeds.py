@@ -27,7 +27,8 @@ SeedRange = tuple[int, int]  # [start, stop)
 
 
 def range_seed(entropy: Sequence[int], start: int, stop: int) -> int:
-    """A seed in ``[start, stop)`` drawn deterministically from ``SeedSequence(entropy)`` (128 bits)."""
+    """A seed in ``[start, stop)`` drawn deterministically from ``SeedSequence(entropy)`` (128
+    bits)."""
     if not 0 <= start < stop:
         raise ValueError(f"a seed range needs 0 <= start < stop, got [{start}, {stop})")
     hi, lo = (

@@ -54,7 +54,8 @@ def episode_seed(
     base_seed: int, copy_index: int, episode_index: int, seed_range: SeedRange | None = None
 ) -> int:
     """The reset seed of episode ``episode_index`` of env copy ``copy_index``: in ``seed_range``
-    (``[start, stop)``, a task's train range) if given, else the 32-bit value of earlier releases."""
+    (``[start, stop)``, a task's train range) if given, else the 32-bit value of earlier
+    releases."""
     entropy = (base_seed, copy_index, episode_index)
     return legacy_seed(entropy) if seed_range is None else range_seed(entropy, *seed_range)
 
@@ -265,7 +266,8 @@ class CarShareVecEnv(VecEnv):
     def env_method(
         self, method_name: str, *method_args, indices=None, **method_kwargs
     ) -> list[Any]:
-        """``action_masks`` gives each slot's mask; any other method is called on each slot's env copy."""
+        """``action_masks`` gives each slot's mask; any other method is called on each slot's env
+        copy."""
         idx = list(self._get_indices(indices))
         if method_name == "action_masks":
             masks = self.action_masks()
@@ -285,11 +287,11 @@ class SingleCavVecEnv(VecEnv):
     Slot ``c`` is CAV ``focus`` of env copy ``c`` (``num_envs = n_copies``). ``step`` builds
     the full action vector from the given actions (the focus CAV's slots) and the other
     CAVs' actions (``others[j](obs, masks) -> actions``: their current models' stochastic
-    ``predict`` with their action masks; their weights are not touched here), steps the shared adapter, and returns only the
-    focus CAV's observations, rewards, dones and infos (``carshare_episode`` is copied
-    onto the focus slot). ``reset`` resets the adapter only the first time: later views
-    (the next round of another CAV) continue its running episodes. ``seed`` is a no-op
-    (the adapter's episode seeds are set by the trainer).
+    ``predict`` with their action masks; their weights are not touched here), steps the
+    shared adapter, and returns only the focus CAV's observations, rewards, dones and infos
+    (``carshare_episode`` is copied onto the focus slot). ``reset`` resets the adapter only
+    the first time: later views (the next round of another CAV) continue its running
+    episodes. ``seed`` is a no-op (the adapter's episode seeds are set by the trainer).
     """
 
     def __init__(self, base: CarShareVecEnv, focus: int, others: Mapping[int, Any]) -> None:

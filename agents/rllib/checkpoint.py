@@ -78,7 +78,8 @@ def is_rllib_run(path: Path) -> bool:
 
 
 def checkpoints_in(run_dir: Path) -> list[tuple[int, Path]]:
-    """``(step, path)`` of the run's ``checkpoints/step_<N>/`` algorithm checkpoints, oldest first."""
+    """``(step, path)`` of the run's ``checkpoints/step_<N>/`` algorithm checkpoints, oldest
+    first."""
     return steps_in(run_dir, STEP_RE, lambda p, m: is_algorithm_checkpoint(p))
 
 
@@ -156,7 +157,8 @@ class RLlibPolicy:
         ):
             raise RLlibCheckpointError(
                 f"checkpoint '{self.path}' was trained on observations of size {self.obs_dim} with"
-                f" {self.n_actions} actions, but this env gives observations of shape {tuple(obs.shape[1:])} with"
+                f" {self.n_actions} actions, but this env gives observations of shape"
+                f" {tuple(obs.shape[1:])} with"
                 f" {masks.shape[-1]} actions (a different env.max_slots?)"
             )
 

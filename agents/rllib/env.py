@@ -57,7 +57,8 @@ def to_rllib_obs(obs: Any, info: Mapping[str, Any] | None = None) -> dict[str, n
 
 
 class RLlibObservationKeys:
-    """A PettingZoo parallel wrapper that gives RLlib ``{"observations", "action_mask"}`` observations."""
+    """A PettingZoo parallel wrapper that gives RLlib ``{"observations", "action_mask"}``
+    observations."""
 
     def __init__(self, env: CarShareParallelEnv) -> None:
         self.env = env
@@ -73,7 +74,8 @@ class RLlibObservationKeys:
         self._seed_base, self._resets = None, 0
 
     def _episode_seed(self, seed: int | None) -> int | None:
-        """The env's reset seed: on a task, reset ``k`` after the last given seed, inside the train range."""
+        """The env's reset seed: on a task, reset ``k`` after the last given seed, inside the train
+        range."""
         if self._train_range is None:
             return seed
         if seed is not None or self._seed_base is None:
@@ -161,7 +163,8 @@ def env_config_mapping(config: CarShareConfig, max_cycles: int | None) -> dict[s
 
 
 def make_env(env_config: Mapping[str, Any]):
-    """RLlib's env creator: ``ParallelPettingZooEnv(RLlibObservationKeys(CarShareParallelEnv(...)))``."""
+    """RLlib's env creator:
+    ``ParallelPettingZooEnv(RLlibObservationKeys(CarShareParallelEnv(...)))``."""
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
     cfg = env_config.get("config")

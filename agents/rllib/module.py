@@ -28,7 +28,8 @@ torch, _ = try_import_torch()
 
 
 class MaskedPPOTorchRLModule(DefaultPPOTorchRLModule):
-    """RLlib's default PPO module on ``obs["observations"]``, with ``obs["action_mask"]`` applied to the logits."""
+    """RLlib's default PPO module on ``obs["observations"]``, with ``obs["action_mask"]`` applied to
+    the logits."""
 
     def __init__(
         self, *args: Any, observation_space: gym.Space | None = None, **kwargs: Any
@@ -38,8 +39,10 @@ class MaskedPPOTorchRLModule(DefaultPPOTorchRLModule):
             MASK_KEY,
         }:
             raise ValueError(
-                f"MaskedPPOTorchRLModule needs a Dict observation space with the keys '{OBS_KEY}' and '{MASK_KEY}'"
-                f" (wrap the env in carshare_agents.rllib.env.RLlibObservationKeys), got {observation_space}"
+                f"MaskedPPOTorchRLModule needs a Dict observation space with the keys '{OBS_KEY}'"
+                f" and '{MASK_KEY}'"
+                " (wrap the env in carshare_agents.rllib.env.RLlibObservationKeys), got"
+                f" {observation_space}"
             )
         self.observation_space_with_mask = observation_space
         super().__init__(*args, observation_space=observation_space[OBS_KEY], **kwargs)
