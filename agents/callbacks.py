@@ -20,18 +20,8 @@ import time
 from typing import Any
 
 import numpy as np
+from carshare_agents.episodes import LOGGED_KEYS, PHASE_KEYS
 from stable_baselines3.common.callbacks import BaseCallback
-
-EPISODE_KEYS = (
-    "delivery_rate_tasks_per_min",
-    "mean_aoi_s",
-    "peak_mean_aoi_s",
-    "twin_error",
-    "total_tasks",
-    "invalid_actions",
-    "empty_km",
-)
-PHASE_KEYS = ("tasks_per_min", "mean_aoi_s", "peak_mean_aoi_s")
 
 
 class RunLoopTick(BaseCallback):
@@ -89,7 +79,7 @@ class EpisodeStats(BaseCallback):
             return
         rec = self.logger.record
         summary = {}
-        for key in EPISODE_KEYS:
+        for key in LOGGED_KEYS:
             summary[key] = _mean(key, self.episodes)
             rec(f"carshare/{key}", summary[key])
         phases = sorted({p for e in self.episodes for p in e["phases"]})

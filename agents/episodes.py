@@ -7,6 +7,19 @@ from typing import Any
 
 from carshare_env.envs.parallel import CarShareParallelEnv
 
+# the statistics the trainers log per episode (``carshare/<key>``)
+LOGGED_KEYS = (
+    "delivery_rate_tasks_per_min",
+    "mean_aoi_s",
+    "peak_mean_aoi_s",
+    "twin_error",
+    "total_tasks",
+    "invalid_actions",
+    "empty_km",
+)
+# ... and per traffic phase (``carshare/<phase>/<key>``)
+PHASE_KEYS = ("tasks_per_min", "mean_aoi_s", "peak_mean_aoi_s")
+
 
 def episode_stats(env: CarShareParallelEnv) -> dict[str, Any]:
     """Statistics of the episode that just ended in ``env`` (fleet-wide)."""
@@ -24,7 +37,6 @@ def episode_stats(env: CarShareParallelEnv) -> dict[str, Any]:
         "sim_time_s": float(summary["sim_time_s"]),
         "empty_km": float(summary["empty_km"]),
         "phases": {
-            name: {k: float(p[k]) for k in ("tasks_per_min", "mean_aoi_s", "peak_mean_aoi_s")}
-            for name, p in summary["phases"].items()
+            name: {k: float(p[k]) for k in PHASE_KEYS} for name, p in summary["phases"].items()
         },
     }

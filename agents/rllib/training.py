@@ -59,6 +59,7 @@ from carshare_agents.config import (
     env_config,
     read_run_config,
 )
+from carshare_agents.episodes import LOGGED_KEYS, PHASE_KEYS
 from carshare_agents.rllib.checkpoint import STATE_FILE, latest_checkpoint
 from carshare_agents.run_loop import (
     ResumableCSV,
@@ -269,19 +270,11 @@ def on_episode_end(*, episode, metrics_logger=None, **kwargs) -> None:
 
 def _flat_stats(stats: Mapping[str, Any]) -> dict[str, float]:
     out: dict[str, float] = {}
-    for key in (
-        "delivery_rate_tasks_per_min",
-        "mean_aoi_s",
-        "peak_mean_aoi_s",
-        "twin_error",
-        "total_tasks",
-        "invalid_actions",
-        "empty_km",
-    ):
+    for key in LOGGED_KEYS:
         if key in stats and stats[key] is not None:
             out[key] = float(stats[key])
     for phase, values in (stats.get("phases") or {}).items():
-        for key in ("tasks_per_min", "mean_aoi_s", "peak_mean_aoi_s"):
+        for key in PHASE_KEYS:
             if key in values:
                 out[f"{phase}/{key}"] = float(values[key])
     for comp, value in (stats.get("reward_components") or {}).items():
