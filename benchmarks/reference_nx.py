@@ -28,7 +28,7 @@ import time
 import networkx as nx
 
 from carshare_env.config import load_config
-from carshare_env.core.network import build_network
+from carshare_env.core.maps import build_network
 
 
 class Vehicle:

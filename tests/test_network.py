@@ -19,10 +19,10 @@ from carshare_env.config import (
     SensingConfig,
 )
 from carshare_env.core.graphml import load_graphml
+from carshare_env.core.maps import build_network
 from carshare_env.core.network import (
     CAMPUS_MAIN_MIDDLE,
     NetworkError,
-    build_network,
     from_networkx,
 )
 

@@ -22,7 +22,9 @@ class Trip:
     start_loaded: bool = False
 
 
-def _node_set(net: RoadNetwork, labels, weights, field: str) -> tuple[np.ndarray, np.ndarray]:
+def node_set(net: RoadNetwork, labels, weights, field: str) -> tuple[np.ndarray, np.ndarray]:
+    """Node indices of ``labels`` (None: every node) and their normalised weights; a config
+    error names ``demand.<field>``."""
     if labels is None:
         nodes = np.arange(net.num_nodes)
     else:
@@ -42,10 +44,10 @@ class RepeatedTasks:
     """
 
     def __init__(self, cfg: DemandConfig, net: RoadNetwork) -> None:
-        self.pickups, self.p_w = _node_set(
+        self.pickups, self.p_w = node_set(
             net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes"
         )
-        self.dropoffs, self.d_w = _node_set(
+        self.dropoffs, self.d_w = node_set(
             net, cfg.dropoff_nodes, cfg.dropoff_weights, "dropoff_nodes"
         )
         if len(np.union1d(self.pickups, self.dropoffs)) < 2:
@@ -117,7 +119,7 @@ class DispatchedTasks:
     """On demand: tasks come from the dispatcher (``core/service.py``), never from here."""
 
     def __init__(self, cfg: DemandConfig, net: RoadNetwork) -> None:
-        self.pickups, _ = _node_set(net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes")
+        self.pickups, _ = node_set(net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes")
 
     def reset(self, rng: np.random.Generator) -> None:
         pass

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from carshare_env.config import ConfigError, DemandConfig
+from carshare_env.core.demand import node_set
 from carshare_env.core.network import RoadNetwork
 
 WAITING, ASSIGNED, PICKED_UP, DELIVERED, DROPPED = 0, 1, 2, 3, 4
@@ -112,8 +113,6 @@ class PoissonRequests:
     """Poisson arrivals per origin node, with a per-phase rate multiplier."""
 
     def __init__(self, cfg: DemandConfig, net: RoadNetwork, phase_names: list[str]) -> None:
-        from carshare_env.core.demand import _node_set
-
         if cfg.zones:
             origins, rates = [], []
             for i, zone in enumerate(cfg.zones):
@@ -126,9 +125,9 @@ class PoissonRequests:
             self.origins = np.array(origins, np.int64)
             self.rate_per_s = np.array(rates) / 60.0
         else:
-            self.origins, w = _node_set(net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes")
+            self.origins, w = node_set(net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes")
             self.rate_per_s = cfg.rate_per_min / 60.0 * w
-        self.dests, self.d_w = _node_set(
+        self.dests, self.d_w = node_set(
             net, cfg.dropoff_nodes, cfg.dropoff_weights, "dropoff_nodes"
         )
         if len(np.union1d(self.origins, self.dests)) < 2:

@@ -9,7 +9,7 @@ CAVs on their way to a pickup (whose requests then join the batch).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -27,8 +27,9 @@ from carshare_env.core.requests import (
     RequestBook,
 )
 
-if TYPE_CHECKING:  # pragma: no cover
-    from carshare_env.core.simulator import Simulator
+#: the :class:`~carshare_env.core.simulator.Simulator` that owns the service and calls it each
+#: tick (not imported: the simulator imports this module, and arrows point one way)
+Simulator = Any
 
 
 class Service:

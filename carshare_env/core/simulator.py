@@ -35,7 +35,8 @@ from carshare_env.core.backends import make_traffic
 from carshare_env.core.demand import ScriptedTrips, make_task_source
 from carshare_env.core.disruptions import Disruptions
 from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP, Fleet, TaskLog
-from carshare_env.core.network import RoadNetwork, build_network
+from carshare_env.core.maps import build_network
+from carshare_env.core.network import RoadNetwork
 from carshare_env.core.routing import Router
 from carshare_env.core.service import Service
 from carshare_env.core.traffic import Traffic

@@ -48,7 +48,7 @@ import json
 import weakref
 from collections import deque
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from pydantic import BaseModel
@@ -57,10 +57,8 @@ from carshare_env.config import dotted_items
 from carshare_env.core import snapshot_schema
 from carshare_env.core.network import RoadNetwork
 from carshare_env.core.routing import Router
+from carshare_env.core.snapshot_schema import Simulator
 from carshare_env.core.traffic import Schedule, TurnTable
-
-if TYPE_CHECKING:  # pragma: no cover
-    from carshare_env.core.simulator import Simulator
 
 FORMAT = "carshare_env.simulator_snapshot"
 VERSION = 1

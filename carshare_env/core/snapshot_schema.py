@@ -29,12 +29,13 @@ import warnings
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:  # pragma: no cover
-    from carshare_env.core.simulator import Simulator
+#: the :class:`~carshare_env.core.simulator.Simulator` a snapshot belongs to (not imported:
+#: the simulator imports this module, and arrows point one way)
+Simulator = Any
 
 Bound = float | int | str | None
 
