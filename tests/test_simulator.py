@@ -362,3 +362,19 @@ def test_cavs_are_counted_as_traffic():
     counts = sim.traffic.count()
     assert counts.sum() == sim.traffic.veh.active.sum() >= c + sim.cfg.traffic.n_vehicles
     assert sim.traffic.veh.active[:c].all()
+
+
+def test_take_step_events_returns_and_restarts_the_event_counters():
+    sim = campus()
+    n0 = sim.metrics.n
+    sim.run(120.0)
+    before = (sim.pickups_acc.copy(), sim.dropoffs_acc.copy(), sim.info_gain_acc.copy())
+    ev = sim.take_step_events(first_record=n0)
+    np.testing.assert_array_equal(ev.pickups, before[0])
+    np.testing.assert_array_equal(ev.dropoffs, before[1])
+    np.testing.assert_array_equal(ev.info_gain_s, before[2])
+    assert ev.info_gain_s.sum() > 0
+    assert ev.aoi_integral_s2 == float(sim.metrics.mean_aoi_s[n0 : sim.metrics.n].sum() * sim.dt)
+    assert not sim.pickups_acc.any() and not sim.dropoffs_acc.any() and not sim.info_gain_acc.any()
+    again = sim.take_step_events(first_record=sim.metrics.n)
+    assert not again.info_gain_s.any() and again.aoi_integral_s2 == 0.0

@@ -90,6 +90,16 @@ class Metrics:
         }
 
 
+@dataclass(frozen=True)
+class StepEvents:
+    """What the fleet did over a stretch of ticks (see :meth:`Simulator.take_step_events`)."""
+
+    pickups: np.ndarray  # (C,) int64 pickups per CAV
+    dropoffs: np.ndarray  # (C,) int64 drop-offs (tasks completed) per CAV
+    info_gain_s: np.ndarray  # (C,) [s] AoI each CAV's sensing reset (split between sensors)
+    aoi_integral_s2: float  # [s²] ∫ spatial mean AoI dt over the records since ``first_record``
+
+
 class Simulator:
     """Road network + background traffic + CAV fleet + digital twin, free of RL libraries.
 
@@ -802,6 +812,24 @@ class Simulator:
         """Restore a :meth:`state_dict` taken from a simulator of the same config; the future
         then replays exactly. ``ValueError`` if it does not fit (other config or network)."""
         snapshot.restore(self, state)
+
+    # ------------------------------------------------------------------ events
+    def take_step_events(self, first_record: int) -> StepEvents:
+        """The fleet's events since the last call (or the reset), and the integral of the
+        spatial mean AoI over the metrics records from ``first_record`` on; the event
+        counters start again from zero. Events of :meth:`reset` (a scripted CAV that starts
+        at its pickup) so belong to the first stretch, not lost."""
+        m = self.metrics
+        events = StepEvents(
+            pickups=self.pickups_acc.copy(),
+            dropoffs=self.dropoffs_acc.copy(),
+            info_gain_s=self.info_gain_acc.copy(),
+            aoi_integral_s2=float(m.mean_aoi_s[first_record : m.n].sum() * self.dt),
+        )
+        self.info_gain_acc[:] = 0.0
+        self.pickups_acc[:] = 0
+        self.dropoffs_acc[:] = 0
+        return events
 
     # ------------------------------------------------------------------ metrics
     def _record(self) -> None:

@@ -391,15 +391,11 @@ class CarShareParallelEnv(ParallelEnv):
         n0 = sim.metrics.n
         dt = sim.run_until_decision(cfg.env.max_step_s)
         self._steps += 1
-        aoi_int = float(sim.metrics.mean_aoi_s[n0 : sim.metrics.n].sum() * sim.dt)
+        # the events since the last step (those of reset() are rewarded in the first step)
+        ev = sim.take_step_events(first_record=n0)
         comps = reward_components(
-            cfg.env.rewards, sim.dropoffs_acc, sim.pickups_acc, dt, sim.info_gain_acc, aoi_int
+            cfg.env.rewards, ev.dropoffs, ev.pickups, dt, ev.info_gain_s, ev.aoi_integral_s2
         )
-        # consume the accumulators after reading them, so that events of reset() (e.g. a scripted
-        # CAV that starts at its pickup) are rewarded in the first step instead of being dropped
-        sim.info_gain_acc[:] = 0.0
-        sim.pickups_acc[:] = 0
-        sim.dropoffs_acc[:] = 0
         reward = sum(comps.values())
         self.last_reward_components = comps
         truncated = sim.done or (self.max_cycles is not None and self._steps >= self.max_cycles)
