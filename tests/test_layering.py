@@ -161,3 +161,19 @@ def test_core_imports_no_rl_library():
             elif isinstance(node, ast.ImportFrom) and node.module:
                 mods = [node.module]
             assert not any(m.split(".")[0] in rl for m in mods), f"{path.name} imports {mods}"
+
+
+def test_no_private_reach_ins_in_core_and_envs():
+    """``obj._name`` only on ``self``: what another object needs is its owner's public API."""
+    found = []
+    for folder in (CORE, CORE.parent / "envs"):
+        for path in sorted(folder.glob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if (
+                    isinstance(node, ast.Attribute)
+                    and node.attr.startswith("_")
+                    and not node.attr.startswith("__")
+                    and not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"))
+                ):
+                    found.append(f"{folder.name}/{path.name}:{node.lineno}: {ast.unparse(node)}")
+    assert not found, "private attributes read across objects:\n" + "\n".join(found)

@@ -44,9 +44,7 @@ class RepeatedTasks:
     """
 
     def __init__(self, cfg: DemandConfig, net: RoadNetwork) -> None:
-        self.pickups, self.p_w = node_set(
-            net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes"
-        )
+        self.pickups, self.p_w = node_set(net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes")
         self.dropoffs, self.d_w = node_set(
             net, cfg.dropoff_nodes, cfg.dropoff_weights, "dropoff_nodes"
         )

@@ -4,7 +4,7 @@ Same public interface as the mesoscopic :class:`~carshare_env.core.traffic.Traff
 simulator, the env and the evaluator do not know which one runs): the struct-of-arrays
 ``veh`` (rows ``0 … n_cavs-1`` are the CAVs), ``counts``, ``count()``, ``capacity``,
 ``density()``, ``speeds()``, ``speed_mps``, ``schedule``, ``teleports``, ``reset(rng)``,
-``apply_schedule(t)``, ``tick(cav_next_edge, cav_moving)``, ``_relocate(r)``. It adds
+``apply_schedule(t)``, ``tick(cav_next_edge, cav_moving)``, ``relocate(r)``, ``segment``. It adds
 :meth:`MicroTraffic.detections`: the vehicles' positions and headings, from which the twin
 estimates densities (as the paper does) instead of reading the true counts.
 
@@ -399,7 +399,7 @@ class MicroTraffic(BackgroundPopulation):
     def _teleport(self, r: int, cav_next_edge: np.ndarray, entered: np.ndarray) -> None:
         veh, c = self.veh, self.n_cavs
         if r >= c:
-            self._relocate(r)
+            self.relocate(r)
             return
         target = int(cav_next_edge[r])
         if target < 0:
@@ -414,7 +414,7 @@ class MicroTraffic(BackgroundPopulation):
             ]
             if not blockers:
                 return
-            self._relocate(min(blockers, key=lambda v: v.s).row)
+            self.relocate(min(blockers, key=lambda v: v.s).row)
             k, _ = self._entry_lane(target, 0.0)
         v = self._hv[r]
         v.place(target, k, 0.0, 0.0)
@@ -423,7 +423,7 @@ class MicroTraffic(BackgroundPopulation):
         veh.edge[r], veh.pos_m[r], veh.wait_s[r] = target, 0.0, 0.0
         entered[r] = True
 
-    def _relocate(self, r: int) -> None:
+    def relocate(self, r: int) -> None:
         """Teleport background row ``r`` to the start of a random other edge with free space."""
         veh = self.veh
         counts = self.count()

@@ -31,6 +31,12 @@ class Router:
             self.legal_by_edge >= 0, net.edge_dst[self.legal_by_edge], -1
         )
 
+    @property
+    def reverse_graph(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The reversed graph the searches run on, in CSR form: index pointers (N + 1,),
+        indices (nnz,) and the edge of each entry (nnz,), all int64."""
+        return self._indptr, self._indices, self._perm
+
     def costs_to(
         self,
         targets: np.ndarray,

@@ -271,7 +271,7 @@ class Simulator:
                 bg = np.flatnonzero(veh.active & (veh.edge == e))
                 bg = bg[bg >= c]
                 if len(bg):
-                    self.traffic._relocate(int(bg[0]))
+                    self.traffic.relocate(int(bg[0]))
             veh.edge[i], veh.pos_m[i], veh.wait_s[i], veh.active[i] = e, net.length_m[e], 0.0, True
             counts[e] += 1
             cavs_in[e] += 1
@@ -497,6 +497,41 @@ class Simulator:
         cost = w[ex] + dist[np.arange(len(cavs))[:, None], heads]
         return np.where(ex >= 0, cost, np.inf), ex
 
+    def decision_costs(self, cavs: np.ndarray, n_slots: int) -> tuple[np.ndarray, np.ndarray]:
+        """(m, n_slots) cost-to-target [s] via each exit slot of the CAVs ``cavs`` (at a node)
+        under β = 0 and under β = ``routing.beta``; ``inf`` where a slot is illegal and for a
+        CAV without a target. Compiled in one call where it can (:func:`kernels.decision_costs`)."""
+        cavs = np.asarray(cavs, dtype=np.int64)
+        m = len(cavs)
+        cost0 = np.full((m, n_slots), np.inf)
+        costb = np.full((m, n_slots), np.inf)
+        if not m:
+            return cost0, costb
+        target = self.fleet.target()[cavs]
+        if (
+            kernels.ENABLED
+            and self._auto_beta >= 0
+            and kernels.decision_costs(
+                cavs,
+                target,
+                self.t,
+                self.dt,
+                self._auto_beta,
+                self._exp_table,
+                self.cav_edge,
+                *self.route_inputs(),
+                cost0,
+                costb,
+            )
+        ):
+            return cost0, costb
+        c0, _ = self.slot_costs(cavs, 0.0)
+        cb, _ = self.slot_costs(cavs, self.cfg.routing.beta)
+        cost0[:, : c0.shape[1]], costb[:, : cb.shape[1]] = c0, cb
+        cost0[target < 0] = np.inf
+        costb[target < 0] = np.inf
+        return cost0, costb
+
     def autopilot(self, cavs: np.ndarray) -> np.ndarray:
         """The analytic next hop for each CAV at a node: β = routing.beta when empty, 0 when loaded."""
         cavs = np.asarray(cavs, dtype=np.int64)
@@ -655,9 +690,7 @@ class Simulator:
             tw.v_min_mps,
             tw.k_hat,
             tw.u_prime,
-            r._indptr,
-            r._indices,
-            r._perm,
+            *r.reverse_graph,
         )
 
     def _advance(self, t0: float, max_after_s: float, stop_at_s: float) -> None:
@@ -692,7 +725,7 @@ class Simulator:
             )
         self._apply_schedule()
         bp = tr.schedule.breakpoints
-        nxt = tr._segment  # = searchsorted(bp, t, "right"): the next breakpoint's index
+        nxt = tr.segment  # the next breakpoint's index
         no_start_s = float(bp[nxt]) if nxt < len(bp) else math.inf
         # room for every tick up to the stop time (the loop also stops when the arrays are full)
         until = min(stop_at_s, no_start_s, self.t + max_after_s)
@@ -739,17 +772,17 @@ class Simulator:
             self.info_gain_acc,
             tw.candidate_table,
             tw.cfg.cav_radius_m,
-            tw._rsu_edges,
+            tw.rsu_edges,
             tw.rsu_covered,
             net.node_xy,
             net.edge_src,
             net.edge_dst,
             net.lanes,
-            tw._u_obs,
+            tw.u_obs,
             tw.k_hat,
             tw.u_prime,
             self._phase_starts,
-            tw._aoi_edges,
+            tw.aoi_edges,
             len(self.task_log),
             m.time_s,
             m.phase,
@@ -765,9 +798,7 @@ class Simulator:
             self.router.legal_heads_by_edge,
             net.t_free_s,
             net.speed_mps,
-            self.router._indptr,
-            self.router._indices,
-            self.router._perm,
+            *self.router.reverse_graph,
             f.phase_since_s,
             f.task_pickup_s,
             self.pickups_acc,
@@ -789,9 +820,9 @@ class Simulator:
     def _apply_schedule(self) -> None:
         """The traffic schedule at the current time, and RSU outages when a segment begins."""
         tr = self.traffic
-        seg = tr._segment
+        seg = tr.segment
         tr.apply_schedule(self.t)
-        if self._outages and tr._segment != seg:
+        if self._outages and tr.segment != seg:
             self._apply_outages()
 
     def _apply_outages(self) -> None:
@@ -842,7 +873,7 @@ class Simulator:
                 float(t),
                 self._phase_starts,
                 tw.u_prime,
-                tw._aoi_edges,
+                tw.aoi_edges,
                 tw.k_hat,
                 tr.counts,
                 net.length_m,

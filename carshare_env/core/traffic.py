@@ -200,6 +200,12 @@ class BackgroundPopulation:
     ``counts``, ``_bg`` (background rows) and ``_stalled`` (rows of incident queues).
     """
 
+    @property
+    def segment(self) -> int:
+        """Index of the schedule segment applied last (-1 before the first): equal to
+        ``searchsorted(schedule.breakpoints, t, "right")``, the next breakpoint's index."""
+        return self._segment
+
     def count(self) -> np.ndarray:
         veh = self.veh
         return np.bincount(veh.edge[veh.active], minlength=self.net.num_edges)
@@ -515,14 +521,15 @@ class Traffic(BackgroundPopulation):
                 if self.count()[target] >= self.capacity[target]:
                     if len(others) == 0:
                         continue
-                    self._relocate(others[self.rng.integers(len(others))])
+                    self.relocate(others[self.rng.integers(len(others))])
                 veh.edge[r], veh.pos_m[r], veh.wait_s[r] = target, 0.0, 0.0
                 entered[r] = True
             else:
-                self._relocate(r)
+                self.relocate(r)
         return entered
 
-    def _relocate(self, r: int) -> None:
+    def relocate(self, r: int) -> None:
+        """Teleport row ``r`` to the start of a random other edge with free space."""
         veh = self.veh
         counts = self.count()
         free = np.flatnonzero(counts < self.capacity)

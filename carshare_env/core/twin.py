@@ -189,6 +189,23 @@ class DigitalTwin:
         )
         self._rsu_edges = np.flatnonzero(self._always_seen)
 
+    @property
+    def u_obs(self) -> np.ndarray:
+        """(E,) [s] time of the newest observation of each edge, delivered or in flight
+        (the array itself: the compiled sensing updates it in place)."""
+        return self._u_obs
+
+    @property
+    def aoi_edges(self) -> np.ndarray:
+        """Indices of the edges the spatial mean AoI averages over (``sensing.aoi_edges``)."""
+        return self._aoi_edges
+
+    @property
+    def rsu_edges(self) -> np.ndarray:
+        """Indices of the edges observed every tick (working RSUs; every edge under
+        ``full_information``)."""
+        return self._rsu_edges
+
     # ------------------------------------------------------------------ sensing
     def sense(
         self, t: float, counts: np.ndarray, cav_edge: np.ndarray, cav_xy: np.ndarray

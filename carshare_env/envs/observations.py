@@ -105,28 +105,8 @@ class SlotObservation:
     def _build_compiled(self, deciding: np.ndarray, exits: np.ndarray) -> np.ndarray:
         """:meth:`build` in one compiled call (same values, see ``tests/test_kernels.py``)."""
         sim, twin, net, f = self.sim, self.sim.twin, self.sim.net, self.sim.fleet
-        m = len(deciding)
-        cost0 = np.full((m, self.S), np.inf)
-        costb = np.full((m, self.S), np.inf)
+        cost0, costb = sim.decision_costs(deciding, self.S)
         target = f.target()
-        if m and not (
-            sim._auto_beta >= 0
-            and kernels.decision_costs(
-                deciding,
-                target[deciding],
-                sim.t,
-                sim.dt,
-                sim._auto_beta,
-                sim._exp_table,
-                sim.cav_edge,
-                *sim.route_inputs(),
-                cost0,
-                costb,
-            )
-        ):
-            c0, _ = sim.slot_costs(deciding, 0.0)
-            cb, _ = sim.slot_costs(deciding, sim.cfg.routing.beta)
-            cost0[:, : c0.shape[1]], costb[:, : cb.shape[1]] = c0, cb
         obs = np.zeros((sim.n_cavs, self.base_size), dtype=np.float32)
         _fill_obs(
             obs,
@@ -150,7 +130,7 @@ class SlotObservation:
             twin.k_hat,
             twin.u_prime,
             twin.rsu_covered,
-            twin._aoi_edges,
+            twin.aoi_edges,
             sim.traffic.schedule.phase_index(sim.t) / self._phase_div,
             sim.horizon_s,
             len(SLOT_FEATURES),
@@ -167,14 +147,7 @@ class SlotObservation:
         heading = np.where(sim.fleet.next_edge >= 0, sim.fleet.next_edge, sim.cav_edge)
         per_edge = np.bincount(heading, minlength=sim.net.num_edges)
         mine = (heading[cavs][:, None] == safe).astype(np.float64)
-        cost0 = np.full((m, self.S), np.inf)
-        costb = np.full((m, self.S), np.inf)
-        c0, _ = sim.slot_costs(cavs, 0.0)
-        cb, _ = sim.slot_costs(cavs, sim.cfg.routing.beta)
-        cost0[:, : c0.shape[1]], costb[:, : cb.shape[1]] = c0, cb
-        no_target = sim.fleet.target()[cavs] < 0
-        cost0[no_target] = np.inf
-        costb[no_target] = np.inf
+        cost0, costb = sim.decision_costs(cavs, self.S)
         feats[..., 0] = valid
         feats[..., 1] = squash(twin.t_free[safe], scale)
         feats[..., 2] = squash(twin.t_dynamic()[safe], scale)

@@ -372,6 +372,10 @@ class CarShareParallelEnv(ParallelEnv):
         """(n_cavs,) masked or out-of-range actions of each CAV this episode (the infos' counts)."""
         return self._invalid.copy()
 
+    def cav_mask(self, i: int) -> np.ndarray:
+        """The current ``np.int8`` mask of CAV ``i`` (a copy), whether its agent is live or not."""
+        return self._masks[i].copy()
+
     def action_masks(self) -> dict[str, np.ndarray]:
         """The current ``np.int8`` mask of every live agent, whatever ``env.action_mask`` says."""
         return {a: self._masks[self._index[a]].copy() for a in self.agents}

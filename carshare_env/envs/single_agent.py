@@ -101,7 +101,7 @@ class CarShareSingleAgentEnv(gym.Env):
         return self.par.disruptions()
 
     def action_masks(self) -> np.ndarray:
-        return self.par._masks[0].astype(bool)
+        return self.par.cav_mask(0).astype(bool)
 
     def render(self, *args, **kwargs):
         """The parallel env's frame (``rgb_array``), a window (``human``) or None; see
