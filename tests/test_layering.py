@@ -22,9 +22,11 @@ ALLOWED: dict[str, set[str]] = {
     "disruptions": {"config", "core.network"},
     "fleet": set(),
     "graphml": {"core.network"},
-    "kernels": {"core.fleet"},
+    "jit": set(),
+    "kernels": {"core.fleet", "core.jit", "core.metrics", "core.travel_time"},
     "limits": {"config", "core.network"},
     "maps": {"config", "core.graphml", "core.network"},
+    "metrics": {"core.jit"},
     "micro": {"config", "core.network", "core.traffic", "core.travel_time"},
     "micro_road": {"core.network"},
     "network": {"config"},
@@ -40,6 +42,7 @@ ALLOWED: dict[str, set[str]] = {
         "core.kernels",
         "core.limits",
         "core.maps",
+        "core.metrics",
         "core.network",
         "core.routing",
         "core.service",
@@ -56,8 +59,8 @@ ALLOWED: dict[str, set[str]] = {
     },
     "snapshot_schema": set(),
     "traffic": {"config", "core.kernels", "core.network", "core.travel_time"},
-    "travel_time": set(),
-    "twin": {"config", "core.kernels", "core.network", "core.travel_time"},
+    "travel_time": {"core.jit"},
+    "twin": {"config", "core.kernels", "core.metrics", "core.network", "core.travel_time"},
 }
 #: imports made late on purpose, by ``importlib``: an optional extra's module
 LAZY: dict[str, set[str]] = {"micro": {"core.micro_road"}}

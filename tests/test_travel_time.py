@@ -98,3 +98,73 @@ def test_eq2_lies_between_t_free_and_t_dynamic(length, v_free, k_max, k_frac, ao
     t = float(aoi_weighted(td, tf, aoi, beta))
     tol = 1e-9 * td
     assert tf - tol <= t <= td + tol
+
+
+# ---------------------------------------------------------------------- the compiled twins
+def _bits(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.float64).view(np.uint64)
+
+
+def _engines(f):
+    """The scalar twin as the compiled engine runs it, and as plain Python."""
+    return [f, f.py_func] if hasattr(f, "py_func") else [f]
+
+
+def _edges(n: int = 3000, seed: int = 7):
+    rng = np.random.default_rng(seed)
+    v_free = rng.uniform(1.0, 30.0, n)
+    k_max = rng.uniform(0.05, 0.3, n)
+    k = rng.uniform(0.0, 1.5, n) * k_max  # free flow, congested, past the jam density
+    k[::7] = 0.0
+    k[::11] = k_max[::11]
+    length = rng.uniform(5.0, 800.0, n)
+    v_min = np.where(rng.random(n) < 0.1, 40.0, 0.5)  # a floor above a slow street's v_free
+    return v_free, k, k_max, length, v_min
+
+
+def test_greenshields_scalar_twin_equals_the_numpy_function():
+    from carshare_env.core.travel_time import greenshields_speed_scalar
+
+    v_free, k, k_max, _, v_min = _edges()
+    want = greenshields_speed(v_free, k, k_max, v_min)
+    for f in _engines(greenshields_speed_scalar):
+        got = [f(v_free[e], k[e], k_max[e], v_min[e]) for e in range(len(k))]
+        np.testing.assert_array_equal(_bits(got), _bits(want))
+
+
+def test_t_dynamic_scalar_twin_equals_the_numpy_function():
+    from carshare_env.core.travel_time import t_dynamic_scalar
+
+    v_free, k, k_max, length, v_min = _edges()
+    want = t_dynamic(length, v_free, k, k_max, v_min)
+    for f in _engines(t_dynamic_scalar):
+        got = [f(length[e], v_free[e], k[e], k_max[e], v_min[e]) for e in range(len(k))]
+        np.testing.assert_array_equal(_bits(got), _bits(want))
+
+
+@pytest.mark.parametrize("beta", [0.001, 0.01, 0.3])
+def test_eq2_scalar_twin_equals_the_numpy_function_given_numpys_exp(beta):
+    from carshare_env.core.travel_time import aoi_weighted_scalar
+
+    v_free, k, k_max, length, v_min = _edges()
+    t_dyn, t_fr = t_dynamic(length, v_free, k, k_max, v_min), t_free(length, v_free)
+    aoi = np.random.default_rng(3).integers(0, 4000, len(k)) * 0.5
+    want = aoi_weighted(t_dyn, t_fr, aoi, beta)
+    factor = np.exp(-beta * aoi)  # numpy's own factors, as the compiled engine's table holds
+    for f in _engines(aoi_weighted_scalar):
+        got = [f(t_dyn[e], t_fr[e], factor[e]) for e in range(len(k))]
+        np.testing.assert_array_equal(_bits(got), _bits(want))
+
+
+@pytest.mark.parametrize("n_edges", [1, 7, 8, 127, 128, 129, 1000, 4097])
+def test_spatial_mean_aoi_scalar_twin_equals_the_numpy_function(n_edges):
+    from carshare_env.core.metrics import spatial_mean_aoi, spatial_mean_aoi_scalar
+
+    rng = np.random.default_rng(n_edges)
+    u_prime = rng.uniform(0.0, 900.0, 5000)
+    edges = np.sort(rng.choice(len(u_prime), n_edges, replace=False))
+    for t in (0.0, 450.5, 1200.0):
+        want = spatial_mean_aoi(t, u_prime, edges)
+        for f in _engines(spatial_mean_aoi_scalar):
+            got = f(t, u_prime, edges, np.empty(n_edges))
+            assert _bits(got) == _bits(want), (t, got, want)

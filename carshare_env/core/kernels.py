@@ -1,7 +1,7 @@
 """Compiled tick loops (numba), bit-identical to the numpy reference code.
 
 The reference implementation of every mechanic is the numpy code in :mod:`traffic`,
-:mod:`twin` and :mod:`simulator`; the functions here do the same arithmetic in the same
+:mod:`twin`, :mod:`metrics` and :mod:`simulator`; the functions here do the same arithmetic in the same
 order, and draw the same random numbers from the same generators (numba's
 ``np.random.Generator`` advances the very bit generator NumPy uses), so a run gives the same
 result with or without numba — ``tests/test_kernels.py`` checks it on every scenario.
@@ -12,152 +12,40 @@ result with or without numba — ``tests/test_kernels.py`` checks it on every sc
 - :func:`advance`: many simulator ticks in one call, until a CAV reaches a node without a
   next edge (the caller handles the event) or a tick budget ends.
 
-numba is optional. Without it (or with ``CARSHARE_ENV_NUMBA=0`` in the environment)
-``ENABLED`` is False and the simulator runs the numpy code: same results, slower.
-Sums that numpy computes by pairwise summation use :func:`pairwise_sum`, a port of numpy's
-algorithm, so that means match to the last bit.
+numba is optional (the shim :mod:`~carshare_env.core.jit`). Without it (or with
+``CARSHARE_ENV_NUMBA=0`` in the environment) ``ENABLED`` is False and the simulator runs the
+numpy code: same results, slower. Sums that numpy computes by pairwise summation use
+:func:`~carshare_env.core.jit.pairwise_sum`, a port of numpy's algorithm, so that means
+match to the last bit. The equations (Greenshields, eq. 2, the spatial mean AoI) are the
+scalar twins in :mod:`~carshare_env.core.travel_time` and :mod:`~carshare_env.core.metrics`.
 """
 
 from __future__ import annotations
 
 import os
-import sys
-import tempfile
 
 import numpy as np
 
 from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP
-
-
-def user_cache_dir() -> str:
-    """Where numba caches the compiled loops: ``NUMBA_CACHE_DIR`` if set, else a per-user
-    folder (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux, ``~/Library/Caches`` on macOS,
-    ``%LOCALAPPDATA%`` on Windows, then ``carshare-env/numba``). Never the installed package:
-    files written there outlive ``pip uninstall`` and can shadow a later editable install."""
-    given = os.environ.get("NUMBA_CACHE_DIR", "").strip()
-    if given:
-        return given
-    if sys.platform == "win32":
-        base = os.environ.get("LOCALAPPDATA") or os.path.join(
-            os.path.expanduser("~"), "AppData", "Local"
-        )
-    elif sys.platform == "darwin":
-        base = os.path.join(os.path.expanduser("~"), "Library", "Caches")
-    else:
-        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "carshare-env", "numba")
-
-
-def _writable(folder: str) -> bool:
-    try:
-        os.makedirs(folder, exist_ok=True)
-        tempfile.TemporaryFile(dir=folder).close()
-        return True
-    except OSError:
-        return False
-
-
-try:  # pragma: no cover - exercised by the import itself
-    if os.environ.get("CARSHARE_ENV_NUMBA", "1").strip().lower() in ("0", "false", "no", "off"):
-        raise ImportError("disabled by CARSHARE_ENV_NUMBA")
-    import numba
-
-    CACHE_DIR: str | None = user_cache_dir()
-    if not _writable(CACHE_DIR):
-        CACHE_DIR = None  # no cache at all rather than one inside the package
-
-    def jit(f):
-        """``numba.njit`` (nogil), cached in :data:`CACHE_DIR`: numba's cache locator reads
-        ``numba.config.CACHE_DIR`` when a function is decorated, so it is set for just that."""
-        if CACHE_DIR is None:
-            return numba.njit(nogil=True)(f)
-        before = numba.config.CACHE_DIR
-        numba.config.CACHE_DIR = CACHE_DIR
-        try:
-            return numba.njit(cache=True, nogil=True)(f)
-        finally:
-            numba.config.CACHE_DIR = before
-
-    AVAILABLE = True
-except ImportError:  # numba missing (or disabled): the numpy reference code runs
-    numba = None
-    CACHE_DIR = None
-    AVAILABLE = False
-
-    def jit(f):
-        return f
-
+from carshare_env.core.jit import (  # noqa: F401 - the shim's names, read as kernels.<name>
+    AVAILABLE,
+    CACHE_DIR,
+    jit,
+    numba,
+    pairwise_sum,
+    user_cache_dir,
+)
+from carshare_env.core.metrics import record_tick
+from carshare_env.core.travel_time import (
+    aoi_weighted_scalar,
+    greenshields_speed_scalar,
+    t_dynamic_scalar,
+)
 
 #: the simulator uses the compiled loops when True (tests switch it off to compare paths)
 ENABLED = AVAILABLE
 
 ARRIVED, BUDGET = 1, 0  # why advance() returned
-
-
-@jit
-def _pairwise_block(a, lo, n):
-    if n < 8:
-        res = -0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    end = n - n % 8
-    while i < end:
-        j = lo + i
-        r0 += a[j]
-        r1 += a[j + 1]
-        r2 += a[j + 2]
-        r3 += a[j + 3]
-        r4 += a[j + 4]
-        r5 += a[j + 5]
-        r6 += a[j + 6]
-        r7 += a[j + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@jit
-def pairwise_sum(a, lo, n):
-    """numpy's pairwise summation of ``a[lo : lo + n]`` (as ``np.add.reduce`` does it):
-    blocks of at most 128 summed with 8 accumulators, halves (rounded to 8) added.
-    Written without recursion (numba's cache does not keep recursive functions)."""
-    if n <= 128:
-        return _pairwise_block(a, lo, n)
-    f_lo = np.empty(64, np.int64)
-    f_n = np.empty(64, np.int64)
-    f_state = np.zeros(64, np.int64)
-    f_left = np.empty(64)
-    sp = 0
-    f_lo[0], f_n[0], f_state[0] = lo, n, 0
-    ret = 0.0
-    while sp >= 0:
-        m = f_n[sp]
-        if m <= 128:
-            ret = _pairwise_block(a, f_lo[sp], m)
-            sp -= 1
-            continue
-        half = m // 2
-        half -= half % 8
-        if f_state[sp] == 0:  # sum the left half
-            f_state[sp] = 1
-            sp += 1
-            f_lo[sp], f_n[sp], f_state[sp] = f_lo[sp - 1], half, 0
-        elif f_state[sp] == 1:  # then the right half
-            f_left[sp] = ret
-            f_state[sp] = 2
-            sp += 1
-            f_lo[sp], f_n[sp], f_state[sp] = f_lo[sp - 1] + half, m - half, 0
-        else:
-            ret = f_left[sp] + ret
-            sp -= 1
-    return ret
 
 
 @jit
@@ -225,7 +113,7 @@ def traffic_tick(
     for e in range(n_edges):
         vf = vfree_eff[e]
         k = counts[e] / (length[e] * lanes_eff[e])
-        speed[e] = max(min(v_min, vf), vf * (1.0 - k / k_max[e]))
+        speed[e] = greenshields_speed_scalar(vf, k, k_max[e], v_min)
     # movement; rows that reach the end of their edge, in row order
     rows = scratch_i  # (V,) rows at the end
     excess = scratch_e  # (V,) [m] overshoot per row
@@ -431,44 +319,6 @@ def _observe(m, t, counts, length, lanes, u_obs, k_hat, u_prime):
     u_obs[m] = max(u_obs[m], t)
     k_hat[m] = counts[m] / (length[m] * lanes[m])
     u_prime[m] = t
-
-
-@jit
-def record(
-    i,
-    t,
-    phase_starts,
-    u_prime,
-    aoi_edges,
-    k_hat,
-    counts,
-    length,
-    lanes,
-    tasks,
-    m_time,
-    m_phase,
-    m_aoi,
-    m_err,
-    m_tasks,
-    buf,
-):
-    n_a = len(aoi_edges)
-    for j in range(n_a):
-        buf[j] = u_prime[aoi_edges[j]]
-    mean_u = (0.0 + pairwise_sum(buf, 0, n_a)) / n_a
-    n_e = len(k_hat)
-    for e in range(n_e):
-        buf[e] = abs(k_hat[e] - counts[e] / (length[e] * lanes[e]))
-    err = (0.0 + pairwise_sum(buf, 0, n_e)) / n_e
-    ph = -1
-    for s in phase_starts:
-        if s <= t:
-            ph += 1
-    m_time[i] = t
-    m_phase[i] = ph if t >= 0 else 0
-    m_aoi[i] = max(0.0, t - mean_u)
-    m_err[i] = err
-    m_tasks[i] = tasks
 
 
 @jit
@@ -739,7 +589,7 @@ def advance(
         k += 1
         if arrived:
             return k, ARRIVED, teleports
-        record(
+        record_tick(
             m_n + k - 1,
             t,
             phase_starts,
@@ -865,8 +715,7 @@ def route_weights(
     ``exp_table[n] = np.exp(-beta * (n * dt))`` is computed by numpy, so the factors are
     numpy's own (numba's libm ``exp`` differs from numpy's SIMD one in the last bit)."""
     for e in range(len(out)):
-        vf = v_free_map[e]
-        t_dyn = length[e] / max(min(v_min, vf), vf * (1.0 - k_hat[e] / k_max[e]))
+        t_dyn = t_dynamic_scalar(length[e], v_free_map[e], k_hat[e], k_max[e], v_min)
         if beta == 0.0:
             out[e] = t_dyn
             continue
@@ -874,7 +723,7 @@ def route_weights(
         n = int(aoi / dt + 0.5)
         if n >= len(exp_table) or n * dt != aoi:
             return False
-        out[e] = (t_dyn - t_free[e]) * exp_table[n] + t_free[e]
+        out[e] = aoi_weighted_scalar(t_dyn, t_free[e], exp_table[n])
     return True
 
 
@@ -1064,7 +913,13 @@ def decision_costs(
 # ---------------------------------------------------------------------- first run
 
 #: the modules whose loops are compiled (and cached)
-COMPILED_MODULES = ("carshare_env.core.kernels", "carshare_env.envs.observations")
+COMPILED_MODULES = (
+    "carshare_env.core.jit",
+    "carshare_env.core.travel_time",
+    "carshare_env.core.metrics",
+    "carshare_env.core.kernels",
+    "carshare_env.envs.observations",
+)
 #: [s] about how long compiling takes on one core, once per install (measured, see the README)
 COMPILE_S = 30
 

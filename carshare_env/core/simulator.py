@@ -25,7 +25,6 @@ they were), draws the episode's disruptions (:mod:`~carshare_env.core.disruption
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -36,6 +35,7 @@ from carshare_env.core.demand import ScriptedTrips, make_task_source
 from carshare_env.core.disruptions import Disruptions
 from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP, Fleet, TaskLog
 from carshare_env.core.maps import build_network
+from carshare_env.core.metrics import Metrics, StepEvents, phase_summary, record_tick
 from carshare_env.core.network import RoadNetwork
 from carshare_env.core.routing import Router
 from carshare_env.core.service import Service
@@ -46,58 +46,6 @@ SUBSYSTEMS = ("traffic", "demand", "sensing", "fleet")
 EARLY_STOP_MIN_NODES = (
     1000  # maps from this size stop route searches once the needed nodes are settled
 )
-
-
-@dataclass
-class Metrics:
-    """Per-tick records, preallocated (cheap to read: slice ``[: n]``)."""
-
-    time_s: np.ndarray
-    phase: np.ndarray
-    mean_aoi_s: np.ndarray
-    twin_error: np.ndarray
-    tasks_completed: np.ndarray
-    n: int = 0
-
-    @classmethod
-    def empty(cls, n: int) -> Metrics:
-        return cls(
-            np.zeros(n), np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros(n, np.int64)
-        )
-
-    def reserve(self, k: int) -> None:
-        """Room for ``k`` more records."""
-        while self.n + k > len(self.time_s):  # ticks past the horizon
-            for name in ("time_s", "phase", "mean_aoi_s", "twin_error", "tasks_completed"):
-                arr = getattr(self, name)
-                setattr(self, name, np.concatenate([arr, np.zeros_like(arr)]))
-
-    def record(self, t: float, phase: int, aoi: float, err: float, tasks: int) -> None:
-        i = self.n
-        self.reserve(1)
-        self.time_s[i], self.phase[i], self.mean_aoi_s[i] = t, phase, aoi
-        self.twin_error[i], self.tasks_completed[i] = err, tasks
-        self.n = i + 1
-
-    def as_dict(self) -> dict[str, np.ndarray]:
-        n = self.n
-        return {
-            "time_s": self.time_s[:n],
-            "phase": self.phase[:n],
-            "mean_aoi_s": self.mean_aoi_s[:n],
-            "twin_error": self.twin_error[:n],
-            "tasks_completed": self.tasks_completed[:n],
-        }
-
-
-@dataclass(frozen=True)
-class StepEvents:
-    """What the fleet did over a stretch of ticks (see :meth:`Simulator.take_step_events`)."""
-
-    pickups: np.ndarray  # (C,) int64 pickups per CAV
-    dropoffs: np.ndarray  # (C,) int64 drop-offs (tasks completed) per CAV
-    info_gain_s: np.ndarray  # (C,) [s] AoI each CAV's sensing reset (split between sensors)
-    aoi_integral_s2: float  # [s²] ∫ spatial mean AoI dt over the records since ``first_record``
 
 
 class Simulator:
@@ -868,7 +816,7 @@ class Simulator:
         if kernels.ENABLED and self._meso:  # the same arithmetic, compiled
             m.reserve(1)
             tr, tw, net = self.traffic, self.twin, self.net
-            kernels.record(
+            record_tick(
                 m.n,
                 float(t),
                 self._phase_starts,
@@ -889,7 +837,7 @@ class Simulator:
             m.n += 1
             return
         k_true = self.traffic.density()
-        m.record(
+        m.append(
             t,
             self.traffic.schedule.phase_index(t),
             self.twin.mean_aoi(t),
@@ -899,11 +847,16 @@ class Simulator:
 
     def summary(self) -> dict:
         """The paper's metrics per traffic phase: tasks/min and peak spatial mean AoI."""
-        m = self.metrics.as_dict()
-        tasks = self.task_log.table()
         sched = self.traffic.schedule
         out = {
-            "phases": {},
+            "phases": phase_summary(
+                self.metrics,
+                self.task_log.table()["phase"],
+                sched.phase_starts,
+                sched.phase_names,
+                self.horizon_s,
+                self.t,
+            ),
             "total_tasks": int(len(self.task_log)),
             "sim_time_s": float(self.t),
             "empty_km": float(self.empty_m.sum() / 1000.0),
@@ -911,21 +864,6 @@ class Simulator:
         }
         if self.service is not None:
             out["service"] = self.service.metrics()
-        bounds = list(sched.phase_starts) + [self.horizon_s]
-        for p, name in enumerate(sched.phase_names):
-            start, end = bounds[p], min(bounds[p + 1], self.t)
-            if end <= start:
-                continue
-            sel = m["phase"] == p
-            n_tasks = int((tasks["phase"] == p).sum())
-            out["phases"][name] = {
-                "start_s": float(start),
-                "end_s": float(end),
-                "tasks": n_tasks,
-                "tasks_per_min": n_tasks / ((end - start) / 60.0),
-                "peak_mean_aoi_s": float(m["mean_aoi_s"][sel].max()) if sel.any() else float("nan"),
-                "mean_aoi_s": float(m["mean_aoi_s"][sel].mean()) if sel.any() else float("nan"),
-            }
         return out
 
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from carshare_env.config import ConfigError, SensingConfig
 from carshare_env.core import kernels
+from carshare_env.core.metrics import spatial_mean_aoi
 from carshare_env.core.network import RoadNetwork
 from carshare_env.core.travel_time import aoi_weighted, t_dynamic
 
@@ -355,7 +356,7 @@ class DigitalTwin:
 
     def mean_aoi(self, t: float) -> float:
         """Spatially averaged AoI over the configured edge set [s]."""
-        return float(max(0.0, t - self.u_prime[self._aoi_edges].mean()))
+        return spatial_mean_aoi(t, self.u_prime, self._aoi_edges)
 
     @property
     def t_free(self) -> np.ndarray:

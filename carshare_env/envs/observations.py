@@ -18,7 +18,9 @@ from gymnasium import spaces
 
 from carshare_env.core import kernels
 from carshare_env.core.fleet import NUM_PHASES
+from carshare_env.core.metrics import spatial_mean_aoi_scalar
 from carshare_env.core.simulator import Simulator
+from carshare_env.core.travel_time import t_dynamic_scalar
 from carshare_env.envs.route_features import RouteFeatures
 
 OWN_FEATURES = (
@@ -198,12 +200,7 @@ def _fill_obs(
 ):
     """:meth:`SlotObservation.build`'s arithmetic, in its order."""
     c, n_slots = len(phase), exits.shape[1]
-    gathered = np.empty(len(aoi_edges))
-    for j in range(len(aoi_edges)):
-        gathered[j] = u_prime[aoi_edges[j]]
-    mean_aoi = max(
-        0.0, t - (0.0 + kernels.pairwise_sum(gathered, 0, len(gathered))) / len(gathered)
-    )
+    mean_aoi = spatial_mean_aoi_scalar(t, u_prime, aoi_edges, np.empty(len(aoi_edges)))
     n_own = NUM_PHASES + 2
     g0 = n_own + n_slots * n_feat
     n_edges = len(u_prime)
@@ -232,12 +229,11 @@ def _fill_obs(
             if e < 0:
                 continue  # an invalid slot stays all zeros
             col = n_own + s * n_feat
-            vf = v_free[e]
-            speed = max(min(v_min, vf), vf * (1.0 - k_hat[e] / k_max[e]))
             others = heading_count[e] - (1 if own == e else 0)
             obs[i, col] = 1.0
             obs[i, col + 1] = _squash(t_free[e], scale)
-            obs[i, col + 2] = _squash(length[e] / speed, scale)
+            t_dyn = t_dynamic_scalar(length[e], v_free[e], k_hat[e], k_max[e], v_min)
+            obs[i, col + 2] = _squash(t_dyn, scale)
             obs[i, col + 3] = _squash(max(0.0, t - u_prime[e]), scale)
             obs[i, col + 4] = 1.0 if rsu_covered[e] else 0.0
             obs[i, col + 5] = others / (others + 1.0)

@@ -1,0 +1,140 @@
+"""The numba shim: ``jit`` compiles (cached, nogil) when numba is there, else it is a no-op.
+
+Every compiled function of the package is decorated with :func:`jit`, so the package runs
+without numba (the numpy reference code then runs, with the same results). It also holds
+:func:`pairwise_sum`, numpy's summation order, so that compiled means match numpy's to the
+last bit.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+
+import numpy as np
+
+
+def user_cache_dir() -> str:
+    """Where numba caches the compiled loops: ``NUMBA_CACHE_DIR`` if set, else a per-user
+    folder (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux, ``~/Library/Caches`` on macOS,
+    ``%LOCALAPPDATA%`` on Windows, then ``carshare-env/numba``). Never the installed package:
+    files written there outlive ``pip uninstall`` and can shadow a later editable install."""
+    given = os.environ.get("NUMBA_CACHE_DIR", "").strip()
+    if given:
+        return given
+    if sys.platform == "win32":
+        base = os.environ.get("LOCALAPPDATA") or os.path.join(
+            os.path.expanduser("~"), "AppData", "Local"
+        )
+    elif sys.platform == "darwin":
+        base = os.path.join(os.path.expanduser("~"), "Library", "Caches")
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "carshare-env", "numba")
+
+
+def _writable(folder: str) -> bool:
+    try:
+        os.makedirs(folder, exist_ok=True)
+        tempfile.TemporaryFile(dir=folder).close()
+        return True
+    except OSError:
+        return False
+
+
+try:  # pragma: no cover - exercised by the import itself
+    if os.environ.get("CARSHARE_ENV_NUMBA", "1").strip().lower() in ("0", "false", "no", "off"):
+        raise ImportError("disabled by CARSHARE_ENV_NUMBA")
+    import numba
+
+    CACHE_DIR: str | None = user_cache_dir()
+    if not _writable(CACHE_DIR):
+        CACHE_DIR = None  # no cache at all rather than one inside the package
+
+    def jit(f):
+        """``numba.njit`` (nogil), cached in :data:`CACHE_DIR`: numba's cache locator reads
+        ``numba.config.CACHE_DIR`` when a function is decorated, so it is set for just that."""
+        if CACHE_DIR is None:
+            return numba.njit(nogil=True)(f)
+        before = numba.config.CACHE_DIR
+        numba.config.CACHE_DIR = CACHE_DIR
+        try:
+            return numba.njit(cache=True, nogil=True)(f)
+        finally:
+            numba.config.CACHE_DIR = before
+
+    AVAILABLE = True
+except ImportError:  # numba missing (or disabled): the numpy reference code runs
+    numba = None
+    CACHE_DIR = None
+    AVAILABLE = False
+
+    def jit(f):
+        return f
+
+
+@jit
+def _pairwise_block(a, lo, n):
+    if n < 8:
+        res = -0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    end = n - n % 8
+    while i < end:
+        j = lo + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@jit
+def pairwise_sum(a, lo, n):
+    """numpy's pairwise summation of ``a[lo : lo + n]`` (as ``np.add.reduce`` does it):
+    blocks of at most 128 summed with 8 accumulators, halves (rounded to 8) added.
+    Written without recursion (numba's cache does not keep recursive functions)."""
+    if n <= 128:
+        return _pairwise_block(a, lo, n)
+    f_lo = np.empty(64, np.int64)
+    f_n = np.empty(64, np.int64)
+    f_state = np.zeros(64, np.int64)
+    f_left = np.empty(64)
+    sp = 0
+    f_lo[0], f_n[0], f_state[0] = lo, n, 0
+    ret = 0.0
+    while sp >= 0:
+        m = f_n[sp]
+        if m <= 128:
+            ret = _pairwise_block(a, f_lo[sp], m)
+            sp -= 1
+            continue
+        half = m // 2
+        half -= half % 8
+        if f_state[sp] == 0:  # sum the left half
+            f_state[sp] = 1
+            sp += 1
+            f_lo[sp], f_n[sp], f_state[sp] = f_lo[sp - 1], half, 0
+        elif f_state[sp] == 1:  # then the right half
+            f_left[sp] = ret
+            f_state[sp] = 2
+            sp += 1
+            f_lo[sp], f_n[sp], f_state[sp] = f_lo[sp - 1] + half, m - half, 0
+        else:
+            ret = f_left[sp] + ret
+            sp -= 1
+    return ret
