@@ -65,7 +65,7 @@ class StaticWeightsPolicy(RoutingPolicy):
     def slot_costs(self, sim, cavs, phase):
         w = self.weights(sim)
         targets = sim.fleet.target()[cavs]
-        cost, _ = sim.router.slot_costs(
+        cost, _ = sim.router.slot_costs_at(
             sim.net.edge_dst[sim.cav_edge[cavs]], sim.cav_edge[cavs], targets, w
         )
         return cost

@@ -141,7 +141,7 @@ def p3_breakdown(sim_s: float) -> dict:
     clock.wrap(sim.traffic, "tick", "traffic")
     clock.wrap(sim.traffic, "apply_schedule", "traffic")
     clock.wrap(sim.twin, "sense", "sensing/twin")
-    clock.wrap(sim, "_record", "sensing/twin")
+    clock.wrap(sim, "_record_tick", "sensing/twin")
     clock.wrap(env.obs_builder, "build", "observations")
     clock.wrap(env, "_obs_dict", "observations")
     compiled = {name: getattr(kernels, name) for name in ("decision_costs", "autopilot_in_loop")}

@@ -16,8 +16,8 @@ from pettingzoo.test import api_test, parallel_api_test  # noqa: E402
 
 import carshare_env  # noqa: E402
 from carshare_env.config import ConfigError, load_config  # noqa: E402
-from carshare_env.core.micro import MicroTraffic  # noqa: E402
 from carshare_env.core.maps import build_network  # noqa: E402
+from carshare_env.core.micro import MicroTraffic  # noqa: E402
 from carshare_env.core.simulator import Simulator  # noqa: E402
 from carshare_env.core.traffic import Traffic  # noqa: E402
 from carshare_env.core.twin import DigitalTwin  # noqa: E402

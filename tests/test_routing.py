@@ -124,10 +124,10 @@ def test_uturn_is_excluded_except_at_dead_end():
     router = Router(net)
     ab, ba, cd = net.edge_index("A", "B"), net.edge_index("B", "A"), net.edge_index("C", "D")
     # at B, coming from A: B->C and B->E, never B->A
-    ex = router.legal_exits(np.array([net.node_index("B")]), np.array([ab]))[0]
+    ex = router.legal_exits_at(np.array([net.node_index("B")]), np.array([ab]))[0]
     assert {net.edge_label(e) for e in ex[ex >= 0]} == {("B", "C"), ("B", "E")}
     # at the dead end D, the U-turn is the only way
-    ex = router.legal_exits(np.array([net.node_index("D")]), np.array([cd]))[0]
+    ex = router.legal_exits_at(np.array([net.node_index("D")]), np.array([cd]))[0]
     assert [net.edge_label(e) for e in ex[ex >= 0]] == [("D", "C")]
     # back to A the U-turn would be shortest, but it is not legal at B: the router leaves B
     # another way. (Its costs ban the U-turn at the first hop only: via C it prices C->B->A at
@@ -144,7 +144,7 @@ def test_legal_exits_shape_and_padding():
     net = grid(3, 3)
     router = Router(net)
     nodes = net.edge_dst[np.arange(net.num_edges)]
-    ex = router.legal_exits(nodes, np.arange(net.num_edges))
+    ex = router.legal_exits_at(nodes, np.arange(net.num_edges))
     assert ex.shape == (net.num_edges, net.out_degree().max())
     for e, row in enumerate(ex):
         legal = row[row >= 0]

@@ -694,7 +694,7 @@ def dijkstra(indptr, indices, perm, weights, sources, n_nodes, out, need_ptr, ne
 
 
 @jit
-def slot_costs(exits, heads, weights, dist):
+def slot_costs_from_dist(exits, heads, weights, dist):
     """(m, S) ``weights[exit] + dist[j, head]`` per legal exit slot, ``inf`` elsewhere."""
     m, n_slots = exits.shape
     out = np.empty((m, n_slots))
@@ -706,7 +706,7 @@ def slot_costs(exits, heads, weights, dist):
 
 
 @jit
-def route_weights(
+def fill_route_weights(
     t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, out
 ):
     """The twin's eq. 2 weights (:meth:`DigitalTwin.t_weighted`) into ``out``; False if an
@@ -768,12 +768,12 @@ def autopilot_in_loop(
             need_empty = True
         else:
             need_loaded = True
-    if need_empty and not route_weights(
+    if need_empty and not fill_route_weights(
         t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, w_empty
     ):
         return False
     if need_loaded:
-        route_weights(
+        fill_route_weights(
             t,
             dt,
             0.0,
@@ -867,11 +867,11 @@ def decision_costs(
     n_slots = legal_by_edge.shape[1]
     w0 = np.empty(n_edges)
     wb = np.empty(n_edges)
-    if not route_weights(
+    if not fill_route_weights(
         t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, wb
     ):
         return False
-    route_weights(
+    fill_route_weights(
         t, dt, 0.0, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, w0
     )
     m = len(cavs)

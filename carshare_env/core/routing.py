@@ -23,9 +23,9 @@ class Router:
         self._perm = perm
         self._indptr, self._indices = csr.indptr.astype(np.int64), csr.indices.astype(np.int64)
         self.exits = exit_table(net)  # (N, S)
-        # (E, S) legal exits after arriving along each edge (see legal_exits)
+        # (E, S) legal exits after arriving along each edge (see legal_exits_at)
         every = np.arange(net.num_edges)
-        self.legal_by_edge = self.legal_exits(net.edge_dst[every], every)
+        self.legal_by_edge = self.legal_exits_at(net.edge_dst[every], every)
         # (E, S) head node of each of those exits (-1 padded)
         self.legal_heads_by_edge = np.where(
             self.legal_by_edge >= 0, net.edge_dst[self.legal_by_edge], -1
@@ -83,7 +83,7 @@ class Router:
         self._csr.data[:] = weights[self._perm]
         return np.atleast_2d(dijkstra(self._csr, directed=True, indices=targets, limit=limit))
 
-    def legal_exits(self, nodes: np.ndarray, in_edges: np.ndarray) -> np.ndarray:
+    def legal_exits_at(self, nodes: np.ndarray, in_edges: np.ndarray) -> np.ndarray:
         """(m, S) exits of each node (slot order, -1 padded) without the U-turn back along
         ``in_edges``, unless it is the only exit (a dead end)."""
         ex = self.exits[nodes]
@@ -92,7 +92,7 @@ class Router:
         only = valid.sum(1, keepdims=True) == 1
         return np.where(valid & (~uturn | only), ex, -1)
 
-    def slot_costs(
+    def slot_costs_at(
         self,
         nodes: np.ndarray,
         in_edges: np.ndarray,
@@ -107,7 +107,7 @@ class Router:
             dist = self.costs_to(uniq, weights)
         else:
             row = np.searchsorted(uniq, targets)
-        ex = self.legal_exits(nodes, in_edges)
+        ex = self.legal_exits_at(nodes, in_edges)
         safe = np.where(ex >= 0, ex, 0)
         cost = weights[safe] + dist[row[:, None], self.net.edge_dst[safe]]
         cost = np.where(ex >= 0, cost, np.inf)
@@ -115,6 +115,6 @@ class Router:
 
     def next_hops(self, nodes, in_edges, targets, weights) -> np.ndarray:
         """(m,) the exit on a shortest path to each target (ties: lowest slot)."""
-        cost, ex = self.slot_costs(np.asarray(nodes), np.asarray(in_edges), targets, weights)
+        cost, ex = self.slot_costs_at(np.asarray(nodes), np.asarray(in_edges), targets, weights)
         pick = np.argmin(cost, axis=1)
         return ex[np.arange(len(pick)), pick]

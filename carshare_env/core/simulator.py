@@ -176,7 +176,7 @@ class Simulator:
         self.twin.sense(0.0, self.sensor_counts(), self.cav_edge, self.cav_xy())
         self._start_tasks()
         self._handle_nodes(np.arange(c))
-        self._record()
+        self._record_tick()
 
     def _place_cavs(self, rng: np.random.Generator) -> None:
         net, veh, c = self.net, self.traffic.veh, self.n_cavs
@@ -441,7 +441,7 @@ class Simulator:
         w = self.route_weights(beta)
         dist = self.cost_rows(beta, np.maximum(targets, 0), need=heads)
         if kernels.ENABLED:
-            return kernels.slot_costs(ex, heads, w, dist), ex
+            return kernels.slot_costs_from_dist(ex, heads, w, dist), ex
         cost = w[ex] + dist[np.arange(len(cavs))[:, None], heads]
         return np.where(ex >= 0, cost, np.inf), ex
 
@@ -583,7 +583,7 @@ class Simulator:
         arrived = np.flatnonzero((f.next_edge < 0) & self.cav_at_node())
         if len(arrived):
             self._handle_nodes(arrived)
-        self._record()
+        self._record_tick()
 
     def run_until_decision(self, max_duration_s: float = np.inf) -> float:
         """Tick until some CAV waits for an external decision, ``max_duration_s`` passed, or
@@ -760,7 +760,7 @@ class Simulator:
         if why == kernels.ARRIVED:
             m.n += done - 1
             self._handle_nodes(np.flatnonzero((f.next_edge < 0) & self.cav_at_node()))
-            self._record()
+            self._record_tick()
         else:
             m.n += done
 
@@ -811,7 +811,7 @@ class Simulator:
         return events
 
     # ------------------------------------------------------------------ metrics
-    def _record(self) -> None:
+    def _record_tick(self) -> None:
         t, m = self.t, self.metrics
         if kernels.ENABLED and self._meso:  # the same arithmetic, compiled
             m.reserve(1)

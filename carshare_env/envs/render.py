@@ -114,7 +114,7 @@ def planned_route(
         e_in
     }  # a repeated edge would repeat forever (a node may repeat: around a block to turn)
     while node != target and len(edges) < max_hops:
-        ex = sim.router.legal_exits(np.array([node]), np.array([e_in]))[0]
+        ex = sim.router.legal_exits_at(np.array([node]), np.array([e_in]))[0]
         ex = ex[ex >= 0]
         if not len(ex):
             break
