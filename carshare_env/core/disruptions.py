@@ -146,7 +146,8 @@ class Disruptions:
         rsu_covered: np.ndarray | None = None,
     ) -> None:
         self.cfg, self.net = cfg, net
-        # (E,) bool: edges an RSU covers (by design, outages aside): incidents.uncovered_only avoids them
+        # (E,) bool: edges an RSU covers (by design, outages aside), which
+        # incidents.uncovered_only avoids
         self.rsu_covered = (
             np.zeros(net.num_edges, bool) if rsu_covered is None else np.asarray(rsu_covered, bool)
         )
@@ -191,7 +192,8 @@ class Disruptions:
 
     # ------------------------------------------------------------------ drawing
     def draw(self, seed: np.random.SeedSequence) -> None:
-        """Draw a fresh schedule; ``seed`` is the disruptions' child of the episode's SeedSequence."""
+        """Draw a fresh schedule; ``seed`` is the disruptions' child of the episode's
+        SeedSequence."""
         e, i_max, s_max, o_max = (
             self.net.num_edges,
             self.max_incidents,

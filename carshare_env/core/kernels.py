@@ -1,8 +1,8 @@
 """Compiled tick loops (numba), bit-identical to the numpy reference code.
 
 The reference implementation of every mechanic is the numpy code in :mod:`traffic`,
-:mod:`twin`, :mod:`metrics` and :mod:`simulator`; the functions here do the same arithmetic in the same
-order, and draw the same random numbers from the same generators (numba's
+:mod:`twin`, :mod:`metrics` and :mod:`simulator`; the functions here do the same arithmetic
+in the same order, and draw the same random numbers from the same generators (numba's
 ``np.random.Generator`` advances the very bit generator NumPy uses), so a run gives the same
 result with or without numba — ``tests/test_kernels.py`` checks it on every scenario.
 
@@ -414,7 +414,8 @@ def advance(
     idle CAV) at a node
     without a next edge stops the loop after that tick's sensing, before its metrics are
     recorded (the caller handles the node, then records). It also stops when the metrics
-    arrays are full (they need room for one record at least). Returns ``(ticks done, ARRIVED or BUDGET, teleports)``.
+    arrays are full (they need room for one record at least). Returns
+    ``(ticks done, ARRIVED or BUDGET, teleports)``.
     """
     c = n_cavs
     n_veh, n_edges = len(edge), len(length)
@@ -549,9 +550,8 @@ def advance(
                     next_edge[i] = only
                     continue
                 if controlled_phase[ph] and controlled_cavs[i]:
-                    pending[i] = (
-                        True  # a decision for the external controller: the loop ends after this tick
-                    )
+                    # a decision for the external controller: the loop ends after this tick
+                    pending[i] = True
                     n_pending += 1
                     continue
                 if auto_beta >= 0.0:
@@ -955,6 +955,6 @@ def compile_notice() -> str | None:
         return None
     where = CACHE_DIR or "nowhere (no writable cache folder: every run compiles)"
     return (
-        f"carshare-env: compiling the simulator's loops (numba) once, about {COMPILE_S} s (longer on a busy machine);"
-        f" later runs load them from the cache in {where}"
+        f"carshare-env: compiling the simulator's loops (numba) once, about {COMPILE_S} s (longer"
+        f" on a busy machine); later runs load them from the cache in {where}"
     )

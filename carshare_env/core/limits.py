@@ -22,7 +22,8 @@ import numpy as np
 from carshare_env.config import CarShareConfig, ConfigError
 from carshare_env.core.network import RoadNetwork
 
-#: bytes the simulator may preallocate for one episode's arrays (CARSHARE_ENV_MEMORY_BUDGET_GIB overrides)
+#: GiB the simulator may preallocate for one episode's arrays
+#: (``CARSHARE_ENV_MEMORY_BUDGET_GIB`` overrides)
 DEFAULT_BUDGET_GIB = 2.0
 # bytes per item of what grows with a config's sizes
 TICK_BYTES = 6 * 8  # per tick: 5 metric records + one exp-table entry of eq. 2 (float64 / int64)
@@ -94,18 +95,19 @@ def check_limits(cfg: CarShareConfig, net: RoadNetwork) -> None:
         ),
         (
             "vehicle_bytes",
-            f"traffic.n_vehicles / traffic.volume and fleet.n_cavs make {s['vehicles']:,.0f} vehicles,"
-            " whose arrays need",
+            f"traffic.n_vehicles / traffic.volume and fleet.n_cavs make {s['vehicles']:,.0f}"
+            " vehicles, whose arrays need",
         ),
         (
             "request_bytes",
-            f"demand.rate_per_min / demand.zones (peak {s['requests'] / cfg.horizon_s * 60:g} per min)"
-            f" over horizon_s = {cfg.horizon_s:g} book about {s['requests']:,.0f} requests, which need",
+            f"demand.rate_per_min / demand.zones (peak {s['requests'] / cfg.horizon_s * 60:g} per"
+            f" min) over horizon_s = {cfg.horizon_s:g} book about {s['requests']:,.0f} requests,"
+            " which need",
         ),
         (
             "dispatch_bytes",
-            f"demand.rate_per_min / demand.zones with demand.max_wait_s = {d.max_wait_s:g} keep about"
-            f" {s['waiting']:,.0f} requests waiting, whose dispatch cost matrix needs",
+            f"demand.rate_per_min / demand.zones with demand.max_wait_s = {d.max_wait_s:g} keep"
+            f" about {s['waiting']:,.0f} requests waiting, whose dispatch cost matrix needs",
         ),
     ]
     for key, text in checks:
@@ -130,14 +132,14 @@ def check_fleet_fits(
         if len(over):
             v = int(nodes[over[0]])
             raise ConfigError(
-                f"fleet.start_nodes puts {int(counts[over[0]])} CAVs at node '{net.node_ids[v]}', whose incoming"
-                f" edges hold {int(cap_in[v])} vehicles"
+                f"fleet.start_nodes puts {int(counts[over[0]])} CAVs at node '{net.node_ids[v]}',"
+                f" whose incoming edges hold {int(cap_in[v])} vehicles"
             )
         return
     if pool is not None:
         room = int(cap_in[np.unique(pool)].sum())
         if n > room:
             raise ConfigError(
-                f"fleet.n_cavs = {n}: the edges into the {len(np.unique(pool))} start nodes (demand.pickup_nodes)"
-                f" hold only {room} vehicles"
+                f"fleet.n_cavs = {n}: the edges into the {len(np.unique(pool))} start nodes"
+                f" (demand.pickup_nodes) hold only {room} vehicles"
             )

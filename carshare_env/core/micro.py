@@ -1,4 +1,6 @@
-"""Microscopic traffic: highway-env IDM vehicles on the same road graph (``traffic.backend: micro``).
+"""Microscopic traffic: highway-env IDM vehicles on the same road graph.
+
+Chosen by ``traffic.backend: micro``.
 
 Same public interface as the mesoscopic :class:`~carshare_env.core.traffic.Traffic` (the
 simulator, the env and the evaluator do not know which one runs): the struct-of-arrays
@@ -23,8 +25,9 @@ Model (one tick of ``dt_s``, integrated in ``round(dt_s / micro.step_s)`` steps 
   U-turn but at a dead end, among exits not full (by the same capacity as the mesoscopic
   model), drawn again while it waits. It enters the lane of that edge with the longest free
   stretch from its start, if that stretch is at least the jam distance and the edge is not
-  full (the mesoscopic capacity); otherwise it stops at the end of its edge (spillback). Who enters first when several wait is drawn at random. At
-  most the lead vehicle of a lane crosses. A vehicle waiting at the end longer than
+  full (the mesoscopic capacity); otherwise it stops at the end of its edge (spillback).
+  Who enters first when several wait is drawn at random. At most the lead vehicle of a lane
+  crosses. A vehicle waiting at the end longer than
   ``max_wait_s`` is teleported (background) or pushes the nearest background vehicle off its
   target edge (CAV), as in the mesoscopic model.
 - A CAV that holds still (dwelling, or waiting at a node without a next edge) is parked at
@@ -230,7 +233,8 @@ class MicroTraffic(BackgroundPopulation):
         return hv
 
     def _entry_lane(self, e: int, s: float) -> tuple[int, float]:
-        """Open lane of edge ``e`` with the longest free stretch from ``s`` on, and that stretch [m]."""
+        """Open lane of edge ``e`` with the longest free stretch from ``s`` on, and that
+        stretch [m]."""
         best, gap = 0, -np.inf
         for k in range(int(self.open_lanes[e])):
             rear = [v.s for v in self.road.lane_vehicles(e, k)]
@@ -394,7 +398,8 @@ class MicroTraffic(BackgroundPopulation):
             v.s = length[v.edge]
             at_end[v.row] = True
             if not (v.row < self.n_cavs and v.next_edge < 0):
-                v.speed = 0.0  # blocked at the end of the edge (a CAV awaiting a decision keeps its speed)
+                # blocked at the end of the edge (a CAV awaiting a decision keeps its speed)
+                v.speed = 0.0
 
     def _teleport(self, r: int, cav_next_edge: np.ndarray, entered: np.ndarray) -> None:
         veh, c = self.veh, self.n_cavs

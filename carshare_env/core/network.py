@@ -240,7 +240,8 @@ def from_networkx(
         u, v, value, used = cases[0]
         more = f" (and {len(cases) - 1} more edge(s))" if len(cases) > 1 else ""
         warnings.warn(
-            f"network '{name}': edge ({u!r}, {v!r}) has an unusable '{attr}' {value!r}{more}; {used}",
+            f"network '{name}': edge ({u!r}, {v!r}) has an unusable '{attr}' {value!r}{more};"
+            f" {used}",
             UserWarning,
             stacklevel=2,
         )
@@ -256,8 +257,9 @@ def from_networkx(
         comps = sorted(nx.strongly_connected_components(dg), key=len, reverse=True)
         if disconnected == "error":
             raise NetworkError(
-                f"network '{name}' is not strongly connected: {len(comps)} components, the largest has"
-                f" {len(comps[0])} of {dg.number_of_nodes()} nodes (set network.disconnected: largest_scc)"
+                f"network '{name}' is not strongly connected: {len(comps)} components, the largest"
+                f" has {len(comps[0])} of {dg.number_of_nodes()} nodes (set network.disconnected:"
+                " largest_scc)"
             )
         warnings.warn(
             f"network '{name}' is not strongly connected; keeping its largest strongly connected"
@@ -505,7 +507,8 @@ def planar_graph(
     n_nodes: int, area_m: float, max_degree: int, lanes: int, speed_mps: float, map_seed: int
 ) -> nx.DiGraph:
     """A random planar city: a Delaunay triangulation of random points, thinned to
-    ``max_degree`` streets per intersection by removing the longest streets that keep it connected."""
+    ``max_degree`` streets per intersection by removing the longest streets that keep it
+    connected."""
     from scipy.spatial import Delaunay
 
     rng = np.random.default_rng(map_seed)

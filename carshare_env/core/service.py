@@ -87,7 +87,8 @@ class Service:
         )
 
     def table(self) -> dict[str, np.ndarray]:
-        """Every request of the episode, one row each, with node labels (see :meth:`RequestBook.table`)."""
+        """Every request of the episode, one row each, with node labels
+        (see :meth:`RequestBook.table`)."""
         return self.book.table(self.sim.net.node_ids)
 
     # ------------------------------------------------------------------ per tick
@@ -209,7 +210,8 @@ class Service:
 
 
 def _seconds(name: str, value: Any) -> float:
-    """A finite time [s] given to the booking API (ints, floats, numpy numbers; not bools or strings)."""
+    """A finite time [s] given to the booking API (ints, floats, numpy numbers; not bools or
+    strings)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(
         value, (int, float, np.integer, np.floating)
     ):

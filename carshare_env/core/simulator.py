@@ -192,7 +192,8 @@ class Simulator:
         for i, node in enumerate(nodes):
             ins = net.in_edges[net.in_ptr[node] : net.in_ptr[node + 1]]
             if self._start_nodes is None and not (cavs_in[ins] < self.traffic.capacity[ins]).any():
-                # a node drawn again whose edges CAVs fill: the nearest pool node in index order with room
+                # a node drawn again whose edges CAVs fill: the nearest pool node in index order
+                # with room
                 # (fits: check_fleet_fits bounds n_cavs by the pool's capacity)
                 pool = np.unique(self._start_pool())
                 ok = [
@@ -347,7 +348,8 @@ class Simulator:
         self._resolve_pending()
 
     def legal_exits(self, cavs: np.ndarray) -> np.ndarray:
-        """(m, S) legal exits of the CAVs' nodes (slot order, -1 padded; no U-turn but at dead ends)."""
+        """(m, S) legal exits of the CAVs' nodes (slot order, -1 padded; no U-turn but at dead
+        ends)."""
         return self.router.legal_by_edge[self.cav_edge[cavs]]
 
     def _resolve_pending(self) -> None:
@@ -375,7 +377,8 @@ class Simulator:
 
     # ------------------------------------------------------------------ decisions
     def route_weights(self, beta: float) -> np.ndarray:
-        """(E,) the twin's AoI-weighted travel time for this β, at the current time (cached per tick)."""
+        """(E,) the twin's AoI-weighted travel time for this β, at the current time (cached per
+        tick)."""
         key = (self.t, float(beta))
         cache = self._route_cache
         if cache.get("key") != self.t:
@@ -481,7 +484,8 @@ class Simulator:
         return cost0, costb
 
     def autopilot(self, cavs: np.ndarray) -> np.ndarray:
-        """The analytic next hop for each CAV at a node: β = routing.beta when empty, 0 when loaded."""
+        """The analytic next hop for each CAV at a node: β = routing.beta when empty, 0 when
+        loaded."""
         cavs = np.asarray(cavs, dtype=np.int64)
         f = self.fleet
         out = np.full(len(cavs), -1, np.int64)

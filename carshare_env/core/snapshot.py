@@ -35,8 +35,9 @@ finiteness), so a failed restore leaves the simulator as it was. It rebuilds obj
 package's own classes only (``carshare_env.*``), and numpy bit generators by name.
 
 **Trust.** A *pickled* snapshot runs code while it unpickles, before any of these checks, as
-``pickle`` itself warns: load pickles only from a source you trust. An attribute that can be neither copied nor pickled raises a ``TypeError``
-naming it: declare it static (``_snapshot_static``) or make it copyable.
+``pickle`` itself warns: load pickles only from a source you trust. An attribute that can be
+neither copied nor pickled raises a ``TypeError`` naming it: declare it static
+(``_snapshot_static``) or make it copyable.
 """
 
 from __future__ import annotations
@@ -73,7 +74,8 @@ except ImportError:  # pragma: no cover - scipy is a core dependency
 
 # objects that a tick never changes: built from the config when the simulator is made
 STATIC_TYPES: tuple[type, ...] = (RoadNetwork, BaseModel, Router, Schedule, TurnTable)
-# build-time tables and controller settings, by class name (a class may also declare ``_snapshot_static``)
+# build-time tables and controller settings, by class name (a class may also declare
+# ``_snapshot_static``)
 STATIC_ATTRS: dict[str, frozenset[str]] = {
     "Simulator": frozenset(
         {  # set by the env that drives it (checked); build-time lookups; scratch
@@ -85,7 +87,9 @@ STATIC_ATTRS: dict[str, frozenset[str]] = {
         }
     ),
     "DigitalTwin": frozenset(
-        {  # (rsu_covered, _always_seen, _rsu_edges, aoi_mask, _aoi_edges change with RSU outages: stored)
+        # (rsu_covered, _always_seen, _rsu_edges, aoi_mask, _aoi_edges change with RSU
+        # outages: stored)
+        {
             "rsu_table",
             "candidates",
             "candidate_table",
@@ -307,8 +311,8 @@ class _Exporter:
             out = type(v)(self(x, where) for x in v)
         elif _static_type(v):
             raise TypeError(
-                f"snapshot: {where} holds a static {type(v).__name__} that is not an attribute of the"
-                " simulator's subsystems; it cannot be referenced"
+                f"snapshot: {where} holds a static {type(v).__name__} that is not an attribute of"
+                " the simulator's subsystems; it cannot be referenced"
             )
         elif hasattr(v, "__dict__") and not isinstance(v, type) and not callable(v):
             out = ObjectState(type(v), {})
@@ -319,8 +323,9 @@ class _Exporter:
                 out = copy.deepcopy(v)
             except Exception as exc:
                 raise TypeError(
-                    f"snapshot: cannot copy {where} ({type(v).__module__}.{type(v).__qualname__}): {exc}."
-                    " Declare it static (a class attribute _snapshot_static) or make it copyable"
+                    f"snapshot: cannot copy {where} ({type(v).__module__}.{type(v).__qualname__}):"
+                    f" {exc}. Declare it static (a class attribute _snapshot_static) or make it"
+                    " copyable"
                 ) from None
         self.memo[i] = out
         self._keep.append(v)
@@ -356,7 +361,8 @@ class _Importer:
         if isinstance(v, ContainerRef):
             if v.path not in self.containers:
                 raise ValueError(
-                    f"snapshot: a reference names the object '{v.path}', which the snapshot does not hold"
+                    f"snapshot: a reference names the object '{v.path}', which the snapshot does"
+                    " not hold"
                 )
             out: Any = self.containers[v.path]
         elif isinstance(v, StaticRef):
@@ -455,9 +461,10 @@ def rng_from_state(state: dict[str, Any]) -> np.random.Generator:
     """A new ``Generator`` in the state :func:`rng_state` recorded."""
     if not isinstance(state, dict) or "bit_generator" not in state or "state" not in state:
         raise ValueError(
-            f"snapshot: a generator state must be a dict with 'bit_generator' and 'state', got {state!r}"[
-                :200
-            ]
+            (
+                "snapshot: a generator state must be a dict with 'bit_generator' and 'state',"
+                f" got {state!r}"
+            )[:200]
         )
     gen = np.random.Generator(bit_generator(state["bit_generator"])())
     try:
@@ -508,7 +515,8 @@ def check(sim: Simulator, snap: Any) -> None:
         )
     if snap.get("version") != VERSION:
         raise ValueError(
-            f"snapshot format version {snap.get('version')!r} is not supported (this version reads {VERSION})"
+            f"snapshot format version {snap.get('version')!r} is not supported (this version reads"
+            f" {VERSION})"
         )
     missing = [k for k in REQUIRED_KEYS if k not in snap]
     if missing:
@@ -546,9 +554,9 @@ def check(sim: Simulator, snap: Any) -> None:
     if snap["controlled_phases"] != phases or snap["controlled_cavs"] != cavs:
         raise ValueError(
             "snapshot was taken with another controller setting (controlled phases"
-            f" {snap['controlled_phases']}, CAVs {snap['controlled_cavs']}); this simulator controls phases"
-            f" {phases}, CAVs {cavs} (restore a parallel-env snapshot into a parallel env, a single-agent one"
-            " into a single-agent env)"
+            f" {snap['controlled_phases']}, CAVs {snap['controlled_cavs']}); this simulator"
+            f" controls phases {phases}, CAVs {cavs} (restore a parallel-env snapshot into a"
+            " parallel env, a single-agent one into a single-agent env)"
         )
 
 
@@ -597,7 +605,8 @@ def restore(sim: Simulator, snap: dict[str, Any]) -> None:
 
 
 def _check_names(obj: Any, path: str, state: dict[str, Any]) -> None:
-    """The snapshot holds exactly the attributes a capture of ``obj`` would (none missing, none foreign)."""
+    """The snapshot holds exactly the attributes a capture of ``obj`` would (none missing,
+    none foreign)."""
     static_names = _names(STATIC_ATTRS, "_snapshot_static", obj)
     derived = _names(DERIVED_ATTRS, "_snapshot_derived", obj)
     want = {

@@ -262,7 +262,8 @@ def check_value(
     if k_now is not None:
         if k_new != k_now and not (k_now == "float" and k_new == "int"):
             raise ValueError(
-                f"snapshot: {where} must be {'an' if k_now == 'int' else 'a'} {k_now}, got {type(v).__name__} {_shown(v)}"
+                f"snapshot: {where} must be {'an' if k_now == 'int' else 'a'} {k_now}, got"
+                f" {type(v).__name__} {_shown(v)}"
             )
         if k_new in ("int", "float"):
             _check_values(
@@ -282,7 +283,8 @@ def _spec(specs: dict[str, ArraySpec], name: str) -> ArraySpec | None:
 
 
 def specs_of(obj: Any) -> dict[str, ArraySpec]:
-    """The schema of a container: :data:`SCHEMA` by class name, and ``_snapshot_schema`` of its classes."""
+    """The schema of a container: :data:`SCHEMA` by class name, and ``_snapshot_schema`` of
+    its classes."""
     out = dict(SCHEMA.get(type(obj).__name__, {}))
     for klass in reversed(type(obj).__mro__):
         out.update(getattr(klass, "_snapshot_schema", None) or {})
@@ -300,8 +302,8 @@ def _vehicles(sim: Simulator, st: dict[str, Any], path: str) -> None:
     if over.any():
         i = int(np.flatnonzero(over)[0])
         raise ValueError(
-            f"snapshot: {path}.pos_m[{i}] = {pos[i]!r} lies beyond the end of its edge {int(edge[i])}"
-            f" ({sim.net.length_m[edge[i]]:g} m)"
+            f"snapshot: {path}.pos_m[{i}] = {pos[i]!r} lies beyond the end of its edge"
+            f" {int(edge[i])} ({sim.net.length_m[edge[i]]:g} m)"
         )
 
 
@@ -325,7 +327,8 @@ def _buffer(st: dict[str, Any], path: str, count: str, arrays: list[np.ndarray])
     n = st.get(count)
     if isinstance(n, int) and arrays and any(n > len(a) for a in arrays):
         raise ValueError(
-            f"snapshot: {path}.{count} = {n} exceeds its buffers' length {min(len(a) for a in arrays)}"
+            f"snapshot: {path}.{count} = {n} exceeds its buffers' length"
+            f" {min(len(a) for a in arrays)}"
         )
 
 

@@ -233,8 +233,9 @@ class BackgroundPopulation:
         free = np.maximum(0, self.capacity - counts).astype(np.float64)
         if free.sum() < len(rows):
             raise ValueError(
-                f"cannot place {len(rows)} background vehicles: the network holds only {int(free.sum())}"
-                " more (lower traffic.n_vehicles / traffic.volume, or raise network.k_max_vpm)"
+                f"cannot place {len(rows)} background vehicles: the network holds only"
+                f" {int(free.sum())} more (lower traffic.n_vehicles / traffic.volume, or raise"
+                " network.k_max_vpm)"
             )
         # draw edges one by one without exceeding capacity: repeat edge ids by free slots
         slots = np.repeat(np.arange(net.num_edges), free.astype(np.int64))

@@ -6,7 +6,8 @@
   (point-to-segment distance).
 - An observation copies the edge's density into ``k_hat`` and sets ``u'`` to the
   observation time: the true count (mesoscopic backend), or the count of detected vehicle
-  positions mapped onto the edge (:meth:`DigitalTwin.counts_from_positions`, micro backend). With ``miss_prob`` each vehicle is missed with that probability; with
+  positions mapped onto the edge (:meth:`DigitalTwin.counts_from_positions`, micro
+  backend). With ``miss_prob`` each vehicle is missed with that probability; with
   ``delay_s`` the twin receives the data that many seconds late (so AoI starts at the delay).
 - ``AoI_m(t) = t − u'_m``; at reset ``k_hat = 0`` (free flow) and ``u' = 0``.
 - RSU outages (:meth:`DigitalTwin.set_rsus_down`, drawn per episode): ``rsu_covered`` is the
@@ -184,7 +185,8 @@ class DigitalTwin:
 
     def _set_always_seen(self) -> None:
         """Edges observed every tick: the working RSUs' (``full_information``: every edge, while
-        ``rsu_covered`` keeps the physical RSUs for the observation's flag and the 'uncovered' set)."""
+        ``rsu_covered`` keeps the physical RSUs for the observation's flag and the 'uncovered'
+        set)."""
         self._always_seen = (
             np.ones(self.net.num_edges, bool) if self.cfg.full_information else self.rsu_covered
         )
@@ -276,7 +278,8 @@ class DigitalTwin:
         self, xy: np.ndarray, heading_rad: np.ndarray | None = None
     ) -> np.ndarray:
         """(E,) vehicles per edge from detected positions (P, 2) [m] and headings (P,) [rad, from
-        the x axis], each mapped onto an edge by :meth:`edges_at`; unmatched detections count nowhere."""
+        the x axis], each mapped onto an edge by :meth:`edges_at`; unmatched detections count
+        nowhere."""
         e = self.edges_at(xy, heading_rad)
         return np.bincount(e[e >= 0], minlength=self.net.num_edges)
 
@@ -363,7 +366,8 @@ class DigitalTwin:
         return self.net.t_free_s
 
     def t_dynamic(self) -> np.ndarray:
-        """(E,) Greenshields travel time on the twin's ``k_hat`` (static map's v_free, k_max) [s]."""
+        """(E,) Greenshields travel time on the twin's ``k_hat`` (static map's v_free, k_max)
+        [s]."""
         net = self.net
         return t_dynamic(net.length_m, net.speed_mps, self.k_hat, net.k_max_vpm, self.v_min_mps)
 

@@ -361,7 +361,8 @@ class GraphObservation:
     def agent_obs(
         self, built: dict[str, np.ndarray], i: int, exits: np.ndarray, mask: np.ndarray
     ) -> dict:
-        """CAV ``i``'s observation from :meth:`build` (its exit slots ``exits`` (S,), mask (1 + S,))."""
+        """CAV ``i``'s observation from :meth:`build` (its exit slots ``exits`` (S,), mask
+        (1 + S,))."""
         return {
             "node_features": built["node_features"][i],
             "edge_features": built["edge_features"],
@@ -372,7 +373,8 @@ class GraphObservation:
         }
 
     def state(self, built: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The fleet-wide graph: CAVs at / driving to each node and targets there as ``n / (n + 1)``."""
+        """The fleet-wide graph: CAVs at / driving to each node and targets there as
+        ``n / (n + 1)``."""
         nodes = np.zeros((self.N, len(STATE_NODE_FEATURES)), np.float32)
         for k, key in enumerate(("current", "target")):
             idx = built[key]

@@ -1,4 +1,5 @@
-"""The PettingZoo parallel env: a thin adapter over :class:`~carshare_env.core.simulator.Simulator`."""
+"""The PettingZoo parallel env: a thin adapter over the
+:class:`~carshare_env.core.simulator.Simulator`."""
 
 from __future__ import annotations
 
@@ -52,7 +53,8 @@ INFO_KEYS = (  # full (v0): nested reward components, phase names
     "requests_dropped",
     "requests_waiting",
 )
-FLAT_INFO_KEYS = (  # flat: numbers only; phases as indices into traffic_phase_names / cav_phase_names
+# flat: numbers only; phases as indices into traffic_phase_names / cav_phase_names
+FLAT_INFO_KEYS = (
     "action_mask",
     *(f"reward_{c}" for c in COMPONENTS),
     "dt_s",
@@ -103,8 +105,8 @@ class CarShareParallelEnv(ParallelEnv):
     ``Box`` under ``env.action_mask: info``; no shape depends on the map.
     ``observation_spaces`` / ``action_spaces`` map every agent to the cached space objects
     that :meth:`observation_space` / :meth:`action_space` return; ``policy_observation_space``
-    is the Dict with the mask whatever the placement (what the policies' ``predict`` reads). Times, AoIs and costs are squashed ``x / (x + s)``,
-    ``s = env.time_scale_s`` (inf → 1).
+    is the Dict with the mask whatever the placement (what the policies' ``predict`` reads).
+    Times, AoIs and costs are squashed ``x / (x + s)``, ``s = env.time_scale_s`` (inf → 1).
 
     ============================  =======  ==================================================
     feature                       size     meaning
@@ -290,7 +292,8 @@ class CarShareParallelEnv(ParallelEnv):
         self.policy_observation_space = obs_space
         if not self._mask_in_obs:
             obs_space = without_mask(obs_space)
-        # PettingZoo's space dicts: the same cached objects as observation_space(a) / action_space(a)
+        # PettingZoo's space dicts: the same cached objects as observation_space(a) /
+        # action_space(a)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: spaces.Discrete(1 + self.max_slots) for a in self.possible_agents}
         self.traffic_phase_names = tuple(
@@ -330,7 +333,8 @@ class CarShareParallelEnv(ParallelEnv):
     def _check_agent(self, agent: str) -> str:
         if agent not in self._index:
             raise KeyError(
-                f"unknown agent {agent!r}; agents are {self.possible_agents[0]} … {self.possible_agents[-1]}"
+                f"unknown agent {agent!r}; agents are {self.possible_agents[0]} …"
+                f" {self.possible_agents[-1]}"
             )
         return agent
 
@@ -426,7 +430,8 @@ class CarShareParallelEnv(ParallelEnv):
                 if raise_bad:
                     raise ValueError(
                         f"invalid action {act!r} for agent '{agent}': allowed are"
-                        f" {np.flatnonzero(self._masks[i]).tolist()} (see obs['{agent}']['action_mask'])"
+                        f" {np.flatnonzero(self._masks[i]).tolist()} (see"
+                        f" obs['{agent}']['action_mask'])"
                     )
                 self._invalid[i] += 1
                 a = 0
@@ -475,7 +480,8 @@ class CarShareParallelEnv(ParallelEnv):
         }
 
     def _infos(self, components: dict[str, np.ndarray] | None, dt: float) -> dict[str, dict]:
-        """Per-agent infos of ``env.infos`` (full / flat / lean); fleet-wide entries computed once per step."""
+        """Per-agent infos of ``env.infos`` (full / flat / lean); fleet-wide entries computed
+        once per step."""
         if self.infos_mode == "lean":
             invalid = self._invalid.tolist()
             out = {
@@ -558,8 +564,8 @@ class CarShareParallelEnv(ParallelEnv):
             from carshare_env.core.requests import BookingError
 
             raise BookingError(
-                "book() needs a running episode: call reset() first (a booking made before reset() or after the"
-                " episode's end would never be served)"
+                "book() needs a running episode: call reset() first (a booking made before reset()"
+                " or after the episode's end would never be served)"
             )
         return self.sim.service.book_ride(pickup, dropoff, earliest_s, max_wait_s)
 
@@ -617,7 +623,8 @@ class CarShareParallelEnv(ParallelEnv):
             )
         if state.get("version") != 1:
             raise ValueError(
-                f"env snapshot version {state.get('version')!r} is not supported (this version reads 1)"
+                f"env snapshot version {state.get('version')!r} is not supported (this version"
+                " reads 1)"
             )
         rng, deciding = self._check_env_snapshot(
             state

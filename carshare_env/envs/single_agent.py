@@ -86,7 +86,8 @@ class CarShareSingleAgentEnv(gym.Env):
         missing = [k for k in ("par", "np_random", "np_random_seed") if k not in state]
         if missing:
             raise ValueError(
-                f"single-agent snapshot is missing key(s) {missing} (a truncated or edited snapshot?)"
+                f"single-agent snapshot is missing key(s) {missing} (a truncated or edited"
+                " snapshot?)"
             )
         rng = (
             None if state["np_random"] is None else snapshot.rng_from_state(state["np_random"])
