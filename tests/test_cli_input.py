@@ -152,7 +152,7 @@ def test_compile_notice_only_while_the_cache_is_cold(tmp_path, monkeypatch):
     for name in kernels.COMPILED_MODULES:
         origin = __import__("importlib").util.find_spec(name).origin
         folder = tmp_path / _CacheLocator.get_suitable_cache_subpath(origin)
-        folder.mkdir(parents=True)
+        folder.mkdir(parents=True, exist_ok=True)  # modules of one folder share it
         (folder / f"{Path(origin).stem}.advance-1.py311.nbi").write_bytes(b"")
     assert kernels.cache_is_warm() and kernels.compile_notice() is None
 
