@@ -1,10 +1,12 @@
-"""Microscopic traffic: highway-env IDM vehicles on the same road graph (``traffic.backend: micro``).
+"""Microscopic traffic: highway-env IDM vehicles on the same road graph.
+
+Chosen by ``traffic.backend: micro``.
 
 Same public interface as the mesoscopic :class:`~carshare_env.core.traffic.Traffic` (the
 simulator, the env and the evaluator do not know which one runs): the struct-of-arrays
 ``veh`` (rows ``0 … n_cavs-1`` are the CAVs), ``counts``, ``count()``, ``capacity``,
 ``density()``, ``speeds()``, ``speed_mps``, ``schedule``, ``teleports``, ``reset(rng)``,
-``apply_schedule(t)``, ``tick(cav_next_edge, cav_moving)``, ``_relocate(r)``. It adds
+``apply_schedule(t)``, ``tick(cav_next_edge, cav_moving)``, ``relocate(r)``, ``segment``. It adds
 :meth:`MicroTraffic.detections`: the vehicles' positions and headings, from which the twin
 estimates densities (as the paper does) instead of reading the true counts.
 
@@ -23,8 +25,9 @@ Model (one tick of ``dt_s``, integrated in ``round(dt_s / micro.step_s)`` steps 
   U-turn but at a dead end, among exits not full (by the same capacity as the mesoscopic
   model), drawn again while it waits. It enters the lane of that edge with the longest free
   stretch from its start, if that stretch is at least the jam distance and the edge is not
-  full (the mesoscopic capacity); otherwise it stops at the end of its edge (spillback). Who enters first when several wait is drawn at random. At
-  most the lead vehicle of a lane crosses. A vehicle waiting at the end longer than
+  full (the mesoscopic capacity); otherwise it stops at the end of its edge (spillback).
+  Who enters first when several wait is drawn at random. At most the lead vehicle of a lane
+  crosses. A vehicle waiting at the end longer than
   ``max_wait_s`` is teleported (background) or pushes the nearest background vehicle off its
   target edge (CAV), as in the mesoscopic model.
 - A CAV that holds still (dwelling, or waiting at a node without a next edge) is parked at
@@ -230,7 +233,8 @@ class MicroTraffic(BackgroundPopulation):
         return hv
 
     def _entry_lane(self, e: int, s: float) -> tuple[int, float]:
-        """Open lane of edge ``e`` with the longest free stretch from ``s`` on, and that stretch [m]."""
+        """Open lane of edge ``e`` with the longest free stretch from ``s`` on, and that
+        stretch [m]."""
         best, gap = 0, -np.inf
         for k in range(int(self.open_lanes[e])):
             rear = [v.s for v in self.road.lane_vehicles(e, k)]
@@ -394,12 +398,13 @@ class MicroTraffic(BackgroundPopulation):
             v.s = length[v.edge]
             at_end[v.row] = True
             if not (v.row < self.n_cavs and v.next_edge < 0):
-                v.speed = 0.0  # blocked at the end of the edge (a CAV awaiting a decision keeps its speed)
+                # blocked at the end of the edge (a CAV awaiting a decision keeps its speed)
+                v.speed = 0.0
 
     def _teleport(self, r: int, cav_next_edge: np.ndarray, entered: np.ndarray) -> None:
         veh, c = self.veh, self.n_cavs
         if r >= c:
-            self._relocate(r)
+            self.relocate(r)
             return
         target = int(cav_next_edge[r])
         if target < 0:
@@ -414,7 +419,7 @@ class MicroTraffic(BackgroundPopulation):
             ]
             if not blockers:
                 return
-            self._relocate(min(blockers, key=lambda v: v.s).row)
+            self.relocate(min(blockers, key=lambda v: v.s).row)
             k, _ = self._entry_lane(target, 0.0)
         v = self._hv[r]
         v.place(target, k, 0.0, 0.0)
@@ -423,7 +428,7 @@ class MicroTraffic(BackgroundPopulation):
         veh.edge[r], veh.pos_m[r], veh.wait_s[r] = target, 0.0, 0.0
         entered[r] = True
 
-    def _relocate(self, r: int) -> None:
+    def relocate(self, r: int) -> None:
         """Teleport background row ``r`` to the start of a random other edge with free space."""
         veh = self.veh
         counts = self.count()

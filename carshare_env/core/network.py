@@ -22,7 +22,7 @@ import networkx as nx
 import numpy as np
 import scipy.sparse as sp
 
-from carshare_env.config import ConfigError, NetworkConfig
+from carshare_env.config import ConfigError
 
 
 class NetworkError(ConfigError):
@@ -240,7 +240,8 @@ def from_networkx(
         u, v, value, used = cases[0]
         more = f" (and {len(cases) - 1} more edge(s))" if len(cases) > 1 else ""
         warnings.warn(
-            f"network '{name}': edge ({u!r}, {v!r}) has an unusable '{attr}' {value!r}{more}; {used}",
+            f"network '{name}': edge ({u!r}, {v!r}) has an unusable '{attr}' {value!r}{more};"
+            f" {used}",
             UserWarning,
             stacklevel=2,
         )
@@ -256,8 +257,9 @@ def from_networkx(
         comps = sorted(nx.strongly_connected_components(dg), key=len, reverse=True)
         if disconnected == "error":
             raise NetworkError(
-                f"network '{name}' is not strongly connected: {len(comps)} components, the largest has"
-                f" {len(comps[0])} of {dg.number_of_nodes()} nodes (set network.disconnected: largest_scc)"
+                f"network '{name}' is not strongly connected: {len(comps)} components, the largest"
+                f" has {len(comps[0])} of {dg.number_of_nodes()} nodes (set network.disconnected:"
+                " largest_scc)"
             )
         warnings.warn(
             f"network '{name}' is not strongly connected; keeping its largest strongly connected"
@@ -505,7 +507,8 @@ def planar_graph(
     n_nodes: int, area_m: float, max_degree: int, lanes: int, speed_mps: float, map_seed: int
 ) -> nx.DiGraph:
     """A random planar city: a Delaunay triangulation of random points, thinned to
-    ``max_degree`` streets per intersection by removing the longest streets that keep it connected."""
+    ``max_degree`` streets per intersection by removing the longest streets that keep it
+    connected."""
     from scipy.spatial import Delaunay
 
     rng = np.random.default_rng(map_seed)
@@ -540,33 +543,3 @@ def planar_graph(
         for u, v in ((a, b), (b, a)):
             g.add_edge(u, v, length=d["length"], speed_mps=speed_mps, lanes=lanes)
     return g
-
-
-def build_network(cfg: NetworkConfig, max_out_degree: int | None = 6) -> RoadNetwork:
-    """Build the network a config names; ``max_out_degree`` is the env's ``max_slots``."""
-    common = dict(
-        k_max_vpm=cfg.k_max_vpm,
-        default_lanes=cfg.default_lanes,
-        default_speed_mps=cfg.default_speed_mps,
-        disconnected=cfg.disconnected,
-        max_out_degree=max_out_degree,
-    )
-    if cfg.source == "campus":
-        return from_networkx(campus_graph(), name="campus", **common)
-    if cfg.source == "grid":
-        gc = cfg.grid
-        g = grid_graph(gc.rows, gc.cols, gc.block_m, gc.lanes, gc.speed_mps, gc.two_way)
-        return from_networkx(g, name=g.graph["name"], **common)
-    if cfg.source == "planar":
-        pc = cfg.planar
-        g = planar_graph(pc.n_nodes, pc.area_m, pc.max_degree, pc.lanes, pc.speed_mps, pc.map_seed)
-        return from_networkx(g, name=g.graph["name"], **common)
-    if cfg.source == "graphml":
-        if not cfg.graphml_path:
-            raise NetworkError("network.graphml_path is required when network.source is 'graphml'")
-        from carshare_env.core.graphml import load_graphml
-
-        return load_graphml(cfg.graphml_path, **common)
-    raise NetworkError(
-        f"unknown network.source '{cfg.source}'"
-    )  # pragma: no cover - config rejects it

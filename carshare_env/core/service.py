@@ -9,7 +9,7 @@ CAVs on their way to a pickup (whose requests then join the batch).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -27,8 +27,9 @@ from carshare_env.core.requests import (
     RequestBook,
 )
 
-if TYPE_CHECKING:  # pragma: no cover
-    from carshare_env.core.simulator import Simulator
+#: the :class:`~carshare_env.core.simulator.Simulator` that owns the service and calls it each
+#: tick (not imported: the simulator imports this module, and arrows point one way)
+Simulator = Any
 
 
 class Service:
@@ -86,7 +87,8 @@ class Service:
         )
 
     def table(self) -> dict[str, np.ndarray]:
-        """Every request of the episode, one row each, with node labels (see :meth:`RequestBook.table`)."""
+        """Every request of the episode, one row each, with node labels
+        (see :meth:`RequestBook.table`)."""
         return self.book.table(self.sim.net.node_ids)
 
     # ------------------------------------------------------------------ per tick
@@ -208,7 +210,8 @@ class Service:
 
 
 def _seconds(name: str, value: Any) -> float:
-    """A finite time [s] given to the booking API (ints, floats, numpy numbers; not bools or strings)."""
+    """A finite time [s] given to the booking API (ints, floats, numpy numbers; not bools or
+    strings)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(
         value, (int, float, np.integer, np.floating)
     ):

@@ -25,7 +25,6 @@ they were), draws the episode's disruptions (:mod:`~carshare_env.core.disruption
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -35,7 +34,9 @@ from carshare_env.core.backends import make_traffic
 from carshare_env.core.demand import ScriptedTrips, make_task_source
 from carshare_env.core.disruptions import Disruptions
 from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP, Fleet, TaskLog
-from carshare_env.core.network import RoadNetwork, build_network
+from carshare_env.core.maps import build_network
+from carshare_env.core.metrics import Metrics, StepEvents, phase_summary, record_tick
+from carshare_env.core.network import RoadNetwork
 from carshare_env.core.routing import Router
 from carshare_env.core.service import Service
 from carshare_env.core.traffic import Traffic
@@ -45,48 +46,6 @@ SUBSYSTEMS = ("traffic", "demand", "sensing", "fleet")
 EARLY_STOP_MIN_NODES = (
     1000  # maps from this size stop route searches once the needed nodes are settled
 )
-
-
-@dataclass
-class Metrics:
-    """Per-tick records, preallocated (cheap to read: slice ``[: n]``)."""
-
-    time_s: np.ndarray
-    phase: np.ndarray
-    mean_aoi_s: np.ndarray
-    twin_error: np.ndarray
-    tasks_completed: np.ndarray
-    n: int = 0
-
-    @classmethod
-    def empty(cls, n: int) -> Metrics:
-        return cls(
-            np.zeros(n), np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros(n, np.int64)
-        )
-
-    def reserve(self, k: int) -> None:
-        """Room for ``k`` more records."""
-        while self.n + k > len(self.time_s):  # ticks past the horizon
-            for name in ("time_s", "phase", "mean_aoi_s", "twin_error", "tasks_completed"):
-                arr = getattr(self, name)
-                setattr(self, name, np.concatenate([arr, np.zeros_like(arr)]))
-
-    def record(self, t: float, phase: int, aoi: float, err: float, tasks: int) -> None:
-        i = self.n
-        self.reserve(1)
-        self.time_s[i], self.phase[i], self.mean_aoi_s[i] = t, phase, aoi
-        self.twin_error[i], self.tasks_completed[i] = err, tasks
-        self.n = i + 1
-
-    def as_dict(self) -> dict[str, np.ndarray]:
-        n = self.n
-        return {
-            "time_s": self.time_s[:n],
-            "phase": self.phase[:n],
-            "mean_aoi_s": self.mean_aoi_s[:n],
-            "twin_error": self.twin_error[:n],
-            "tasks_completed": self.tasks_completed[:n],
-        }
 
 
 class Simulator:
@@ -217,7 +176,7 @@ class Simulator:
         self.twin.sense(0.0, self.sensor_counts(), self.cav_edge, self.cav_xy())
         self._start_tasks()
         self._handle_nodes(np.arange(c))
-        self._record()
+        self._record_tick()
 
     def _place_cavs(self, rng: np.random.Generator) -> None:
         net, veh, c = self.net, self.traffic.veh, self.n_cavs
@@ -233,7 +192,8 @@ class Simulator:
         for i, node in enumerate(nodes):
             ins = net.in_edges[net.in_ptr[node] : net.in_ptr[node + 1]]
             if self._start_nodes is None and not (cavs_in[ins] < self.traffic.capacity[ins]).any():
-                # a node drawn again whose edges CAVs fill: the nearest pool node in index order with room
+                # a node drawn again whose edges CAVs fill: the nearest pool node in index order
+                # with room
                 # (fits: check_fleet_fits bounds n_cavs by the pool's capacity)
                 pool = np.unique(self._start_pool())
                 ok = [
@@ -260,7 +220,7 @@ class Simulator:
                 bg = np.flatnonzero(veh.active & (veh.edge == e))
                 bg = bg[bg >= c]
                 if len(bg):
-                    self.traffic._relocate(int(bg[0]))
+                    self.traffic.relocate(int(bg[0]))
             veh.edge[i], veh.pos_m[i], veh.wait_s[i], veh.active[i] = e, net.length_m[e], 0.0, True
             counts[e] += 1
             cavs_in[e] += 1
@@ -388,7 +348,8 @@ class Simulator:
         self._resolve_pending()
 
     def legal_exits(self, cavs: np.ndarray) -> np.ndarray:
-        """(m, S) legal exits of the CAVs' nodes (slot order, -1 padded; no U-turn but at dead ends)."""
+        """(m, S) legal exits of the CAVs' nodes (slot order, -1 padded; no U-turn but at dead
+        ends)."""
         return self.router.legal_by_edge[self.cav_edge[cavs]]
 
     def _resolve_pending(self) -> None:
@@ -416,7 +377,8 @@ class Simulator:
 
     # ------------------------------------------------------------------ decisions
     def route_weights(self, beta: float) -> np.ndarray:
-        """(E,) the twin's AoI-weighted travel time for this β, at the current time (cached per tick)."""
+        """(E,) the twin's AoI-weighted travel time for this β, at the current time (cached per
+        tick)."""
         key = (self.t, float(beta))
         cache = self._route_cache
         if cache.get("key") != self.t:
@@ -482,12 +444,48 @@ class Simulator:
         w = self.route_weights(beta)
         dist = self.cost_rows(beta, np.maximum(targets, 0), need=heads)
         if kernels.ENABLED:
-            return kernels.slot_costs(ex, heads, w, dist), ex
+            return kernels.slot_costs_from_dist(ex, heads, w, dist), ex
         cost = w[ex] + dist[np.arange(len(cavs))[:, None], heads]
         return np.where(ex >= 0, cost, np.inf), ex
 
+    def decision_costs(self, cavs: np.ndarray, n_slots: int) -> tuple[np.ndarray, np.ndarray]:
+        """(m, n_slots) cost-to-target [s] via each exit slot of the CAVs ``cavs`` (at a node)
+        under β = 0 and under β = ``routing.beta``; ``inf`` where a slot is illegal and for a
+        CAV without a target. Compiled in one call where it can (:func:`kernels.decision_costs`)."""
+        cavs = np.asarray(cavs, dtype=np.int64)
+        m = len(cavs)
+        cost0 = np.full((m, n_slots), np.inf)
+        costb = np.full((m, n_slots), np.inf)
+        if not m:
+            return cost0, costb
+        target = self.fleet.target()[cavs]
+        if (
+            kernels.ENABLED
+            and self._auto_beta >= 0
+            and kernels.decision_costs(
+                cavs,
+                target,
+                self.t,
+                self.dt,
+                self._auto_beta,
+                self._exp_table,
+                self.cav_edge,
+                *self.route_inputs(),
+                cost0,
+                costb,
+            )
+        ):
+            return cost0, costb
+        c0, _ = self.slot_costs(cavs, 0.0)
+        cb, _ = self.slot_costs(cavs, self.cfg.routing.beta)
+        cost0[:, : c0.shape[1]], costb[:, : cb.shape[1]] = c0, cb
+        cost0[target < 0] = np.inf
+        costb[target < 0] = np.inf
+        return cost0, costb
+
     def autopilot(self, cavs: np.ndarray) -> np.ndarray:
-        """The analytic next hop for each CAV at a node: β = routing.beta when empty, 0 when loaded."""
+        """The analytic next hop for each CAV at a node: β = routing.beta when empty, 0 when
+        loaded."""
         cavs = np.asarray(cavs, dtype=np.int64)
         f = self.fleet
         out = np.full(len(cavs), -1, np.int64)
@@ -589,7 +587,7 @@ class Simulator:
         arrived = np.flatnonzero((f.next_edge < 0) & self.cav_at_node())
         if len(arrived):
             self._handle_nodes(arrived)
-        self._record()
+        self._record_tick()
 
     def run_until_decision(self, max_duration_s: float = np.inf) -> float:
         """Tick until some CAV waits for an external decision, ``max_duration_s`` passed, or
@@ -644,9 +642,7 @@ class Simulator:
             tw.v_min_mps,
             tw.k_hat,
             tw.u_prime,
-            r._indptr,
-            r._indices,
-            r._perm,
+            *r.reverse_graph,
         )
 
     def _advance(self, t0: float, max_after_s: float, stop_at_s: float) -> None:
@@ -681,7 +677,7 @@ class Simulator:
             )
         self._apply_schedule()
         bp = tr.schedule.breakpoints
-        nxt = tr._segment  # = searchsorted(bp, t, "right"): the next breakpoint's index
+        nxt = tr.segment  # the next breakpoint's index
         no_start_s = float(bp[nxt]) if nxt < len(bp) else math.inf
         # room for every tick up to the stop time (the loop also stops when the arrays are full)
         until = min(stop_at_s, no_start_s, self.t + max_after_s)
@@ -728,17 +724,17 @@ class Simulator:
             self.info_gain_acc,
             tw.candidate_table,
             tw.cfg.cav_radius_m,
-            tw._rsu_edges,
+            tw.rsu_edges,
             tw.rsu_covered,
             net.node_xy,
             net.edge_src,
             net.edge_dst,
             net.lanes,
-            tw._u_obs,
+            tw.u_obs,
             tw.k_hat,
             tw.u_prime,
             self._phase_starts,
-            tw._aoi_edges,
+            tw.aoi_edges,
             len(self.task_log),
             m.time_s,
             m.phase,
@@ -754,9 +750,7 @@ class Simulator:
             self.router.legal_heads_by_edge,
             net.t_free_s,
             net.speed_mps,
-            self.router._indptr,
-            self.router._indices,
-            self.router._perm,
+            *self.router.reverse_graph,
             f.phase_since_s,
             f.task_pickup_s,
             self.pickups_acc,
@@ -770,7 +764,7 @@ class Simulator:
         if why == kernels.ARRIVED:
             m.n += done - 1
             self._handle_nodes(np.flatnonzero((f.next_edge < 0) & self.cav_at_node()))
-            self._record()
+            self._record_tick()
         else:
             m.n += done
 
@@ -778,9 +772,9 @@ class Simulator:
     def _apply_schedule(self) -> None:
         """The traffic schedule at the current time, and RSU outages when a segment begins."""
         tr = self.traffic
-        seg = tr._segment
+        seg = tr.segment
         tr.apply_schedule(self.t)
-        if self._outages and tr._segment != seg:
+        if self._outages and tr.segment != seg:
             self._apply_outages()
 
     def _apply_outages(self) -> None:
@@ -802,18 +796,36 @@ class Simulator:
         then replays exactly. ``ValueError`` if it does not fit (other config or network)."""
         snapshot.restore(self, state)
 
+    # ------------------------------------------------------------------ events
+    def take_step_events(self, first_record: int) -> StepEvents:
+        """The fleet's events since the last call (or the reset), and the integral of the
+        spatial mean AoI over the metrics records from ``first_record`` on; the event
+        counters start again from zero. Events of :meth:`reset` (a scripted CAV that starts
+        at its pickup) so belong to the first stretch, not lost."""
+        m = self.metrics
+        events = StepEvents(
+            pickups=self.pickups_acc.copy(),
+            dropoffs=self.dropoffs_acc.copy(),
+            info_gain_s=self.info_gain_acc.copy(),
+            aoi_integral_s2=float(m.mean_aoi_s[first_record : m.n].sum() * self.dt),
+        )
+        self.info_gain_acc[:] = 0.0
+        self.pickups_acc[:] = 0
+        self.dropoffs_acc[:] = 0
+        return events
+
     # ------------------------------------------------------------------ metrics
-    def _record(self) -> None:
+    def _record_tick(self) -> None:
         t, m = self.t, self.metrics
         if kernels.ENABLED and self._meso:  # the same arithmetic, compiled
             m.reserve(1)
             tr, tw, net = self.traffic, self.twin, self.net
-            kernels.record(
+            record_tick(
                 m.n,
                 float(t),
                 self._phase_starts,
                 tw.u_prime,
-                tw._aoi_edges,
+                tw.aoi_edges,
                 tw.k_hat,
                 tr.counts,
                 net.length_m,
@@ -829,7 +841,7 @@ class Simulator:
             m.n += 1
             return
         k_true = self.traffic.density()
-        m.record(
+        m.append(
             t,
             self.traffic.schedule.phase_index(t),
             self.twin.mean_aoi(t),
@@ -839,11 +851,16 @@ class Simulator:
 
     def summary(self) -> dict:
         """The paper's metrics per traffic phase: tasks/min and peak spatial mean AoI."""
-        m = self.metrics.as_dict()
-        tasks = self.task_log.table()
         sched = self.traffic.schedule
         out = {
-            "phases": {},
+            "phases": phase_summary(
+                self.metrics,
+                self.task_log.table()["phase"],
+                sched.phase_starts,
+                sched.phase_names,
+                self.horizon_s,
+                self.t,
+            ),
             "total_tasks": int(len(self.task_log)),
             "sim_time_s": float(self.t),
             "empty_km": float(self.empty_m.sum() / 1000.0),
@@ -851,21 +868,6 @@ class Simulator:
         }
         if self.service is not None:
             out["service"] = self.service.metrics()
-        bounds = list(sched.phase_starts) + [self.horizon_s]
-        for p, name in enumerate(sched.phase_names):
-            start, end = bounds[p], min(bounds[p + 1], self.t)
-            if end <= start:
-                continue
-            sel = m["phase"] == p
-            n_tasks = int((tasks["phase"] == p).sum())
-            out["phases"][name] = {
-                "start_s": float(start),
-                "end_s": float(end),
-                "tasks": n_tasks,
-                "tasks_per_min": n_tasks / ((end - start) / 60.0),
-                "peak_mean_aoi_s": float(m["mean_aoi_s"][sel].max()) if sel.any() else float("nan"),
-                "mean_aoi_s": float(m["mean_aoi_s"][sel].mean()) if sel.any() else float("nan"),
-            }
         return out
 
 

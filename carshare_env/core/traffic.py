@@ -200,6 +200,12 @@ class BackgroundPopulation:
     ``counts``, ``_bg`` (background rows) and ``_stalled`` (rows of incident queues).
     """
 
+    @property
+    def segment(self) -> int:
+        """Index of the schedule segment applied last (-1 before the first): equal to
+        ``searchsorted(schedule.breakpoints, t, "right")``, the next breakpoint's index."""
+        return self._segment
+
     def count(self) -> np.ndarray:
         veh = self.veh
         return np.bincount(veh.edge[veh.active], minlength=self.net.num_edges)
@@ -227,8 +233,9 @@ class BackgroundPopulation:
         free = np.maximum(0, self.capacity - counts).astype(np.float64)
         if free.sum() < len(rows):
             raise ValueError(
-                f"cannot place {len(rows)} background vehicles: the network holds only {int(free.sum())}"
-                " more (lower traffic.n_vehicles / traffic.volume, or raise network.k_max_vpm)"
+                f"cannot place {len(rows)} background vehicles: the network holds only"
+                f" {int(free.sum())} more (lower traffic.n_vehicles / traffic.volume, or raise"
+                " network.k_max_vpm)"
             )
         # draw edges one by one without exceeding capacity: repeat edge ids by free slots
         slots = np.repeat(np.arange(net.num_edges), free.astype(np.int64))
@@ -515,14 +522,15 @@ class Traffic(BackgroundPopulation):
                 if self.count()[target] >= self.capacity[target]:
                     if len(others) == 0:
                         continue
-                    self._relocate(others[self.rng.integers(len(others))])
+                    self.relocate(others[self.rng.integers(len(others))])
                 veh.edge[r], veh.pos_m[r], veh.wait_s[r] = target, 0.0, 0.0
                 entered[r] = True
             else:
-                self._relocate(r)
+                self.relocate(r)
         return entered
 
-    def _relocate(self, r: int) -> None:
+    def relocate(self, r: int) -> None:
+        """Teleport row ``r`` to the start of a random other edge with free space."""
         veh = self.veh
         counts = self.count()
         free = np.flatnonzero(counts < self.capacity)

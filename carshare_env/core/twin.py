@@ -6,7 +6,8 @@
   (point-to-segment distance).
 - An observation copies the edge's density into ``k_hat`` and sets ``u'`` to the
   observation time: the true count (mesoscopic backend), or the count of detected vehicle
-  positions mapped onto the edge (:meth:`DigitalTwin.counts_from_positions`, micro backend). With ``miss_prob`` each vehicle is missed with that probability; with
+  positions mapped onto the edge (:meth:`DigitalTwin.counts_from_positions`, micro
+  backend). With ``miss_prob`` each vehicle is missed with that probability; with
   ``delay_s`` the twin receives the data that many seconds late (so AoI starts at the delay).
 - ``AoI_m(t) = t − u'_m``; at reset ``k_hat = 0`` (free flow) and ``u' = 0``.
 - RSU outages (:meth:`DigitalTwin.set_rsus_down`, drawn per episode): ``rsu_covered`` is the
@@ -22,6 +23,7 @@ import numpy as np
 
 from carshare_env.config import ConfigError, SensingConfig
 from carshare_env.core import kernels
+from carshare_env.core.metrics import spatial_mean_aoi
 from carshare_env.core.network import RoadNetwork
 from carshare_env.core.travel_time import aoi_weighted, t_dynamic
 
@@ -183,11 +185,29 @@ class DigitalTwin:
 
     def _set_always_seen(self) -> None:
         """Edges observed every tick: the working RSUs' (``full_information``: every edge, while
-        ``rsu_covered`` keeps the physical RSUs for the observation's flag and the 'uncovered' set)."""
+        ``rsu_covered`` keeps the physical RSUs for the observation's flag and the 'uncovered'
+        set)."""
         self._always_seen = (
             np.ones(self.net.num_edges, bool) if self.cfg.full_information else self.rsu_covered
         )
         self._rsu_edges = np.flatnonzero(self._always_seen)
+
+    @property
+    def u_obs(self) -> np.ndarray:
+        """(E,) [s] time of the newest observation of each edge, delivered or in flight
+        (the array itself: the compiled sensing updates it in place)."""
+        return self._u_obs
+
+    @property
+    def aoi_edges(self) -> np.ndarray:
+        """Indices of the edges the spatial mean AoI averages over (``sensing.aoi_edges``)."""
+        return self._aoi_edges
+
+    @property
+    def rsu_edges(self) -> np.ndarray:
+        """Indices of the edges observed every tick (working RSUs; every edge under
+        ``full_information``)."""
+        return self._rsu_edges
 
     # ------------------------------------------------------------------ sensing
     def sense(
@@ -258,7 +278,8 @@ class DigitalTwin:
         self, xy: np.ndarray, heading_rad: np.ndarray | None = None
     ) -> np.ndarray:
         """(E,) vehicles per edge from detected positions (P, 2) [m] and headings (P,) [rad, from
-        the x axis], each mapped onto an edge by :meth:`edges_at`; unmatched detections count nowhere."""
+        the x axis], each mapped onto an edge by :meth:`edges_at`; unmatched detections count
+        nowhere."""
         e = self.edges_at(xy, heading_rad)
         return np.bincount(e[e >= 0], minlength=self.net.num_edges)
 
@@ -338,14 +359,15 @@ class DigitalTwin:
 
     def mean_aoi(self, t: float) -> float:
         """Spatially averaged AoI over the configured edge set [s]."""
-        return float(max(0.0, t - self.u_prime[self._aoi_edges].mean()))
+        return spatial_mean_aoi(t, self.u_prime, self._aoi_edges)
 
     @property
     def t_free(self) -> np.ndarray:
         return self.net.t_free_s
 
     def t_dynamic(self) -> np.ndarray:
-        """(E,) Greenshields travel time on the twin's ``k_hat`` (static map's v_free, k_max) [s]."""
+        """(E,) Greenshields travel time on the twin's ``k_hat`` (static map's v_free, k_max)
+        [s]."""
         net = self.net
         return t_dynamic(net.length_m, net.speed_mps, self.k_hat, net.k_max_vpm, self.v_min_mps)
 

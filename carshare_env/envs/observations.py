@@ -18,7 +18,9 @@ from gymnasium import spaces
 
 from carshare_env.core import kernels
 from carshare_env.core.fleet import NUM_PHASES
+from carshare_env.core.metrics import spatial_mean_aoi_scalar
 from carshare_env.core.simulator import Simulator
+from carshare_env.core.travel_time import t_dynamic_scalar
 from carshare_env.envs.route_features import RouteFeatures
 
 OWN_FEATURES = (
@@ -105,28 +107,8 @@ class SlotObservation:
     def _build_compiled(self, deciding: np.ndarray, exits: np.ndarray) -> np.ndarray:
         """:meth:`build` in one compiled call (same values, see ``tests/test_kernels.py``)."""
         sim, twin, net, f = self.sim, self.sim.twin, self.sim.net, self.sim.fleet
-        m = len(deciding)
-        cost0 = np.full((m, self.S), np.inf)
-        costb = np.full((m, self.S), np.inf)
+        cost0, costb = sim.decision_costs(deciding, self.S)
         target = f.target()
-        if m and not (
-            sim._auto_beta >= 0
-            and kernels.decision_costs(
-                deciding,
-                target[deciding],
-                sim.t,
-                sim.dt,
-                sim._auto_beta,
-                sim._exp_table,
-                sim.cav_edge,
-                *sim.route_inputs(),
-                cost0,
-                costb,
-            )
-        ):
-            c0, _ = sim.slot_costs(deciding, 0.0)
-            cb, _ = sim.slot_costs(deciding, sim.cfg.routing.beta)
-            cost0[:, : c0.shape[1]], costb[:, : cb.shape[1]] = c0, cb
         obs = np.zeros((sim.n_cavs, self.base_size), dtype=np.float32)
         _fill_obs(
             obs,
@@ -150,7 +132,7 @@ class SlotObservation:
             twin.k_hat,
             twin.u_prime,
             twin.rsu_covered,
-            twin._aoi_edges,
+            twin.aoi_edges,
             sim.traffic.schedule.phase_index(sim.t) / self._phase_div,
             sim.horizon_s,
             len(SLOT_FEATURES),
@@ -167,14 +149,7 @@ class SlotObservation:
         heading = np.where(sim.fleet.next_edge >= 0, sim.fleet.next_edge, sim.cav_edge)
         per_edge = np.bincount(heading, minlength=sim.net.num_edges)
         mine = (heading[cavs][:, None] == safe).astype(np.float64)
-        cost0 = np.full((m, self.S), np.inf)
-        costb = np.full((m, self.S), np.inf)
-        c0, _ = sim.slot_costs(cavs, 0.0)
-        cb, _ = sim.slot_costs(cavs, sim.cfg.routing.beta)
-        cost0[:, : c0.shape[1]], costb[:, : cb.shape[1]] = c0, cb
-        no_target = sim.fleet.target()[cavs] < 0
-        cost0[no_target] = np.inf
-        costb[no_target] = np.inf
+        cost0, costb = sim.decision_costs(cavs, self.S)
         feats[..., 0] = valid
         feats[..., 1] = squash(twin.t_free[safe], scale)
         feats[..., 2] = squash(twin.t_dynamic()[safe], scale)
@@ -225,12 +200,7 @@ def _fill_obs(
 ):
     """:meth:`SlotObservation.build`'s arithmetic, in its order."""
     c, n_slots = len(phase), exits.shape[1]
-    gathered = np.empty(len(aoi_edges))
-    for j in range(len(aoi_edges)):
-        gathered[j] = u_prime[aoi_edges[j]]
-    mean_aoi = max(
-        0.0, t - (0.0 + kernels.pairwise_sum(gathered, 0, len(gathered))) / len(gathered)
-    )
+    mean_aoi = spatial_mean_aoi_scalar(t, u_prime, aoi_edges, np.empty(len(aoi_edges)))
     n_own = NUM_PHASES + 2
     g0 = n_own + n_slots * n_feat
     n_edges = len(u_prime)
@@ -259,12 +229,11 @@ def _fill_obs(
             if e < 0:
                 continue  # an invalid slot stays all zeros
             col = n_own + s * n_feat
-            vf = v_free[e]
-            speed = max(min(v_min, vf), vf * (1.0 - k_hat[e] / k_max[e]))
             others = heading_count[e] - (1 if own == e else 0)
             obs[i, col] = 1.0
             obs[i, col + 1] = _squash(t_free[e], scale)
-            obs[i, col + 2] = _squash(length[e] / speed, scale)
+            t_dyn = t_dynamic_scalar(length[e], v_free[e], k_hat[e], k_max[e], v_min)
+            obs[i, col + 2] = _squash(t_dyn, scale)
             obs[i, col + 3] = _squash(max(0.0, t - u_prime[e]), scale)
             obs[i, col + 4] = 1.0 if rsu_covered[e] else 0.0
             obs[i, col + 5] = others / (others + 1.0)
@@ -392,7 +361,8 @@ class GraphObservation:
     def agent_obs(
         self, built: dict[str, np.ndarray], i: int, exits: np.ndarray, mask: np.ndarray
     ) -> dict:
-        """CAV ``i``'s observation from :meth:`build` (its exit slots ``exits`` (S,), mask (1 + S,))."""
+        """CAV ``i``'s observation from :meth:`build` (its exit slots ``exits`` (S,), mask
+        (1 + S,))."""
         return {
             "node_features": built["node_features"][i],
             "edge_features": built["edge_features"],
@@ -403,7 +373,8 @@ class GraphObservation:
         }
 
     def state(self, built: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The fleet-wide graph: CAVs at / driving to each node and targets there as ``n / (n + 1)``."""
+        """The fleet-wide graph: CAVs at / driving to each node and targets there as
+        ``n / (n + 1)``."""
         nodes = np.zeros((self.N, len(STATE_NODE_FEATURES)), np.float32)
         for k, key in enumerate(("current", "target")):
             idx = built[key]

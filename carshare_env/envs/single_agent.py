@@ -86,7 +86,8 @@ class CarShareSingleAgentEnv(gym.Env):
         missing = [k for k in ("par", "np_random", "np_random_seed") if k not in state]
         if missing:
             raise ValueError(
-                f"single-agent snapshot is missing key(s) {missing} (a truncated or edited snapshot?)"
+                f"single-agent snapshot is missing key(s) {missing} (a truncated or edited"
+                " snapshot?)"
             )
         rng = (
             None if state["np_random"] is None else snapshot.rng_from_state(state["np_random"])
@@ -101,7 +102,7 @@ class CarShareSingleAgentEnv(gym.Env):
         return self.par.disruptions()
 
     def action_masks(self) -> np.ndarray:
-        return self.par._masks[0].astype(bool)
+        return self.par.cav_mask(0).astype(bool)
 
     def render(self, *args, **kwargs):
         """The parallel env's frame (``rgb_array``), a window (``human``) or None; see
