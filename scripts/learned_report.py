@@ -1,7 +1,7 @@
-"""Validation tables and curves of learned-policy runs on one benchmark task, per approach.
+r"""Validation tables and curves of learned-policy runs on one benchmark task, per approach.
 
-    python scripts/learned_report.py --task campus_incidents --out docs/results/learned/campus_incidents \
-        runs/exp/campus_incidents_*_s*
+    python scripts/learned_report.py --task campus_incidents \
+        --out docs/results/learned/campus_incidents runs/exp/campus_incidents_*_s*
 
 Each run folder is one (approach, training seed): the approach is the training config's name
 with the task's prefix removed (``campus_incidents_route_aoi.yaml`` → ``route_aoi``; the task's

@@ -1,4 +1,4 @@
-"""The learned-policy report scripts: the targets' verdicts and the approach names of run folders."""
+"""The learned-policy report scripts: the targets' verdicts, the approach names of run folders."""
 
 import importlib.util
 from pathlib import Path
