@@ -348,8 +348,53 @@ class IndependentPolicy:
         return actions, state
 
 
+# The training env options that decide what a policy sees and controls. The evaluator applies
+# the ones a checkpoint was trained with to that policy's episodes (``env_overrides``); rewards
+# and everything that shapes traffic are not among them, so common random numbers hold.
+POLICY_ENV_OPTIONS = {
+    "observation": None,  # the whole section: features, mode, ...
+    "env": ("transport_control", "time_scale_s", "stale_threshold_s", "max_slots"),
+}
+
+
+def training_config_of(target: Path) -> Path | None:
+    """The training config a checkpoint came with: ``config.yaml`` of the run folder holding it
+    (the checkpoint itself, ``best_model.zip``, ``checkpoints/step_N.zip`` or a model set's
+    ``cav_k.zip``), else a ``<name>.config.yaml`` beside a bare ``<name>.zip``."""
+    target = Path(target)
+    for folder in (target, *list(target.parents)[:3]):
+        if (folder / "config.yaml").is_file() and (folder / "command.txt").is_file():
+            return folder / "config.yaml"
+    side = target.with_name(target.name.removesuffix(".zip") + ".config.yaml")
+    return side if side.is_file() else None
+
+
+def policy_env_overrides(target: Path) -> dict[str, Any]:
+    """The options of :data:`POLICY_ENV_OPTIONS` the checkpoint's training config set in its
+    ``env_overrides`` (empty without a training config)."""
+    import yaml
+
+    path = training_config_of(target)
+    if path is None:
+        return {}
+    try:
+        overrides = (yaml.safe_load(path.read_text()) or {}).get("env_overrides") or {}
+    except (OSError, yaml.YAMLError, AttributeError) as exc:
+        raise CheckpointError(f"the training config '{path}' of a checkpoint: {exc}") from None
+    out: dict[str, Any] = {}
+    for section, keys in POLICY_ENV_OPTIONS.items():
+        given = overrides.get(section)
+        if not isinstance(given, dict):
+            continue
+        picked = dict(given) if keys is None else {k: given[k] for k in keys if k in given}
+        if picked:
+            out[section] = picked
+    return out
+
+
 def load(path: Path) -> SB3Policy | IndependentPolicy:
-    """The evaluator's loader: a ``.zip``, a model set or a run folder -> a policy."""
+    """The evaluator's loader: a ``.zip``, a model set or a run folder -> a policy, carrying the
+    env options it was trained with (:func:`policy_env_overrides`) as ``env_overrides``."""
     try:
         target = resolve_checkpoint(path)
         if target.is_dir():
@@ -357,8 +402,10 @@ def load(path: Path) -> SB3Policy | IndependentPolicy:
             for f in model_set_files(target):
                 model, meta = load_model(f)
                 policies.append(SB3Policy(model, meta["algorithm"], meta["path"]))
-            return IndependentPolicy(policies, target)
-        model, meta = load_model(path)
+            policy: SB3Policy | IndependentPolicy = IndependentPolicy(policies, target)
+        else:
+            model, meta = load_model(path)
+            policy = SB3Policy(model, meta["algorithm"], meta["path"])
     except CheckpointError:
         raise
     except ImportError as exc:
@@ -366,7 +413,8 @@ def load(path: Path) -> SB3Policy | IndependentPolicy:
             f"loading '{path}' needs the training extra (torch, stable-baselines3, sb3-contrib):"
             f" {exc}"
         ) from None
-    return SB3Policy(model, meta["algorithm"], meta["path"])
+    policy.env_overrides = policy_env_overrides(target)
+    return policy
 
 
 def register() -> None:

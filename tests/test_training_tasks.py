@@ -276,3 +276,40 @@ def test_a_guarded_run_promotes_only_non_inferior_checkpoints(tmp_path):
         load_train_config({**TINY, "evaluation": {"guard_metric": "seeds"}})
     with pytest.raises(ConfigError, match="guard_metric needs evaluation.baseline"):
         load_train_config({**TINY, "evaluation": {"guard_metric": "total_tasks", "baseline": None}})
+
+
+def test_policy_env_overrides_keep_only_what_the_policy_sees_and_controls(tmp_path):
+    import yaml
+    from carshare_agents.checkpoint import policy_env_overrides
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "command.txt").write_text("carshare-train ...\n")
+    overrides = {
+        "observation": {"features": "route_aoi"},
+        "env": {"transport_control": "policy", "rewards": {"info_gain": 0.0}},
+        "traffic": {"warmup_s": 0},
+    }
+    (run / "config.yaml").write_text(yaml.safe_dump({"env_overrides": overrides}))
+    want = {"observation": {"features": "route_aoi"}, "env": {"transport_control": "policy"}}
+    assert policy_env_overrides(run / "best_model.zip") == want
+    assert policy_env_overrides(run / "checkpoints" / "step_000000100.zip") == want
+    bare = tmp_path / "shipped.zip"
+    assert policy_env_overrides(bare) == {}
+    (tmp_path / "shipped.config.yaml").write_text(yaml.safe_dump({"env_overrides": overrides}))
+    assert policy_env_overrides(bare) == want
+
+
+def test_the_evaluator_runs_a_checkpoint_with_the_observation_it_was_trained_on(tmp_path):
+    from carshare_env.evaluation.runner import run_jobs
+
+    cfg = {
+        **TINY,
+        "env_overrides": {**TASK_ENV, "observation": {"features": "route_aoi"}},
+        "evaluation": {"every_steps": 0, "validation_seeds": 1},
+    }
+    result = train(load_train_config(cfg), tmp_path / "run")
+    env_cfg = load_config("paper_campus", {k: v for k, v in TASK_ENV.items() if k != "env"})
+    assert env_cfg.observation.features != "route_aoi"  # the evaluated scenario's default
+    (res,) = run_jobs(env_cfg, [str(result.run_dir / "final_model.zip")], [501], workers=1)
+    assert res.summary["total_tasks"] >= 0
