@@ -28,6 +28,7 @@ nav:
   - Snapshots: snapshots.md
   - Results: results.md
   - Training: training.md
+  - Learned policies: learned.md
   - Other libraries: libraries.md
   - Rendering: rendering.md
   - Speed benchmarks: benchmarks.md

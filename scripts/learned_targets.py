@@ -65,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--labels", type=Path, help="JSON {policy label: row name}")
     ap.add_argument("--json", type=Path, help="also write the rows here")
     args = ap.parse_args(argv)
+    if not args.metrics.is_file():
+        sys.exit(f"learned_targets: no such file: {args.metrics} (an evaluator metrics.json)")
     m = json.loads(args.metrics.read_text())
     paired = m.get("paired") or {}
     if not paired:
