@@ -139,7 +139,7 @@ def _imported_from(root: Path) -> dict:
     with contextlib.suppress(Exception):
         from carshare_env.core import kernels
 
-        numba = bool(kernels.ENABLED)
+        numba = bool(getattr(kernels, "ENABLED", kernels.AVAILABLE))  # older trees: ENABLED
     return {
         "files": files,
         "inside": inside,

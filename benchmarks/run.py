@@ -467,7 +467,7 @@ def main() -> None:
         f" Python {platform.python_version()}",
         "date": time.strftime("%Y-%m-%d"),
         "numba": getattr(kernels.numba, "__version__", "absent"),
-        "compiled": kernels.ENABLED,
+        "compiled": kernels.AVAILABLE,  # simulator.kernels: auto
         "quick": q,
         "wall_s": time.perf_counter() - t_start,
         "load_average_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,

@@ -471,6 +471,15 @@ class ObservationConfig(_Strict):
         return self
 
 
+class SimulatorConfig(_Strict):
+    kernels: Literal["auto", "numpy", "numba"] = Field(
+        "auto",
+        description="engine of the tick loops, chosen once per simulator (same results either"
+        " way): auto = numba when it is installed and CARSHARE_ENV_NUMBA is not 0, else numpy;"
+        " numba = an error when it cannot run",
+    )
+
+
 class EvaluationConfig(_Strict):
     policy_map: dict[str, str] = Field(
         {},
@@ -740,6 +749,7 @@ class CarShareConfig(_Strict):
     routing: RoutingConfig = RoutingConfig()
     env: EnvConfig = EnvConfig()
     observation: ObservationConfig = ObservationConfig()
+    simulator: SimulatorConfig = SimulatorConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
     disruptions: DisruptionsConfig = DisruptionsConfig()
     task: TaskConfig | None = Field(
@@ -1049,6 +1059,20 @@ def parse_set(assignments: list[str] | tuple[str, ...]) -> dict[str, Any]:
             node = nxt
         node[parts[-1]] = value
     return out
+
+
+#: config sections that choose how a run computes, never what it computes (same results)
+ENGINE_SECTIONS = ("simulator",)
+
+
+def results_dump(cfg: BaseModel) -> dict[str, Any]:
+    """The config's JSON dump without :data:`ENGINE_SECTIONS`: what fingerprints of a model
+    (snapshots, benchmark results) hash, so that a run on the numpy engine and one on numba
+    carry the same fingerprint."""
+    dump = cfg.model_dump(mode="json")
+    for name in ENGINE_SECTIONS:
+        dump.pop(name, None)
+    return dump
 
 
 def config_fields(

@@ -21,24 +21,27 @@ SHRINK = {
 }
 
 
+def engine(compiled: bool) -> dict:
+    """The override that forces an engine (config ``simulator.kernels``)."""
+    return {"simulator": {"kernels": "numba" if compiled else "numpy"}}
+
+
 def rollout(scenario: str, compiled: bool, steps: int, seed: int = 3, **over):
-    kernels.ENABLED = compiled
-    try:
-        env = carshare_env.parallel_env(scenario, **{**SHRINK.get(scenario, {}), **over})
-        rng = np.random.default_rng(0)
-        obs, _ = env.reset(seed=seed)
-        trace = []
-        for _ in range(steps):
-            if not env.agents:
-                obs, _ = env.reset()
-            acts = {a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in env.agents}
-            obs, rew, _, _, infos = env.step(acts)
-            trace.append(
-                (env.sim.t, sorted(rew.items()), [o["observation"].copy() for o in obs.values()])
-            )
-        return env.sim, trace
-    finally:
-        kernels.ENABLED = kernels.AVAILABLE
+    over = {**SHRINK.get(scenario, {}), **over, **engine(compiled)}
+    env = carshare_env.parallel_env(scenario, **over)
+    assert env.sim.kernels == ("numba" if compiled else "numpy")
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=seed)
+    trace = []
+    for _ in range(steps):
+        if not env.agents:
+            obs, _ = env.reset()
+        acts = {a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in env.agents}
+        obs, rew, _, _, infos = env.step(acts)
+        trace.append(
+            (env.sim.t, sorted(rew.items()), [o["observation"].copy() for o in obs.values()])
+        )
+    return env.sim, trace
 
 
 def assert_same_run(fast, trace_fast, ref, trace_ref) -> None:
@@ -107,15 +110,11 @@ def test_compiled_loop_reproduces_teleports_and_spillback():
     over = {"traffic": {"n_vehicles": 600, "max_wait_s": 3.0}, "horizon_s": 120}
     sims = []
     for compiled in (True, False):
-        kernels.ENABLED = compiled
-        try:
-            env = carshare_env.parallel_env("grid_small", **over)
-            env.reset(seed=1)
-            while env.agents:
-                env.step({a: 0 for a in env.agents})
-            sims.append(env.sim)
-        finally:
-            kernels.ENABLED = kernels.AVAILABLE
+        env = carshare_env.parallel_env("grid_small", **over, **engine(compiled))
+        env.reset(seed=1)
+        while env.agents:
+            env.step({a: 0 for a in env.agents})
+        sims.append(env.sim)
     fast, ref = sims
     assert ref.traffic.teleports > 0
     assert fast.traffic.teleports == ref.traffic.teleports
@@ -141,9 +140,13 @@ def test_pairwise_sum_matches_numpy_on_long_arrays():
 
 def test_without_numba_the_numpy_code_runs():
     code = (
-        "import carshare_env; from carshare_env.core import kernels; assert not kernels.ENABLED;"
+        "import carshare_env; from carshare_env.core import kernels; assert not kernels.AVAILABLE;"
         "env = carshare_env.parallel_env('grid_small'); env.reset(seed=0);"
-        "[env.step({a: 0 for a in env.agents}) for _ in range(5)]; print('ok')"
+        "assert (env.sim.kernels, env.sim.kernels_reason) == ('numpy', 'CARSHARE_ENV_NUMBA=0');"
+        "[env.step({a: 0 for a in env.agents}) for _ in range(5)];"
+        "from carshare_env import ConfigError\n"
+        "try: carshare_env.parallel_env('grid_small', simulator={'kernels': 'numba'})\n"
+        "except ConfigError as e: print('ok' if 'simulator.kernels' in str(e) else e)"
     )
     out = subprocess.run(
         [sys.executable, "-c", code],
@@ -159,14 +162,10 @@ def test_without_numba_the_numpy_code_runs():
 def _core_run(scenario: str, compiled: bool, until_s: float, **over):
     from carshare_env.core.simulator import Simulator
 
-    kernels.ENABLED = compiled
-    try:
-        sim = Simulator(carshare_env.load_config(scenario, over or None))
-        sim.reset(5)
-        sim.run(until_s=until_s)
-        return sim
-    finally:
-        kernels.ENABLED = kernels.AVAILABLE
+    sim = Simulator(carshare_env.load_config(scenario, {**over, **engine(compiled)}))
+    sim.reset(5)
+    sim.run(until_s=until_s)
+    return sim
 
 
 @pytest.mark.parametrize(

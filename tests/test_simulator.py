@@ -378,3 +378,33 @@ def test_take_step_events_returns_and_restarts_the_event_counters():
     assert not sim.pickups_acc.any() and not sim.dropoffs_acc.any() and not sim.info_gain_acc.any()
     again = sim.take_step_events(first_record=sim.metrics.n)
     assert not again.info_gain_s.any() and again.aoi_integral_s2 == 0.0
+
+
+# ---------------------------------------------------------------- the engine (simulator.kernels)
+
+
+def test_the_engine_is_chosen_once_and_recorded():
+    from carshare_env.core import jit
+
+    sim = Simulator(load_config("grid_small", {"simulator": {"kernels": "numpy"}}))
+    assert (sim.kernels, sim.kernels_reason) == ("numpy", "config simulator.kernels: numpy")
+    assert not sim.fused and not sim.traffic.compiled and not sim.twin.compiled
+    assert not sim.router.compiled
+    auto = Simulator("grid_small")
+    if jit.AVAILABLE:
+        assert (auto.kernels, auto.kernels_reason) == ("numba", None)
+        assert auto.fused and auto.traffic.compiled and auto.router.compiled
+    else:
+        assert auto.kernels == "numpy" and auto.kernels_reason == jit.UNAVAILABLE_REASON
+
+
+def test_asking_for_numba_without_it_is_one_config_error(monkeypatch):
+    from carshare_env.core import jit
+
+    monkeypatch.setattr(jit, "AVAILABLE", False)
+    monkeypatch.setattr(jit, "UNAVAILABLE_REASON", "numba not installed")
+    assert jit.choose("auto") == ("numpy", "numba not installed")
+    with pytest.raises(ConfigError, match=r"simulator\.kernels: numba.*numba not installed"):
+        Simulator(load_config("grid_small", {"simulator": {"kernels": "numba"}}))
+    with pytest.raises(ConfigError, match="simulator.kernels"):
+        load_config("grid_small", {"simulator": {"kernels": "fortran"}})

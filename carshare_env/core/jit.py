@@ -3,7 +3,14 @@
 Every compiled function of the package is decorated with :func:`jit`, so the package runs
 without numba (the numpy reference code then runs, with the same results). It also holds
 :func:`pairwise_sum`, numpy's summation order, so that compiled means match numpy's to the
-last bit.
+last bit, and :func:`choose`, the one place where a simulator's engine is decided.
+
+Engines. ``simulator.kernels`` (config) asks for ``auto``, ``numpy`` or ``numba``; each
+:class:`~carshare_env.core.simulator.Simulator` resolves it once, at construction, with
+:func:`choose`, and records the result (``sim.kernels``) and, when the compiled path is off,
+why (``sim.kernels_reason``). ``CARSHARE_ENV_NUMBA=0`` in the environment stays the
+process-wide switch: numba is then not imported at all (no compile, no cache), ``auto``
+resolves to ``numpy`` and ``numba`` is a config error.
 """
 
 from __future__ import annotations
@@ -43,10 +50,18 @@ def _writable(folder: str) -> bool:
         return False
 
 
+#: why numba is off in this process (None: it is importable and enabled)
+UNAVAILABLE_REASON: str | None = None
 try:  # pragma: no cover - exercised by the import itself
-    if os.environ.get("CARSHARE_ENV_NUMBA", "1").strip().lower() in ("0", "false", "no", "off"):
-        raise ImportError("disabled by CARSHARE_ENV_NUMBA")
-    import numba
+    _flag = os.environ.get("CARSHARE_ENV_NUMBA", "1").strip()
+    if _flag.lower() in ("0", "false", "no", "off"):
+        UNAVAILABLE_REASON = f"CARSHARE_ENV_NUMBA={_flag}"
+        raise ImportError(f"disabled by {UNAVAILABLE_REASON}")
+    try:
+        import numba
+    except ImportError:
+        UNAVAILABLE_REASON = "numba not installed"
+        raise
 
     CACHE_DIR: str | None = user_cache_dir()
     if not _writable(CACHE_DIR):
@@ -72,6 +87,27 @@ except ImportError:  # numba missing (or disabled): the numpy reference code run
 
     def jit(f):
         return f
+
+
+ENGINES = ("auto", "numpy", "numba")
+
+
+def choose(requested: str) -> tuple[str, str | None]:
+    """The engine for ``simulator.kernels: requested``: ``("numba", None)`` or ``("numpy",
+    why)``, where ``why`` says why the compiled path is off. ``numba`` when this process cannot
+    compile raises a ``ValueError`` naming the field."""
+    if requested not in ENGINES:
+        raise ValueError(f"simulator.kernels must be one of {ENGINES}, got {requested!r}")
+    if requested == "numpy":
+        return "numpy", "config simulator.kernels: numpy"
+    if AVAILABLE:
+        return "numba", None
+    if requested == "numba":
+        raise ValueError(
+            f"simulator.kernels: numba, but numba is off in this process ({UNAVAILABLE_REASON});"
+            " install numba (and unset CARSHARE_ENV_NUMBA) or use simulator.kernels: auto | numpy"
+        )
+    return "numpy", UNAVAILABLE_REASON
 
 
 @jit

@@ -12,9 +12,11 @@ result with or without numba — ``tests/test_kernels.py`` checks it on every sc
 - :func:`advance`: many simulator ticks in one call, until a CAV reaches a node without a
   next edge (the caller handles the event) or a tick budget ends.
 
-numba is optional (the shim :mod:`~carshare_env.core.jit`). Without it (or with
-``CARSHARE_ENV_NUMBA=0`` in the environment) ``ENABLED`` is False and the simulator runs the
-numpy code: same results, slower. Sums that numpy computes by pairwise summation use
+numba is optional (the shim :mod:`~carshare_env.core.jit`). A simulator's engine is chosen
+once, when it is built: config ``simulator.kernels``, resolved by
+:func:`~carshare_env.core.jit.choose` into ``sim.kernels``. Without numba (or with
+``CARSHARE_ENV_NUMBA=0`` in the environment) ``auto`` runs the numpy code: same results,
+slower. Sums that numpy computes by pairwise summation use
 :func:`~carshare_env.core.jit.pairwise_sum`, a port of numpy's algorithm, so that means
 match to the last bit. The equations (Greenshields, eq. 2, the spatial mean AoI) are the
 scalar twins in :mod:`~carshare_env.core.travel_time` and :mod:`~carshare_env.core.metrics`.
@@ -30,6 +32,7 @@ from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP
 from carshare_env.core.jit import (  # noqa: F401 - the shim's names, read as kernels.<name>
     AVAILABLE,
     CACHE_DIR,
+    choose,
     jit,
     numba,
     pairwise_sum,
@@ -41,9 +44,6 @@ from carshare_env.core.travel_time import (
     greenshields_speed_scalar,
     t_dynamic_scalar,
 )
-
-#: the simulator uses the compiled loops when True (tests switch it off to compare paths)
-ENABLED = AVAILABLE
 
 ARRIVED, BUDGET = 1, 0  # why advance() returned
 

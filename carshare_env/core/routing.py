@@ -16,8 +16,13 @@ from carshare_env.core.traffic import exit_table
 
 
 class Router:
-    def __init__(self, net: RoadNetwork) -> None:
+    """Searches on ``net``; ``compiled`` (the simulator's engine, default: numba when this
+    process has it) runs unbounded searches in :func:`kernels.dijkstra`, bounded ones
+    (``limit``) always in scipy."""
+
+    def __init__(self, net: RoadNetwork, compiled: bool = kernels.AVAILABLE) -> None:
         self.net = net
+        self.compiled = bool(compiled and kernels.AVAILABLE)
         csr, perm = net.reverse_csr()
         self._csr = csr.copy()
         self._perm = perm
@@ -57,7 +62,7 @@ class Router:
             )
         if need is not None and any(len(x) and (np.min(x) < 0 or np.max(x) >= n) for x in need):
             raise ValueError(f"needed nodes must be node indices in [0, {n})")
-        if kernels.ENABLED and limit == np.inf:
+        if self.compiled and limit == np.inf:
             out = np.empty((len(targets), self.net.num_nodes))
             weights = np.asarray(weights, dtype=np.float64)
             if need is None:

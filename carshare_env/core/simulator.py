@@ -53,6 +53,11 @@ class Simulator:
 
     ``controlled_phases`` lists the CAV phases (``TO_PICKUP``, ``TO_DROPOFF``) whose route
     choices are left pending for an external controller; all others follow the autopilot.
+
+    The engine is chosen once, here, from config ``simulator.kernels``
+    (:func:`~carshare_env.core.jit.choose`): ``kernels`` is ``"numba"`` or ``"numpy"`` and
+    ``kernels_reason`` says why the compiled path is off (None when it is on). The traffic,
+    the twin, the router and the observation builder follow it.
     """
 
     def __init__(
@@ -82,12 +87,20 @@ class Simulator:
             if controlled_cavs is None
             else np.asarray(controlled_cavs, bool)
         )
-        self.router = Router(self.net)
-        self.traffic = make_traffic(cfg.traffic, self.net, self.n_cavs)
+        # the engine, chosen here once (config simulator.kernels, see core/jit.py): "numba" or
+        # "numpy", and why the compiled path is off when it is
+        try:
+            self.kernels, self.kernels_reason = kernels.choose(cfg.simulator.kernels)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        compiled = self.kernels == "numba"
+        self._compiled = compiled
+        self.router = Router(self.net, compiled=compiled)
+        self.traffic = make_traffic(cfg.traffic, self.net, self.n_cavs, compiled=compiled)
         self._meso = (
             type(self.traffic) is Traffic
         )  # the compiled loops know the mesoscopic model only
-        self.twin = DigitalTwin(cfg.sensing, self.net, cfg.traffic.v_min_mps)
+        self.twin = DigitalTwin(cfg.sensing, self.net, cfg.traffic.v_min_mps, compiled=compiled)
         # disruptions drawn per episode (config 'disruptions'): schedule entries the traffic reads
         self.disruptions = Disruptions(
             cfg, self.net, self.traffic.schedule.static_breakpoints, self.twin.rsu_covered
@@ -402,7 +415,7 @@ class Simulator:
             1
         ]  # target -> (row, nodes it is exact on or None: all)
         targets = np.asarray(targets, dtype=np.int64).reshape(-1).tolist()
-        if need is not None and (self.net.num_nodes < EARLY_STOP_MIN_NODES or not kernels.ENABLED):
+        if need is not None and (self.net.num_nodes < EARLY_STOP_MIN_NODES or not self._compiled):
             need = None  # small maps: a full search costs no more than the bookkeeping
         wanted: dict[int, set | None] = {}
         for j, g in enumerate(targets):
@@ -443,7 +456,7 @@ class Simulator:
         ex, heads = self.router.legal_by_edge[edges], self.router.legal_heads_by_edge[edges]
         w = self.route_weights(beta)
         dist = self.cost_rows(beta, np.maximum(targets, 0), need=heads)
-        if kernels.ENABLED:
+        if self._compiled:
             return kernels.slot_costs_from_dist(ex, heads, w, dist), ex
         cost = w[ex] + dist[np.arange(len(cavs))[:, None], heads]
         return np.where(ex >= 0, cost, np.inf), ex
@@ -460,7 +473,7 @@ class Simulator:
             return cost0, costb
         target = self.fleet.target()[cavs]
         if (
-            kernels.ENABLED
+            self._compiled
             and self._auto_beta >= 0
             and kernels.decision_costs(
                 cavs,
@@ -616,11 +629,11 @@ class Simulator:
     # ------------------------------------------------------------------ compiled fast path
     @property
     def fused(self) -> bool:
-        """Whether ticks run in the compiled loop (:func:`kernels.advance`): numba present,
-        the mesoscopic backend, and no per-tick Python subsystem (on-demand service,
-        detection misses or delays)."""
+        """Whether ticks run in the compiled loop (:func:`kernels.advance`): the numba engine
+        (:attr:`kernels`), the mesoscopic backend, and no per-tick Python subsystem (on-demand
+        service, detection misses or delays)."""
         return (
-            kernels.ENABLED
+            self._compiled
             and self.compiled_loop
             and self._meso
             and self.service is None
@@ -817,7 +830,7 @@ class Simulator:
     # ------------------------------------------------------------------ metrics
     def _record_tick(self) -> None:
         t, m = self.t, self.metrics
-        if kernels.ENABLED and self._meso:  # the same arithmetic, compiled
+        if self._compiled and self._meso:  # the same arithmetic, compiled
             m.reserve(1)
             tr, tw, net = self.traffic, self.twin, self.net
             record_tick(

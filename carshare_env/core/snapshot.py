@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel
 
-from carshare_env.config import dotted_items
+from carshare_env.config import ENGINE_SECTIONS, dotted_items, results_dump
 from carshare_env.core import snapshot_schema
 from carshare_env.core.network import RoadNetwork
 from carshare_env.core.routing import Router
@@ -84,6 +84,9 @@ STATIC_ATTRS: dict[str, frozenset[str]] = {
             "_controlled_phase",
             "_phase_starts",
             "_record_buf",
+            "kernels",  # the engine, chosen at construction (a snapshot moves between engines)
+            "kernels_reason",
+            "_compiled",
         }
     ),
     "DigitalTwin": frozenset(
@@ -97,7 +100,7 @@ STATIC_ATTRS: dict[str, frozenset[str]] = {
             "_n_sensors",  # scratch of the compiled sensing, zero between calls
         }
     ),
-    "Traffic": frozenset({"_scratch"}),  # scratch of the compiled tick
+    "Traffic": frozenset({"_scratch", "compiled"}),  # scratch of the compiled tick; engine
     "RepeatedTasks": frozenset({"pickups", "p_w", "dropoffs", "d_w"}),
     "ScriptedTrips": frozenset({"trips"}),
     "DispatchedTasks": frozenset({"pickups"}),
@@ -415,10 +418,9 @@ _fingerprints: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def config_fingerprint(cfg: BaseModel) -> str:
-    """SHA-256 of the config's canonical JSON."""
-    return hashlib.sha256(
-        json.dumps(cfg.model_dump(mode="json"), sort_keys=True).encode()
-    ).hexdigest()
+    """SHA-256 of the config's canonical JSON, engine choice left out
+    (:func:`~carshare_env.config.results_dump`): a snapshot moves between engines."""
+    return hashlib.sha256(json.dumps(results_dump(cfg), sort_keys=True).encode()).hexdigest()
 
 
 def network_fingerprint(net: RoadNetwork) -> str:
@@ -529,8 +531,10 @@ def check(sim: Simulator, snap: Any) -> None:
     ident = _identity(sim)
     if snap["config_fingerprint"] != ident["config_fingerprint"]:
         mine, theirs = (
-            dotted_items(sim.cfg.model_dump(mode="json")),
-            dotted_items(snap.get("config", {})),
+            dotted_items(results_dump(sim.cfg)),
+            dotted_items(
+                {k: v for k, v in snap.get("config", {}).items() if k not in ENGINE_SECTIONS}
+            ),
         )
         diff = sorted(
             k for k in set(mine) | set(theirs) if mine.get(k, "<unset>") != theirs.get(k, "<unset>")

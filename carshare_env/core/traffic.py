@@ -301,8 +301,11 @@ class BackgroundPopulation:
 class Traffic(BackgroundPopulation):
     """Moves every vehicle one tick; knows nothing about tasks, twins or RL."""
 
-    def __init__(self, cfg: TrafficConfig, net: RoadNetwork, n_cavs: int) -> None:
+    def __init__(
+        self, cfg: TrafficConfig, net: RoadNetwork, n_cavs: int, compiled: bool = kernels.AVAILABLE
+    ) -> None:
         self.cfg, self.net, self.n_cavs = cfg, net, n_cavs
+        self.compiled = bool(compiled and kernels.AVAILABLE)  # tick in kernels.traffic_tick
         self.schedule = Schedule(cfg, net)
         tw = cfg.turn_weights
         self.turns = TurnTable.build(net, tw.straight, tw.left, tw.right)
@@ -408,7 +411,7 @@ class Traffic(BackgroundPopulation):
         yet); ``cav_moving`` (C,) is False for a CAV that holds still (dwelling, idle).
         Returns a (C,) bool array: the CAVs that entered a new edge this tick.
         """
-        if kernels.ENABLED:
+        if self.compiled:
             return self._tick_compiled(
                 np.asarray(cav_next_edge, np.int64), np.asarray(cav_moving, bool)
             )

@@ -118,7 +118,13 @@ class DigitalTwin:
         10.0  # [m] added per unit of 1 - cos(heading mismatch): 20 m for a reversed heading
     )
 
-    def __init__(self, cfg: SensingConfig, net: RoadNetwork, v_min_mps: float) -> None:
+    def __init__(
+        self,
+        cfg: SensingConfig,
+        net: RoadNetwork,
+        v_min_mps: float,
+        compiled: bool = kernels.AVAILABLE,
+    ) -> None:
         self.cfg, self.net, self.v_min_mps = cfg, net, v_min_mps
         self.rsu_table = rsu_coverage_table(cfg, net)  # (R, E) bool: each RSU's edges
         self.rsu_covered = self.rsu_table.any(
@@ -146,7 +152,11 @@ class DigitalTwin:
         self.candidate_table = (
             self.candidates if self.candidates is not None else np.arange(e)[:, None]
         )
-        self.compiled = cfg.miss_prob == 0 and cfg.delay_s == 0  # misses and delays: numpy only
+        # sensing in kernels.sense: the numba engine (``compiled``, the simulator's choice) and
+        # neither misses nor delays (those are numpy only)
+        self.compiled = bool(
+            compiled and kernels.AVAILABLE and cfg.miss_prob == 0 and cfg.delay_s == 0
+        )
         self._n_sensors = np.zeros(e, np.int64)
         # mapping detected positions onto edges (used by the micro backend)
         self.match_range_m = (
@@ -221,7 +231,7 @@ class DigitalTwin:
         """
         net = self.net
         c = len(cav_edge)
-        if kernels.ENABLED and self.compiled:
+        if self.compiled:
             gain = np.empty(c)
             kernels.sense(
                 float(t),

@@ -84,7 +84,7 @@ class SlotObservation:
         return np.concatenate([base, self.route.build(deciding, exits)], axis=1)
 
     def _build_base(self, deciding: np.ndarray, masks: np.ndarray, exits: np.ndarray) -> np.ndarray:
-        if kernels.ENABLED:
+        if self.sim.kernels == "numba":
             return self._build_compiled(deciding, exits)
         sim, s, scale = self.sim, self.S, self.scale
         f, t, c = sim.fleet, sim.t, sim.n_cavs

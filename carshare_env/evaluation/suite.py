@@ -45,7 +45,7 @@ from typing import Any
 import yaml
 
 from carshare_env.benchmark import suite_tasks
-from carshare_env.config import CarShareConfig, ConfigError
+from carshare_env.config import CarShareConfig, ConfigError, results_dump
 from carshare_env.evaluation import stats
 from carshare_env.evaluation.outputs import summary_markdown
 from carshare_env.evaluation.policy import PolicyError, make_policy, policy_label
@@ -83,7 +83,7 @@ def _file_name(name: str) -> str:
 
 
 def config_sha256(cfg: CarShareConfig) -> str:
-    text = json.dumps(cfg.model_dump(mode="json"), sort_keys=True)
+    text = json.dumps(results_dump(cfg), sort_keys=True)  # the engine choice left out
     return hashlib.sha256(text.encode()).hexdigest()
 
 
