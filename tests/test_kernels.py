@@ -205,3 +205,27 @@ def test_early_stopped_search_is_exact_on_the_needed_nodes():
     np.testing.assert_array_equal(part[need], full[need])
     assert np.isinf(part).any()  # it stopped early
     np.testing.assert_array_equal(part[np.isfinite(part)], full[np.isfinite(part)])
+
+
+def test_the_one_slot_scoring_matches_the_numpy_slot_costs():
+    """kernels.slot_costs_to_targets (used by the compiled autopilot and decision costs) gives
+    Simulator.slot_costs' numpy values, rows without a target left untouched."""
+    from carshare_env.core.simulator import Simulator
+
+    cfg = carshare_env.load_config("grid_small", engine(False))
+    sim = Simulator(cfg)
+    sim.reset(2)
+    sim.run(until_s=200.0)
+    cavs = np.arange(sim.n_cavs, dtype=np.int64)
+    targets = np.random.default_rng(1).integers(0, sim.net.num_nodes, len(cavs))
+    targets[1] = -1
+    w = sim.route_weights(0.0)
+    legal, heads, *_ = sim.route_inputs()
+    out = np.full((len(cavs), legal.shape[1]), -7.0)
+    kernels.slot_costs_to_targets(
+        cavs, targets, w, sim.cav_edge, legal, heads, *sim.router.reverse_graph, out
+    )
+    ref, _ = sim.slot_costs(cavs, 0.0, np.maximum(targets, 0))
+    rows = targets >= 0
+    np.testing.assert_array_equal(out[rows], ref[rows])
+    assert (out[1] == -7.0).all()

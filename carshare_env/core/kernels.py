@@ -728,6 +728,47 @@ def fill_route_weights(
 
 
 @jit
+def slot_costs_to_targets(
+    cavs, targets, w, edge, legal_by_edge, legal_heads, indptr, indices, perm, out
+):
+    """The one slot scoring of the compiled routing: ``out[b, s] = w[exit] + cost(head of the
+    exit → targets[b])`` for each exit slot ``s`` of CAV ``cavs[b]`` (at the end of its edge
+    ``edge[cavs[b]]``), ``inf`` where the slot is not legal; rows with ``targets[b] < 0`` are
+    left as they are. One reverse search per distinct target, stopped once the heads of its
+    CAVs' exits are settled (costs exact there, which is all a slot cost reads)."""
+    n_nodes = len(indptr) - 1
+    n_slots = legal_by_edge.shape[1]
+    m = len(cavs)
+    done = np.zeros(m, np.bool_)
+    dist = np.empty((1, n_nodes))
+    src = np.empty(1, np.int64)
+    need = np.empty(m * n_slots, np.int64)
+    need_ptr = np.zeros(2, np.int64)
+    for a in range(m):
+        if done[a] or targets[a] < 0:
+            continue
+        g = targets[a]
+        n_need = 0  # the group: every CAV with this target
+        for b in range(a, m):
+            if targets[b] == g:
+                for s in range(n_slots):
+                    if legal_heads[edge[cavs[b]], s] >= 0:
+                        need[n_need] = legal_heads[edge[cavs[b]], s]
+                        n_need += 1
+        src[0] = g
+        need_ptr[1] = n_need
+        dijkstra(indptr, indices, perm, w, src, n_nodes, dist, need_ptr, need[:n_need])
+        for b in range(a, m):
+            if targets[b] != g:
+                continue
+            done[b] = True
+            e = edge[cavs[b]]
+            for s in range(n_slots):
+                ex = legal_by_edge[e, s]
+                out[b, s] = w[ex] + dist[0, legal_heads[e, s]] if ex >= 0 else np.inf
+
+
+@jit
 def autopilot_in_loop(
     cavs,
     t,
@@ -755,23 +796,33 @@ def autopilot_in_loop(
     perm,
 ):
     """:meth:`Simulator.autopilot` for CAVs at a node away from their target: β = ``beta``
-    when empty, 0 when loaded; one reverse search per (β, target), stopped once the heads of
-    the group's exits are settled; the first cheapest legal slot (``np.argmin``). Returns
-    False, deciding nothing, if the weights cannot be computed here."""
-    n_edges, n_nodes = len(t_free), len(indptr) - 1
+    when empty, 0 when loaded (:func:`slot_costs_to_targets` per β); the first cheapest legal
+    slot (``np.argmin``). Returns False, deciding nothing, if the weights cannot be computed
+    here."""
+    n_edges, m = len(t_free), len(cavs)
     n_slots = legal_by_edge.shape[1]
     w_empty = np.empty(n_edges)
     w_loaded = np.empty(n_edges)
+    to_empty = np.full(m, -1, np.int64)  # the target under β (empty CAVs), else -1
+    to_loaded = np.full(m, -1, np.int64)  # the target under β = 0 (loaded CAVs), else -1
     need_empty = need_loaded = False
-    for i in cavs:
+    for a in range(m):
+        i = cavs[a]
         if phase[i] == TO_PICKUP:
             need_empty = True
+            to_empty[a] = pickup[i]
         else:
             need_loaded = True
+            to_loaded[a] = dropoff[i]
     if need_empty and not fill_route_weights(
         t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, w_empty
     ):
         return False
+    cost = np.full((m, n_slots), np.inf)
+    if need_empty:
+        slot_costs_to_targets(
+            cavs, to_empty, w_empty, edge, legal_by_edge, legal_heads, indptr, indices, perm, cost
+        )
     if need_loaded:
         fill_route_weights(
             t,
@@ -787,51 +838,18 @@ def autopilot_in_loop(
             u_prime,
             w_loaded,
         )
-    done = np.zeros(len(cavs), np.bool_)
-    dist = np.empty((1, n_nodes))
-    src = np.empty(1, np.int64)
-    need = np.empty(len(cavs) * n_slots, np.int64)
-    need_ptr = np.zeros(2, np.int64)
-    for a in range(len(cavs)):
-        if done[a]:
-            continue
-        i = cavs[a]
-        empty = phase[i] == TO_PICKUP
-        target = pickup[i] if empty else dropoff[i]
-        w = w_empty if empty else w_loaded
-        n_need = 0  # the group: same β and target
-        for b in range(a, len(cavs)):
-            j = cavs[b]
-            if (
-                not done[b]
-                and (phase[j] == TO_PICKUP) == empty
-                and (pickup[j] if empty else dropoff[j]) == target
-            ):
-                for s in range(n_slots):
-                    if legal_heads[edge[j], s] >= 0:
-                        need[n_need] = legal_heads[edge[j], s]
-                        n_need += 1
-        src[0] = target
-        need_ptr[1] = n_need
-        dijkstra(indptr, indices, perm, w, src, n_nodes, dist, need_ptr, need[:n_need])
-        for b in range(a, len(cavs)):
-            j = cavs[b]
-            if (
-                done[b]
-                or (phase[j] == TO_PICKUP) != empty
-                or (pickup[j] if empty else dropoff[j]) != target
-            ):
-                continue
-            done[b] = True
-            best, best_cost = 0, np.inf
-            for s in range(n_slots):
-                ex = legal_by_edge[edge[j], s]
-                cost = w[ex] + dist[0, legal_heads[edge[j], s]] if ex >= 0 else np.inf
-                if s == 0 or cost < best_cost:
-                    best, best_cost = s, cost
-            next_edge[j] = legal_by_edge[edge[j], best]
-            if next_edge[j] < 0:
-                idle_next_decision[j] = t + idle_interval
+        slot_costs_to_targets(
+            cavs, to_loaded, w_loaded, edge, legal_by_edge, legal_heads, indptr, indices, perm, cost
+        )
+    for a in range(m):
+        j = cavs[a]
+        best, best_cost = 0, np.inf
+        for s in range(n_slots):
+            if s == 0 or cost[a, s] < best_cost:
+                best, best_cost = s, cost[a, s]
+        next_edge[j] = legal_by_edge[edge[j], best]
+        if next_edge[j] < 0:
+            idle_next_decision[j] = t + idle_interval
     return True
 
 
@@ -860,11 +878,10 @@ def decision_costs(
     costb,
 ):
     """:meth:`Simulator.slot_costs` under β = 0 and β for the CAVs ``cavs`` at a node, into
-    ``cost0`` / ``costb`` (m, S): one search per (β, target), stopped once the heads of the
-    exits are settled (costs exact there, which is all a slot cost reads). Rows of a CAV
-    without a target (-1) stay ``inf``. False (nothing written) if the weights need Python."""
-    n_edges, n_nodes = len(t_free), len(indptr) - 1
-    n_slots = legal_by_edge.shape[1]
+    ``cost0`` / ``costb`` (m, S), by :func:`slot_costs_to_targets`. Rows of a CAV without a
+    target (-1) stay as they are (``inf``). False (nothing written) if the weights need
+    Python."""
+    n_edges = len(t_free)
     w0 = np.empty(n_edges)
     wb = np.empty(n_edges)
     if not fill_route_weights(
@@ -874,39 +891,12 @@ def decision_costs(
     fill_route_weights(
         t, dt, 0.0, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, w0
     )
-    m = len(cavs)
-    done = np.zeros(m, np.bool_)
-    dist = np.empty((1, n_nodes))
-    src = np.empty(1, np.int64)
-    need = np.empty(m * n_slots, np.int64)
-    need_ptr = np.zeros(2, np.int64)
-    for a in range(m):
-        if done[a] or targets[a] < 0:
-            continue
-        g = targets[a]
-        n_need = 0
-        for b in range(a, m):
-            if targets[b] == g:
-                for s in range(n_slots):
-                    if legal_heads[edge[cavs[b]], s] >= 0:
-                        need[n_need] = legal_heads[edge[cavs[b]], s]
-                        n_need += 1
-        src[0] = g
-        need_ptr[1] = n_need
-        for which in range(2):
-            w = w0 if which == 0 else wb
-            out = cost0 if which == 0 else costb
-            dijkstra(indptr, indices, perm, w, src, n_nodes, dist, need_ptr, need[:n_need])
-            for b in range(a, m):
-                if targets[b] != g:
-                    continue
-                e = edge[cavs[b]]
-                for s in range(n_slots):
-                    ex = legal_by_edge[e, s]
-                    out[b, s] = w[ex] + dist[0, legal_heads[e, s]] if ex >= 0 else np.inf
-        for b in range(a, m):
-            if targets[b] == g:
-                done[b] = True
+    slot_costs_to_targets(
+        cavs, targets, w0, edge, legal_by_edge, legal_heads, indptr, indices, perm, cost0
+    )
+    slot_costs_to_targets(
+        cavs, targets, wb, edge, legal_by_edge, legal_heads, indptr, indices, perm, costb
+    )
     return True
 
 
