@@ -229,3 +229,20 @@ def test_the_one_slot_scoring_matches_the_numpy_slot_costs():
     rows = targets >= 0
     np.testing.assert_array_equal(out[rows], ref[rows])
     assert (out[1] == -7.0).all()
+
+
+def test_a_snapshot_moves_between_engines():
+    """The engine is no part of a snapshot: taken under numba, it loads under numpy (and
+    back), and both replay the same steps."""
+    envs = [carshare_env.parallel_env("paper_campus", **engine(c)) for c in (True, False)]
+    envs[0].reset(seed=2)
+    for _ in range(10):
+        envs[0].step({})
+    snap = envs[0].state_dict()
+    envs[1].load_state_dict(snap)
+    assert envs[1].sim.kernels == "numpy" and envs[1].sim.traffic.compiled is False
+    steps = [[sorted(e.step({})[1].items()) for _ in range(10)] for e in envs]
+    assert steps[0] == steps[1]
+    np.testing.assert_array_equal(envs[0].sim.traffic.veh.edge, envs[1].sim.traffic.veh.edge)
+    envs[0].load_state_dict(envs[1].state_dict())
+    assert envs[0].sim.kernels == "numba" and envs[0].sim.fused

@@ -279,3 +279,64 @@ def test_load_rejects_snapshots_that_do_not_fit():
         env.sim.load_state_dict({**snap["sim"], "version": 99})
     # the env is unchanged by the refused loads
     assert env.load_state_dict(snap)[0].keys() == set(env.possible_agents)
+
+
+def test_the_format_version_guards_old_files():
+    """Every snapshot kind carries snapshot.VERSION; another version, or none, is one clear
+    error naming both versions, raised before anything is written."""
+    from carshare_env.core import snapshot
+
+    env = carshare_env.parallel_env("grid_small", horizon_s=120)
+    env.reset(seed=0)
+    snap = env.state_dict()
+    view = CarShareSingleAgentEnv("grid_small", horizon_s=120)
+    view.reset(seed=0)
+    single = view.state_dict()
+    assert snap["version"] == snap["sim"]["version"] == single["version"] == snapshot.VERSION
+    old = snapshot.VERSION - 1
+    for load, doc, kind in (
+        (env.sim.load_state_dict, snap["sim"], "simulator"),
+        (env.load_state_dict, snap, "env"),
+        (view.load_state_dict, single, "single-agent"),
+    ):
+        for got, shown in ((old, str(old)), (None, "none"), ("1", "'1'")):
+            bad = {k: v for k, v in doc.items() if k != "version"}
+            if got is not None:
+                bad["version"] = got
+            with pytest.raises(ValueError) as exc:
+                load(bad)
+            assert str(exc.value) == (
+                f"{kind} snapshot format version {shown} does not match the version this"
+                f" carshare-env reads ({snapshot.VERSION}): take the snapshot again with this"
+                " version"
+            )
+    # an env snapshot whose inner simulator snapshot is old is refused as well
+    with pytest.raises(ValueError, match=f"simulator snapshot format version {old} "):
+        env.load_state_dict({**snap, "sim": {**snap["sim"], "version": old}})
+    assert env.load_state_dict(snap)[0].keys() == set(env.possible_agents)
+
+
+def test_a_snapshot_saved_to_a_file_loads_in_a_fresh_process(tmp_path):
+    """'Another process, another day': pickle to a file, load it in a new interpreter and
+    replay; the same actions give the same rewards as in this process."""
+    import subprocess
+    import sys
+
+    env = carshare_env.parallel_env("grid_small", horizon_s=300)
+    env.reset(seed=4)
+    for _ in range(5):
+        env.step({})
+    path = tmp_path / "warm.pkl"
+    path.write_bytes(pickle.dumps(env.state_dict()))
+    here = [sorted(env.step({})[1].items()) for _ in range(5)]
+    code = (
+        "import pickle, sys, carshare_env\n"
+        "env = carshare_env.parallel_env('grid_small', horizon_s=300)\n"
+        "env.load_state_dict(pickle.load(open(sys.argv[1], 'rb')))\n"
+        "print(repr([sorted(env.step({})[1].items()) for _ in range(5)]))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == repr(here)

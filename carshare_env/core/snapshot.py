@@ -62,7 +62,21 @@ from carshare_env.core.snapshot_schema import Simulator
 from carshare_env.core.traffic import Schedule, TurnTable
 
 FORMAT = "carshare_env.simulator_snapshot"
+#: the snapshot format version, written into every snapshot (the simulator's, the env's, the
+#: single-agent view's) and required on load: a change to what a snapshot holds bumps it, so
+#: a file saved by another version is refused with one clear line instead of restoring wrong
 VERSION = 1
+
+
+def check_version(kind: str, got: Any) -> None:
+    """``ValueError`` unless a ``kind`` snapshot's ``version`` entry is :data:`VERSION`."""
+    if type(got) is int and got == VERSION:
+        return
+    shown = "none" if got is None else repr(got)
+    raise ValueError(
+        f"{kind} snapshot format version {shown} does not match the version this carshare-env"
+        f" reads ({VERSION}): take the snapshot again with this version"
+    )
 
 try:  # scipy sparse matrices and arrays (the router's CSR structure)
     from scipy.sparse import issparse as _issparse
@@ -515,11 +529,7 @@ def check(sim: Simulator, snap: Any) -> None:
         raise ValueError(
             f"not a carshare-env simulator snapshot (got {got}); make one with state_dict()"
         )
-    if snap.get("version") != VERSION:
-        raise ValueError(
-            f"snapshot format version {snap.get('version')!r} is not supported (this version reads"
-            f" {VERSION})"
-        )
+    check_version("simulator", snap.get("version"))
     missing = [k for k in REQUIRED_KEYS if k not in snap]
     if missing:
         raise ValueError(

@@ -592,7 +592,7 @@ class CarShareParallelEnv(ParallelEnv):
         dict of copies that pickles; the env runs on unchanged. See :meth:`load_state_dict`."""
         return {
             "format": ENV_SNAPSHOT_FORMAT,
-            "version": 1,
+            "version": snapshot.VERSION,
             "sim": self.sim.state_dict(),
             "agents": list(self.agents),
             "steps": int(self._steps),
@@ -621,11 +621,7 @@ class CarShareParallelEnv(ParallelEnv):
             raise ValueError(
                 f"not a carshare-env env snapshot{hint}; make one with env.state_dict()"
             )
-        if state.get("version") != 1:
-            raise ValueError(
-                f"env snapshot version {state.get('version')!r} is not supported (this version"
-                " reads 1)"
-            )
+        snapshot.check_version("env", state.get("version"))
         rng, deciding = self._check_env_snapshot(
             state
         )  # everything checked before anything is written

@@ -70,7 +70,7 @@ class CarShareSingleAgentEnv(gym.Env):
         rng = self._np_random
         return {
             "format": SINGLE_SNAPSHOT_FORMAT,
-            "version": 1,
+            "version": snapshot.VERSION,
             "par": self.par.state_dict(),
             "np_random": None if rng is None else snapshot.rng_state(rng),
             "np_random_seed": self._np_random_seed,
@@ -83,6 +83,7 @@ class CarShareSingleAgentEnv(gym.Env):
             raise ValueError(
                 "not a carshare-env single-agent snapshot; make one with env.state_dict()"
             )
+        snapshot.check_version("single-agent", state.get("version"))
         missing = [k for k in ("par", "np_random", "np_random_seed") if k not in state]
         if missing:
             raise ValueError(
