@@ -167,6 +167,34 @@ def test_user_cache_dir_defaults_per_user_and_numba_cache_dir_wins(monkeypatch, 
     assert "site-packages" not in kernels.user_cache_dir()
 
 
+def test_the_cache_folder_is_named_by_every_compiled_source(tmp_path):
+    """numba keys a cached function on its own file only; the cache folder is named by a hash
+    of all compiled sources, so an edit of any one of them (a scalar twin in travel_time.py,
+    a constant in fleet.py) uses a fresh cache. Checked on a copy, without compiling."""
+    from carshare_env.core import jit
+
+    assert "core/travel_time.py" in jit.COMPILED_SOURCES and "core/fleet.py" in jit.COMPILED_SOURCES
+    for name in jit.COMPILED_SOURCES:
+        copy = tmp_path / name
+        copy.parent.mkdir(parents=True, exist_ok=True)
+        copy.write_bytes((jit.PACKAGE_ROOT / name).read_bytes())
+    digest = jit.sources_hash()
+    assert jit.sources_hash(tmp_path) == digest  # same sources, same folder
+    if kernels.AVAILABLE and kernels.CACHE_DIR is not None:
+        assert kernels.CACHE_DIR == jit.cache_dir(kernels.user_cache_dir(), digest)
+    seen = {digest}
+    for name in jit.COMPILED_SOURCES:
+        path = tmp_path / name
+        text = path.read_bytes()
+        path.write_bytes(text + b"\n# edited\n")
+        seen.add(jit.sources_hash(tmp_path))
+        path.write_bytes(text)
+    assert len(seen) == len(jit.COMPILED_SOURCES) + 1  # each edit: a folder of its own
+    assert jit.sources_hash(tmp_path) == digest
+    base = str(tmp_path / "base")
+    assert jit.cache_dir(base, digest) != jit.cache_dir(base, min(seen - {digest}))
+
+
 def test_a_first_run_says_it_compiles_and_writes_no_cache_into_the_package(tmp_path):
     """A cold cache (NUMBA_CACHE_DIR: an empty folder): the notice and line-by-line progress
     appear on a piped stderr, and the compiled files land in that folder, none beside the code."""

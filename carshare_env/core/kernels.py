@@ -32,6 +32,7 @@ from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP
 from carshare_env.core.jit import (  # noqa: F401 - the shim's names, read as kernels.<name>
     AVAILABLE,
     CACHE_DIR,
+    COMPILED_MODULES,
     choose,
     jit,
     numba,
@@ -902,14 +903,6 @@ def decision_costs(
 
 # ---------------------------------------------------------------------- first run
 
-#: the modules whose loops are compiled (and cached)
-COMPILED_MODULES = (
-    "carshare_env.core.jit",
-    "carshare_env.core.travel_time",
-    "carshare_env.core.metrics",
-    "carshare_env.core.kernels",
-    "carshare_env.envs.observations",
-)
 #: [s] about how long compiling takes on one core, once per install (measured, see the README)
 COMPILE_S = 30
 

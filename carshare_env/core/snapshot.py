@@ -78,6 +78,7 @@ def check_version(kind: str, got: Any) -> None:
         f" reads ({VERSION}): take the snapshot again with this version"
     )
 
+
 try:  # scipy sparse matrices and arrays (the router's CSR structure)
     from scipy.sparse import issparse as _issparse
 except ImportError:  # pragma: no cover - scipy is a core dependency
