@@ -819,11 +819,6 @@ def autopilot_in_loop(
         t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, w_empty
     ):
         return False
-    cost = np.full((m, n_slots), np.inf)
-    if need_empty:
-        slot_costs_to_targets(
-            cavs, to_empty, w_empty, edge, legal_by_edge, legal_heads, indptr, indices, perm, cost
-        )
     if need_loaded:
         fill_route_weights(
             t,
@@ -839,9 +834,21 @@ def autopilot_in_loop(
             u_prime,
             w_loaded,
         )
-        slot_costs_to_targets(
-            cavs, to_loaded, w_loaded, edge, legal_by_edge, legal_heads, indptr, indices, perm, cost
-        )
+    cost = np.full((m, n_slots), np.inf)
+    for loaded in range(2):  # one call site: the compiled code holds the scoring once
+        if need_loaded if loaded else need_empty:
+            slot_costs_to_targets(
+                cavs,
+                to_loaded if loaded else to_empty,
+                w_loaded if loaded else w_empty,
+                edge,
+                legal_by_edge,
+                legal_heads,
+                indptr,
+                indices,
+                perm,
+                cost,
+            )
     for a in range(m):
         j = cavs[a]
         best, best_cost = 0, np.inf
@@ -892,12 +899,19 @@ def decision_costs(
     fill_route_weights(
         t, dt, 0.0, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, w0
     )
-    slot_costs_to_targets(
-        cavs, targets, w0, edge, legal_by_edge, legal_heads, indptr, indices, perm, cost0
-    )
-    slot_costs_to_targets(
-        cavs, targets, wb, edge, legal_by_edge, legal_heads, indptr, indices, perm, costb
-    )
+    for which in range(2):  # one call site: the compiled code holds the scoring once
+        slot_costs_to_targets(
+            cavs,
+            targets,
+            wb if which else w0,
+            edge,
+            legal_by_edge,
+            legal_heads,
+            indptr,
+            indices,
+            perm,
+            costb if which else cost0,
+        )
     return True
 
 
