@@ -28,14 +28,11 @@ import json
 import sys
 from pathlib import Path
 
-AOI = ("phases", "disrupted", "peak_mean_aoi_s")
+from carshare_agents.validation import guard_verdict, paired_entry
 
-
-def _pair(entry: dict, path: tuple[str, ...]) -> dict:
-    node = entry
-    for k in path:
-        node = (node or {}).get(k)
-    return node or {}
+DELIVERIES = "total_tasks"
+AOI = "disrupted.peak_mean_aoi_s"
+MARGIN = 0.02  # the non-inferiority margin of the deliveries (the training guard's default)
 
 
 def _pct(p: dict) -> str:
@@ -45,12 +42,12 @@ def _pct(p: dict) -> str:
     return f"{100 * p['relative_change']:+.1f} [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]"
 
 
-def verdicts(entry: dict, score: dict | None) -> dict[str, bool]:
-    d = _pair(entry, ("total_tasks",))
-    a = _pair(entry, AOI)
+def verdicts(d: dict, a: dict, score: dict | None) -> dict[str, bool]:
+    """The targets met by one policy, from the paired entries of its deliveries ``d`` and its
+    disrupted-window peak AoI ``a``; non-inferiority is the training guard's test."""
     d_ci, a_ci = d.get("relative_ci95"), a.get("relative_ci95")
     d_rel, a_rel = d.get("relative_change"), a.get("relative_change")
-    non_inferior = bool(d_ci) and d_ci[0] >= -0.02
+    non_inferior = guard_verdict(d, DELIVERIES, MARGIN)["passed"]
     return {
         "D": bool(d_ci) and d_rel is not None and d_rel >= 0.03 and d_ci[0] > 0,
         "A": bool(a_ci) and a_rel is not None and a_rel <= -0.10 and a_ci[1] < 0 and non_inferior,
@@ -84,10 +81,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     print("|---|---|---|---|---|---|---|")
     rows = []
-    for name, entry in paired["policies"].items():
-        d, a = _pair(entry, ("total_tasks",)), _pair(entry, AOI)
+    for name in paired["policies"]:
+        d = paired_entry(paired, name, DELIVERIES) or {}
+        a = paired_entry(paired, name, AOI) or {}
         sc = scores.get(name)
-        v = verdicts(entry, sc)
+        v = verdicts(d, a, sc)
         s_txt = "n/a"
         if sc and sc.get("score") is not None:
             ci = sc.get("ci95") or [float("nan")] * 2

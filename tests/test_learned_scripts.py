@@ -16,12 +16,11 @@ def _load(name):
 
 
 def _entry(d_rel, d_ci, a_rel, a_ci):
-    return {
-        "total_tasks": {"relative_change": d_rel, "relative_ci95": d_ci},
-        "phases": {
-            "disrupted": {"peak_mean_aoi_s": {"relative_change": a_rel, "relative_ci95": a_ci}}
-        },
-    }
+    """The paired entries of the deliveries and of the disrupted-window peak AoI."""
+    return (
+        {"relative_change": d_rel, "relative_ci95": d_ci},
+        {"relative_change": a_rel, "relative_ci95": a_ci},
+    )
 
 
 @pytest.mark.parametrize(
@@ -35,7 +34,7 @@ def _entry(d_rel, d_ci, a_rel, a_ci):
     ],
 )
 def test_target_verdicts(entry, score, met):
-    v = _load("learned_targets").verdicts(entry, score)
+    v = _load("learned_targets").verdicts(*entry, score)
     assert {k for k, ok in v.items() if ok} == met
 
 
