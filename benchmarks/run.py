@@ -136,9 +136,8 @@ def p3_breakdown(sim_s: float) -> dict:
     sim.compiled_loop = False
     clock = _Clock()
     clock.wrap(sim.router, "costs_to", "routing")
-    clock.wrap(sim, "route_weights", "routing")
-    clock.wrap(sim, "slot_costs", "routing")
-    clock.wrap(sim, "autopilot", "routing")
+    for name in ("route_weights", "slot_costs", "autopilot"):
+        clock.wrap(sim.planner, name, "routing")
     clock.wrap(sim.traffic, "tick", "traffic")
     clock.wrap(sim.traffic, "apply_schedule", "traffic")
     clock.wrap(sim.twin, "sense", "sensing/twin")

@@ -117,7 +117,7 @@ def set_twin(env, edges, k_frac: float, age_s: float) -> None:
     idx = [edge(env, u, v) for u, v in edges]
     twin.k_hat[idx] = k_frac * env.sim.net.k_max_vpm[idx]
     twin.u_prime[idx] = t - age_s
-    env.sim._route_cache.clear()  # route weights are cached per tick
+    env.sim.planner.clear()  # route weights are cached per tick
 
 
 def chosen_edge(env, obs, policy) -> tuple:

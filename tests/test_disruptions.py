@@ -372,8 +372,7 @@ def test_rsu_outage_makes_its_edges_patrol_targets():
     sim.twin.u_prime[edges[0]] = 0.0  # the stalest edge is one of the out RSU's
     sim.t = 20.0
     idle = np.array([0])
-    sim.idle_target[:] = -1
-    target = sim._patrol_targets(idle)[0]
+    target = sim.planner.patrol_targets(sim.t, sim.cav_edge[idle], np.full(1, -1))[0]
     assert target == sim.net.edge_dst[edges[0]]
 
 

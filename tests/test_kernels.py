@@ -182,7 +182,7 @@ def test_autopilot_in_the_compiled_loop_matches_the_reference(scenario, until_s,
     """Every CAV on the autopilot: the loop decides at nodes with numpy's own exp factors."""
     fast = _core_run(scenario, True, until_s, **over)
     ref = _core_run(scenario, False, until_s, **over)
-    assert (fast._auto_beta >= 0) == ("traffic" not in over)
+    assert (fast.planner.auto_beta >= 0) == ("traffic" not in over)
     assert fast.task_log.rows == ref.task_log.rows
     np.testing.assert_array_equal(fast.fleet.next_edge, ref.fleet.next_edge)
     np.testing.assert_array_equal(fast.traffic.veh.edge, ref.traffic.veh.edge)
@@ -220,7 +220,7 @@ def test_the_one_slot_scoring_matches_the_numpy_slot_costs():
     targets = np.random.default_rng(1).integers(0, sim.net.num_nodes, len(cavs))
     targets[1] = -1
     w = sim.route_weights(0.0)
-    legal, heads, *_ = sim.route_inputs()
+    legal, heads, *_ = sim.planner.route_inputs()
     out = np.full((len(cavs), legal.shape[1]), -7.0)
     kernels.slot_costs_to_targets(
         cavs, targets, w, sim.cav_edge, legal, heads, *sim.router.reverse_graph, out

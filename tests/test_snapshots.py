@@ -209,7 +209,7 @@ def test_static_objects_are_not_copied_and_new_attributes_are():
     assert {"net", "cfg", "router", "controlled_cavs"}.isdisjoint(objs[""]["state"])
     assert {"net", "cfg", "schedule", "turns", "_kernel"}.isdisjoint(objs["traffic"]["state"])
     assert {"candidates", "rsu_table", "net", "cfg"}.isdisjoint(objs["twin"]["state"])
-    assert "_route_cache" not in objs[""]["state"]
+    assert objs["planner"]["state"] == {}  # build-time tables and the route cache only
     assert {"_uniforms", "_cursor", "_cav_pos"} <= set(objs["traffic"]["state"])
     saved = tr._uniforms.copy()
     kernel = tr._kernel

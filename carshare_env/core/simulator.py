@@ -14,7 +14,10 @@ A tick of ``dt`` seconds:
 5. metrics are recorded.
 
 The autopilot is the paper's analytic routing: empty CAVs take the next hop of the shortest
-path under the AoI-weighted travel time (β = ``routing.beta``), loaded CAVs under β = 0.
+path under the AoI-weighted travel time (β = ``routing.beta``), loaded CAVs under β = 0. The
+:class:`~carshare_env.core.planner.Planner` (``sim.planner``) makes these decisions and holds
+their per-tick route cache; the simulator hands it the clock and the CAVs' state, and applies
+what it decides.
 
 Randomness: ``reset(seed)`` splits one ``SeedSequence`` into independent generators for
 traffic, demand, sensing and the fleet's start, so two policies run on the same seed see the
@@ -37,15 +40,13 @@ from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP, Fleet, T
 from carshare_env.core.maps import build_network
 from carshare_env.core.metrics import Metrics, StepEvents, phase_summary, record_tick
 from carshare_env.core.network import RoadNetwork
+from carshare_env.core.planner import Planner
 from carshare_env.core.routing import Router
 from carshare_env.core.service import Service
 from carshare_env.core.traffic import Traffic
 from carshare_env.core.twin import DigitalTwin
 
 SUBSYSTEMS = ("traffic", "demand", "sensing", "fleet")
-EARLY_STOP_MIN_NODES = (
-    1000  # maps from this size stop route searches once the needed nodes are settled
-)
 
 
 class Simulator:
@@ -111,14 +112,16 @@ class Simulator:
         self.phase_names = self.traffic.schedule.phase_names
         self._phase_starts = self.traffic.schedule.phase_starts.astype(np.float64)
         self._record_buf = np.empty(max(1, self.net.num_edges))  # scratch of the compiled record
-        # the compiled loop's autopilot needs numpy's own exp factors of eq. 2, tabulated per
-        # whole tick of AoI: exact when the clock is a whole multiple of dt (dt a power of 2)
-        beta, dt = float(cfg.routing.beta), float(self.dt)
-        exact_clock = dt == 2.0 ** round(np.log2(dt))
-        self._auto_beta = beta if exact_clock and cfg.demand.idle_policy != "aoi_patrol" else -1.0
-        n_tab = int(np.ceil((self.horizon_s + cfg.traffic.warmup_s) / dt)) + 2
-        self._exp_table = (
-            np.exp(-beta * (np.arange(n_tab) * dt)) if self._auto_beta >= 0 else np.ones(1)
+        # the route decisions (autopilot, slot costs) and their per-tick cache
+        self.planner = Planner(
+            self.net,
+            self.router,
+            self.twin,
+            beta=cfg.routing.beta,
+            dt=self.dt,
+            span_s=self.horizon_s + cfg.traffic.warmup_s,
+            patrol=cfg.demand.idle_policy == "aoi_patrol",
+            compiled=compiled,
         )
         self.service = Service(self) if cfg.demand.mode == "on_demand" else None
         self._start_nodes = None
@@ -137,7 +140,6 @@ class Simulator:
         )
         self._n_ticks = int(np.ceil(self.horizon_s / self.dt - 1e-9))
         self.t = 0.0
-        self._route_cache: dict = {}
         self.compiled_loop = (
             True  # False: tick by tick in Python (same results; for probes of tick())
         )
@@ -152,7 +154,7 @@ class Simulator:
         *children, drawn_ss = ss.spawn(len(SUBSYSTEMS) + 1)
         rngs = dict(zip(SUBSYSTEMS, (np.random.default_rng(s) for s in children)))
         self.rngs = rngs
-        self._route_cache.clear()
+        self.planner.clear()
         c = self.n_cavs
         self.disruptions.draw(drawn_ss)
         self.traffic.reset(rngs["traffic"])
@@ -389,153 +391,49 @@ class Simulator:
         self.idle_next_decision_s[staying] = self.t + self.cfg.demand.idle_decision_interval_s
 
     # ------------------------------------------------------------------ decisions
+    # The planner decides (carshare_env.core.planner); these read it for CAVs by index, at
+    # the simulator's clock.
     def route_weights(self, beta: float) -> np.ndarray:
-        """(E,) the twin's AoI-weighted travel time for this β, at the current time (cached per
-        tick)."""
-        key = (self.t, float(beta))
-        cache = self._route_cache
-        if cache.get("key") != self.t:
-            cache.clear()
-            cache["key"] = self.t
-        if key not in cache:
-            cache[key] = (self.twin.t_weighted(self.t, beta), {})
-        return cache[key][0]
+        """(E,) the twin's AoI-weighted travel time for this β, now (:meth:`Planner.route_weights`,
+        cached per tick)."""
+        return self.planner.route_weights(self.t, beta)
 
     def cost_rows(
         self, beta: float, targets: np.ndarray, need: np.ndarray | None = None
     ) -> np.ndarray:
-        """(len(targets), N) cost [s] from every node to each target under β (cached per tick).
-
-        With ``need`` ((len(targets), k) nodes, -1 padded), only the costs of row ``j``'s
-        nodes ``need[j]`` are guaranteed; on big maps others may be ``inf`` (the search
-        stops once the needed nodes are settled). Rows are read-only (shared within the tick).
-        """
-        w = self.route_weights(beta)
-        rows = self._route_cache[(self.t, float(beta))][
-            1
-        ]  # target -> (row, nodes it is exact on or None: all)
-        targets = np.asarray(targets, dtype=np.int64).reshape(-1).tolist()
-        if need is not None and (self.net.num_nodes < EARLY_STOP_MIN_NODES or not self._compiled):
-            need = None  # small maps: a full search costs no more than the bookkeeping
-        wanted: dict[int, set | None] = {}
-        for j, g in enumerate(targets):
-            cached = rows.get(g)
-            if cached is not None and cached[1] is None:
-                continue  # exact everywhere
-            nodes = None if need is None else {int(v) for v in need[j] if v >= 0}
-            if cached is not None and nodes is not None and nodes <= cached[1]:
-                continue  # already exact where needed
-            if g in wanted:
-                wanted[g] = None if nodes is None or wanted[g] is None else wanted[g] | nodes
-            else:
-                wanted[g] = nodes if cached is None or nodes is None else nodes | cached[1]
-        if wanted:
-            missing = sorted(wanted)
-            exact = [wanted[g] for g in missing]
-            full = any(x is None for x in exact)
-            need_arg = None if full else [np.fromiter(x, np.int64, len(x)) for x in exact]
-            for g, x, row in zip(
-                missing, exact, self.router.costs_to(np.array(missing, np.int64), w, need=need_arg)
-            ):
-                row.flags.writeable = False  # shared by every caller of this tick
-                rows[g] = (row, None if full else x)
-        if len(targets) == 1:
-            return rows[targets[0]][0][None, :]
-        out = np.empty((len(targets), self.net.num_nodes))
-        for j, g in enumerate(targets):
-            out[j] = rows[g][0]
-        return out
+        """(len(targets), N) cost [s] from every node to each target under β, now
+        (:meth:`Planner.cost_rows`: cached per tick, read-only; with ``need`` exact only there)."""
+        return self.planner.cost_rows(self.t, beta, targets, need)
 
     def slot_costs(
         self, cavs: np.ndarray, beta: float, targets: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(m, S) cost-to-target [s] via each legal exit slot (inf where illegal) and the exits."""
+        """(m, S) cost-to-target [s] via each legal exit slot of the CAVs ``cavs`` (inf where
+        illegal) and the exits; targets default to the CAVs' own (:meth:`Planner.slot_costs`)."""
         cavs = np.asarray(cavs, dtype=np.int64)
         targets = self.fleet.target()[cavs] if targets is None else targets
-        edges = self.cav_edge[cavs]
-        ex, heads = self.router.legal_by_edge[edges], self.router.legal_heads_by_edge[edges]
-        w = self.route_weights(beta)
-        dist = self.cost_rows(beta, np.maximum(targets, 0), need=heads)
-        if self._compiled:
-            return kernels.slot_costs_from_dist(ex, heads, w, dist), ex
-        cost = w[ex] + dist[np.arange(len(cavs))[:, None], heads]
-        return np.where(ex >= 0, cost, np.inf), ex
+        return self.planner.slot_costs(self.t, self.cav_edge[cavs], targets, beta)
 
     def decision_costs(self, cavs: np.ndarray, n_slots: int) -> tuple[np.ndarray, np.ndarray]:
         """(m, n_slots) cost-to-target [s] via each exit slot of the CAVs ``cavs`` (at a node)
         under β = 0 and under β = ``routing.beta``; ``inf`` where a slot is illegal and for a
-        CAV without a target. Compiled in one call where it can (:func:`kernels.decision_costs`)."""
+        CAV without a target (:meth:`Planner.decision_costs`)."""
         cavs = np.asarray(cavs, dtype=np.int64)
-        m = len(cavs)
-        cost0 = np.full((m, n_slots), np.inf)
-        costb = np.full((m, n_slots), np.inf)
-        if not m:
-            return cost0, costb
-        target = self.fleet.target()[cavs]
-        if (
-            self._compiled
-            and self._auto_beta >= 0
-            and kernels.decision_costs(
-                cavs,
-                target,
-                self.t,
-                self.dt,
-                self._auto_beta,
-                self._exp_table,
-                self.cav_edge,
-                *self.route_inputs(),
-                cost0,
-                costb,
-            )
-        ):
-            return cost0, costb
-        c0, _ = self.slot_costs(cavs, 0.0)
-        cb, _ = self.slot_costs(cavs, self.cfg.routing.beta)
-        cost0[:, : c0.shape[1]], costb[:, : cb.shape[1]] = c0, cb
-        cost0[target < 0] = np.inf
-        costb[target < 0] = np.inf
-        return cost0, costb
+        return self.planner.decision_costs(
+            self.t, self.cav_edge[cavs], self.fleet.target()[cavs], n_slots
+        )
 
     def autopilot(self, cavs: np.ndarray) -> np.ndarray:
         """The analytic next hop for each CAV at a node: β = routing.beta when empty, 0 when
-        loaded."""
+        loaded (:meth:`Planner.autopilot`); an idle CAV under 'stay' gets -1. A patrolling
+        CAV's target is kept in :attr:`idle_target`."""
         cavs = np.asarray(cavs, dtype=np.int64)
         f = self.fleet
-        out = np.full(len(cavs), -1, np.int64)
-        beta = self.cfg.routing.beta
-        patrol = (f.phase[cavs] == IDLE) & (self.cfg.demand.idle_policy == "aoi_patrol")
-        targets = f.target()[cavs]
-        if patrol.any():
-            targets[patrol] = self._patrol_targets(cavs[patrol])
-        for b, mask in (
-            (beta, (f.phase[cavs] == TO_PICKUP) | patrol),
-            (0.0, f.phase[cavs] == TO_DROPOFF),
-        ):
-            if mask.any():
-                cost, ex = self.slot_costs(cavs[mask], b, targets[mask])
-                out[mask] = ex[np.arange(int(mask.sum())), np.argmin(cost, axis=1)]
-        return out  # idle CAVs under 'stay': -1, they wait at the node
-
-    def _patrol_targets(self, cavs: np.ndarray) -> np.ndarray:
-        """aoi_patrol: the head node of the stalest edge no RSU covers (ties: the cheapest to
-        reach under the AoI-weighted cost); kept until reached."""
-        net, twin = self.net, self.twin
-        here = net.edge_dst[self.cav_edge[cavs]]
-        keep = (self.idle_target[cavs] >= 0) & (self.idle_target[cavs] != here)
-        need = cavs[~keep]
-        if len(need):
-            aoi = np.where(twin.rsu_covered, -np.inf, twin.aoi(self.t))
-            if not np.isfinite(aoi).any():
-                aoi = twin.aoi(self.t)
-            stalest = np.flatnonzero(aoi >= aoi.max() - 1e-9)
-            heads = np.unique(net.edge_dst[stalest])
-            here_nodes = net.edge_dst[self.cav_edge[need]]
-            cost = self.cost_rows(
-                self.cfg.routing.beta, heads, need=np.tile(here_nodes, (len(heads), 1))
-            )[:, here_nodes]  # (H, m)
-            cost[heads[:, None] == net.edge_dst[self.cav_edge[need]][None, :]] = np.inf
-            self.idle_target[need] = heads[np.argmin(cost, axis=0)]
-        return self.idle_target[cavs]
+        hops, patrol_to = self.planner.autopilot(
+            self.t, self.cav_edge[cavs], f.phase[cavs], f.target()[cavs], self.idle_target[cavs]
+        )
+        self.idle_target[cavs] = patrol_to
+        return hops
 
     def pending_decisions(self) -> np.ndarray:
         """CAVs waiting for an external route choice."""
@@ -640,24 +538,6 @@ class Simulator:
             and self.twin.compiled
         )
 
-    def route_inputs(self) -> tuple:
-        """What the compiled route decisions read, in their argument order: legal exits and
-        their heads, the map's T_free, lengths, free speeds and jam densities, v_min, the
-        twin's k_hat and u', and the reversed graph (CSR index pointers, indices, edge order)."""
-        net, tw, r = self.net, self.twin, self.router
-        return (
-            r.legal_by_edge,
-            r.legal_heads_by_edge,
-            net.t_free_s,
-            net.length_m,
-            net.speed_mps,
-            net.k_max_vpm,
-            tw.v_min_mps,
-            tw.k_hat,
-            tw.u_prime,
-            *r.reverse_graph,
-        )
-
     def _advance(self, t0: float, max_after_s: float, stop_at_s: float) -> None:
         """Ticks in the compiled loop (the order of :meth:`tick`) until the caller's loop test
         holds (clock ``t`` after a tick: ``t - t0 + dt > max_after_s`` or ``t >= stop_at_s``),
@@ -666,12 +546,12 @@ class Simulator:
         tr, tw, net, m = self.traffic, self.twin, self.net, self.metrics
         if f.pending.any():  # undecided by the controller: the autopilot, compiled where it can
             rows = np.flatnonzero(f.pending)
-            if self._auto_beta >= 0 and kernels.autopilot_in_loop(
+            if self.planner.auto_beta >= 0 and kernels.autopilot_in_loop(
                 rows,
                 self.t,
                 self.dt,
-                self._auto_beta,
-                self._exp_table,
+                self.planner.auto_beta,
+                self.planner.exp_table,
                 f.phase,
                 f.pickup,
                 f.dropoff,
@@ -679,7 +559,7 @@ class Simulator:
                 f.next_edge,
                 self.idle_next_decision_s,
                 float(self.cfg.demand.idle_decision_interval_s),
-                *self.route_inputs(),
+                *self.planner.route_inputs(),
             ):
                 f.pending[rows] = False
             else:
@@ -755,8 +635,8 @@ class Simulator:
             m.twin_error,
             m.tasks_completed,
             m.n,
-            self._auto_beta,
-            self._exp_table,
+            self.planner.auto_beta,
+            self.planner.exp_table,
             self._controlled_phase,
             self.controlled_cavs,
             float(self.cfg.demand.idle_decision_interval_s),

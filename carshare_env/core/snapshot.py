@@ -20,10 +20,11 @@ list of fields to keep up to date:
   traffic schedule, the turn table, scipy sparse matrices), callables (functions, bound
   methods, compiled kernels) and the build-time tables named in :data:`STATIC_ATTRS` or in a
   class attribute ``_snapshot_static`` (the twin's sensing candidates and RSU coverage, the
-  demand node sets, who the simulator's controller controls). A reference to a static
-  object inside a value is stored by its attribute path and resolved in the target.
+  demand node sets, the planner's exp table, who the simulator's controller controls). A
+  reference to a static object inside a value is stored by its attribute path and resolved
+  in the target.
 - **Caches** (:data:`DERIVED_ATTRS` or a class attribute ``_snapshot_derived``, e.g. the
-  simulator's per-tick route cache) are not stored; they are emptied on restore and refill
+  planner's per-tick route cache) are not stored; they are emptied on restore and refill
   with the same values.
 
 A snapshot is a plain ``dict`` (arrays, numbers, small token objects) that pickles. It
@@ -65,7 +66,7 @@ FORMAT = "carshare_env.simulator_snapshot"
 #: the snapshot format version, written into every snapshot (the simulator's, the env's, the
 #: single-agent view's) and required on load: a change to what a snapshot holds bumps it, so
 #: a file saved by another version is refused with one clear line instead of restoring wrong
-VERSION = 1
+VERSION = 2
 
 
 def check_version(kind: str, got: Any) -> None:
@@ -122,7 +123,7 @@ STATIC_ATTRS: dict[str, frozenset[str]] = {
     "PoissonRequests": frozenset({"origins", "rate_per_s", "dests", "d_w", "multiplier"}),
 }
 # caches: not stored, emptied on restore (a class may also declare ``_snapshot_derived``)
-DERIVED_ATTRS: dict[str, frozenset[str]] = {"Simulator": frozenset({"_route_cache"})}
+DERIVED_ATTRS: dict[str, frozenset[str]] = {}
 
 _IMMUTABLE = (type(None), bool, int, float, complex, str, bytes, np.generic, range, type(Ellipsis))
 _CORE = "carshare_env.core."

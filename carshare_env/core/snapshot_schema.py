@@ -66,7 +66,6 @@ SCHEMA: dict[str, dict[str, ArraySpec]] = {
         "pickups_acc": _COUNT,
         "dropoffs_acc": _COUNT,
         "cav_tasks": _COUNT,
-        "_auto_beta": ArraySpec(-1.0),
         "info_gain_acc": ArraySpec(0.0),
         "n_cavs": ArraySpec("C", "C+1"),
     },
