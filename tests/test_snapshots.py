@@ -87,7 +87,7 @@ def replay(env, actions: list[dict]) -> list:
     return out
 
 
-def record(env, obs, rng, steps: int | None = None) -> tuple[list[dict], list]:
+def play(env, obs, rng, steps: int | None = None) -> tuple[list[dict], list]:
     """Random masked actions until the episode ends (or ``steps``); the actions and every output."""
     actions, outs = [], []
     while env.agents and (steps is None or len(actions) < steps):
@@ -120,7 +120,7 @@ def test_restored_env_replays_exactly(name, extra):
         obs = env.step(act)[0]
     snap = env.state_dict()
     obs_at_snap = canon(obs)
-    actions, first = record(env, obs, rng)
+    actions, first = play(env, obs, rng)
     assert len(first) >= 3 and not env.agents  # the whole rest of the episode, to truncation
     end = sim_summary(env)
 
@@ -145,12 +145,12 @@ def test_snapshot_is_a_copy_and_loads_twice():
     env = make("campus_on_demand")
     obs, _ = env.reset(seed=2)
     rng = np.random.default_rng(0)
-    record(env, obs, rng, steps=15)
+    play(env, obs, rng, steps=15)
     env.book("W11", "E12", earliest_s=env.sim.t + 30.0)  # a booked ride in the request book
     snap = env.state_dict()
     frozen = pickle.dumps(snap)
     obs, _ = env.load_state_dict(snap)
-    actions, first = record(env, obs, np.random.default_rng(9))
+    actions, first = play(env, obs, np.random.default_rng(9))
     assert pickle.dumps(snap) == frozen  # running on did not touch the snapshot
     env.load_state_dict(snap)
     assert replay(env, actions) == first
