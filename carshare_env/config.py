@@ -400,6 +400,12 @@ class RewardConfig(_Strict):
         le=1e6,
         description="[1/s^2] team penalty: spatial mean AoI integrated over the step",
     )
+    team_delivery: Float = Field(
+        0.0,
+        ge=-1e6,
+        le=1e6,
+        description="[1/task] per drop-off of any CAV of the fleet (shared by every CAV)",
+    )
 
 
 class EnvConfig(_Strict):

@@ -288,7 +288,11 @@ def test_exit_slots_are_legal_and_ordered_by_bearing():
 
 
 def test_reward_components_sum_to_reward():
-    env = make(max_cycles=None, horizon_s=600, env={"rewards": {"team_aoi": 0.001}})
+    env = make(
+        max_cycles=None,
+        horizon_s=600,
+        env={"rewards": {"team_aoi": 0.001, "team_delivery": 0.5}},
+    )
     w = env.config.env.rewards
     assert all(getattr(w, k) != 0 for k in COMPONENTS)
     rng = np.random.default_rng(0)
@@ -296,9 +300,12 @@ def test_reward_components_sum_to_reward():
     for i in infos.values():
         assert i["reward_components"] == {k: 0.0 for k in COMPONENTS}
     tasks = {a: 0 for a in env.agents}
+    fleet_tasks = 0
     nonzero = {k: 0 for k in COMPONENTS}
     while env.agents:
         obs, rew, _, _, infos = env.step(random_masked_actions(obs, rng))
+        fleet_now = next(iter(infos.values()))["tasks_completed"] - fleet_tasks
+        fleet_tasks += fleet_now
         for a, r in rew.items():
             comps = infos[a]["reward_components"]
             assert tuple(comps) == COMPONENTS
@@ -309,6 +316,7 @@ def test_reward_components_sum_to_reward():
             done_now = infos[a]["cav_tasks_completed"] - tasks[a]
             tasks[a] = infos[a]["cav_tasks_completed"]
             assert comps["delivery"] == pytest.approx(w.delivery * done_now)
+            assert comps["team_delivery"] == pytest.approx(w.team_delivery * fleet_now)
             assert comps["pickup"] / w.pickup == pytest.approx(round(comps["pickup"] / w.pickup))
             for k, v in comps.items():
                 nonzero[k] += v != 0.0

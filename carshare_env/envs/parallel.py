@@ -159,8 +159,8 @@ class CarShareParallelEnv(ParallelEnv):
     **Reward.** The sum of weighted components (``env.rewards``), each in
     ``infos[agent]["reward_components"]``: delivery (per drop-off), pickup, time cost
     (per simulated second), information gain (AoI this CAV's sensing reset, split equally
-    between sensors that refreshed the same edge) and a team AoI penalty (spatial mean AoI
-    integrated over the step).
+    between sensors that refreshed the same edge), a team AoI penalty (spatial mean AoI
+    integrated over the step) and a team delivery reward (per drop-off of any CAV).
 
     **Episode end.** Truncation for every agent at ``horizon_s`` of simulated time, or after
     ``max_cycles`` steps, whichever is first; ``agents`` is then empty.

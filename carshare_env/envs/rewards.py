@@ -10,6 +10,10 @@ the reward is their sum. Costs are integrated over the step's simulated duration
 | time_cost   | −``time_cost`` × step duration [s]                                       |
 | info_gain   | ``info_gain`` × AoI [s] this CAV's sensing reset (split between sensors) |
 | team_aoi    | −``team_aoi`` × ∫ spatial mean AoI dt over the step [s²]                 |
+| team_delivery | ``team_delivery`` × drop-offs of the whole fleet this step (shared)    |
+
+``team_delivery`` pays every CAV for every drop-off of the fleet: a CAV whose detour keeps the
+twin fresh for another's trip is paid when that trip ends (credit assignment between CAVs).
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import numpy as np
 
 from carshare_env.config import RewardConfig
 
-COMPONENTS = ("delivery", "pickup", "time_cost", "info_gain", "team_aoi")
+COMPONENTS = ("delivery", "pickup", "time_cost", "info_gain", "team_aoi", "team_delivery")
 
 
 def reward_components(
@@ -37,4 +41,5 @@ def reward_components(
         "time_cost": np.full(c, -w.time_cost * dt_s),
         "info_gain": w.info_gain * info_gain_s,
         "team_aoi": np.full(c, -w.team_aoi * aoi_integral_s2),
+        "team_delivery": np.full(c, w.team_delivery * float(dropoffs.sum())),
     }

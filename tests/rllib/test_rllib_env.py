@@ -58,6 +58,7 @@ def test_rllib_env_checker_passes_on_every_shipped_scenario(name):
         "time_cost",
         "info_gain",
         "team_aoi",
+        "team_delivery",
     }
 
 
