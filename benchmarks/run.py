@@ -311,11 +311,11 @@ def rows(r: dict) -> list[tuple[str, str, str, str, bool | None]]:
     out = [
         (
             "P1",
-            "paper_campus env step ÷ empty ParallelEnv step",
-            "≤ 10×",
+            "paper_campus env step ÷ empty ParallelEnv step (default infos and mask)",
+            "≤ 5×",
             f"{p1['ratio_to_empty']:.1f}×"
             f" ({p1['env_step_us']:.0f} vs {p1['empty_step_us']:.0f} µs)",
-            p1["ratio_to_empty"] <= 10,
+            p1["ratio_to_empty"] <= 5,
         ),
     ]
     if "ratio_to_simple_spread" in p1:
@@ -332,9 +332,9 @@ def rows(r: dict) -> list[tuple[str, str, str, str, bool | None]]:
         (
             "P2",
             "city_large simulated s per wall s (env, random masked actions)",
-            "≥ 25 (aim 50)",
+            "≥ 50",
             f"{p2['sim_s_per_wall_s']:.1f}",
-            p2["sim_s_per_wall_s"] >= 25,
+            p2["sim_s_per_wall_s"] >= 50,
         ),
         (
             "P3",
