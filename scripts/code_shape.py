@@ -3,6 +3,7 @@
     python scripts/code_shape.py    # this checkout's carshare_env, agents and baselines
     python scripts/code_shape.py --root /path/to/other/checkout --json shape.json
     python scripts/code_shape.py --no-pylint carshare_env/core
+    python scripts/code_shape.py --compare before.json    # a before/after table against a report
 
 Prints a Markdown report of the source roots (folders, relative to ``--root``; default
 ``carshare_env agents baselines``, the folders of the three installed packages) and, with
@@ -16,8 +17,8 @@ Prints a Markdown report of the source roots (folders, relative to ``--root``; d
   modules of ``--modules-of`` (default ``carshare_env/core``) and every package's totals
   (a folder's modules, its subfolders included).
 - **Equation definitions**: the places that compute one of the model's equations
-  (``/work/shared/DESIGN.md`` notation), found by the AST patterns below. Each hit is listed
-  with ``file:line`` so that it can be checked by hand; an equation's count is the number of
+  (notation of ``docs/model.md``), found by the AST patterns below. Each hit is listed with
+  ``file:line`` so that it can be checked by hand; an equation's count is the number of
   distinct lines that hold a hit of one of its patterns. The patterns are syntactic: an
   equation written in another algebraic form, or spread over names they do not follow, is
   not counted (the checked-by-hand forms are those of the project).
@@ -467,6 +468,39 @@ def markdown(report: dict, top: int = 5, modules_of: str = DEFAULT_MODULES_OF) -
     return "\n".join(out) + "\n"
 
 
+def compare(before: dict, now: dict) -> str:
+    """A Markdown before/after table of two reports' headline numbers."""
+
+    def row(name: str, get) -> str:
+        return f"| {name} | {get(before)} | {get(now)} |"
+
+    def top(key: str, n: str):
+        return lambda r: f"{r[key][0][n]} (`{r[key][0].get('callee') or r[key][0]['name']}`)"
+
+    def lines(pkg: str):
+        return lambda r: next((p["non_blank"] for p in r["packages"] if p["package"] == pkg), "–")
+
+    out = [
+        f"| measure | before (`{before['commit'][:7]}`) | now (`{now['commit'][:7]}`) |",
+        "|---|---|---|",
+        row("widest call [arguments]", top("widest_calls", "n_args")),
+        row("longest function [lines]", top("longest_functions", "n_lines")),
+    ]
+    out += [
+        row(f"places of {text.split(',')[0]}", lambda r, eq=eq: r["equations"]["counts"][eq])
+        for eq, text in EQUATIONS.items()
+    ]
+    pkgs = sorted({p["package"] for r in (before, now) for p in r["packages"]})
+    out += [row(f"non-blank lines of `{pkg}`", lines(pkg)) for pkg in pkgs]
+
+    def dup(r: dict) -> str:
+        d = r.get("duplicate_code")
+        return f"{d['duplicated_lines']} lines, {d['messages']} messages" if d else "–"
+
+    out.append(row("pylint duplicate-code", dup))
+    return "\n".join(out) + "\n"
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("folders", nargs="*", default=list(DEFAULT_ROOTS), help="source roots")
@@ -476,6 +510,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--modules-of", default=DEFAULT_MODULES_OF, help="folder of the module table")
     p.add_argument("--min-similarity-lines", type=int, default=4, help="pylint's option")
     p.add_argument("--no-pylint", action="store_true", help="skip the duplicate-code check")
+    p.add_argument("--compare", type=Path, help="also print a before/after table against this JSON")
     args = p.parse_args(argv)
     root = args.root.resolve()
     report = measure(root, args.folders, not args.no_pylint, args.min_similarity_lines)
@@ -483,6 +518,8 @@ def main(argv: list[str] | None = None) -> None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=1) + "\n")
     sys.stdout.write(markdown(report, args.top, args.modules_of))
+    if args.compare:
+        sys.stdout.write("\n" + compare(json.loads(args.compare.read_text()), report))
 
 
 if __name__ == "__main__":

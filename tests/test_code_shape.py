@@ -56,3 +56,15 @@ def test_greenshields_counted_once_and_clipped():
     hits = [(h.pattern, h.where, h.note) for h in shape.hits]
     # the clipped speed counts; 1 - pos / length (no jam density) does not
     assert hits == [("greenshields", "mod.py:13", "clipped")]
+
+
+def test_compare_puts_both_reports_side_by_side(tmp_path):
+    shape = _load()
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "m.py").write_text(SOURCE)
+    before = shape.measure(tmp_path, ["pkg"], pylint=False)
+    (tmp_path / "pkg" / "m.py").write_text(SOURCE.replace(", **kw)", ")"))
+    now = shape.measure(tmp_path, ["pkg"], pylint=False)
+    table = shape.compare(before, now)
+    assert "| widest call [arguments] | 5 (`np.full`) | 4 (`np.full`) |" in table
+    assert "| places of Greenshields speed v = v_free (1 - k / k_max) | 1 | 1 |" in table
