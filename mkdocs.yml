@@ -34,6 +34,7 @@ nav:
   - Speed benchmarks: benchmarks.md
   - Configuration: configuration.md
   - Tests: testing.md
+  - The code's shape: code.md
   - API reference: api.md
 
 # docs/results/ holds the committed evaluator outputs the pages show (figures, summary.md,
