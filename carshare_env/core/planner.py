@@ -190,8 +190,9 @@ class Planner:
         ``inf`` where a slot is illegal and for a vehicle without a target (-1). Compiled in
         one call where it can (``kernels.decision_costs``)."""
         m = len(edges)
-        cost0 = np.full((m, n_slots), np.inf)
-        costb = np.full((m, n_slots), np.inf)
+        cost0 = np.empty((m, n_slots))  # np.full(..., inf), cheaper: once per env step
+        cost0.fill(np.inf)
+        costb = cost0.copy()
         if not m:
             return cost0, costb
         if (

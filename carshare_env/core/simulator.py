@@ -179,11 +179,11 @@ class Simulator:
         warm = self.cfg.traffic.warmup_s
         self.t = -warm if warm > 0 else 0.0
         self.traffic.apply_schedule(0.0)
-        no_cav = np.full(c, -1, np.int64)
-        still = np.zeros(c, bool)
+        n_warm = 0  # the ticks of the loop `while t < 0: tick; t = min(0, t + dt)`
         while self.t < -1e-9:
-            self.traffic.tick(no_cav, still)
+            n_warm += 1
             self.t = min(0.0, self.t + self.dt)
+        self.traffic.ticks(n_warm, np.full(c, -1, np.int64), np.zeros(c, bool))
         self.t = 0.0
         self._ticks = 0
         self._apply_outages()
@@ -414,14 +414,16 @@ class Simulator:
         targets = self.fleet.target()[cavs] if targets is None else targets
         return self.planner.slot_costs(self.t, self.cav_edge[cavs], targets, beta)
 
-    def decision_costs(self, cavs: np.ndarray, n_slots: int) -> tuple[np.ndarray, np.ndarray]:
+    def decision_costs(
+        self, cavs: np.ndarray, n_slots: int, targets: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(m, n_slots) cost-to-target [s] via each exit slot of the CAVs ``cavs`` (at a node)
         under β = 0 and under β = ``routing.beta``; ``inf`` where a slot is illegal and for a
-        CAV without a target (:meth:`Planner.decision_costs`)."""
+        CAV without a target (:meth:`Planner.decision_costs`). ``targets`` (m,) default to the
+        CAVs' own (``fleet.target()[cavs]``)."""
         cavs = np.asarray(cavs, dtype=np.int64)
-        return self.planner.decision_costs(
-            self.t, self.cav_edge[cavs], self.fleet.target()[cavs], n_slots
-        )
+        targets = self.fleet.target()[cavs] if targets is None else targets
+        return self.planner.decision_costs(self.t, self.cav_edge[cavs], targets, n_slots)
 
     def autopilot(self, cavs: np.ndarray) -> np.ndarray:
         """The analytic next hop for each CAV at a node: β = routing.beta when empty, 0 when
@@ -437,16 +439,17 @@ class Simulator:
 
     def pending_decisions(self) -> np.ndarray:
         """CAVs waiting for an external route choice."""
-        return np.flatnonzero(self.fleet.pending)
+        return self.fleet.pending.nonzero()[0]  # np.flatnonzero, without its Python layer
 
     def set_next_edges(self, cavs, edges, check: bool = True) -> None:
         """Give CAVs standing at a node their next edge (must be a legal exit; ``check=False``
         skips the test for callers that picked ``edges`` from :meth:`legal_exits` themselves)."""
         cavs = np.atleast_1d(np.asarray(cavs, dtype=np.int64))
         edges = np.atleast_1d(np.asarray(edges, dtype=np.int64))
-        if len(cavs) and (cavs.min() < 0 or cavs.max() >= self.n_cavs):
+        given = cavs.tolist()  # plain ints: cheaper than two numpy reductions per step
+        if given and (min(given) < 0 or max(given) >= self.n_cavs):
             raise ValueError(
-                f"set_next_edges: CAV indices must be in [0, {self.n_cavs}), got {cavs.tolist()}"
+                f"set_next_edges: CAV indices must be in [0, {self.n_cavs}), got {given}"
             )
         if len(cavs) != len(edges):
             raise ValueError(f"set_next_edges: {len(cavs)} CAVs but {len(edges)} edges")
@@ -511,7 +514,7 @@ class Simulator:
                 self._advance(t0, max_duration_s + 1e-9, self.horizon_s - 1e-9)
             else:
                 self.tick()
-            if self.fleet.pending.any() or self.t - t0 + self.dt > max_duration_s + 1e-9:
+            if len(self.pending_decisions()) or self.t - t0 + self.dt > max_duration_s + 1e-9:
                 break
         return self.t - t0
 
@@ -544,8 +547,8 @@ class Simulator:
         a node event needs Python, or the schedule changes."""
         f = self.fleet
         tr, tw, net, m = self.traffic, self.twin, self.net, self.metrics
-        if f.pending.any():  # undecided by the controller: the autopilot, compiled where it can
-            rows = np.flatnonzero(f.pending)
+        rows = self.pending_decisions()
+        if len(rows):  # undecided by the controller: the autopilot, compiled where it can
             if self.planner.auto_beta >= 0 and kernels.autopilot_in_loop(
                 rows,
                 self.t,
@@ -564,7 +567,7 @@ class Simulator:
                 f.pending[rows] = False
             else:
                 self._apply_autopilot(rows)
-        if f.next_edge.max() >= net.num_edges:  # the compiled loop indexes with it unchecked
+        if max(f.next_edge.tolist()) >= net.num_edges:  # the compiled loop indexes unchecked
             raise ValueError(
                 f"fleet.next_edge holds an edge >= {net.num_edges}; use set_next_edges()"
             )
@@ -656,7 +659,7 @@ class Simulator:
         self.t = self._ticks * self.dt
         if why == kernels.ARRIVED:
             m.n += done - 1
-            self._handle_nodes(np.flatnonzero((f.next_edge < 0) & self.cav_at_node()))
+            self._handle_nodes(((f.next_edge < 0) & self.cav_at_node()).nonzero()[0])
             self._record_tick()
         else:
             m.n += done

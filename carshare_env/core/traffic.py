@@ -22,6 +22,7 @@ Model (one tick of ``dt`` seconds)
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,6 +87,7 @@ class Schedule:
     def __init__(self, cfg: TrafficConfig, net: RoadNetwork) -> None:
         self.phase_names = [p.name for p in cfg.phases]
         self.phase_starts = np.array([p.start_s for p in cfg.phases])
+        self._phase_starts = self.phase_starts.tolist()  # for bisect: a lookup per step
         self.volume_times = np.array([0.0] + [v.time_s for v in cfg.volume if v.time_s > 0])
         first = [v.n_vehicles for v in cfg.volume if v.time_s == 0]
         self.volume_levels = np.array(
@@ -145,7 +147,8 @@ class Schedule:
         return self.incidents if self.drawn is None else self.incidents + self.drawn.incidents()
 
     def phase_index(self, t: float) -> int:
-        return int(np.searchsorted(self.phase_starts, t, side="right") - 1) if t >= 0 else 0
+        # np.searchsorted(phase_starts, t, side="right") - 1, without numpy's per-call cost
+        return bisect.bisect_right(self._phase_starts, t) - 1 if t >= 0 else 0
 
     def volume(self, t: float) -> int:
         return int(
@@ -167,9 +170,15 @@ class Schedule:
             (inc[2], inc[5]) for inc in self.all_incidents() if inc[5] > 0 and inc[0] <= t < inc[1]
         ]
 
-    def segment(self, t: float) -> int:
-        """Index of the schedule segment containing ``t`` (changes when anything changes)."""
-        return int(np.searchsorted(self.breakpoints, t, side="right"))
+    def segment(self, t: float, hint: int = -1) -> int:
+        """Index of the schedule segment containing ``t`` (changes when anything changes):
+        ``searchsorted(breakpoints, t, "right")``. ``hint``, a likely answer (the segment of
+        the last call), is checked first, which saves the search on most ticks."""
+        bp = self.breakpoints
+        if 0 <= hint <= len(bp) and (hint == 0 or bp[hint - 1] <= t):
+            if hint == len(bp) or t < bp[hint]:
+                return hint
+        return int(np.searchsorted(bp, t, side="right"))
 
 
 @dataclass
@@ -209,6 +218,12 @@ class BackgroundPopulation:
     def count(self) -> np.ndarray:
         veh = self.veh
         return np.bincount(veh.edge[veh.active], minlength=self.net.num_edges)
+
+    def ticks(self, n_ticks: int, cav_next_edge: np.ndarray, cav_moving: np.ndarray) -> None:
+        """``n_ticks`` calls of the backend's ``tick`` with the same CAV inputs (the
+        simulator's warm-up)."""
+        for _ in range(n_ticks):
+            self.tick(cav_next_edge, cav_moving)
 
     def density(self, counts: np.ndarray | None = None) -> np.ndarray:
         """True density per lane on the map's lanes [veh/m per lane] (what a sensor measures)."""
@@ -347,7 +362,7 @@ class Traffic(BackgroundPopulation):
 
     # ------------------------------------------------------------------ schedule
     def apply_schedule(self, t: float) -> None:
-        seg = self.schedule.segment(t)
+        seg = self.schedule.segment(t, hint=self._segment)
         if seg == self._segment:
             return
         self._segment = seg
@@ -460,12 +475,23 @@ class Traffic(BackgroundPopulation):
         self.counts = self.count()
         return entered_cav
 
-    def _tick_compiled(self, cav_next_edge: np.ndarray, cav_moving: np.ndarray) -> np.ndarray:
+    def ticks(self, n_ticks: int, cav_next_edge: np.ndarray, cav_moving: np.ndarray) -> None:
+        """:meth:`BackgroundPopulation.ticks`, in one compiled call where it can."""
+        if not (self.compiled and n_ticks > 0):
+            return super().ticks(n_ticks, cav_next_edge, cav_moving)
+        self._tick_compiled(
+            np.asarray(cav_next_edge, np.int64), np.asarray(cav_moving, bool), n_ticks
+        )
+
+    def _tick_compiled(
+        self, cav_next_edge: np.ndarray, cav_moving: np.ndarray, n_ticks: int = 1
+    ) -> np.ndarray:
         veh, net = self.veh, self.net
         counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
         entered = np.zeros(veh.n_cavs, dtype=bool)
         n = self.n_live
-        self.teleports += kernels.traffic_tick(
+        self.teleports += kernels.traffic_ticks(
+            n_ticks,
             veh.edge[:n],
             veh.pos_m[:n],
             veh.wait_s[:n],

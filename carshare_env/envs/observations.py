@@ -107,8 +107,8 @@ class SlotObservation:
     def _build_compiled(self, deciding: np.ndarray, exits: np.ndarray) -> np.ndarray:
         """:meth:`build` in one compiled call (same values, see ``tests/test_kernels.py``)."""
         sim, twin, net, f = self.sim, self.sim.twin, self.sim.net, self.sim.fleet
-        cost0, costb = sim.decision_costs(deciding, self.S)
         target = f.target()
+        cost0, costb = sim.decision_costs(deciding, self.S, target[deciding])
         obs = np.zeros((sim.n_cavs, self.base_size), dtype=np.float32)
         _fill_obs(
             obs,

@@ -449,9 +449,9 @@ class CarShareParallelEnv(ParallelEnv):
         sim = self.sim
         deciding = sim.pending_decisions()
         self._deciding = deciding
-        self._masks[:] = 0
+        self._masks.fill(0)
         self._masks[:, 0] = 1
-        self._exits[:] = -1
+        self._exits.fill(-1)
         if len(deciding):
             legal = sim.legal_exits(deciding)
             self._exits[deciding, : legal.shape[1]] = legal
@@ -523,26 +523,24 @@ class CarShareParallelEnv(ParallelEnv):
             "requests_waiting": counts.get("waiting", 0) + counts.get("assigned", 0),
         }
         shared.update(service)
-        # plain Python numbers, converted once for all agents
-        comps = (
-            {k: np.asarray(v, dtype=np.float64).tolist() for k, v in components.items()}
-            if components
-            else None
-        )
+        # plain Python numbers, converted once for all agents: one row of components per CAV
+        if components:
+            names = [f"reward_{k}" for k in components] if flat else list(components)
+            rows = list(zip(*(np.asarray(v, np.float64).tolist() for v in components.values())))
+        else:
+            names = [f"reward_{k}" for k in COMPONENTS] if flat else list(COMPONENTS)
+            rows = [[0.0] * len(COMPONENTS)] * len(self._invalid)
         invalid, phases, tasks = self._invalid.tolist(), f.phase.tolist(), sim.cav_tasks.tolist()
         out = {}
         for a in self.agents:
             i = self._index[a]
-            rc = {k: v[i] for k, v in comps.items()} if comps else dict.fromkeys(COMPONENTS, 0.0)
-            out[a] = {
-                **(
-                    {f"reward_{k}": v for k, v in rc.items()} if flat else {"reward_components": rc}
-                ),
-                **shared,
-                "invalid_actions": invalid[i],
-                "cav_phase": phases[i] if flat else PHASE_NAMES[phases[i]],
-                "cav_tasks_completed": tasks[i],
-            }
+            rc = dict(zip(names, rows[i]))
+            info = rc if flat else {"reward_components": rc}
+            info.update(shared)
+            info["invalid_actions"] = invalid[i]
+            info["cav_phase"] = phases[i] if flat else PHASE_NAMES[phases[i]]
+            info["cav_tasks_completed"] = tasks[i]
+            out[a] = info
         return out
 
     # ------------------------------------------------------------------ on-demand service

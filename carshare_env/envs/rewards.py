@@ -38,8 +38,15 @@ def reward_components(
     return {
         "delivery": w.delivery * dropoffs.astype(np.float64),
         "pickup": w.pickup * pickups.astype(np.float64),
-        "time_cost": np.full(c, -w.time_cost * dt_s),
+        "time_cost": _filled(c, -w.time_cost * dt_s),
         "info_gain": w.info_gain * info_gain_s,
-        "team_aoi": np.full(c, -w.team_aoi * aoi_integral_s2),
-        "team_delivery": np.full(c, w.team_delivery * float(dropoffs.sum())),
+        "team_aoi": _filled(c, -w.team_aoi * aoi_integral_s2),
+        "team_delivery": _filled(c, w.team_delivery * float(sum(dropoffs.tolist()))),
     }
+
+
+def _filled(c: int, value: float) -> np.ndarray:
+    """``np.full(c, value)`` (float64) at a fraction of its per-call cost, once a step."""
+    out = np.empty(c)
+    out.fill(value)
+    return out
