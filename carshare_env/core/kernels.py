@@ -237,64 +237,13 @@ def traffic_tick(
 
 
 @jit
-def traffic_ticks(
-    n_ticks,
-    edge,
-    pos,
-    wait,
-    active,
-    n_cavs,
-    stalled0,
-    cav_next_edge,
-    cav_moving,
-    capacity,
-    lanes_eff,
-    vfree_eff,
-    length,
-    k_max,
-    v_min,
-    dt,
-    max_wait,
-    succ,
-    weight,
-    rng,
-    counts,
-    speed,
-    entered,
-    scratch_i,
-    scratch_e,
-):
-    """``n_ticks`` (at least one) ticks of :func:`traffic_tick` with the same CAV inputs, in
-    one call (the warm-up, :meth:`Traffic.ticks`); ``counts`` and ``speed`` hold the last
-    tick's; returns the number of background teleports."""
+def traffic_ticks(n_ticks, *tick_args):
+    """``n_ticks`` ticks of :func:`traffic_tick` (called with ``tick_args``, the same CAV
+    inputs every tick) in one call: the warm-up, :meth:`Traffic.ticks`. ``counts`` and
+    ``speed`` hold the last tick's; returns the number of background teleports."""
     teleports = 0
     for _ in range(n_ticks):
-        teleports += traffic_tick(
-            edge,
-            pos,
-            wait,
-            active,
-            n_cavs,
-            stalled0,
-            cav_next_edge,
-            cav_moving,
-            capacity,
-            lanes_eff,
-            vfree_eff,
-            length,
-            k_max,
-            v_min,
-            dt,
-            max_wait,
-            succ,
-            weight,
-            rng,
-            counts,
-            speed,
-            entered,
-            scratch_i,
-            scratch_e,
-        )
+        teleports += traffic_tick(*tick_args)
     return teleports
 
 
