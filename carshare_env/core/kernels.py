@@ -237,6 +237,17 @@ def traffic_tick(
 
 
 @jit
+def traffic_ticks(n_ticks, *tick_args):
+    """``n_ticks`` ticks of :func:`traffic_tick` (called with ``tick_args``, the same CAV
+    inputs every tick) in one call: the warm-up, :meth:`Traffic.ticks`. ``counts`` and
+    ``speed`` hold the last tick's; returns the number of background teleports."""
+    teleports = 0
+    for _ in range(n_ticks):
+        teleports += traffic_tick(*tick_args)
+    return teleports
+
+
+@jit
 def _segment_distance(x, y, ax, ay, bx, by):
     abx, aby = bx - ax, by - ay
     apx, apy = x - ax, y - ay
