@@ -401,3 +401,60 @@ def test_property_capacity_and_graph_invariants(
         tick(tr)
         check_invariants(tr)
     assert n_background(tr) == n
+
+
+# ---------------------------------------------------------------------- schedule lookups, warm-up
+
+
+@pytest.mark.parametrize(
+    "breakpoints",
+    [[0.0, 10.0, 25.0], [0.0, 10.0, 10.0, 25.0, np.inf, np.inf], [5.0], []],
+    ids=["plain", "repeated-and-inf-padded", "one", "none"],
+)
+def test_schedule_segment_is_searchsorted_whatever_the_hint(breakpoints):
+    sched = make_traffic(line_net()).schedule
+    sched.static_breakpoints = bp = np.array(breakpoints, dtype=np.float64)
+    times = [-1.0, 0.0, 4.0, 5.0, 9.999, 10.0, 17.0, 25.0, 1e9, np.inf, np.nan]
+    for t in times:
+        want = int(np.searchsorted(bp, t, side="right"))
+        for hint in range(-2, len(bp) + 3):
+            assert sched.segment(t, hint=hint) == want, (t, hint)
+
+
+def test_schedule_phase_index_is_searchsorted():
+    cfg = TrafficConfig(
+        warmup_s=0.0,
+        phases=[
+            {"name": "a", "start_s": 0},
+            {"name": "b", "start_s": 60},
+            {"name": "c", "start_s": 90.5},
+        ],
+    )
+    sched = Traffic(cfg, line_net(), 0).schedule
+    for t in [0.0, 1.0, 59.999, 60, 60.0, 90.5, 91.0, 1e9, np.inf, -3.0]:
+        want = int(np.searchsorted(sched.phase_starts, t, side="right") - 1) if t >= 0 else 0
+        assert sched.phase_index(t) == want, t
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "numba"])
+def test_ticks_is_a_loop_of_tick(compiled):
+    """``Traffic.ticks(n)`` (the warm-up, one compiled call) leaves what ``n`` ticks leave."""
+    net = grid_net()
+    runs = []
+    for one_call in (True, False):
+        tr = Traffic(TrafficConfig(warmup_s=0.0, n_vehicles=60), net, 0, compiled=compiled)
+        tr.reset(np.random.default_rng(3))
+        tr.apply_schedule(0.0)
+        if one_call:
+            tr.ticks(40, NO_CAV, NO_MOVE)
+        else:
+            for _ in range(40):
+                tr.tick(NO_CAV, NO_MOVE)
+        runs.append(tr)
+    a, b = runs
+    for name in ("edge", "pos_m", "wait_s", "active"):
+        np.testing.assert_array_equal(getattr(a.veh, name), getattr(b.veh, name), err_msg=name)
+    np.testing.assert_array_equal(a.counts, b.counts)
+    np.testing.assert_array_equal(a.speed_mps, b.speed_mps)
+    assert a.teleports == b.teleports
+    assert a.rng.bit_generator.state == b.rng.bit_generator.state
