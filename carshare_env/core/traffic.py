@@ -477,11 +477,12 @@ class Traffic(BackgroundPopulation):
 
     def ticks(self, n_ticks: int, cav_next_edge: np.ndarray, cav_moving: np.ndarray) -> None:
         """:meth:`BackgroundPopulation.ticks`, in one compiled call where it can."""
-        if not (self.compiled and n_ticks > 0):
-            return super().ticks(n_ticks, cav_next_edge, cav_moving)
-        self._tick_compiled(
-            np.asarray(cav_next_edge, np.int64), np.asarray(cav_moving, bool), n_ticks
-        )
+        if self.compiled and n_ticks > 0:
+            self._tick_compiled(
+                np.asarray(cav_next_edge, np.int64), np.asarray(cav_moving, bool), n_ticks
+            )
+        else:
+            super().ticks(n_ticks, cav_next_edge, cav_moving)
 
     def _tick_compiled(
         self, cav_next_edge: np.ndarray, cav_moving: np.ndarray, n_ticks: int = 1
