@@ -491,7 +491,7 @@ class Traffic(BackgroundPopulation):
         counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
         entered = np.zeros(veh.n_cavs, dtype=bool)
         n = self.n_live
-        self.teleports += kernels.traffic_ticks(
+        self.teleports += kernels.traffic_tick(
             n_ticks,
             veh.edge[:n],
             veh.pos_m[:n],
