@@ -41,6 +41,8 @@ Workloads (``--workloads``, comma-separated; default all but the p7 ones):
 - ``p1_empty_step``: an empty ParallelEnv with the same agents and spaces (a control: both
   sides run the same code, so its ratio shows the noise) [µs per step];
 - ``p1_ratio``: the two above as P1's ratio, env step ÷ empty step, per round [×];
+- ``p1_on_demand_step``: campus_on_demand env step with random masked actions, where the
+  on-demand service makes every tick a Python tick (no fused loop) [µs per step];
 - ``p2_city``: city_large with random masked actions, from a reset [simulated s per wall s];
 - ``p6_grid``: grid_small under the autopilot (the bare ``Simulator``) [simulated s per wall s];
 - ``p7_city_2x_background``, ``p7_city_2x_cavs``: city_large with 20,000 background vehicles
@@ -81,6 +83,7 @@ WORKLOADS = {
     "p1_env_step": ("µs/step", False, "paper_campus env step, random masked actions"),
     "p1_empty_step": ("µs/step", False, "empty ParallelEnv step (control)"),
     "p1_ratio": ("×", False, "P1: env step ÷ empty step"),
+    "p1_on_demand_step": ("µs/step", False, "campus_on_demand env step (Python ticks)"),
     "p2_city": ("sim s/s", True, "city_large, random masked actions"),
     "p6_grid": ("sim s/s", True, "grid_small Simulator under the autopilot"),
     "p7_city_2x_background": ("sim s/s", True, "city_large, 20,000 background vehicles"),
@@ -91,6 +94,12 @@ DEFAULT = [w for w in WORKLOADS if not w.startswith("p7")]
 QUICK = ["p1_env_step", "p1_empty_step", "p1_ratio", "p6_grid"]
 MIN_ROUNDS = 5  # for a verdict
 DERIVED = {"p1_ratio": ("p1_env_step", "p1_empty_step")}
+# the env-step workloads and the env each steps
+STEP_ENVS = {
+    "p1_env_step": "paper_campus",
+    "p1_empty_step": "empty",
+    "p1_on_demand_step": "campus_on_demand",
+}
 CITY = {
     "p2_city": {},
     "p7_city_2x_background": {"traffic": {"n_vehicles": 20_000}},
@@ -161,8 +170,8 @@ class _Workloads:
 
             import carshare_env
 
-            if key == "paper_campus":
-                self.envs[key] = carshare_env.parallel_env("paper_campus")
+            if key in ("paper_campus", "campus_on_demand"):
+                self.envs[key] = carshare_env.parallel_env(key)
             elif key == "empty":
                 self.envs[key] = EmptyParallelEnv(self.env("paper_campus"))
             else:
@@ -174,8 +183,8 @@ class _Workloads:
         from env_throughput import run as run_steps
 
         p = self.p
-        if name in ("p1_env_step", "p1_empty_step"):
-            env = self.env("paper_campus" if name == "p1_env_step" else "empty")
+        if name in STEP_ENVS:
+            env = self.env(STEP_ENVS[name])
             return run_steps(env, 200 if warm else p["p1_steps"], seed=seed)[0] * 1e6
         if name in CITY:
             return self._city(self.env(name), 5.0 if warm else p["city_sim_s"], seed)
