@@ -446,10 +446,10 @@ class Simulator:
         skips the test for callers that picked ``edges`` from :meth:`legal_exits` themselves)."""
         cavs = np.atleast_1d(np.asarray(cavs, dtype=np.int64))
         edges = np.atleast_1d(np.asarray(edges, dtype=np.int64))
-        given = cavs.tolist()  # plain ints: cheaper than two numpy reductions per step
-        if given and (min(given) < 0 or max(given) >= self.n_cavs):
+        flat = cavs.ravel().tolist()  # plain ints: cheaper than two numpy reductions per step
+        if flat and (min(flat) < 0 or max(flat) >= self.n_cavs):
             raise ValueError(
-                f"set_next_edges: CAV indices must be in [0, {self.n_cavs}), got {given}"
+                f"set_next_edges: CAV indices must be in [0, {self.n_cavs}), got {cavs.tolist()}"
             )
         if len(cavs) != len(edges):
             raise ValueError(f"set_next_edges: {len(cavs)} CAVs but {len(edges)} edges")

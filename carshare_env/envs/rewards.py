@@ -41,12 +41,12 @@ def reward_components(
         "time_cost": _filled(c, -w.time_cost * dt_s),
         "info_gain": w.info_gain * info_gain_s,
         "team_aoi": _filled(c, -w.team_aoi * aoi_integral_s2),
-        "team_delivery": _filled(c, w.team_delivery * float(sum(dropoffs.tolist()))),
+        "team_delivery": _filled(c, w.team_delivery * float(dropoffs.sum())),
     }
 
 
 def _filled(c: int, value: float) -> np.ndarray:
-    """``np.full(c, value)`` (float64) at a fraction of its per-call cost, once a step."""
-    out = np.empty(c)
+    """``np.full(c, value)`` (its dtype too) at a fraction of its per-call cost."""
+    out = np.empty(c, np.asarray(value).dtype)
     out.fill(value)
     return out
