@@ -28,9 +28,7 @@ def campus(**drawn) -> Simulator:
 def drawn_arrays(sim: Simulator) -> dict:
     d = sim.disruptions
     return {
-        k: v.copy()
-        for k, v in vars(d).items()
-        if isinstance(v, np.ndarray) and k not in d._snapshot_static
+        k: getattr(d, k).copy() for k in d.state_fields if isinstance(getattr(d, k), np.ndarray)
     }
 
 

@@ -224,3 +224,13 @@ def test_evaluator_runs_both_analytic_policies_on_micro():
     )
     res = run_jobs(cfg, ["aoi_shortest_path", "shortest_path"], [0], workers=1)
     assert [r.summary["sim_time_s"] for r in res] == [120.0, 120.0]
+
+
+def test_snapshots_are_refused_with_one_line_on_the_micro_backend():
+    env = carshare_env.parallel_env("paper_campus", traffic={"backend": "micro"})
+    env.reset(seed=0)
+    words = r"state snapshots need traffic.backend 'meso' \(this simulator runs 'micro'"
+    with pytest.raises(ValueError, match=words):
+        env.state_dict()
+    with pytest.raises(ValueError, match=words):
+        env.sim.load_state_dict({})

@@ -131,22 +131,33 @@ def test_a_missing_key_is_named(sim_snap):
         Simulator("paper_campus").load_state_dict(bad)
 
 
-def test_only_the_packages_classes_are_rebuilt(sim_snap):
+def test_no_class_that_a_snapshot_names_is_built(sim_snap):
+    """The subsystems are the target's own: a snapshot's class names are compared, never
+    imported, and a value can only be plain data."""
     bad = copy.deepcopy(sim_snap)
     bad["objects"]["newthing"] = {"class": "carshare_test_not_a_module.Evil", "state": {}}
     with pytest.raises(
         ValueError,
-        match="names class 'carshare_test_not_a_module.Evil', which is not one of carshare_env's",
+        match=r"holds subsystem\(s\) \['newthing'\] that this simulator does not have",
     ):
         Simulator("paper_campus").load_state_dict(bad)
     assert "carshare_test_not_a_module" not in sys.modules
     bad = copy.deepcopy(sim_snap)
-    bad["objects"]["newthing"] = {"class": "subprocess.Popen", "state": {}}
-    with pytest.raises(ValueError, match="not one of carshare_env's"):
+    bad["objects"]["traffic"]["class"] = "subprocess.Popen"
+    with pytest.raises(
+        ValueError,
+        match="'traffic' is a carshare_env.core.traffic.Traffic here, a 'subprocess.Popen' in the",
+    ):
         Simulator("paper_campus").load_state_dict(bad)
     bad = copy.deepcopy(sim_snap)
-    _state(bad, "task_log")["rows"] = [snapshot.ObjectState(pickle.Pickler, {})]
-    with pytest.raises(ValueError, match="is not one of carshare_env's"):
+    del bad["objects"]["twin"]
+    with pytest.raises(ValueError, match=r"it lacks the subsystem\(s\) \['twin'\]"):
+        Simulator("paper_campus").load_state_dict(bad)
+    bad = copy.deepcopy(sim_snap)
+    _state(bad, "task_log")["rows"] = [pickle.Pickler]
+    with pytest.raises(
+        ValueError, match="task_log.rows holds a builtins.type, which a snapshot value cannot be"
+    ):
         Simulator("paper_campus").load_state_dict(bad)
     bad = copy.deepcopy(sim_snap)
     rng = _state(bad, "traffic")["rng"]

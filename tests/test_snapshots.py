@@ -3,6 +3,7 @@ restored env replays exactly the same future given the same actions, on every sh
 
 from __future__ import annotations
 
+import dataclasses
 import pickle
 
 import numpy as np
@@ -11,6 +12,7 @@ from conftest import random_masked_actions, shrunk
 
 import carshare_env
 from carshare_env.config import scenario_names
+from carshare_env.core import snapshot
 from carshare_env.core.simulator import Simulator
 from carshare_env.envs.single_agent import CarShareSingleAgentEnv
 
@@ -193,24 +195,40 @@ def test_core_simulator_snapshot_without_env():
     assert canon(sim.summary()) == end
 
 
-def test_static_objects_are_not_copied_and_new_attributes_are():
-    """The capture is generic: static tables stay out, any new mutable attribute is in."""
+def test_a_snapshot_copies_the_declared_fields_and_names_undeclared_ones():
+    """Each class declares its state: static tables stay out, a new attribute is refused by
+    name until its class declares it, and a declared one is captured (views stay views)."""
     sim = Simulator("paper_campus")
     sim.reset(1)
+    snap = sim.state_dict()
+    objs = snap["objects"]
+    assert {"net", "cfg", "router", "controlled_cavs", "traffic"}.isdisjoint(objs[""]["state"])
+    assert {"net", "cfg", "schedule", "turns", "veh"}.isdisjoint(objs["traffic"]["state"])
+    assert {"candidates", "rsu_table", "net", "cfg"}.isdisjoint(objs["twin"]["state"])
+    assert objs["planner"]["state"] == {}  # build-time tables and the route cache only
+    assert set(objs["fleet"]["state"]) == {f.name for f in dataclasses.fields(sim.fleet)}
     tr = sim.traffic
     # what a faster tick loop might add: a pre-drawn random buffer with its cursor, a view into
-    # the vehicle arrays, and a compiled kernel (a callable: static)
+    # the vehicle arrays, and a compiled kernel (static)
     tr._uniforms = tr.rng.random(64)
     tr._cursor = 5
     tr._cav_pos = tr.veh.pos_m[: sim.n_cavs]
     tr._kernel = lambda x: x
+    with pytest.raises(
+        TypeError,
+        match=r"traffic \(Traffic\) has attribute\(s\) \['_cav_pos', '_cursor', '_kernel',"
+        r" '_uniforms'\] that its class declares in none of state_fields",
+    ):
+        sim.state_dict()
+
+    class Declared(type(tr)):
+        state_fields = (*type(tr).state_fields, "_uniforms", "_cursor", "_cav_pos")
+        static_fields = (*type(tr).static_fields, "_kernel")
+
+    tr.__class__ = Declared
     snap = sim.state_dict()
-    objs = snap["objects"]
-    assert {"net", "cfg", "router", "controlled_cavs"}.isdisjoint(objs[""]["state"])
-    assert {"net", "cfg", "schedule", "turns", "_kernel"}.isdisjoint(objs["traffic"]["state"])
-    assert {"candidates", "rsu_table", "net", "cfg"}.isdisjoint(objs["twin"]["state"])
-    assert objs["planner"]["state"] == {}  # build-time tables and the route cache only
-    assert {"_uniforms", "_cursor", "_cav_pos"} <= set(objs["traffic"]["state"])
+    assert {"_uniforms", "_cursor", "_cav_pos"} <= set(snap["objects"]["traffic"]["state"])
+    assert "_kernel" not in snap["objects"]["traffic"]["state"]
     saved = tr._uniforms.copy()
     kernel = tr._kernel
     tr._uniforms[:] = 0.0
@@ -223,6 +241,20 @@ def test_static_objects_are_not_copied_and_new_attributes_are():
     tr.veh.pos_m[0] = 1.5
     assert tr._cav_pos[0] == 1.5
     assert sim.net is sim.traffic.net is sim.twin.net  # statics untouched
+
+
+def test_every_subsystem_declares_every_attribute():
+    """On every shipped scenario and option case, after a reset and some steps, each
+    subsystem's attributes are exactly what its class declares (so none is silently left out
+    of a snapshot), and no name is declared twice."""
+    for name, extra in CASES:
+        env = make(name, **extra)
+        obs, _ = env.reset(seed=2)
+        play(env, obs, np.random.default_rng(0), steps=20)
+        for path, obj in snapshot.parts(env.sim):
+            f = snapshot.fields_of(type(obj))
+            declared = {*f.state, *f.parts, *f.static, *f.cache}
+            assert set(vars(obj)) == declared, (name, path, set(vars(obj)) ^ declared)
 
 
 def test_unseeded_reset_after_restore_repeats():

@@ -43,6 +43,10 @@ class RepeatedTasks:
     the CAV's node when possible and the drop-off always differs from the pickup.
     """
 
+    #: the state a snapshot copies (:mod:`~carshare_env.core.snapshot`)
+    state_fields = ("rng",)
+    static_fields = ("pickups", "p_w", "dropoffs", "d_w")
+
     def __init__(self, cfg: DemandConfig, net: RoadNetwork) -> None:
         self.pickups, self.p_w = node_set(net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes")
         self.dropoffs, self.d_w = node_set(
@@ -76,6 +80,10 @@ class RepeatedTasks:
 
 class ScriptedTrips:
     """A fixed list of trips per CAV, each starting no earlier than its ``start_s``."""
+
+    #: the state a snapshot copies (:mod:`~carshare_env.core.snapshot`): each CAV's next trip
+    state_fields = ("_next",)
+    static_fields = ("trips",)
 
     def __init__(self, cfg: DemandConfig, net: RoadNetwork) -> None:
         self.trips: dict[int, list[Trip]] = {}
@@ -115,6 +123,10 @@ class ScriptedTrips:
 
 class DispatchedTasks:
     """On demand: tasks come from the dispatcher (``core/service.py``), never from here."""
+
+    #: no state of its own (:mod:`~carshare_env.core.snapshot`): the service dispatches
+    state_fields = ()
+    static_fields = ("pickups",)
 
     def __init__(self, cfg: DemandConfig, net: RoadNetwork) -> None:
         self.pickups, _ = node_set(net, cfg.pickup_nodes, cfg.pickup_weights, "pickup_nodes")

@@ -120,9 +120,34 @@ class Disruptions:
     from. The schedule (:class:`~carshare_env.core.traffic.Schedule`) reads the drawn rows;
     snapshots carry them (this is a container of the simulator)."""
 
-    _snapshot_static = (
+    #: the drawn episode a snapshot copies (:mod:`~carshare_env.core.snapshot`)
+    state_fields = (
+        "n_incidents",
+        "inc_start_s",
+        "inc_end_s",
+        "inc_jam_fraction",
+        "inc_speed_factor",
+        "inc_capacity_factor",
+        "inc_edges",
+        "n_surges",
+        "surge_start_s",
+        "surge_end_s",
+        "surge_center",
+        "surge_radius_m",
+        "surge_vehicles",
+        "surge_area",
+        "n_outages",
+        "outage_start_s",
+        "outage_end_s",
+        "outage_rsu",
+        "rng_place",
+        "breakpoints",
+    )
+    #: the build-time tables the episode is drawn from
+    static_fields = (
         "cfg",
         "net",
+        "enabled",
         "edge_weight",
         "node_weight",
         "windows",

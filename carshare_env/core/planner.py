@@ -51,12 +51,21 @@ class Planner:
     numba (its kernels score the slots, its searches may stop early).
     """
 
-    #: build-time values: a snapshot leaves them out, the target keeps its own
-    _snapshot_static = frozenset(
-        {"net", "router", "twin", "beta", "dt", "patrol", "compiled", "auto_beta", "exp_table"}
+    #: no state of its own (:mod:`~carshare_env.core.snapshot`): build-time values, and the
+    #: per-tick route cache, which a restore empties (it refills with the same values)
+    state_fields = ()
+    static_fields = (
+        "net",
+        "router",
+        "twin",
+        "beta",
+        "dt",
+        "patrol",
+        "compiled",
+        "auto_beta",
+        "exp_table",
     )
-    #: the per-tick route cache: not stored, emptied on restore
-    _snapshot_derived = frozenset({"_cache"})
+    cache_fields = ("_cache",)
 
     def __init__(
         self,

@@ -27,6 +27,10 @@ class BookingError(ValueError):
 class RequestBook:
     """Every request of the episode, as growable numpy columns."""
 
+    #: the state a snapshot copies (:mod:`~carshare_env.core.snapshot`)
+    state_fields = ("n", "_cols")
+    static_fields = ()
+
     COLUMNS = (
         "request_id",
         "pickup_node",
@@ -111,6 +115,10 @@ class RequestBook:
 
 class PoissonRequests:
     """Poisson arrivals per origin node, with a per-phase rate multiplier."""
+
+    #: the state a snapshot copies (:mod:`~carshare_env.core.snapshot`)
+    state_fields = ("rng",)
+    static_fields = ("origins", "rate_per_s", "dests", "d_w", "multiplier")
 
     def __init__(self, cfg: DemandConfig, net: RoadNetwork, phase_names: list[str]) -> None:
         if cfg.zones:

@@ -33,6 +33,12 @@ Simulator = Any
 
 
 class Service:
+    #: the state a snapshot copies (:mod:`~carshare_env.core.snapshot`)
+    state_fields = ("cav_request", "next_dispatch_s")
+    part_fields = ("poisson", "book")
+    #: ``sim``: the simulator that owns this service
+    static_fields = ("sim", "cfg", "dispatch")
+
     def __init__(self, sim: Simulator) -> None:
         cfg = sim.cfg.demand
         self.sim, self.cfg = sim, cfg

@@ -61,6 +61,58 @@ class Simulator:
     the twin, the router and the observation builder follow it.
     """
 
+    #: the state a snapshot copies and writes back (:mod:`~carshare_env.core.snapshot`):
+    #: the clock, the generators, the CAVs' counters and accumulators
+    state_fields = (
+        "_n_ticks",
+        "t",
+        "rngs",
+        "idle_next_decision_s",
+        "idle_target",
+        "odometer_m",
+        "empty_m",
+        "info_gain_acc",
+        "pickups_acc",
+        "dropoffs_acc",
+        "cav_tasks",
+        "_ticks",
+    )
+    #: the subsystems, each copied by its own declaration (``None`` when absent)
+    part_fields = (
+        "traffic",
+        "twin",
+        "disruptions",
+        "tasks_source",
+        "planner",
+        "service",
+        "fleet",
+        "task_log",
+        "metrics",
+    )
+    #: built from the config and network, or set by the env that drives it: a restore keeps
+    #: the target's own
+    static_fields = (
+        "cfg",
+        "net",
+        "n_cavs",
+        "dt",
+        "horizon_s",
+        "_meso",
+        "_outages",
+        "phase_names",
+        "_start_nodes",
+        "compiled_loop",
+        "controlled_phases",
+        "_controlled_phase",
+        "controlled_cavs",
+        "kernels",
+        "kernels_reason",
+        "_compiled",
+        "router",
+        "_phase_starts",
+        "_record_buf",
+    )
+
     def __init__(
         self,
         config: CarShareConfig | str | None = None,
@@ -684,13 +736,24 @@ class Simulator:
     # ------------------------------------------------------------------ snapshots
     def state_dict(self) -> dict:
         """A copy of everything a tick may change (traffic, twin, fleet, demand, RNG states,
-        clock, metrics); it pickles. See :mod:`carshare_env.core.snapshot`."""
+        clock, metrics); it pickles. See :mod:`carshare_env.core.snapshot`. ``ValueError`` on
+        the ``micro`` traffic backend, whose highway-env vehicles a snapshot does not copy."""
+        self._check_snapshot_backend()
         return snapshot.capture(self)
 
     def load_state_dict(self, state: dict) -> None:
         """Restore a :meth:`state_dict` taken from a simulator of the same config; the future
         then replays exactly. ``ValueError`` if it does not fit (other config or network)."""
+        self._check_snapshot_backend()
         snapshot.restore(self, state)
+
+    def _check_snapshot_backend(self) -> None:
+        if not self._meso:
+            raise ValueError(
+                f"state snapshots need traffic.backend 'meso' (this simulator runs"
+                f" {self.cfg.traffic.backend!r}, whose highway-env vehicles a snapshot does not"
+                " copy)"
+            )
 
     # ------------------------------------------------------------------ events
     def take_step_events(self, first_record: int) -> StepEvents:

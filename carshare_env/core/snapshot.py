@@ -1,51 +1,51 @@
-"""Snapshots of the simulator: capture and restore everything that changes during an episode.
+"""Snapshots of the simulator: a copy of the state that each subsystem declares.
 
-:func:`capture` walks the :class:`~carshare_env.core.simulator.Simulator` generically, with no
-list of fields to keep up to date:
+Every class of the simulator's state says which of its attributes are what, in class
+attributes beside its code:
 
-- **Containers** are the simulator and every object of a ``carshare_env.core`` class reachable
-  from it through attributes: the traffic and its vehicles, the twin, the fleet, the task log,
-  the metrics, the task source, the on-demand service with its request book and Poisson
-  source, and whatever such objects a later version adds. Each container's attributes are
-  copied; on restore they are written back into the *same* objects of the target simulator
-  (found at the same attribute path), so references others hold (the env's observation
-  builder, the renderer) stay valid.
-- **Values** are copied deeply: numpy arrays (views stay views of their copied base),
-  numpy ``Generator`` s by ``bit_generator.state``, lists / tuples / dicts / deques / sets
-  recursively, other objects by their ``__dict__`` (else ``copy.deepcopy``). Shared
-  references stay shared: the demand generator is one object for the task source and the
-  on-demand service, and it is one object again after a restore.
-- **Static objects** are left out, and the target keeps its own: objects of a static type
-  (:data:`STATIC_TYPES`: the road network, configs, the router with its CSR matrix, the
-  traffic schedule, the turn table, scipy sparse matrices), callables (functions, bound
-  methods, compiled kernels) and the build-time tables named in :data:`STATIC_ATTRS` or in a
-  class attribute ``_snapshot_static`` (the twin's sensing candidates and RSU coverage, the
-  demand node sets, the planner's exp table, who the simulator's controller controls). A
-  reference to a static object inside a value is stored by its attribute path and resolved
-  in the target.
-- **Caches** (:data:`DERIVED_ATTRS` or a class attribute ``_snapshot_derived``, e.g. the
-  planner's per-tick route cache) are not stored; they are emptied on restore and refill
-  with the same values.
+- ``state_fields``: the episode's state. A snapshot copies these values, and a restore writes
+  them back. For a dataclass such as :class:`~carshare_env.core.fleet.Fleet`, its fields are
+  its state, except the ones it declares otherwise.
+- ``part_fields``: the subsystems it holds (the simulator's traffic, twin, fleet, ...). Each
+  is copied by its own declaration, at its attribute path (``"traffic.veh"``), and written
+  back into the *same* object of the target, so references that others hold (the env's
+  observation builder, the renderer) stay valid.
+- ``static_fields``: what is built once from the config and the network (the network, the
+  configs, the router, the schedule, sensing candidates, exp tables, the engine). A restore's
+  target keeps its own.
+- ``cache_fields``: derived values, such as the planner's per-tick route cache. They are not
+  stored, and a restore empties them; they refill with the same values.
+
+An attribute that a class declares in none of these makes :func:`capture` raise a
+``TypeError`` naming it. So a new attribute is never silently left out of a snapshot, and
+never silently captured either: its owner declares it.
+
+**Values** are copied deeply: numpy arrays (views stay views of their copied base), numpy
+``Generator`` s by ``bit_generator.state``, numbers and strings, and lists, tuples, dicts,
+deques and sets of them. Shared references stay shared: the demand generator is one object
+for the task source (or the on-demand service) and :attr:`Simulator.rngs`, and it is one
+object again after a restore. A value that is a static object of some subsystem (the twin's
+RSU coverage before any outage is the disruptions' table) is stored by that attribute path.
+Any other object in a state field raises a ``TypeError`` naming the field.
 
 A snapshot is a plain ``dict`` (arrays, numbers, small token objects) that pickles. It
 carries the config (and its fingerprint) and a fingerprint of the network; :func:`restore`
 rejects a snapshot of another config or network with a ``ValueError`` naming the
 differences. Before it writes anything, :func:`restore` checks every value against the
 per-array schema of :mod:`~carshare_env.core.snapshot_schema` (dtype, shape, range,
-finiteness), so a failed restore leaves the simulator as it was. It rebuilds objects of the
-package's own classes only (``carshare_env.*``), and numpy bit generators by name.
+finiteness), so a failed restore leaves the simulator as it was. It builds no object from a
+class that the snapshot names: the subsystems are the target's own, and the only objects made
+are numpy arrays and generators (by the bit generator's name, one of numpy's own).
 
 **Trust.** A *pickled* snapshot runs code while it unpickles, before any of these checks, as
-``pickle`` itself warns: load pickles only from a source you trust. An attribute that can be
-neither copied nor pickled raises a ``TypeError`` naming it: declare it static
-(``_snapshot_static``) or make it copyable.
+``pickle`` itself warns: load pickles only from a source you trust.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
-import importlib
 import json
 import weakref
 from collections import deque
@@ -58,15 +58,13 @@ from pydantic import BaseModel
 from carshare_env.config import ENGINE_SECTIONS, dotted_items, results_dump
 from carshare_env.core import snapshot_schema
 from carshare_env.core.network import RoadNetwork
-from carshare_env.core.routing import Router
 from carshare_env.core.snapshot_schema import Simulator
-from carshare_env.core.traffic import Schedule, TurnTable
 
 FORMAT = "carshare_env.simulator_snapshot"
 #: the snapshot format version, written into every snapshot (the simulator's, the env's, the
 #: single-agent view's) and required on load: a change to what a snapshot holds bumps it, so
 #: a file saved by another version is refused with one clear line instead of restoring wrong
-VERSION = 2
+VERSION = 3
 
 
 def check_version(kind: str, got: Any) -> None:
@@ -80,54 +78,7 @@ def check_version(kind: str, got: Any) -> None:
     )
 
 
-try:  # scipy sparse matrices and arrays (the router's CSR structure)
-    from scipy.sparse import issparse as _issparse
-except ImportError:  # pragma: no cover - scipy is a core dependency
-
-    def _issparse(x: Any) -> bool:
-        return False
-
-
-# objects that a tick never changes: built from the config when the simulator is made
-STATIC_TYPES: tuple[type, ...] = (RoadNetwork, BaseModel, Router, Schedule, TurnTable)
-# build-time tables and controller settings, by class name (a class may also declare
-# ``_snapshot_static``)
-STATIC_ATTRS: dict[str, frozenset[str]] = {
-    "Simulator": frozenset(
-        {  # set by the env that drives it (checked); build-time lookups; scratch
-            "controlled_phases",
-            "controlled_cavs",
-            "_controlled_phase",
-            "_phase_starts",
-            "_record_buf",
-            "kernels",  # the engine, chosen at construction (a snapshot moves between engines)
-            "kernels_reason",
-            "_compiled",
-        }
-    ),
-    "DigitalTwin": frozenset(
-        # (rsu_covered, _always_seen, _rsu_edges, aoi_mask, _aoi_edges change with RSU
-        # outages: stored)
-        {
-            "rsu_table",
-            "candidates",
-            "candidate_table",
-            "compiled",
-            "_n_sensors",  # scratch of the compiled sensing, zero between calls
-        }
-    ),
-    "Traffic": frozenset({"_scratch", "compiled"}),  # scratch of the compiled tick; engine
-    "RepeatedTasks": frozenset({"pickups", "p_w", "dropoffs", "d_w"}),
-    "ScriptedTrips": frozenset({"trips"}),
-    "DispatchedTasks": frozenset({"pickups"}),
-    "PoissonRequests": frozenset({"origins", "rate_per_s", "dests", "d_w", "multiplier"}),
-}
-# caches: not stored, emptied on restore (a class may also declare ``_snapshot_derived``)
-DERIVED_ATTRS: dict[str, frozenset[str]] = {}
-
 _IMMUTABLE = (type(None), bool, int, float, complex, str, bytes, np.generic, range, type(Ellipsis))
-_CORE = "carshare_env.core."
-_OWN = "carshare_env."  # the only modules whose classes a restore rebuilds
 # the numpy bit generators a snapshot may name
 BIT_GENERATORS = {
     name: getattr(np.random, name) for name in ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
@@ -157,35 +108,9 @@ def bit_generator(name: Any) -> type:
     return klass
 
 
-def own_class(name: Any, where: str) -> type:
-    """The class ``module.Qualname`` of this package that a snapshot names; any other is refused
-    (the loader never imports a module the data names outside ``carshare_env``)."""
-    if not isinstance(name, str) or not name.startswith(_OWN) or "." not in name:
-        raise ValueError(
-            f"snapshot: {where} names class {name!r}, which is not one of carshare_env's"
-        )
-    module, _, qual = name.rpartition(".")
-    try:
-        klass = getattr(importlib.import_module(module), qual)
-    except (ImportError, AttributeError):
-        raise ValueError(
-            f"snapshot: {where} names class {name!r}, which this version does not have"
-        ) from None
-    if not isinstance(klass, type):
-        raise ValueError(f"snapshot: {where} names {name!r}, which is not a class")
-    return klass
-
-
 @dataclass(frozen=True, eq=False)
 class StaticRef:
     """A static object of the target, by attribute path from the simulator."""
-
-    path: str
-
-
-@dataclass(frozen=True, eq=False)
-class ContainerRef:
-    """A container of the target, by attribute path from the simulator ('' is the simulator)."""
 
     path: str
 
@@ -209,71 +134,85 @@ class ArrayView:
     dtype: np.dtype
 
 
-@dataclass(frozen=True, eq=False)
-class ObjectState:
-    """A plain object rebuilt from its ``__dict__``."""
-
-    cls: type
-    state: dict
+# ---------------------------------------------------------------------- declarations
 
 
-# ---------------------------------------------------------------------- rules
+@dataclass(frozen=True)
+class Fields:
+    """What a class declares of its attributes (see the module docstring)."""
+
+    state: tuple[str, ...]
+    parts: tuple[str, ...]
+    static: tuple[str, ...]
+    cache: tuple[str, ...]
 
 
-def _static_type(v: Any) -> bool:
-    return isinstance(v, STATIC_TYPES) or _issparse(v)
+_declared: dict[type, Fields] = {}
 
 
-def _names(table: dict[str, frozenset[str]], attr: str, obj: Any) -> frozenset[str]:
-    out = set(table.get(type(obj).__name__, ()))
-    for klass in type(obj).__mro__:
-        out.update(getattr(klass, attr, ()) or ())
-    return frozenset(out)
-
-
-def _is_container(v: Any) -> bool:
-    """An object of a core class that a restore updates in place (frozen dataclasses such as a
-    ``Trip`` are values: copied, never written into)."""
-    return (
-        type(v).__module__.startswith(_CORE)
-        and hasattr(v, "__dict__")
-        and not _static_type(v)
-        and not isinstance(v, type)
-        and not getattr(getattr(v, "__dataclass_params__", None), "frozen", False)
-    )
-
-
-def _skipped(v: Any) -> bool:
-    """Static at attribute level: static types and code (functions, methods, compiled kernels)."""
-    return _static_type(v) or (
-        callable(v) and not _is_container(v) and not isinstance(v, np.ndarray)
-    )
+def fields_of(cls: type) -> Fields:
+    """The declared fields of ``cls``; ``TypeError`` if it declares none (it has no snapshot)."""
+    got = _declared.get(cls)
+    if got is not None:
+        return got
+    parts = tuple(getattr(cls, "part_fields", ()))
+    static = tuple(getattr(cls, "static_fields", ()))
+    cache = tuple(getattr(cls, "cache_fields", ()))
+    state = getattr(cls, "state_fields", None)
+    if state is None and dataclasses.is_dataclass(cls):
+        other = set(parts) | set(static) | set(cache)
+        state = tuple(f.name for f in dataclasses.fields(cls) if f.name not in other)
+    if state is None:
+        raise TypeError(
+            f"snapshot: {cls.__module__}.{cls.__qualname__} declares no state_fields, so it has"
+            " no snapshot"
+        )
+    got = Fields(tuple(state), parts, static, cache)
+    names = [*got.state, *got.parts, *got.static, *got.cache]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise TypeError(f"snapshot: {cls.__qualname__} declares {twice} more than once")
+    _declared[cls] = got
+    return got
 
 
 def _join(path: str, name: str) -> str:
     return f"{path}.{name}" if path else name
 
 
-def _walk(sim: Any) -> tuple[dict[int, str], dict[int, str], list[tuple[str, Any]]]:
-    """Containers (id → path, in breadth-first order) and static objects (id → first path)."""
-    containers: dict[int, str] = {}
-    statics: dict[int, str] = {}
-    order: list[tuple[str, Any]] = []
+def parts(sim: Any) -> list[tuple[str, Any]]:
+    """The simulator and its subsystems, by attribute path (``""`` is the simulator), in
+    breadth-first order of their ``part_fields``. ``TypeError`` if one of them has an
+    attribute that its class does not declare."""
+    out: list[tuple[str, Any]] = []
     queue: deque = deque([("", sim)])
     while queue:
         path, obj = queue.popleft()
-        if id(obj) in containers:
-            continue
-        containers[id(obj)] = path
-        order.append((path, obj))
-        static_names = _names(STATIC_ATTRS, "_snapshot_static", obj)
-        for name, v in vars(obj).items():
-            if name in static_names or _skipped(v):
-                if not isinstance(v, _IMMUTABLE):
-                    statics.setdefault(id(v), _join(path, name))
-            elif _is_container(v):
+        f = fields_of(type(obj))
+        undeclared = sorted(set(vars(obj)) - {*f.state, *f.parts, *f.static, *f.cache})
+        if undeclared:
+            raise TypeError(
+                f"snapshot: {path or 'the simulator'} ({type(obj).__qualname__}) has attribute(s)"
+                f" {undeclared} that its class declares in none of state_fields, part_fields,"
+                " static_fields and cache_fields"
+            )
+        out.append((path, obj))
+        for name in f.parts:
+            v = getattr(obj, name)
+            if v is not None:
                 queue.append((_join(path, name), v))
-    return containers, statics, order
+    return out
+
+
+def _statics(found: list[tuple[str, Any]]) -> dict[int, str]:
+    """Static objects (id → first attribute path), for references to them inside values."""
+    out: dict[int, str] = {}
+    for path, obj in found:
+        for name in fields_of(type(obj)).static:
+            v = getattr(obj, name, None)
+            if not isinstance(v, _IMMUTABLE) and not callable(v):
+                out.setdefault(id(v), _join(path, name))
+    return out
 
 
 def _resolve(sim: Any, path: str) -> Any:
@@ -293,8 +232,8 @@ def _resolve(sim: Any, path: str) -> Any:
 
 
 class _Exporter:
-    def __init__(self, containers: dict[int, str], statics: dict[int, str]) -> None:
-        self.containers, self.statics = containers, statics
+    def __init__(self, statics: dict[int, str]) -> None:
+        self.statics = statics
         self.memo: dict[int, Any] = {}
         self._keep: list[Any] = []  # keeps temporaries alive so that their ids stay unique
 
@@ -304,10 +243,8 @@ class _Exporter:
         i = id(v)
         if i in self.memo:
             return self.memo[i]
-        if i in self.containers:
-            out: Any = ContainerRef(self.containers[i])
-        elif i in self.statics:
-            out = StaticRef(self.statics[i])
+        if i in self.statics:
+            out: Any = StaticRef(self.statics[i])
         elif isinstance(v, np.ndarray):
             out = self._array(v, where)
         elif isinstance(v, np.random.Generator):
@@ -328,24 +265,13 @@ class _Exporter:
             out = deque((self(x, where) for x in v), maxlen=v.maxlen)
         elif type(v) in (set, frozenset):
             out = type(v)(self(x, where) for x in v)
-        elif _static_type(v):
-            raise TypeError(
-                f"snapshot: {where} holds a static {type(v).__name__} that is not an attribute of"
-                " the simulator's subsystems; it cannot be referenced"
-            )
-        elif hasattr(v, "__dict__") and not isinstance(v, type) and not callable(v):
-            out = ObjectState(type(v), {})
-            self.memo[i] = out
-            out.state.update({k: self(x, f"{where}.{k}") for k, x in vars(v).items()})
         else:
-            try:
-                out = copy.deepcopy(v)
-            except Exception as exc:
-                raise TypeError(
-                    f"snapshot: cannot copy {where} ({type(v).__module__}.{type(v).__qualname__}):"
-                    f" {exc}. Declare it static (a class attribute _snapshot_static) or make it"
-                    " copyable"
-                ) from None
+            raise TypeError(
+                f"snapshot: {where} holds a {type(v).__module__}.{type(v).__qualname__}; a state"
+                " field holds numpy arrays and generators, numbers, strings and lists, tuples,"
+                " dicts, deques and sets of them (declare a subsystem in part_fields, a"
+                " build-time object in static_fields)"
+            )
         self.memo[i] = out
         self._keep.append(v)
         return out
@@ -367,25 +293,18 @@ class _Exporter:
 
 
 class _Importer:
-    def __init__(self, containers: dict[str, Any], sim: Any) -> None:
-        self.containers, self.sim = containers, sim
+    def __init__(self, sim: Any) -> None:
+        self.sim = sim
         self.memo: dict[int, Any] = {}
 
-    def __call__(self, v: Any) -> Any:
+    def __call__(self, v: Any, where: str) -> Any:
         if isinstance(v, _IMMUTABLE):
             return v
         i = id(v)
         if i in self.memo:
             return self.memo[i]
-        if isinstance(v, ContainerRef):
-            if v.path not in self.containers:
-                raise ValueError(
-                    f"snapshot: a reference names the object '{v.path}', which the snapshot does"
-                    " not hold"
-                )
-            out: Any = self.containers[v.path]
-        elif isinstance(v, StaticRef):
-            out = _resolve(self.sim, v.path)
+        if isinstance(v, StaticRef):
+            out: Any = _resolve(self.sim, v.path)
             if out is None:
                 raise ValueError(f"snapshot: this simulator has no static object at '{v.path}'")
         elif isinstance(v, np.ndarray):
@@ -393,7 +312,7 @@ class _Importer:
                 copy.deepcopy(v) if v.dtype.hasobject else v.copy(order="K")
             )  # never alias the snapshot
         elif isinstance(v, ArrayView):
-            base = self(v.base)
+            base = self(v.base, where)
             out = np.ndarray(v.shape, v.dtype, buffer=base, offset=v.offset, strides=v.strides)
         elif isinstance(v, RngState):
             out = np.random.Generator(bit_generator(v.bit_generator)())
@@ -401,29 +320,23 @@ class _Importer:
         elif type(v) is list:
             out = []
             self.memo[i] = out
-            out.extend(self(x) for x in v)
+            out.extend(self(x, where) for x in v)
         elif type(v) is tuple:
-            out = tuple(self(x) for x in v)
+            out = tuple(self(x, where) for x in v)
         elif type(v) is dict:
             out = {}
             self.memo[i] = out
             for k, x in v.items():
-                out[self(k)] = self(x)
+                out[self(k, where)] = self(x, where)
         elif type(v) is deque:
-            out = deque((self(x) for x in v), maxlen=v.maxlen)
+            out = deque((self(x, where) for x in v), maxlen=v.maxlen)
         elif type(v) in (set, frozenset):
-            out = type(v)(self(x) for x in v)
-        elif isinstance(v, ObjectState):
-            if not (isinstance(v.cls, type) and v.cls.__module__.startswith(_OWN)):
-                raise ValueError(
-                    f"snapshot: an object of class {getattr(v.cls, '__module__', '?')}."
-                    f"{getattr(v.cls, '__qualname__', v.cls)!r} is not one of carshare_env's"
-                )
-            out = object.__new__(v.cls)
-            self.memo[i] = out
-            out.__dict__.update({k: self(x) for k, x in v.state.items()})
+            out = type(v)(self(x, where) for x in v)
         else:
-            out = copy.deepcopy(v)
+            raise ValueError(
+                f"snapshot: {where} holds a {type(v).__module__}.{type(v).__qualname__}, which"
+                " a snapshot value cannot be"
+            )
         self.memo[i] = out
         return out
 
@@ -493,19 +406,16 @@ def rng_from_state(state: dict[str, Any]) -> np.random.Generator:
 
 
 def capture(sim: Simulator) -> dict[str, Any]:
-    """A snapshot of everything in ``sim`` that a tick may change (see the module docstring)."""
-    containers, statics, order = _walk(sim)
-    export = _Exporter(containers, statics)
+    """A snapshot of the state that ``sim`` and its subsystems declare (see the module
+    docstring)."""
+    found = parts(sim)
+    export = _Exporter(_statics(found))
     objects: dict[str, dict[str, Any]] = {}
-    for path, obj in order:
-        static_names = _names(STATIC_ATTRS, "_snapshot_static", obj)
-        derived = _names(DERIVED_ATTRS, "_snapshot_derived", obj)
-        state = {}
-        for name, v in vars(obj).items():
-            if name in static_names or name in derived or _skipped(v):
-                continue
-            state[name] = export(v, _join(path, name) or type(obj).__name__)
+    for path, obj in found:
         cls = type(obj)
+        state = {
+            name: export(getattr(obj, name), _join(path, name)) for name in fields_of(cls).state
+        }
         objects[path] = {"class": f"{cls.__module__}.{cls.__qualname__}", "state": state}
     return {
         "format": FORMAT,
@@ -583,8 +493,19 @@ def restore(sim: Simulator, snap: dict[str, Any]) -> None:
     before the first is written, so a ``ValueError`` leaves ``sim`` unchanged."""
     check(sim, snap)
     objects = snap["objects"]
-    targets: dict[str, Any] = {}
-    for path in sorted(objects, key=lambda p: (str(p).count(".") + bool(p), str(p))):
+    targets = dict(parts(sim))
+    missing = sorted(set(targets) - set(objects), key=str)
+    foreign = sorted(set(objects) - set(targets), key=str)
+    if missing or foreign:
+        raise ValueError(
+            "snapshot: "
+            + "; ".join(
+                [f"it lacks the subsystem(s) {missing}"] * bool(missing)
+                + [f"it holds subsystem(s) {foreign} that this simulator does not have"]
+                * bool(foreign)
+            )
+        )
+    for path, obj in targets.items():
         rec = objects[path]
         if (
             not isinstance(rec, dict)
@@ -592,52 +513,36 @@ def restore(sim: Simulator, snap: dict[str, Any]) -> None:
             or "class" not in rec
         ):
             raise ValueError(f"snapshot: object '{path}' must be a dict with 'class' and 'state'")
-        obj = _resolve(sim, path)
-        cls_name = f"{type(obj).__module__}.{type(obj).__qualname__}" if obj is not None else None
-        if obj is None or cls_name != rec["class"]:
-            if obj is not None and not _is_container(obj):
-                raise ValueError(
-                    f"snapshot: '{path}' is a {cls_name} here, a {rec['class']} in the snapshot"
-                )
-            klass = own_class(rec["class"], f"object '{path}'")
-            obj = object.__new__(
-                klass
-            )  # a container this simulator does not have (yet): rebuilt from state
-        else:
-            _check_names(obj, path, rec["state"])
-        targets[path] = obj
-    load = _Importer(targets, sim)
+        cls_name = f"{type(obj).__module__}.{type(obj).__qualname__}"
+        if rec["class"] != cls_name:
+            raise ValueError(
+                f"snapshot: '{path}' is a {cls_name} here, a {rec['class']!r} in the snapshot"
+            )
+        _check_names(obj, path, rec["state"])
+    load = _Importer(sim)
     states = {
-        path: {name: load(v) for name, v in rec["state"].items()} for path, rec in objects.items()
+        path: {name: load(v, _join(path, name)) for name, v in objects[path]["state"].items()}
+        for path in targets
     }
     snapshot_schema.validate(sim, targets, states)  # nothing is written before this passes
     for path, state in states.items():
         obj = targets[path]
-        obj.__dict__.update(state)
-        for name in _names(DERIVED_ATTRS, "_snapshot_derived", obj):
-            cache = obj.__dict__.get(name)
-            if hasattr(cache, "clear"):
-                cache.clear()
+        for name, v in state.items():
+            setattr(obj, name, v)
+        for name in fields_of(type(obj)).cache:
+            getattr(obj, name).clear()
 
 
 def _check_names(obj: Any, path: str, state: dict[str, Any]) -> None:
-    """The snapshot holds exactly the attributes a capture of ``obj`` would (none missing,
-    none foreign)."""
-    static_names = _names(STATIC_ATTRS, "_snapshot_static", obj)
-    derived = _names(DERIVED_ATTRS, "_snapshot_derived", obj)
-    want = {
-        n
-        for n, v in vars(obj).items()
-        if n not in static_names and n not in derived and not _skipped(v)
-    }
-    missing, extra = sorted(want - set(state)), sorted(set(state) - want - static_names - derived)
+    """The snapshot holds exactly the state fields that ``obj``'s class declares."""
+    want = set(fields_of(type(obj)).state)
+    missing, foreign = sorted(want - set(state)), sorted(set(state) - want, key=str)
     where = f"'{path}'" if path else "the simulator"
     if missing:
         raise ValueError(
             f"snapshot: {where} lacks attribute(s) {missing} (a truncated or edited snapshot?)"
         )
-    foreign = extra  # e.g. a name that would shadow a method, or an attribute of another version
-    if foreign:
+    if foreign:  # e.g. a name that would shadow a method, or an attribute of another version
         raise ValueError(
             f"snapshot: {where} holds attribute(s) {foreign} that this version does not have"
         )

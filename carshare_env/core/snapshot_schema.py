@@ -67,7 +67,6 @@ SCHEMA: dict[str, dict[str, ArraySpec]] = {
         "dropoffs_acc": _COUNT,
         "cav_tasks": _COUNT,
         "info_gain_acc": ArraySpec(0.0),
-        "n_cavs": ArraySpec("C", "C+1"),
     },
     "Vehicles": {"edge": ArraySpec(0, "E"), "pos_m": ArraySpec(0.0), "wait_s": ArraySpec(0.0)},
     "Traffic": {

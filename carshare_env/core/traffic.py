@@ -189,6 +189,9 @@ class Vehicles:
     active: np.ndarray  # (V,) bool: on the road
     n_cavs: int
 
+    #: a snapshot copies the other fields (:mod:`~carshare_env.core.snapshot`)
+    static_fields = ("n_cavs",)
+
     @classmethod
     def empty(cls, n_cavs: int, n_background: int) -> Vehicles:
         v = n_cavs + n_background
@@ -315,6 +318,29 @@ class BackgroundPopulation:
 
 class Traffic(BackgroundPopulation):
     """Moves every vehicle one tick; knows nothing about tasks, twins or RL."""
+
+    #: the state a snapshot copies (:mod:`~carshare_env.core.snapshot`)
+    state_fields = (
+        "rng",
+        "_surge_rows",
+        "_surge_epoch",
+        "_stalled",
+        "speed_factor",
+        "vfree_eff",
+        "capacity_factor",
+        "lanes_eff",
+        "capacity",
+        "_segment",
+        "counts",
+        "speed_mps",
+        "teleports",
+        "_bg",
+        "stalled0",
+        "n_live",
+    )
+    part_fields = ("veh",)
+    #: built once (``_scratch``: the compiled tick's scratch, zero between calls)
+    static_fields = ("cfg", "net", "n_cavs", "compiled", "schedule", "turns", "_scratch")
 
     def __init__(
         self, cfg: TrafficConfig, net: RoadNetwork, n_cavs: int, compiled: bool = kernels.AVAILABLE

@@ -114,6 +114,37 @@ def sensing_candidates(net: RoadNetwork, radius_m: float, chunk: int = 1 << 18) 
 class DigitalTwin:
     """The cloud twin: per-edge ``k_hat``, ``u'`` and the derived travel times."""
 
+    #: the state a snapshot copies (:mod:`~carshare_env.core.snapshot`); the RSU coverage
+    #: and the AoI edge set change with RSU outages
+    state_fields = (
+        "rsu_covered",
+        "_always_seen",
+        "_rsu_edges",
+        "aoi_mask",
+        "_aoi_edges",
+        "rsus_down",
+        "rng",
+        "k_hat",
+        "u_prime",
+        "_u_obs",
+        "_queue",
+    )
+    #: built once (``_match``: the lazily built match grid; ``_n_sensors``: the compiled
+    #: sensing's scratch, zero between calls)
+    static_fields = (
+        "cfg",
+        "net",
+        "v_min_mps",
+        "match_range_m",
+        "_edge_dir",
+        "_match",
+        "rsu_table",
+        "candidates",
+        "candidate_table",
+        "compiled",
+        "_n_sensors",
+    )
+
     MATCH_HEADING_M = (
         10.0  # [m] added per unit of 1 - cos(heading mismatch): 20 m for a reversed heading
     )
