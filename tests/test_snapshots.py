@@ -241,6 +241,11 @@ def test_a_snapshot_copies_the_declared_fields_and_names_undeclared_ones():
     tr.veh.pos_m[0] = 1.5
     assert tr._cav_pos[0] == 1.5
     assert sim.net is sim.traffic.net is sim.twin.net  # statics untouched
+    del tr._cursor
+    with pytest.raises(
+        TypeError, match=r"traffic \(Declared\) lacks the declared field\(s\) \['_cursor'\]"
+    ):
+        sim.state_dict()
 
 
 def test_every_subsystem_declares_every_attribute():

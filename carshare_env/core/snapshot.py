@@ -183,7 +183,7 @@ def _join(path: str, name: str) -> str:
 def parts(sim: Any) -> list[tuple[str, Any]]:
     """The simulator and its subsystems, by attribute path (``""`` is the simulator), in
     breadth-first order of their ``part_fields``. ``TypeError`` if one of them has an
-    attribute that its class does not declare."""
+    attribute that its class does not declare, or lacks one that it declares."""
     out: list[tuple[str, Any]] = []
     queue: deque = deque([("", sim)])
     while queue:
@@ -192,9 +192,15 @@ def parts(sim: Any) -> list[tuple[str, Any]]:
         undeclared = sorted(set(vars(obj)) - {*f.state, *f.parts, *f.static, *f.cache})
         if undeclared:
             raise TypeError(
-                f"snapshot: {path or 'the simulator'} ({type(obj).__qualname__}) has attribute(s)"
+                f"snapshot: {path or 'the simulator'} ({type(obj).__name__}) has attribute(s)"
                 f" {undeclared} that its class declares in none of state_fields, part_fields,"
                 " static_fields and cache_fields"
+            )
+        absent = [n for n in (*f.state, *f.parts) if n not in vars(obj)]
+        if absent:
+            raise TypeError(
+                f"snapshot: {path or 'the simulator'} ({type(obj).__name__}) lacks the"
+                f" declared field(s) {absent}"
             )
         out.append((path, obj))
         for name in f.parts:
