@@ -191,8 +191,9 @@ class Renderer:
 
     # ------------------------------------------------------------------ static artists
     def _build(self) -> None:
-        Figure, FigureCanvasAgg, LineCollection, Circle, Line2D, colormaps, mcolors = self._mpl
-        sim, net, cfg = self.sim, self.sim.net, self.sim.cfg
+        """The figure: the static map, colour bar, legend and header text (drawn once into the
+        background), and the animated artists that each frame updates."""
+        Figure, FigureCanvasAgg = self._mpl[:2]
         self._geometry()
         self.rsu_labels, self._label_regions = [], []
         w, h = self.size
@@ -202,6 +203,31 @@ class Renderer:
         self.ax = ax
         ax.set_axis_off()
         ax.set_aspect("equal", adjustable="box")  # fixed limits; the box shrinks to fit
+        self._build_map(ax)
+        self._build_colorbar(fig)
+        self._build_legend(fig)
+        self._build_dynamic(ax)
+        self._build_header(fig)
+        self._static_key = None
+        self._dynamic = [
+            self.route_lc,
+            self.edge_lc,
+            self.veh_sc,
+            self.pick_sc,
+            self.drop_sc,
+            self.cav_sc,
+            self.cav_num,
+            *self.value_txt.values(),
+        ]
+        if self.disrupted:
+            self._build_disruptions(fig, ax)
+        self._built = True
+
+    def _build_map(self, ax) -> None:
+        """Limits, RSU ranges, road casings (dark where an RSU covers the edge), RSU markers
+        and names, node labels."""
+        LineCollection, Circle, mcolors = self._mpl[2], self._mpl[3], self._mpl[6]
+        sim, net = self.sim, self.sim.net
         lo, hi = net.node_xy.min(0), net.node_xy.max(0)
         pad = 0.05 * self.extent
         for rsu_xy, rng, _ in self._rsus():
@@ -279,7 +305,10 @@ class Renderer:
                     zorder=2,
                 )
 
-        # colour bar of the edge colouring
+    def _build_colorbar(self, fig) -> None:
+        """The colour bar of the edge colouring (and the stale line in AoI mode)."""
+        colormaps, mcolors = self._mpl[5], self._mpl[6]
+        net, cfg = self.sim.net, self.sim.cfg
         cmap_name, label, extend = COLOR_MODES[self.color]
         base = colormaps[cmap_name]
         # YlOrRd starts near white: drop its palest part, so fresh edges stand out from the casing
@@ -310,7 +339,10 @@ class Renderer:
                 ha="right",
             )
 
-        # legend
+    def _build_legend(self, fig) -> None:
+        """The legend: CAV phases, routes and targets, RSUs, vehicles, and the disruptions."""
+        Line2D = self._mpl[4]
+        sim = self.sim
         handles = [
             Line2D(
                 [],
@@ -390,7 +422,10 @@ class Renderer:
             columnspacing=1.2,
         )
 
-        # dynamic artists (animated: drawn per frame over the saved background)
+    def _build_dynamic(self, ax) -> None:
+        """The animated artists, drawn per frame over the saved background."""
+        LineCollection = self._mpl[2]
+        sim, net = self.sim, self.sim.net
         self.route_lc = LineCollection(
             [],
             linewidths=self.lw_edges.max() + 2.0 * self.lw,
@@ -469,6 +504,10 @@ class Renderer:
         )
         self.cav_num.set_transform(IdentityTransform())
         ax.add_collection(self.cav_num, autolim=False)
+
+    def _build_header(self, fig) -> None:
+        """The title and the header lines: labels static, values animated."""
+        sim, c, w = self.sim, self.sim.n_cavs, self.size[0]
         # header: the title and the labels are static (drawn into the background); only the
         # values are drawn per frame, in a monospace font at fixed columns (text is the
         # costliest artist: matplotlib rasterises every glyph on each draw)
@@ -511,57 +550,46 @@ class Renderer:
         self.route_txt = fig.text(
             0.015 + (len(self.header_txt[1].get_text()) + 1) * char_w, 0.888, "", **mono
         )
-        self._static_key = None
+
+    def _build_disruptions(self, fig, ax) -> None:
+        """Active disruptions: under the edges (halo, rings), over the RSUs (crosses)."""
+        LineCollection = self._mpl[2]
+        self.incident_lc = LineCollection(
+            [],
+            colors=INCIDENT_COLOR,
+            linewidths=self.lw_edges.max() + 4.0 * self.lw,
+            alpha=0.85,
+            capstyle="round",
+            zorder=3,
+            animated=True,
+        )
+        self.surge_lc = LineCollection(
+            [], colors=SURGE_COLOR, linewidths=1.6, linestyles="--", zorder=3, animated=True
+        )
+        self.outage_sc = ax.scatter(
+            [], [], s=220, marker="x", c=OUTAGE_COLOR, linewidths=3.0, zorder=7, animated=True
+        )
+        ax.add_collection(self.incident_lc)
+        ax.add_collection(self.surge_lc)
+        self.disruption_txt = fig.text(
+            0.985,
+            0.975,
+            "",
+            ha="right",
+            va="top",
+            fontsize=10,
+            color=INCIDENT_COLOR,
+            family="monospace",
+            animated=True,
+        )
         self._dynamic = [
-            self.route_lc,
-            self.edge_lc,
-            self.veh_sc,
-            self.pick_sc,
-            self.drop_sc,
-            self.cav_sc,
-            self.cav_num,
-            *self.value_txt.values(),
+            self.incident_lc,
+            self.surge_lc,
+            *self._dynamic,
+            self.outage_sc,
+            self.disruption_txt,
         ]
-        if (
-            self.disrupted
-        ):  # active disruptions: under the edges (halo, rings), over the RSUs (crosses)
-            self.incident_lc = LineCollection(
-                [],
-                colors=INCIDENT_COLOR,
-                linewidths=self.lw_edges.max() + 4.0 * self.lw,
-                alpha=0.85,
-                capstyle="round",
-                zorder=3,
-                animated=True,
-            )
-            self.surge_lc = LineCollection(
-                [], colors=SURGE_COLOR, linewidths=1.6, linestyles="--", zorder=3, animated=True
-            )
-            self.outage_sc = ax.scatter(
-                [], [], s=220, marker="x", c=OUTAGE_COLOR, linewidths=3.0, zorder=7, animated=True
-            )
-            ax.add_collection(self.incident_lc)
-            ax.add_collection(self.surge_lc)
-            self.disruption_txt = fig.text(
-                0.985,
-                0.975,
-                "",
-                ha="right",
-                va="top",
-                fontsize=10,
-                color=INCIDENT_COLOR,
-                family="monospace",
-                animated=True,
-            )
-            self._dynamic = [
-                self.incident_lc,
-                self.surge_lc,
-                *self._dynamic,
-                self.outage_sc,
-                self.disruption_txt,
-            ]
-            self._rsu_xy = self._rsu_positions()
-        self._built = True
+        self._rsu_xy = self._rsu_positions()
 
     def _rsus(self) -> list[tuple[np.ndarray, float | None, str]]:
         return [
