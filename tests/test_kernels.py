@@ -11,7 +11,7 @@ import pytest
 
 import carshare_env
 from carshare_env.config import scenario_names
-from carshare_env.core import kernels
+from carshare_env.core import kernels, routing_kernels
 
 pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba not installed")
 
@@ -208,8 +208,8 @@ def test_early_stopped_search_is_exact_on_the_needed_nodes():
 
 
 def test_the_one_slot_scoring_matches_the_numpy_slot_costs():
-    """kernels.slot_costs_to_targets (used by the compiled autopilot and decision costs) gives
-    Simulator.slot_costs' numpy values, rows without a target left untouched."""
+    """routing_kernels.slot_costs_to_targets (used by the compiled autopilot and decision
+    costs) gives Simulator.slot_costs' numpy values, rows without a target left untouched."""
     from carshare_env.core.simulator import Simulator
 
     cfg = carshare_env.load_config("grid_small", engine(False))
@@ -222,7 +222,7 @@ def test_the_one_slot_scoring_matches_the_numpy_slot_costs():
     w = sim.route_weights(0.0)
     legal, heads, *_ = sim.planner.route_inputs()
     out = np.full((len(cavs), legal.shape[1]), -7.0)
-    kernels.slot_costs_to_targets(
+    routing_kernels.slot_costs_to_targets(
         cavs, targets, w, sim.cav_edge, legal, heads, *sim.router.reverse_graph, out
     )
     ref, _ = sim.slot_costs(cavs, 0.0, np.maximum(targets, 0))

@@ -27,7 +27,7 @@ REPEATED: dict[str, tuple[set[str], str]] = {
     "autopilot": ({"planner", "simulator"}, "delegate: the rule's next hop"),
     "cost_rows": ({"planner", "simulator"}, "delegate: cost-to-target rows"),
     "decision_costs": (
-        {"kernels", "planner", "simulator"},
+        {"routing_kernels", "planner", "simulator"},
         "delegate and engine twin: slot costs under beta = 0 and the configured beta",
     ),
     "empty": ({"fleet", "metrics", "traffic"}, "interface: a zeroed instance for n rows"),
@@ -37,7 +37,7 @@ REPEATED: dict[str, tuple[set[str], str]] = {
         "interface: the state at the start of an episode",
     ),
     "route_weights": ({"planner", "simulator"}, "delegate: eq. 2 weights per edge"),
-    "sense": ({"kernels", "twin"}, "engine twin: one tick of sensing into the twin"),
+    "sense": ({"twin_kernels", "twin"}, "engine twin: one tick of sensing into the twin"),
     "slot_costs": ({"planner", "simulator"}, "delegate: cost-to-target via each exit slot"),
     "speeds": ({"micro", "traffic"}, "interface: the traffic backends' per-edge speeds"),
     "t_dynamic": ({"travel_time", "twin"}, "model: Greenshields travel time"),

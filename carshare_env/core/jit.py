@@ -51,6 +51,9 @@ COMPILED_MODULES = (
     "carshare_env.core.jit",
     "carshare_env.core.travel_time",
     "carshare_env.core.metrics",
+    "carshare_env.core.traffic_kernels",
+    "carshare_env.core.twin_kernels",
+    "carshare_env.core.routing_kernels",
     "carshare_env.core.kernels",
     "carshare_env.envs.observations",
 )

@@ -17,8 +17,8 @@ the :class:`~carshare_env.core.simulator.Simulator`, which owns the state, appli
   next hop of the shortest path under β = ``routing.beta``, loaded CAVs under β = 0, idle
   CAVs under ``aoi_patrol`` drive to the stalest edge no RSU covers
   (:meth:`patrol_targets`).
-- **The compiled engine.** Its route decisions (``kernels.autopilot_in_loop``,
-  ``kernels.decision_costs``) read :meth:`route_inputs`, and eq. 2's factors
+- **The compiled engine.** Its route decisions (``routing_kernels.autopilot_in_loop``,
+  ``routing_kernels.decision_costs``) read :meth:`route_inputs`, and eq. 2's factors
   ``exp(−β·AoI)`` from :attr:`exp_table`, computed by numpy, so that they are numpy's own in
   the last bit; :attr:`auto_beta` is −1 when that table cannot be used (the clock is not a
   whole multiple of a power-of-2 ``dt``, or idle CAVs patrol) and Python decides.
@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from carshare_env.core import kernels
+from carshare_env.core import routing_kernels
 from carshare_env.core.fleet import IDLE, TO_DROPOFF, TO_PICKUP
 from carshare_env.core.network import RoadNetwork
 from carshare_env.core.routing import Router
@@ -187,7 +187,7 @@ class Planner:
         w = self.route_weights(t, beta)
         dist = self.cost_rows(t, beta, np.maximum(targets, 0), need=heads)
         if self.compiled:
-            return kernels.slot_costs_from_dist(ex, heads, w, dist), ex
+            return routing_kernels.slot_costs_from_dist(ex, heads, w, dist), ex
         cost = w[ex] + dist[np.arange(len(edges))[:, None], heads]
         return np.where(ex >= 0, cost, np.inf), ex
 
@@ -197,7 +197,7 @@ class Planner:
         """(m, n_slots) cost-to-target [s] at time ``t`` via each exit slot of a vehicle at the
         end of ``edges[j]`` bound for ``targets[j]``, under β = 0 and under the configured β;
         ``inf`` where a slot is illegal and for a vehicle without a target (-1). Compiled in
-        one call where it can (``kernels.decision_costs``)."""
+        one call where it can (``routing_kernels.decision_costs``)."""
         m = len(edges)
         cost0 = np.empty((m, n_slots))  # np.full(..., inf), cheaper: once per env step
         cost0.fill(np.inf)
@@ -207,7 +207,7 @@ class Planner:
         if (
             self.compiled
             and self.auto_beta >= 0
-            and kernels.decision_costs(
+            and routing_kernels.decision_costs(
                 np.arange(m, dtype=np.int64),
                 targets,
                 t,

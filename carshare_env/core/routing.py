@@ -10,19 +10,19 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-from carshare_env.core import kernels
+from carshare_env.core import jit, routing_kernels
 from carshare_env.core.network import RoadNetwork
 from carshare_env.core.traffic import exit_table
 
 
 class Router:
     """Searches on ``net``; ``compiled`` (the simulator's engine, default: numba when this
-    process has it) runs unbounded searches in :func:`kernels.dijkstra`, bounded ones
+    process has it) runs unbounded searches in :func:`routing_kernels.dijkstra`, bounded ones
     (``limit``) always in scipy."""
 
-    def __init__(self, net: RoadNetwork, compiled: bool = kernels.AVAILABLE) -> None:
+    def __init__(self, net: RoadNetwork, compiled: bool = jit.AVAILABLE) -> None:
         self.net = net
-        self.compiled = bool(compiled and kernels.AVAILABLE)
+        self.compiled = bool(compiled and jit.AVAILABLE)
         csr, perm = net.reverse_csr()
         self._csr = csr.copy()
         self._perm = perm
@@ -73,7 +73,7 @@ class Router:
                 flat = (
                     np.concatenate(need).astype(np.int64) if sum(sizes) else np.zeros(0, np.int64)
                 )
-            kernels.dijkstra(
+            routing_kernels.dijkstra(
                 self._indptr,
                 self._indices,
                 self._perm,

@@ -32,7 +32,7 @@ import math
 import numpy as np
 
 from carshare_env.config import CarShareConfig, ConfigError, check_seed, load_config, validated
-from carshare_env.core import kernels, limits, snapshot
+from carshare_env.core import kernels, limits, routing_kernels, snapshot
 from carshare_env.core.backends import make_traffic
 from carshare_env.core.demand import ScriptedTrips, make_task_source
 from carshare_env.core.disruptions import Disruptions
@@ -601,7 +601,7 @@ class Simulator:
         tr, tw, net, m = self.traffic, self.twin, self.net, self.metrics
         rows = self.pending_decisions()
         if len(rows):  # undecided by the controller: the autopilot, compiled where it can
-            if self.planner.auto_beta >= 0 and kernels.autopilot_in_loop(
+            if self.planner.auto_beta >= 0 and routing_kernels.autopilot_in_loop(
                 rows,
                 self.t,
                 self.dt,

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from carshare_env.config import TrafficConfig
-from carshare_env.core import kernels
+from carshare_env.core import jit, traffic_kernels
 from carshare_env.core.network import RoadNetwork
 from carshare_env.core.travel_time import greenshields_speed
 
@@ -343,10 +343,10 @@ class Traffic(BackgroundPopulation):
     static_fields = ("cfg", "net", "n_cavs", "compiled", "schedule", "turns", "_scratch")
 
     def __init__(
-        self, cfg: TrafficConfig, net: RoadNetwork, n_cavs: int, compiled: bool = kernels.AVAILABLE
+        self, cfg: TrafficConfig, net: RoadNetwork, n_cavs: int, compiled: bool = jit.AVAILABLE
     ) -> None:
         self.cfg, self.net, self.n_cavs = cfg, net, n_cavs
-        self.compiled = bool(compiled and kernels.AVAILABLE)  # tick in kernels.traffic_tick
+        self.compiled = bool(compiled and jit.AVAILABLE)  # tick in traffic_kernels.traffic_tick
         self.schedule = Schedule(cfg, net)
         tw = cfg.turn_weights
         self.turns = TurnTable.build(net, tw.straight, tw.left, tw.right)
@@ -517,7 +517,7 @@ class Traffic(BackgroundPopulation):
         counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
         entered = np.zeros(veh.n_cavs, dtype=bool)
         n = self.n_live
-        self.teleports += kernels.traffic_tick(
+        self.teleports += traffic_kernels.traffic_tick(
             n_ticks,
             veh.edge[:n],
             veh.pos_m[:n],

@@ -22,7 +22,7 @@ from collections import deque
 import numpy as np
 
 from carshare_env.config import ConfigError, SensingConfig
-from carshare_env.core import kernels
+from carshare_env.core import jit, twin_kernels
 from carshare_env.core.metrics import spatial_mean_aoi
 from carshare_env.core.network import RoadNetwork
 from carshare_env.core.travel_time import aoi_weighted, t_dynamic
@@ -154,7 +154,7 @@ class DigitalTwin:
         cfg: SensingConfig,
         net: RoadNetwork,
         v_min_mps: float,
-        compiled: bool = kernels.AVAILABLE,
+        compiled: bool = jit.AVAILABLE,
     ) -> None:
         self.cfg, self.net, self.v_min_mps = cfg, net, v_min_mps
         self.rsu_table = rsu_coverage_table(cfg, net)  # (R, E) bool: each RSU's edges
@@ -183,11 +183,9 @@ class DigitalTwin:
         self.candidate_table = (
             self.candidates if self.candidates is not None else np.arange(e)[:, None]
         )
-        # sensing in kernels.sense: the numba engine (``compiled``, the simulator's choice) and
+        # sensing in twin_kernels.sense: the numba engine (``compiled``, the simulator's choice) and
         # neither misses nor delays (those are numpy only)
-        self.compiled = bool(
-            compiled and kernels.AVAILABLE and cfg.miss_prob == 0 and cfg.delay_s == 0
-        )
+        self.compiled = bool(compiled and jit.AVAILABLE and cfg.miss_prob == 0 and cfg.delay_s == 0)
         self._n_sensors = np.zeros(e, np.int64)
         # mapping detected positions onto edges (used by the micro backend)
         self.match_range_m = (
@@ -264,7 +262,7 @@ class DigitalTwin:
         c = len(cav_edge)
         if self.compiled:
             gain = np.empty(c)
-            kernels.sense(
+            twin_kernels.sense(
                 float(t),
                 counts,
                 np.asarray(cav_edge, np.int64),
