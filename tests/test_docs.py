@@ -71,6 +71,14 @@ def test_readme_is_a_landing_page():
     assert n <= 250, f"README.md has {n} lines; move reference material into docs/"
 
 
+def test_readme_snapshot_example_runs(tmp_path, monkeypatch):
+    code = _block(README.read_text(), "snapshot").strip()
+    assert code.startswith("```python\n") and code.endswith("\n```")
+    monkeypatch.chdir(tmp_path)  # the example writes campus_warm.pkl
+    exec(compile(code[len("```python\n") : -len("```")], "README.md snapshot", "exec"), {})
+    assert (tmp_path / "campus_warm.pkl").exists()
+
+
 def test_readme_example_runs(capsys):
     code = _block(README.read_text(), "example").strip()
     assert code.startswith("```python\n") and code.endswith("\n```")
