@@ -33,7 +33,7 @@ from env_throughput import EmptyParallelEnv  # noqa: E402
 from env_throughput import run as run_steps  # noqa: E402
 
 import carshare_env  # noqa: E402
-from carshare_env.core import kernels  # noqa: E402
+from carshare_env.core import kernels, routing_kernels  # noqa: E402
 
 DOCS_PAGE = HERE.parent / "docs" / "benchmarks.md"
 START, END = "<!-- benchmarks:start -->", "<!-- benchmarks:end -->"
@@ -144,9 +144,11 @@ def p3_breakdown(sim_s: float) -> dict:
     clock.wrap(sim, "_record_tick", "sensing/twin")
     clock.wrap(env.obs_builder, "build", "observations")
     clock.wrap(env, "_obs_dict", "observations")
-    compiled = {name: getattr(kernels, name) for name in ("decision_costs", "autopilot_in_loop")}
-    for name in compiled:  # the compiled route searches (called through the module)
-        clock.wrap(kernels, name, "routing")
+    compiled = {
+        name: getattr(routing_kernels, name) for name in ("decision_costs", "autopilot_in_loop")
+    }
+    for name in compiled:  # the compiled route searches (called through their module)
+        clock.wrap(routing_kernels, name, "routing")
     rng = np.random.default_rng(0)
     obs, _ = env.reset(seed=0)
     clock.total.clear()
@@ -155,7 +157,7 @@ def p3_breakdown(sim_s: float) -> dict:
         obs, *_ = env.step(random_masked_actions(obs, rng))
     wall = time.perf_counter() - t0
     for name, fn in compiled.items():
-        setattr(kernels, name, fn)
+        setattr(routing_kernels, name, fn)
     parts = {
         k: clock.total.get(k, 0.0) for k in ("routing", "traffic", "sensing/twin", "observations")
     }
