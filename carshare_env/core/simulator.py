@@ -32,7 +32,7 @@ import math
 import numpy as np
 
 from carshare_env.config import CarShareConfig, ConfigError, check_seed, load_config, validated
-from carshare_env.core import kernels, limits, snapshot
+from carshare_env.core import kernels, limits, routing_kernels, snapshot
 from carshare_env.core.backends import make_traffic
 from carshare_env.core.demand import ScriptedTrips, make_task_source
 from carshare_env.core.disruptions import Disruptions
@@ -60,6 +60,58 @@ class Simulator:
     ``kernels_reason`` says why the compiled path is off (None when it is on). The traffic,
     the twin, the router and the observation builder follow it.
     """
+
+    #: the state a snapshot copies and writes back (:mod:`~carshare_env.core.snapshot`):
+    #: the clock, the generators, the CAVs' counters and accumulators
+    state_fields = (
+        "_n_ticks",
+        "t",
+        "rngs",
+        "idle_next_decision_s",
+        "idle_target",
+        "odometer_m",
+        "empty_m",
+        "info_gain_acc",
+        "pickups_acc",
+        "dropoffs_acc",
+        "cav_tasks",
+        "_ticks",
+    )
+    #: the subsystems, each copied by its own declaration (``None`` when absent)
+    part_fields = (
+        "traffic",
+        "twin",
+        "disruptions",
+        "tasks_source",
+        "planner",
+        "service",
+        "fleet",
+        "task_log",
+        "metrics",
+    )
+    #: built from the config and network, or set by the env that drives it: a restore keeps
+    #: the target's own
+    static_fields = (
+        "cfg",
+        "net",
+        "n_cavs",
+        "dt",
+        "horizon_s",
+        "_meso",
+        "_outages",
+        "phase_names",
+        "_start_nodes",
+        "compiled_loop",
+        "controlled_phases",
+        "_controlled_phase",
+        "controlled_cavs",
+        "kernels",
+        "kernels_reason",
+        "_compiled",
+        "router",
+        "_phase_starts",
+        "_record_buf",
+    )
 
     def __init__(
         self,
@@ -549,7 +601,7 @@ class Simulator:
         tr, tw, net, m = self.traffic, self.twin, self.net, self.metrics
         rows = self.pending_decisions()
         if len(rows):  # undecided by the controller: the autopilot, compiled where it can
-            if self.planner.auto_beta >= 0 and kernels.autopilot_in_loop(
+            if self.planner.auto_beta >= 0 and routing_kernels.autopilot_in_loop(
                 rows,
                 self.t,
                 self.dt,
@@ -684,13 +736,24 @@ class Simulator:
     # ------------------------------------------------------------------ snapshots
     def state_dict(self) -> dict:
         """A copy of everything a tick may change (traffic, twin, fleet, demand, RNG states,
-        clock, metrics); it pickles. See :mod:`carshare_env.core.snapshot`."""
+        clock, metrics); it pickles. See :mod:`carshare_env.core.snapshot`. ``ValueError`` on
+        the ``micro`` traffic backend, whose highway-env vehicles a snapshot does not copy."""
+        self._check_snapshot_backend()
         return snapshot.capture(self)
 
     def load_state_dict(self, state: dict) -> None:
         """Restore a :meth:`state_dict` taken from a simulator of the same config; the future
         then replays exactly. ``ValueError`` if it does not fit (other config or network)."""
+        self._check_snapshot_backend()
         snapshot.restore(self, state)
+
+    def _check_snapshot_backend(self) -> None:
+        if not self._meso:
+            raise ValueError(
+                f"state snapshots need traffic.backend 'meso' (this simulator runs"
+                f" {self.cfg.traffic.backend!r}, whose highway-env vehicles a snapshot does not"
+                " copy)"
+            )
 
     # ------------------------------------------------------------------ events
     def take_step_events(self, first_record: int) -> StepEvents:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from carshare_env.config import TrafficConfig
-from carshare_env.core import kernels
+from carshare_env.core import jit, traffic_kernels
 from carshare_env.core.network import RoadNetwork
 from carshare_env.core.travel_time import greenshields_speed
 
@@ -189,6 +189,9 @@ class Vehicles:
     active: np.ndarray  # (V,) bool: on the road
     n_cavs: int
 
+    #: a snapshot copies the other fields (:mod:`~carshare_env.core.snapshot`)
+    static_fields = ("n_cavs",)
+
     @classmethod
     def empty(cls, n_cavs: int, n_background: int) -> Vehicles:
         v = n_cavs + n_background
@@ -316,11 +319,34 @@ class BackgroundPopulation:
 class Traffic(BackgroundPopulation):
     """Moves every vehicle one tick; knows nothing about tasks, twins or RL."""
 
+    #: the state a snapshot copies (:mod:`~carshare_env.core.snapshot`)
+    state_fields = (
+        "rng",
+        "_surge_rows",
+        "_surge_epoch",
+        "_stalled",
+        "speed_factor",
+        "vfree_eff",
+        "capacity_factor",
+        "lanes_eff",
+        "capacity",
+        "_segment",
+        "counts",
+        "speed_mps",
+        "teleports",
+        "_bg",
+        "stalled0",
+        "n_live",
+    )
+    part_fields = ("veh",)
+    #: built once (``_scratch``: the compiled tick's scratch, zero between calls)
+    static_fields = ("cfg", "net", "n_cavs", "compiled", "schedule", "turns", "_scratch")
+
     def __init__(
-        self, cfg: TrafficConfig, net: RoadNetwork, n_cavs: int, compiled: bool = kernels.AVAILABLE
+        self, cfg: TrafficConfig, net: RoadNetwork, n_cavs: int, compiled: bool = jit.AVAILABLE
     ) -> None:
         self.cfg, self.net, self.n_cavs = cfg, net, n_cavs
-        self.compiled = bool(compiled and kernels.AVAILABLE)  # tick in kernels.traffic_tick
+        self.compiled = bool(compiled and jit.AVAILABLE)  # tick in traffic_kernels.traffic_tick
         self.schedule = Schedule(cfg, net)
         tw = cfg.turn_weights
         self.turns = TurnTable.build(net, tw.straight, tw.left, tw.right)
@@ -491,7 +517,7 @@ class Traffic(BackgroundPopulation):
         counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
         entered = np.zeros(veh.n_cavs, dtype=bool)
         n = self.n_live
-        self.teleports += kernels.traffic_tick(
+        self.teleports += traffic_kernels.traffic_tick(
             n_ticks,
             veh.edge[:n],
             veh.pos_m[:n],
