@@ -91,6 +91,10 @@ def _fresh_pair():
         ("", "t", lambda x: float("nan"), "t is nan"),
         ("", "t", lambda x: x + 0.5, "the clock t = "),
         ("", "_ticks", lambda x: True, "_ticks must be an int, got bool True"),
+        ("traffic", "rng", lambda x: "x", "traffic.rng must be a Generator, got str 'x'"),
+        ("twin", "_queue", lambda x: list(x), "twin._queue must be a deque, got list"),
+        ("task_log", "rows", lambda x: "x", "task_log.rows must be a list, got str"),
+        ("traffic", "n_live", lambda x: 10**6, "traffic.n_live"),
     ],
 )
 def test_bad_arrays_are_refused_and_nothing_is_written(sim_snap, path, name, value, words):
@@ -210,3 +214,32 @@ def test_inf_padding_is_allowed_only_where_declared():
         check_value("x", padded, np.zeros(3), ArraySpec(0.0), {})
     with pytest.raises(ValueError, match=r"x\[0\] is -inf"):
         check_value("x", -padded[::-1].copy(), np.zeros(3), ArraySpec(inf=True), {})
+
+
+def test_every_schema_entry_names_a_declared_state_field():
+    """A schema entry for an attribute that its class does not store (a static field, or one
+    that was renamed) would check nothing: each names a state field of its class."""
+    sim = carshare_env.parallel_env("campus_on_demand_incidents").sim
+    by_name = {type(obj).__name__: type(obj) for _, obj in snapshot.parts(sim)}
+    for cls_name, specs in SCHEMA.items():
+        state = snapshot.fields_of(by_name[cls_name]).state
+        for attr in specs:
+            assert attr.split(".", 1)[0] in state, (cls_name, attr)
+
+
+def test_a_dict_of_arrays_keeps_the_targets_keys():
+    """The on-demand request book's columns: a snapshot without one (or with an extra one) is
+    refused before anything is written."""
+    env = carshare_env.parallel_env("campus_on_demand")
+    env.reset(seed=5)
+    for _ in range(5):
+        env.step({})
+    snap = env.sim.state_dict()
+    cols = _state(snap, "service.book")["_cols"]
+    for bad in ({}, {k: v for k, v in cols.items() if k != "status"}, {**cols, "x": cols["cav"]}):
+        _state(snap, "service.book")["_cols"] = bad
+        target = carshare_env.parallel_env("campus_on_demand").sim
+        target.reset(0)
+        with pytest.raises(ValueError, match=r"service.book._cols has the keys"):
+            target.load_state_dict(snap)
+        assert target.t == 0.0

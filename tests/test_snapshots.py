@@ -4,7 +4,9 @@ restored env replays exactly the same future given the same actions, on every sh
 from __future__ import annotations
 
 import dataclasses
+import gzip
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -377,3 +379,16 @@ def test_a_snapshot_saved_to_a_file_loads_in_a_fresh_process(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == repr(here)
+
+
+def test_a_pickle_of_format_2_loads_and_is_refused_by_its_version():
+    """A paper_campus env snapshot pickled by carshare-env at format 2 (with that format's
+    token classes, which format 3 no longer has) unpickles, and load_state_dict refuses it with
+    the one version line, not a pickle error about a missing class."""
+    data = (Path(__file__).parent / "data" / "paper_campus_format2.pkl.gz").read_bytes()
+    old = pickle.loads(gzip.decompress(data))
+    assert old["version"] == 2
+    env = make("paper_campus")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"^env snapshot format version 2 does not match"):
+        env.load_state_dict(old)

@@ -134,6 +134,23 @@ class ArrayView:
     dtype: np.dtype
 
 
+class RetiredToken:
+    """What a token class of an older format unpickles as (format 2's ``ContainerRef`` and
+    ``ObjectState``, see :data:`RETIRED_TOKENS`): an old pickle then loads, and the version
+    check refuses it with its one line, instead of ``pickle`` failing on a missing class. It
+    is never restored from."""
+
+
+#: token classes that older snapshot formats pickled and this one no longer has
+RETIRED_TOKENS = ("ContainerRef", "ObjectState")
+
+
+def __getattr__(name: str) -> type:
+    if name in RETIRED_TOKENS:  # pickle looks old tokens up here (module __getattr__)
+        return RetiredToken
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 # ---------------------------------------------------------------------- declarations
 
 

@@ -2,18 +2,21 @@
 
 The compiled loops index with the restored arrays unchecked, so an out-of-range edge id in a
 snapshot would crash the process, and a NaN position would run on as nonsense. Every value a
-snapshot restores into a container is checked against the target simulator first:
+snapshot restores into a subsystem is checked against the target simulator first:
 
 - **Generic rules**, for every attribute: an array keeps the target's dtype and shape (the
   first axis of a growable buffer, :attr:`ArraySpec.grows`, may differ); a number stays a
-  number of the same kind (int, float, bool); float arrays and numbers are finite, and
-  arrays nested in lists, tuples, dicts and deques too.
+  number of the same kind (int, float, bool); any other value keeps the target's type (a
+  generator, a list, a deque, a dict; ``None`` on either side is let through); a dict of
+  arrays keeps the target's keys; float arrays and numbers are finite, and arrays nested in
+  lists, tuples, dicts and deques too.
 - **The schema** (:data:`SCHEMA`, by class name, or a class attribute ``_snapshot_schema``)
   refines an attribute with an :class:`ArraySpec`: a value range whose ends may name a size
   of the target (``"E"`` edges, ``"N"`` nodes, ``"C"`` CAVs, ``"V"`` vehicle rows, ``"P"``
-  traffic phases, ``"R"`` booked requests), and whether NaN (an unset time) is allowed. A
-  dict of arrays (the request book's columns) is checked per entry as ``attr.key``, or all
-  entries as ``attr.*``.
+  traffic phases, ``"R"`` booked requests, ``"I"``, ``"S"`` and ``"O"`` the capacities for
+  drawn incidents, surges and RSU outages, ``"U"`` RSUs), and whether NaN (an unset time)
+  is allowed. A dict of arrays (the request book's columns) is checked per entry as
+  ``attr.key``, or all entries as ``attr.*``.
 - **Invariants** (:data:`INVARIANTS`) relate arrays: a vehicle's position lies on its edge,
   a CAV's next edge leaves the node it drives to, a record count fits its buffer.
 
@@ -78,10 +81,10 @@ SCHEMA: dict[str, dict[str, ArraySpec]] = {
         "teleports": _COUNT,
         "speed_mps": ArraySpec(0.0),
         "stalled0": ArraySpec(0, "V+1"),
+        "n_live": ArraySpec(0, "V+1"),
     },
     "DigitalTwin": {
         "k_hat": ArraySpec(0.0),
-        "_edge_dir": ArraySpec(-1.0, 1.0),
         # live RSU coverage and the `uncovered` AoI set change size with RSU outages
         "_rsu_edges": ArraySpec(0, "E", grows=True),
         "_aoi_edges": ArraySpec(0, "E", grows=True),
@@ -89,7 +92,12 @@ SCHEMA: dict[str, dict[str, ArraySpec]] = {
     # the drawn schedule's sorted breakpoints are padded with +inf up to the ranges' maxima
     "Disruptions": {
         "breakpoints": ArraySpec(0.0, inf=True),
-        "static_points": ArraySpec(0.0, inf=True),
+        "n_incidents": ArraySpec(0, "I+1"),
+        "inc_edges": ArraySpec(-1, "E"),
+        "n_surges": ArraySpec(0, "S+1"),
+        "surge_center": ArraySpec(-1, "N"),
+        "n_outages": ArraySpec(0, "O+1"),
+        "outage_rsu": ArraySpec(-1, "U"),
     },
     "Fleet": {
         "phase": ArraySpec(0, 4),
@@ -128,6 +136,11 @@ def _sizes(sim: Simulator, states: dict[str, dict[str, Any]]) -> dict[str, int]:
         "V": len(sim.traffic.veh.edge),
         "P": len(sim.phase_names),
         "R": int(book.get("n", 0)) if isinstance(book.get("n", 0), int) else 0,
+        # the drawn disruptions' capacities and the RSUs (built from the config)
+        "I": len(sim.disruptions.inc_start_s),
+        "S": len(sim.disruptions.surge_start_s),
+        "O": len(sim.disruptions.outage_start_s),
+        "U": len(sim.twin.rsus_down),
     }
 
 
@@ -268,6 +281,12 @@ def check_value(
                 where, v.item() if isinstance(v, np.generic) else v, spec or ArraySpec(), sizes
             )
         return
+    if current is not None and v is not None and type(v) is not type(current):
+        # a generator stays a generator, a deque a deque, a list a list: every field is declared
+        raise ValueError(
+            f"snapshot: {where} must be a {type(current).__name__}, got {type(v).__name__}"
+            f" {_shown(v)}"
+        )
     if isinstance(current, dict) and isinstance(v, dict) and spec is None:
         return  # dicts of arrays are checked per entry by the caller
     _check_nested(where, v)
@@ -281,7 +300,7 @@ def _spec(specs: dict[str, ArraySpec], name: str) -> ArraySpec | None:
 
 
 def specs_of(obj: Any) -> dict[str, ArraySpec]:
-    """The schema of a container: :data:`SCHEMA` by class name, and ``_snapshot_schema`` of
+    """The schema of a subsystem: :data:`SCHEMA` by class name, and ``_snapshot_schema`` of
     its classes."""
     out = dict(SCHEMA.get(type(obj).__name__, {}))
     for klass in reversed(type(obj).__mro__):
@@ -373,7 +392,7 @@ INVARIANTS: dict[
 
 def validate(sim: Simulator, targets: dict[str, Any], states: dict[str, dict[str, Any]]) -> None:
     """Check every restored value (``states``: path → attribute → value, already copied out of
-    the snapshot) against the target containers before anything is written into them."""
+    the snapshot) against the target subsystems before anything is written into them."""
     sizes = _sizes(sim, states)
     for path, state in states.items():
         obj = targets[path]
@@ -387,6 +406,11 @@ def validate(sim: Simulator, targets: dict[str, Any], states: dict[str, dict[str
                 and isinstance(now, dict)
                 and any(isinstance(x, np.ndarray) for x in now.values())
             ):
+                if set(v) != set(now):
+                    raise ValueError(
+                        f"snapshot: {where} has the keys {sorted(map(str, v))}; this"
+                        f" simulator's are {sorted(map(str, now))}"
+                    )
                 for key, x in v.items():
                     check_value(
                         f"{where}[{key!r}]", x, now.get(key), _spec(specs, f"{name}.{key}"), sizes
