@@ -392,3 +392,24 @@ def test_a_pickle_of_format_2_loads_and_is_refused_by_its_version():
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"^env snapshot format version 2 does not match"):
         env.load_state_dict(old)
+
+
+def test_a_snapshot_keeps_its_episode_length():
+    """max_cycles is part of the experiment: an env snapshot loads only into an env with the
+    same max_cycles (it would otherwise run on for another number of steps)."""
+    src = carshare_env.parallel_env("paper_campus", max_cycles=12)
+    src.reset(seed=0)
+    for _ in range(10):
+        src.step({})
+    snap = src.state_dict()
+    other = carshare_env.parallel_env("paper_campus")
+    other.reset(seed=1)
+    with pytest.raises(ValueError, match=r"^env snapshot was taken with max_cycles=12, this env"):
+        other.load_state_dict(snap)
+    same = carshare_env.parallel_env("paper_campus", max_cycles=12)
+    same.load_state_dict(snap)
+    steps = 0
+    while same.agents:
+        same.step({})
+        steps += 1
+    assert steps == 2

@@ -35,6 +35,7 @@ ENV_SNAPSHOT_KEYS = (
     "masks",
     "exits",
     "obs_matrix",
+    "max_cycles",
 )
 # the info keys of each env.infos mode (action_mask only where env.action_mask puts it in infos)
 INFO_KEYS = (  # full (v0): nested reward components, phase names
@@ -603,13 +604,16 @@ class CarShareParallelEnv(ParallelEnv):
             "masks": self._masks.copy(),
             "exits": self._exits.copy(),
             "obs_matrix": self._obs_matrix.copy(),
+            # the episode's length in steps: part of the experiment, not of the config
+            "max_cycles": None if self.max_cycles is None else int(self.max_cycles),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> tuple[dict, dict]:
         """Restore a :meth:`state_dict` (of this env or of another one built from the same
-        config); given the same actions, the episode then replays exactly. Returns the
-        observations and infos of the restored state, as :meth:`reset` does (reward components
-        0). ``ValueError`` if the snapshot is not one, or was taken with another config."""
+        config and ``max_cycles``); given the same actions, the episode then replays exactly.
+        Returns the observations and infos of the restored state, as :meth:`reset` does
+        (reward components 0). ``ValueError`` if the snapshot is not one, or was taken with
+        another config or ``max_cycles``."""
         if not isinstance(state, dict) or state.get("format") != ENV_SNAPSHOT_FORMAT:
             hint = (
                 " (a Simulator snapshot: use env.sim.load_state_dict)"
@@ -649,6 +653,13 @@ class CarShareParallelEnv(ParallelEnv):
                 f"env snapshot is missing key(s) {missing} (a truncated or edited snapshot?)"
             )
         snapshot.check(self.sim, state["sim"])  # of this config and network, first
+        mine = None if self.max_cycles is None else int(self.max_cycles)
+        theirs = state["max_cycles"]
+        if not (theirs is None or type(theirs) is int) or theirs != mine:
+            raise ValueError(
+                f"env snapshot was taken with max_cycles={theirs!r}, this env has"
+                f" max_cycles={mine!r}: build the env with the snapshot's max_cycles"[:200]
+            )
         agents = state["agents"]
         if not isinstance(agents, list) or not all(isinstance(a, str) for a in agents):
             raise ValueError(
