@@ -150,14 +150,16 @@ def p3_breakdown(sim_s: float) -> dict:
     for name in compiled:  # the compiled route searches (called through their module)
         clock.wrap(routing_kernels, name, "routing")
     rng = np.random.default_rng(0)
-    obs, _ = env.reset(seed=0)
-    clock.total.clear()
-    t0 = time.perf_counter()
-    while env.agents and sim.t < sim_s:
-        obs, *_ = env.step(random_masked_actions(obs, rng))
-    wall = time.perf_counter() - t0
-    for name, fn in compiled.items():
-        setattr(routing_kernels, name, fn)
+    try:
+        obs, _ = env.reset(seed=0)
+        clock.total.clear()
+        t0 = time.perf_counter()
+        while env.agents and sim.t < sim_s:
+            obs, *_ = env.step(random_masked_actions(obs, rng))
+        wall = time.perf_counter() - t0
+    finally:  # the module's functions back, whatever happened
+        for name, fn in compiled.items():
+            setattr(routing_kernels, name, fn)
     parts = {
         k: clock.total.get(k, 0.0) for k in ("routing", "traffic", "sensing/twin", "observations")
     }

@@ -339,7 +339,7 @@ class Traffic(BackgroundPopulation):
         "n_live",
     )
     part_fields = ("veh",)
-    #: built once (``_scratch``: the compiled tick's scratch, zero between calls)
+    #: built once (``_scratch``: the compiled tick's scratch, written before it is read)
     static_fields = ("cfg", "net", "n_cavs", "compiled", "schedule", "turns", "_scratch")
 
     def __init__(
