@@ -246,3 +246,22 @@ def test_a_snapshot_moves_between_engines():
     np.testing.assert_array_equal(envs[0].sim.traffic.veh.edge, envs[1].sim.traffic.veh.edge)
     envs[0].load_state_dict(envs[1].state_dict())
     assert envs[0].sim.kernels == "numba" and envs[0].sim.fused
+
+
+def test_the_loops_static_tuples_stay_the_simulators_own_arrays():
+    """kernels.advance reads the static road arrays from one tuple built when the simulator is
+    (Simulator._road_arrays, in the order of kernels.ROAD), and the config constants from
+    another (kernels.PARAMS): after resets and a snapshot's restore they are still the very
+    arrays the simulator holds, so the tuple can never run on stale copies."""
+    from carshare_env.core.simulator import Simulator
+
+    sim = Simulator("grid_incidents")
+    road = sim._road
+    assert len(road) == len(kernels.ROAD) and len(sim._loop_params) == len(kernels.PARAMS)
+    snap = sim.state_dict()
+    sim.reset(3)
+    sim.run(until_s=60.0)
+    sim.load_state_dict(snap)
+    fresh = sim._road_arrays()
+    assert sim._road is road
+    assert all(a is b for a, b in zip(road, fresh, strict=True))

@@ -52,6 +52,35 @@ from carshare_env.core.twin_kernels import sense
 ARRIVED, BUDGET = 1, 0  # why advance() returned
 
 
+#: the static road arrays of :func:`advance`, in this order, as one plain tuple (numba types a
+#: tuple of arrays in C): built once per simulator (``Simulator._road_arrays``), never rebuilt.
+#: Its constants from the config are a second tuple, :data:`PARAMS`. The episode's state is
+#: passed array by array: a reset or a restore may put new arrays in place of the old.
+ROAD = (
+    "length",
+    "k_max",
+    "succ",
+    "weight",
+    "legal_by_edge",
+    "candidates",
+    "node_xy",
+    "edge_src",
+    "edge_dst",
+    "lanes",
+    "legal_heads",
+    "t_free",
+    "v_free_map",
+    "csr_indptr",
+    "csr_indices",
+    "csr_perm",
+)
+
+#: the config constants of :func:`advance`, in this order (``Simulator._loop_params``): the
+#: CAV count, ``traffic.v_min_mps``, ``traffic.max_wait_s``, ``sensing.cav_radius_m``,
+#: ``demand.idle_decision_interval_s``, ``fleet.dwell_s``
+PARAMS = ("n_cavs", "v_min", "max_wait", "radius", "idle_interval", "dwell_s")
+
+
 @jit
 def advance(
     ticks0,
@@ -60,22 +89,17 @@ def advance(
     max_after_s,
     stop_at_s,
     no_start_s,
+    road,
+    params,
     # traffic
     edge,
     pos,
     wait,
     active,
-    n_cavs,
     stalled0,
     capacity,
     lanes_eff,
     vfree_eff,
-    length,
-    k_max,
-    v_min,
-    max_wait,
-    succ,
-    weight,
     rng,
     counts,
     speed,
@@ -85,20 +109,13 @@ def advance(
     pickup,
     dropoff,
     dwell_until,
-    legal_by_edge,
     odometer,
     empty_m,
     idle_next_decision,
     gain_acc,
     # twin
-    candidates,
-    radius,
     rsu_edges,
     rsu_covered,
-    node_xy,
-    edge_src,
-    edge_dst,
-    lanes,
     u_obs,
     k_hat,
     u_prime,
@@ -117,18 +134,10 @@ def advance(
     exp_table,
     controlled_phase,
     controlled_cavs,
-    idle_interval,
-    legal_heads,
-    t_free,
-    v_free_map,
-    csr_indptr,
-    csr_indices,
-    csr_perm,
     # task events: pickups start boarding here; decisions left to the controller
     phase_since,
     task_pickup,
     pickups_acc,
-    dwell_s,
     pending,
 ):
     """Simulator ticks in the order of :meth:`Simulator.tick`, at least one.
@@ -148,6 +157,26 @@ def advance(
     arrays are full (they need room for one record at least). Returns
     ``(ticks done, ARRIVED or BUDGET, teleports)``.
     """
+    (
+        length,
+        k_max,
+        succ,
+        weight,
+        legal_by_edge,
+        candidates,
+        node_xy,
+        edge_src,
+        edge_dst,
+        lanes,
+        legal_heads,
+        t_free,
+        v_free_map,
+        csr_indptr,
+        csr_indices,
+        csr_perm,
+    ) = road
+    n_cavs, v_min, max_wait, radius, idle_interval, dwell_s = params
+
     c = n_cavs
     n_veh, n_edges = len(edge), len(length)
     scratch_i = np.empty(n_veh, np.int64)

@@ -111,6 +111,8 @@ class Simulator:
         "router",
         "_phase_starts",
         "_record_buf",
+        "_road",
+        "_loop_params",
     )
 
     def __init__(
@@ -174,6 +176,15 @@ class Simulator:
             span_s=self.horizon_s + cfg.traffic.warmup_s,
             patrol=cfg.demand.idle_policy == "aoi_patrol",
             compiled=compiled,
+        )
+        self._road = self._road_arrays() if self._meso else None
+        self._loop_params = (  # the compiled loop's config constants (kernels.PARAMS)
+            int(self.n_cavs),
+            float(cfg.traffic.v_min_mps),
+            float(cfg.traffic.max_wait_s),
+            float(cfg.sensing.cav_radius_m),
+            float(cfg.demand.idle_decision_interval_s),
+            float(cfg.fleet.dwell_s),
         )
         self.service = Service(self) if cfg.demand.mode == "on_demand" else None
         self._start_nodes = None
@@ -593,6 +604,27 @@ class Simulator:
             and self.twin.compiled
         )
 
+    def _road_arrays(self) -> tuple[np.ndarray, ...]:
+        """The static road arrays of the compiled loop, in the order of :data:`kernels.ROAD`:
+        built once, passed to every :func:`kernels.advance` call as one tuple."""
+        net, r, tr = self.net, self.router, self.traffic
+        return (
+            net.length_m,
+            net.k_max_vpm,
+            tr.turns.succ,
+            tr.turns.weight,
+            r.legal_by_edge,
+            self.twin.candidate_table,
+            net.node_xy,
+            net.edge_src,
+            net.edge_dst,
+            net.lanes,
+            r.legal_heads_by_edge,
+            net.t_free_s,
+            net.speed_mps,
+            *r.reverse_graph,
+        )
+
     def _advance(self, t0: float, max_after_s: float, stop_at_s: float) -> None:
         """Ticks in the compiled loop (the order of :meth:`tick`) until the caller's loop test
         holds (clock ``t`` after a tick: ``t - t0 + dt > max_after_s`` or ``t >= stop_at_s``),
@@ -642,21 +674,16 @@ class Simulator:
             max_after_s,
             stop_at_s,
             no_start_s,
+            self._road,
+            self._loop_params,
             veh.edge[:n_live],
             veh.pos_m[:n_live],
             veh.wait_s[:n_live],
             veh.active[:n_live],
-            self.n_cavs,
             tr.stalled0,
             tr.capacity,
             tr.lanes_eff,
             tr.vfree_eff,
-            net.length_m,
-            net.k_max_vpm,
-            tr.cfg.v_min_mps,
-            tr.cfg.max_wait_s,
-            tr.turns.succ,
-            tr.turns.weight,
             tr.rng,
             counts,
             speed,
@@ -665,19 +692,12 @@ class Simulator:
             f.pickup,
             f.dropoff,
             f.dwell_until_s,
-            self.router.legal_by_edge,
             self.odometer_m,
             self.empty_m,
             self.idle_next_decision_s,
             self.info_gain_acc,
-            tw.candidate_table,
-            tw.cfg.cav_radius_m,
             tw.rsu_edges,
             tw.rsu_covered,
-            net.node_xy,
-            net.edge_src,
-            net.edge_dst,
-            net.lanes,
             tw.u_obs,
             tw.k_hat,
             tw.u_prime,
@@ -694,15 +714,9 @@ class Simulator:
             self.planner.exp_table,
             self._controlled_phase,
             self.controlled_cavs,
-            float(self.cfg.demand.idle_decision_interval_s),
-            self.router.legal_heads_by_edge,
-            net.t_free_s,
-            net.speed_mps,
-            *self.router.reverse_graph,
             f.phase_since_s,
             f.task_pickup_s,
             self.pickups_acc,
-            float(self.cfg.fleet.dwell_s),
             f.pending,
         )
         tr.counts, tr.speed_mps = counts, speed
