@@ -243,3 +243,18 @@ def test_a_dict_of_arrays_keeps_the_targets_keys():
         with pytest.raises(ValueError, match=r"service.book._cols has the keys"):
             target.load_state_dict(snap)
         assert target.t == 0.0
+
+
+def test_a_config_mismatch_names_fields_in_short_values(sim_snap):
+    """A differing config field is shown with its values cut to 60 characters (node lists run
+    to thousands), and an edited fingerprint with no differing field says so."""
+    bad = copy.deepcopy(sim_snap)
+    bad["config_fingerprint"] = "x"
+    with pytest.raises(ValueError, match="its config fingerprint differs while no field does"):
+        Simulator("paper_campus").load_state_dict(bad)
+    bad["config"]["demand"]["pickup_nodes"] = list(range(5000))
+    with pytest.raises(ValueError) as err:
+        Simulator("paper_campus").load_state_dict(bad)
+    msg = str(err.value)
+    assert "differing fields demand.pickup_nodes ([0, 1, 2, 3," in msg and "..." in msg
+    assert len(msg) < 300

@@ -453,6 +453,12 @@ def capture(sim: Simulator) -> dict[str, Any]:
     }
 
 
+def _short(v: Any) -> str:
+    """A config value for a message: its repr, cut to 60 characters (node lists run long)."""
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def check(sim: Simulator, snap: Any) -> None:
     """Raise ``ValueError`` unless ``snap`` is a snapshot that fits ``sim``."""
     if not isinstance(snap, dict) or snap.get("format") != FORMAT:
@@ -485,13 +491,19 @@ def check(sim: Simulator, snap: Any) -> None:
             k for k in set(mine) | set(theirs) if mine.get(k, "<unset>") != theirs.get(k, "<unset>")
         )
         shown = ", ".join(
-            f"{k} ({theirs.get(k, '<unset>')!r} in the snapshot, {mine.get(k, '<unset>')!r} here)"
+            f"{k} ({_short(theirs.get(k, '<unset>'))} in the snapshot,"
+            f" {_short(mine.get(k, '<unset>'))} here)"
             for k in diff[:5]
         )
         more = f" and {len(diff) - 5} more" if len(diff) > 5 else ""
+        what = (
+            f"differing fields {shown}{more}"
+            if diff
+            else "its config fingerprint differs while no field does (an edited snapshot?)"
+        )
         raise ValueError(
             f"snapshot of config '{snap.get('config_name')}' does not fit this simulator's config"
-            f" '{sim.cfg.name}': differing fields {shown or '(none listed)'}{more}"
+            f" '{sim.cfg.name}': {what}"
         )
     if snap["network_fingerprint"] != ident["network_fingerprint"]:
         raise ValueError(
