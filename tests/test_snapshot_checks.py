@@ -246,7 +246,7 @@ def test_a_dict_of_arrays_keeps_the_targets_keys():
 
 
 def test_a_config_mismatch_names_fields_in_short_values(sim_snap):
-    """A differing config field is shown with its values cut to 60 characters (node lists run
+    """A differing config field is shown with its values cut to 40 characters (node lists run
     to thousands), and an edited fingerprint with no differing field says so."""
     bad = copy.deepcopy(sim_snap)
     bad["config_fingerprint"] = "x"

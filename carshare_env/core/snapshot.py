@@ -453,12 +453,6 @@ def capture(sim: Simulator) -> dict[str, Any]:
     }
 
 
-def _short(v: Any) -> str:
-    """A config value for a message: its repr, cut to 60 characters (node lists run long)."""
-    text = repr(v)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
 def check(sim: Simulator, snap: Any) -> None:
     """Raise ``ValueError`` unless ``snap`` is a snapshot that fits ``sim``."""
     if not isinstance(snap, dict) or snap.get("format") != FORMAT:
@@ -491,8 +485,8 @@ def check(sim: Simulator, snap: Any) -> None:
             k for k in set(mine) | set(theirs) if mine.get(k, "<unset>") != theirs.get(k, "<unset>")
         )
         shown = ", ".join(
-            f"{k} ({_short(theirs.get(k, '<unset>'))} in the snapshot,"
-            f" {_short(mine.get(k, '<unset>'))} here)"
+            f"{k} ({snapshot_schema.shown(theirs.get(k, '<unset>'))} in the snapshot,"
+            f" {snapshot_schema.shown(mine.get(k, '<unset>'))} here)"
             for k in diff[:5]
         )
         more = f" and {len(diff) - 5} more" if len(diff) > 5 else ""

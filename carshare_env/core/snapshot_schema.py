@@ -151,7 +151,9 @@ def _bound(b: Bound, sizes: dict[str, int]) -> float | None:
     return sizes[name] + (int(plus) if plus else 0)
 
 
-def _shown(x: Any) -> str:
+def shown(x: Any) -> str:
+    """A value for a message: its repr (of the Python scalar, for a numpy one), cut to 40
+    characters."""
     text = repr(x.item() if isinstance(x, np.generic) else x)
     return text if len(text) <= 40 else text[:37] + "..."
 
@@ -191,7 +193,7 @@ def _check_values(where: str, v: Any, spec: ArraySpec, sizes: dict[str, int]) ->
         if bad.any():
             i = np.argwhere(bad)[0]
             raise ValueError(
-                f"snapshot: {where}{_at(i)} is {_shown(v[tuple(i)])}; it must be finite"
+                f"snapshot: {where}{_at(i)} is {shown(v[tuple(i)])}; it must be finite"
                 + ("" if spec.nan else " (NaN is not allowed)")
             )
         has_nan = True  # allowed NaNs (and +inf padding): the range test skips them
@@ -208,9 +210,7 @@ def _check_values(where: str, v: Any, spec: ArraySpec, sizes: dict[str, int]) ->
             (v >= hi if is_int else v > hi) if hi is not None else False
         )
     i = tuple(np.argwhere(bad)[0])
-    raise ValueError(
-        f"snapshot: {where}{_at(i)} is {_shown(v[i])}, outside {_span(lo, hi, is_int)}"
-    )
+    raise ValueError(f"snapshot: {where}{_at(i)} is {shown(v[i])}, outside {_span(lo, hi, is_int)}")
 
 
 def _span(lo: float | None, hi: float | None, is_int: bool) -> str:
@@ -274,7 +274,7 @@ def check_value(
         if k_new != k_now and not (k_now == "float" and k_new == "int"):
             raise ValueError(
                 f"snapshot: {where} must be {'an' if k_now == 'int' else 'a'} {k_now}, got"
-                f" {type(v).__name__} {_shown(v)}"
+                f" {type(v).__name__} {shown(v)}"
             )
         if k_new in ("int", "float"):
             _check_values(
@@ -285,7 +285,7 @@ def check_value(
         # a generator stays a generator, a deque a deque, a list a list: every field is declared
         raise ValueError(
             f"snapshot: {where} must be a {type(current).__name__}, got {type(v).__name__}"
-            f" {_shown(v)}"
+            f" {shown(v)}"
         )
     if isinstance(current, dict) and isinstance(v, dict) and spec is None:
         return  # dicts of arrays are checked per entry by the caller
