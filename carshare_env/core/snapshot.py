@@ -251,6 +251,31 @@ def _resolve(sim: Any, path: str) -> Any:
     return obj
 
 
+#: the containers a state value may be built of (exact types: a subclass is refused)
+_CONTAINERS = (list, tuple, dict, deque, set, frozenset)
+
+
+def _map_container(v: Any, convert: Any, memo: dict[int, Any]) -> Any:
+    """A copy of the container ``v`` (one of :data:`_CONTAINERS`) with ``convert`` applied to
+    its items (and a dict's keys), for both the export and the import. A list or dict enters
+    ``memo`` before its items do, so that a reference back to it resolves to the copy."""
+    kind = type(v)
+    if kind is list:
+        out: Any = []
+        memo[id(v)] = out
+        out.extend(convert(x) for x in v)
+    elif kind is dict:
+        out = {}
+        memo[id(v)] = out
+        for k, x in v.items():
+            out[convert(k)] = convert(x)
+    elif kind is deque:
+        out = deque((convert(x) for x in v), maxlen=v.maxlen)
+    else:  # tuple, set, frozenset
+        out = kind(convert(x) for x in v)
+    return out
+
+
 # ---------------------------------------------------------------------- export
 
 
@@ -273,21 +298,8 @@ class _Exporter:
         elif isinstance(v, np.random.Generator):
             bg = v.bit_generator
             out = RngState(type(bg).__name__, copy.deepcopy(bg.state))
-        elif type(v) is list:
-            out = []
-            self.memo[i] = out
-            out.extend(self(x, where) for x in v)
-        elif type(v) is tuple:
-            out = tuple(self(x, where) for x in v)
-        elif type(v) is dict:
-            out = {}
-            self.memo[i] = out
-            for k, x in v.items():
-                out[self(k, where)] = self(x, where)
-        elif type(v) is deque:
-            out = deque((self(x, where) for x in v), maxlen=v.maxlen)
-        elif type(v) in (set, frozenset):
-            out = type(v)(self(x, where) for x in v)
+        elif type(v) in _CONTAINERS:
+            out = _map_container(v, lambda x: self(x, where), self.memo)
         else:
             raise TypeError(
                 f"snapshot: {where} holds a {type(v).__module__}.{type(v).__qualname__}; a state"
@@ -340,21 +352,8 @@ class _Importer:
         elif isinstance(v, RngState):
             out = np.random.Generator(bit_generator(v.bit_generator)())
             out.bit_generator.state = copy.deepcopy(v.state)
-        elif type(v) is list:
-            out = []
-            self.memo[i] = out
-            out.extend(self(x, where) for x in v)
-        elif type(v) is tuple:
-            out = tuple(self(x, where) for x in v)
-        elif type(v) is dict:
-            out = {}
-            self.memo[i] = out
-            for k, x in v.items():
-                out[self(k, where)] = self(x, where)
-        elif type(v) is deque:
-            out = deque((self(x, where) for x in v), maxlen=v.maxlen)
-        elif type(v) in (set, frozenset):
-            out = type(v)(self(x, where) for x in v)
+        elif type(v) in _CONTAINERS:
+            out = _map_container(v, lambda x: self(x, where), self.memo)
         else:
             raise ValueError(
                 f"snapshot: {where} holds a {type(v).__module__}.{type(v).__qualname__}, which"
