@@ -220,11 +220,9 @@ def test_the_one_slot_scoring_matches_the_numpy_slot_costs():
     targets = np.random.default_rng(1).integers(0, sim.net.num_nodes, len(cavs))
     targets[1] = -1
     w = sim.route_weights(0.0)
-    legal, heads, *_ = sim.planner.route_inputs()
-    out = np.full((len(cavs), legal.shape[1]), -7.0)
-    routing_kernels.slot_costs_to_targets(
-        cavs, targets, w, sim.cav_edge, legal, heads, *sim.router.reverse_graph, out
-    )
+    _, _, graph = sim.planner.compiled_inputs
+    out = np.full((len(cavs), graph[0].shape[1]), -7.0)
+    routing_kernels.slot_costs_to_targets(cavs, targets, w, sim.cav_edge, graph, out)
     ref, _ = sim.slot_costs(cavs, 0.0, np.maximum(targets, 0))
     rows = targets >= 0
     np.testing.assert_array_equal(out[rows], ref[rows])
@@ -249,19 +247,34 @@ def test_a_snapshot_moves_between_engines():
 
 
 def test_the_loops_static_tuples_stay_the_simulators_own_arrays():
-    """kernels.advance reads the static road arrays from one tuple built when the simulator is
-    (Simulator._road_arrays, in the order of kernels.ROAD), and the config constants from
-    another (kernels.PARAMS): after resets and a snapshot's restore they are still the very
-    arrays the simulator holds, so the tuple can never run on stale copies."""
+    """kernels.advance reads its static inputs from tuples built once by their owners
+    (kernels.INPUTS: Traffic.tick_inputs, DigitalTwin.sensing_inputs, Planner.compiled_inputs
+    and the simulator's kernels.PARAMS), each as long as its list of names; after resets and
+    a snapshot's restore they are still the very objects the simulator holds, so the loop
+    can never run on stale copies."""
+    from carshare_env.core import fleet, metrics, traffic_kernels, twin_kernels
     from carshare_env.core.simulator import Simulator
 
     sim = Simulator("grid_incidents")
-    road = sim._road
-    assert len(road) == len(kernels.ROAD) and len(sim._loop_params) == len(kernels.PARAMS)
+    inputs = sim._loop_inputs
+    tick, sensing, plan, params = inputs
+    assert len(inputs) == len(kernels.INPUTS) and len(params) == len(kernels.PARAMS)
+    assert len(tick) == len(traffic_kernels.TICK_INPUTS)
+    assert len(sensing) == len(twin_kernels.SENSING_INPUTS)
+    assert len(plan[1]) == len(routing_kernels.EQ2) and len(plan[2]) == len(routing_kernels.GRAPH)
     snap = sim.state_dict()
     sim.reset(3)
     sim.run(until_s=60.0)
     sim.load_state_dict(snap)
-    fresh = sim._road_arrays()
-    assert sim._road is road
-    assert all(a is b for a, b in zip(road, fresh, strict=True))
+    assert sim._loop_inputs is inputs
+    assert sim.traffic.tick_inputs is tick and sim.twin.sensing_inputs is sensing
+    assert sim.planner.compiled_inputs is plan
+    assert params[2] is sim._phase_starts and params[4] is sim.controlled_cavs
+    # the state tuples are built per call, of the arrays the owners hold now
+    f = sim.fleet.loop_state()
+    assert len(f) == len(fleet.LOOP_STATE)
+    assert all(a is getattr(sim.fleet, n) for a, n in zip(f, fleet.LOOP_STATE, strict=True))
+    assert len(sim.twin.loop_state()) == len(twin_kernels.STATE)
+    assert len(sim.traffic.loop_state()) == len(traffic_kernels.STATE)
+    assert len(sim.metrics.loop_state(0)) == len(metrics.STATE)
+    assert len(sim._totals()) == len(kernels.TOTALS)

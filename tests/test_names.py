@@ -31,6 +31,10 @@ REPEATED: dict[str, tuple[set[str], str]] = {
         "delegate and engine twin: slot costs under beta = 0 and the configured beta",
     ),
     "empty": ({"fleet", "metrics", "traffic"}, "interface: a zeroed instance for n rows"),
+    "loop_state": (
+        {"fleet", "metrics", "traffic", "twin"},
+        "interface: the owner's arrays for the compiled code, one plain tuple built per call",
+    ),
     "relocate": ({"micro", "traffic"}, "interface: teleport one background vehicle"),
     "reset": (
         {"demand", "micro", "requests", "service", "simulator", "traffic", "twin"},

@@ -11,6 +11,19 @@ PHASE_NAMES = ("idle", "to_pickup", "dwell", "to_dropoff")
 NUM_PHASES = len(PHASE_NAMES)
 
 
+#: the fields of :meth:`Fleet.loop_state`, in its order (the compiled loop unpacks them so)
+LOOP_STATE = (
+    "next_edge",
+    "phase",
+    "pickup",
+    "dropoff",
+    "dwell_until_s",
+    "phase_since_s",
+    "task_pickup_s",
+    "pending",
+)
+
+
 @dataclass
 class Fleet:
     phase: np.ndarray  # (C,) int8, one of IDLE / TO_PICKUP / DWELL / TO_DROPOFF
@@ -35,6 +48,20 @@ class Fleet:
             dwell_until_s=np.zeros(n),
             task_start_s=np.full(n, np.nan),
             task_pickup_s=np.full(n, np.nan),
+        )
+
+    def loop_state(self) -> tuple:
+        """The fleet's arrays for the compiled code, in the order of :data:`LOOP_STATE`: built
+        per call, so a restore that puts new arrays in place of the old is always seen."""
+        return (
+            self.next_edge,
+            self.phase,
+            self.pickup,
+            self.dropoff,
+            self.dwell_until_s,
+            self.phase_since_s,
+            self.task_pickup_s,
+            self.pending,
         )
 
     def target(self) -> np.ndarray:

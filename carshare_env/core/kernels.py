@@ -52,94 +52,23 @@ from carshare_env.core.twin_kernels import sense
 ARRIVED, BUDGET = 1, 0  # why advance() returned
 
 
-#: the static road arrays of :func:`advance`, in this order, as one plain tuple (numba types a
-#: tuple of arrays in C): built once per simulator (``Simulator._road_arrays``), never rebuilt.
-#: Its constants from the config are a second tuple, :data:`PARAMS`. The episode's state is
-#: passed array by array: a reset or a restore may put new arrays in place of the old.
-ROAD = (
-    "length",
-    "k_max",
-    "succ",
-    "weight",
-    "legal_by_edge",
-    "candidates",
-    "node_xy",
-    "edge_src",
-    "edge_dst",
-    "lanes",
-    "legal_heads",
-    "t_free",
-    "v_free_map",
-    "csr_indptr",
-    "csr_indices",
-    "csr_perm",
-)
-
-#: the config constants of :func:`advance`, in this order (``Simulator._loop_params``): the
-#: CAV count, ``traffic.v_min_mps``, ``traffic.max_wait_s``, ``sensing.cav_radius_m``,
-#: ``demand.idle_decision_interval_s``, ``fleet.dwell_s``
-PARAMS = ("n_cavs", "v_min", "max_wait", "radius", "idle_interval", "dwell_s")
+#: the clock and budget of one :func:`advance` call, built per call: the ticks done so far,
+#: ``dt``, and the callers' loop tests (see :func:`advance`)
+CLOCK = ("ticks0", "dt", "t0", "max_after_s", "stop_at_s", "no_start_s")
+#: the static inputs of :func:`advance`, one tuple that the simulator builds once
+#: (``Simulator._loop_inputs``) of the tuples that their owners built once: the traffic's
+#: (``traffic_kernels.TICK_INPUTS``), the twin's (``twin_kernels.SENSING_INPUTS``), the
+#: planner's (``Planner.compiled_inputs``) and the simulator's own :data:`PARAMS`
+INPUTS = ("tick_inputs", "sensing_inputs", "compiled_inputs", "params")
+#: the simulator's constants: ``demand.idle_decision_interval_s``, ``fleet.dwell_s``, the
+#: schedule's phase starts, and which phases and which CAVs an external controller drives
+PARAMS = ("idle_interval", "dwell_s", "phase_starts", "controlled_phase", "controlled_cavs")
+#: the simulator's per-CAV totals and step accumulators (``Simulator._totals``), built per call
+TOTALS = ("odometer", "empty_m", "idle_next_decision", "gain_acc", "pickups_acc")
 
 
 @jit
-def advance(
-    ticks0,
-    dt,
-    t0,
-    max_after_s,
-    stop_at_s,
-    no_start_s,
-    road,
-    params,
-    # traffic
-    edge,
-    pos,
-    wait,
-    active,
-    stalled0,
-    capacity,
-    lanes_eff,
-    vfree_eff,
-    rng,
-    counts,
-    speed,
-    # fleet and simulator accumulators
-    next_edge,
-    phase,
-    pickup,
-    dropoff,
-    dwell_until,
-    odometer,
-    empty_m,
-    idle_next_decision,
-    gain_acc,
-    # twin
-    rsu_edges,
-    rsu_covered,
-    u_obs,
-    k_hat,
-    u_prime,
-    # metrics
-    phase_starts,
-    aoi_edges,
-    tasks,
-    m_time,
-    m_phase,
-    m_aoi,
-    m_err,
-    m_tasks,
-    m_n,
-    # the autopilot (see autopilot_in_loop); auto_beta < 0: every autopilot decision in Python
-    auto_beta,
-    exp_table,
-    controlled_phase,
-    controlled_cavs,
-    # task events: pickups start boarding here; decisions left to the controller
-    phase_since,
-    task_pickup,
-    pickups_acc,
-    pending,
-):
+def advance(clock, inputs, rng, traffic, fleet, totals, twin, metrics):
     """Simulator ticks in the order of :meth:`Simulator.tick`, at least one.
 
     After each tick at clock ``t`` it stops when ``t - t0 + dt > max_after_s`` or
@@ -151,37 +80,36 @@ def advance(
     (with ``auto_beta >= 0``) a CAV away from its target that no external controller drives
     takes the autopilot's next hop (:func:`autopilot_in_loop`); a CAV the controller drives is
     marked pending and the loop ends after that tick (recorded). Any other CAV (a drop-off, an
-    idle CAV) at a node
-    without a next edge stops the loop after that tick's sensing, before its metrics are
-    recorded (the caller handles the node, then records). It also stops when the metrics
-    arrays are full (they need room for one record at least). Returns
-    ``(ticks done, ARRIVED or BUDGET, teleports)``.
+    idle CAV) at a node without a next edge stops the loop after that tick's sensing, before
+    its metrics are recorded (the caller handles the node, then records). It also stops when
+    the metrics arrays are full (they need room for one record at least). Returns
+    ``(ticks done, ARRIVED or BUDGET, teleports, counts, speed)``: the traffic's vehicles per
+    edge after the last tick and the speeds used in it.
+
+    The episode's state comes as one tuple per owner, each built per call (a reset or a
+    restore may put new arrays in place of the old): ``traffic`` (``traffic_kernels.STATE``),
+    ``fleet`` (``fleet.LOOP_STATE``), ``totals`` (:data:`TOTALS`), ``twin``
+    (``twin_kernels.STATE``) and ``metrics`` (``metrics.STATE``); ``rng`` is the traffic's
+    generator, passed alone (numba types a tuple holding one in Python, slowly).
     """
-    (
-        length,
-        k_max,
-        succ,
-        weight,
-        legal_by_edge,
-        candidates,
-        node_xy,
-        edge_src,
-        edge_dst,
-        lanes,
-        legal_heads,
-        t_free,
-        v_free_map,
-        csr_indptr,
-        csr_indices,
-        csr_perm,
-    ) = road
-    n_cavs, v_min, max_wait, radius, idle_interval, dwell_s = params
+    ticks0, dt, t0, max_after_s, stop_at_s, no_start_s = clock
+    tick_inputs, sensing_inputs, plan, params = inputs
+    n_cavs, length, _, _, _, _, _, _ = tick_inputs
+    _, _, node_xy, edge_src, edge_dst, _, _ = sensing_inputs
+    auto_beta, _, graph = plan
+    legal_by_edge = graph[0]
+    idle_interval, dwell_s, phase_starts, controlled_phase, controlled_cavs = params
+    edge, pos, wait, _, _, _, _, _ = traffic
+    next_edge, phase, pickup, dropoff, dwell_until, phase_since, task_pickup, pending = fleet
+    odometer, empty_m, idle_next_decision, gain_acc, pickups_acc = totals
+    m_time, _, _, _, _, m_n, _ = metrics
 
     c = n_cavs
     n_veh, n_edges = len(edge), len(length)
-    scratch_i = np.empty(n_veh, np.int64)
-    scratch_e = np.empty(n_veh)
+    scratch = (np.empty(n_veh, np.int64), np.empty(n_veh))
+    counts, speed = np.empty(n_edges, np.int64), np.empty(n_edges)
     entered = np.zeros(c, np.bool_)
+    tick_out = (counts, speed, entered)
     moving = np.empty(c, np.bool_)
     empty = np.empty(c, np.bool_)
     e0 = np.empty(c, np.int64)
@@ -196,7 +124,8 @@ def advance(
     k = 0
     while True:
         if k > 0 and ((ticks0 + k) * dt >= no_start_s or m_n + k >= len(m_time)):
-            return k, BUDGET, teleports  # a schedule change, or no room for more records
+            # a schedule change, or no room for more records
+            return k, BUDGET, teleports, counts, speed
         for i in range(c):
             if next_edge[i] < 0:
                 wait[i] = 0.0
@@ -205,31 +134,7 @@ def advance(
             empty[i] = phase[i] == IDLE or phase[i] == TO_PICKUP
             moving[i] = phase[i] != DWELL
         teleports += traffic_tick(
-            1,
-            edge,
-            pos,
-            wait,
-            active,
-            c,
-            stalled0,
-            next_edge,
-            moving,
-            capacity,
-            lanes_eff,
-            vfree_eff,
-            length,
-            k_max,
-            v_min,
-            dt,
-            max_wait,
-            succ,
-            weight,
-            rng,
-            counts,
-            speed,
-            entered,
-            scratch_i,
-            scratch_e,
+            1, tick_inputs, traffic, rng, next_edge, moving, tick_out, scratch
         )
         for i in range(c):
             if entered[i]:
@@ -248,26 +153,7 @@ def advance(
             a, b = edge_src[e], edge_dst[e]
             for d in range(2):
                 xy[i, d] = node_xy[a, d] + frac * (node_xy[b, d] - node_xy[a, d])
-        sense(
-            t,
-            counts,
-            edge[:c],
-            xy,
-            candidates,
-            radius,
-            rsu_edges,
-            rsu_covered,
-            node_xy,
-            edge_src,
-            edge_dst,
-            length,
-            lanes,
-            u_obs,
-            k_hat,
-            u_prime,
-            gain,
-            n_sensors,
-        )
+        sense(t, counts, edge[:c], xy, sensing_inputs, twin, gain, n_sensors)
         arrived = False
         n_auto = 0
         n_pending = 0
@@ -321,55 +207,15 @@ def advance(
                     continue
             arrived = True
         if n_auto > 0 and not autopilot_in_loop(
-            auto[:n_auto],
-            t,
-            dt,
-            auto_beta,
-            exp_table,
-            phase,
-            pickup,
-            dropoff,
-            edge,
-            next_edge,
-            idle_next_decision,
-            idle_interval,
-            legal_by_edge,
-            legal_heads,
-            t_free,
-            length,
-            v_free_map,
-            k_max,
-            v_min,
-            k_hat,
-            u_prime,
-            csr_indptr,
-            csr_indices,
-            csr_perm,
+            auto[:n_auto], t, plan, twin, fleet, edge, idle_next_decision, idle_interval
         ):
             arrived = True  # an AoI outside the table: Python decides
         k += 1
         if arrived:
-            return k, ARRIVED, teleports
-        record_tick(
-            m_n + k - 1,
-            t,
-            phase_starts,
-            u_prime,
-            aoi_edges,
-            k_hat,
-            counts,
-            length,
-            lanes,
-            tasks,
-            m_time,
-            m_phase,
-            m_aoi,
-            m_err,
-            m_tasks,
-            buf,
-        )
+            return k, ARRIVED, teleports, counts, speed
+        record_tick(m_n + k - 1, t, phase_starts, twin, sensing_inputs, counts, metrics, buf)
         if n_pending > 0 or t - t0 + dt > max_after_s or t >= stop_at_s:
-            return k, BUDGET, teleports
+            return k, BUDGET, teleports, counts, speed
 
 
 # ---------------------------------------------------------------------- first run

@@ -58,6 +58,19 @@ class Metrics:
                 arr = getattr(self, name)
                 setattr(self, name, np.concatenate([arr, np.zeros_like(arr)]))
 
+    def loop_state(self, tasks: int) -> tuple:
+        """The records for the compiled code (:data:`STATE`), with ``tasks`` completed so far:
+        built per call (:meth:`reserve` puts new arrays in place of the old)."""
+        return (
+            self.time_s,
+            self.phase,
+            self.mean_aoi_s,
+            self.twin_error,
+            self.tasks_completed,
+            self.n,
+            tasks,
+        )
+
     def append(self, t: float, phase: int, aoi: float, err: float, tasks: int) -> None:
         """One record at the end."""
         i = self.n
@@ -77,28 +90,20 @@ class Metrics:
         }
 
 
+#: the records' arrays and counts for the compiled code, one tuple built per call
+#: (:meth:`Metrics.loop_state`): its five arrays, the records so far, and the tasks completed
+STATE = ("time_s", "phase", "mean_aoi_s", "twin_error", "tasks_completed", "n", "tasks")
+
+
 @jit
-def record_tick(
-    i,
-    t,
-    phase_starts,
-    u_prime,
-    aoi_edges,
-    k_hat,
-    counts,
-    length,
-    lanes,
-    tasks,
-    m_time,
-    m_phase,
-    m_aoi,
-    m_err,
-    m_tasks,
-    buf,
-):
-    """Record ``i`` of :class:`Metrics` (its arrays ``m_*``) at clock ``t``: the compiled
-    twin of the numpy record (the traffic phase, :func:`spatial_mean_aoi`, the twin error
-    ``mean |k_hat − k|``); ``buf`` is scratch of at least E floats."""
+def record_tick(i, t, phase_starts, twin, sensing_inputs, counts, metrics, buf):
+    """Record ``i`` of :class:`Metrics` (``metrics``, :data:`STATE`) at clock ``t``: the
+    compiled twin of the numpy record (the traffic phase, :func:`spatial_mean_aoi`, the twin
+    error ``mean |k_hat − k|``), on the twin's state (``twin_kernels.STATE``) and the map's
+    lengths and lanes in ``sensing_inputs``; ``buf`` is scratch of at least E floats."""
+    _, _, _, k_hat, u_prime, aoi_edges = twin
+    length, lanes = sensing_inputs[5], sensing_inputs[6]
+    m_time, m_phase, m_aoi, m_err, m_tasks, _, tasks = metrics
     aoi = spatial_mean_aoi_scalar(t, u_prime, aoi_edges, buf)
     n_e = len(k_hat)
     for e in range(n_e):

@@ -18,7 +18,7 @@ the :class:`~carshare_env.core.simulator.Simulator`, which owns the state, appli
   CAVs under ``aoi_patrol`` drive to the stalest edge no RSU covers
   (:meth:`patrol_targets`).
 - **The compiled engine.** Its route decisions (``routing_kernels.autopilot_in_loop``,
-  ``routing_kernels.decision_costs``) read :meth:`route_inputs`, and eq. 2's factors
+  ``routing_kernels.decision_costs``) read :attr:`compiled_inputs`, and eq. 2's factors
   ``exp(−β·AoI)`` from :attr:`exp_table`, computed by numpy, so that they are numpy's own in
   the last bit; :attr:`auto_beta` is −1 when that table cannot be used (the clock is not a
   whole multiple of a power-of-2 ``dt``, or idle CAVs patrol) and Python decides.
@@ -64,6 +64,7 @@ class Planner:
         "compiled",
         "auto_beta",
         "exp_table",
+        "compiled_inputs",
     )
     cache_fields = ("_cache",)
 
@@ -94,6 +95,8 @@ class Planner:
         self.exp_table = (
             np.exp(-self.beta * (np.arange(n_tab) * self.dt)) if self.auto_beta >= 0 else np.ones(1)
         )
+        #: the compiled decisions' static inputs (:meth:`_compiled_inputs`)
+        self.compiled_inputs = self._compiled_inputs()
         # t -> the tick's clock; (t, β) -> (weights, {target: (cost row, nodes exact or None)})
         self._cache: dict = {}
 
@@ -102,23 +105,24 @@ class Planner:
         self._cache.clear()
 
     # ------------------------------------------------------------------ compiled inputs
-    def route_inputs(self) -> tuple:
-        """What the compiled route decisions read, in their argument order: legal exits and
-        their heads, the map's T_free, lengths, free speeds and jam densities, v_min, the
-        twin's k_hat and u', and the reversed graph (CSR index pointers, indices, edge order)."""
-        net, tw, r = self.net, self.twin, self.router
-        return (
-            r.legal_by_edge,
-            r.legal_heads_by_edge,
+    def _compiled_inputs(self) -> tuple:
+        """What the compiled route decisions read besides the twin's data, built once:
+        ``(auto_beta, eq2, graph)``, with eq. 2's inputs (``dt``, the exp table, the map's
+        T_free, lengths, free speeds and jam densities, v_min: ``routing_kernels.EQ2``) and
+        the search graph (legal exits and their heads, the reversed graph in CSR form:
+        ``routing_kernels.GRAPH``)."""
+        net, r = self.net, self.router
+        eq2 = (
+            self.dt,
+            self.exp_table,
             net.t_free_s,
             net.length_m,
             net.speed_mps,
             net.k_max_vpm,
-            tw.v_min_mps,
-            tw.k_hat,
-            tw.u_prime,
-            *r.reverse_graph,
+            float(self.twin.v_min_mps),
         )
+        graph = (r.legal_by_edge, r.legal_heads_by_edge, *r.reverse_graph)
+        return (float(self.auto_beta), eq2, graph)
 
     # ------------------------------------------------------------------ weights and costs
     def route_weights(self, t: float, beta: float) -> np.ndarray:
@@ -211,11 +215,9 @@ class Planner:
                 np.arange(m, dtype=np.int64),
                 targets,
                 t,
-                self.dt,
-                self.auto_beta,
-                self.exp_table,
+                self.compiled_inputs,
+                self.twin.loop_state(),
                 edges,
-                *self.route_inputs(),
                 cost0,
                 costb,
             )

@@ -112,15 +112,23 @@ def slot_costs_from_dist(exits, heads, weights, dist):
     return out
 
 
+#: the compiled decisions' static inputs, as tuples that :class:`~carshare_env.core.planner.Planner`
+#: builds once (``Planner.compiled_inputs``, ``(auto_beta, eq2, graph)``):
+#: eq. 2's inputs, for :func:`fill_route_weights`
+EQ2 = ("dt", "exp_table", "t_free", "length", "v_free", "k_max", "v_min")
+#: the search graph, for :func:`slot_costs_to_targets`: legal exits per arrival edge and their
+#: heads, then the reversed graph in CSR form (:attr:`Router.reverse_graph`)
+GRAPH = ("legal_by_edge", "legal_heads", "indptr", "indices", "perm")
+
+
 @jit
-def fill_route_weights(
-    t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, out
-):
+def fill_route_weights(t, beta, eq2, k_hat, u_prime, out):
     """The twin's eq. 2 weights (:meth:`DigitalTwin.t_weighted`) into ``out``; False if an
     AoI is not a whole number of ticks inside ``exp_table`` (then Python computes them).
 
     ``exp_table[n] = np.exp(-beta * (n * dt))`` is computed by numpy, so the factors are
     numpy's own (numba's libm ``exp`` differs from numpy's SIMD one in the last bit)."""
+    dt, exp_table, t_free, length, v_free_map, k_max, v_min = eq2
     for e in range(len(out)):
         t_dyn = t_dynamic_scalar(length[e], v_free_map[e], k_hat[e], k_max[e], v_min)
         if beta == 0.0:
@@ -135,14 +143,13 @@ def fill_route_weights(
 
 
 @jit
-def slot_costs_to_targets(
-    cavs, targets, w, edge, legal_by_edge, legal_heads, indptr, indices, perm, out
-):
+def slot_costs_to_targets(cavs, targets, w, edge, graph, out):
     """The one slot scoring of the compiled routing: ``out[b, s] = w[exit] + cost(head of the
     exit → targets[b])`` for each exit slot ``s`` of CAV ``cavs[b]`` (at the end of its edge
     ``edge[cavs[b]]``), ``inf`` where the slot is not legal; rows with ``targets[b] < 0`` are
     left as they are. One reverse search per distinct target, stopped once the heads of its
     CAVs' exits are settled (costs exact there, which is all a slot cost reads)."""
+    legal_by_edge, legal_heads, indptr, indices, perm = graph
     n_nodes = len(indptr) - 1
     n_slots = legal_by_edge.shape[1]
     m = len(cavs)
@@ -176,37 +183,17 @@ def slot_costs_to_targets(
 
 
 @jit
-def autopilot_in_loop(
-    cavs,
-    t,
-    dt,
-    beta,
-    exp_table,
-    phase,
-    pickup,
-    dropoff,
-    edge,
-    next_edge,
-    idle_next_decision,
-    idle_interval,
-    legal_by_edge,
-    legal_heads,
-    t_free,
-    length,
-    v_free_map,
-    k_max,
-    v_min,
-    k_hat,
-    u_prime,
-    indptr,
-    indices,
-    perm,
-):
-    """:meth:`Simulator.autopilot` for CAVs at a node away from their target: β = ``beta``
-    when empty, 0 when loaded (:func:`slot_costs_to_targets` per β); the first cheapest legal
-    slot (``np.argmin``). Returns False, deciding nothing, if the weights cannot be computed
-    here."""
-    n_edges, m = len(t_free), len(cavs)
+def autopilot_in_loop(cavs, t, plan, twin, fleet, edge, idle_next_decision, idle_interval):
+    """:meth:`Simulator.autopilot` for CAVs at a node away from their target: β =
+    ``auto_beta`` when empty, 0 when loaded (:func:`slot_costs_to_targets` per β); the first
+    cheapest legal slot (``np.argmin``). ``plan`` is ``Planner.compiled_inputs``, ``twin``
+    :meth:`DigitalTwin.loop_state` and ``fleet`` :meth:`Fleet.loop_state`. Returns False,
+    deciding nothing, if the weights cannot be computed here."""
+    beta, eq2, graph = plan
+    _, _, _, k_hat, u_prime, _ = twin
+    next_edge, phase, pickup, dropoff, _, _, _, _ = fleet
+    legal_by_edge = graph[0]
+    n_edges, m = len(k_hat), len(cavs)
     n_slots = legal_by_edge.shape[1]
     w_empty = np.empty(n_edges)
     w_loaded = np.empty(n_edges)
@@ -221,25 +208,10 @@ def autopilot_in_loop(
         else:
             need_loaded = True
             to_loaded[a] = dropoff[i]
-    if need_empty and not fill_route_weights(
-        t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, w_empty
-    ):
+    if need_empty and not fill_route_weights(t, beta, eq2, k_hat, u_prime, w_empty):
         return False
     if need_loaded:
-        fill_route_weights(
-            t,
-            dt,
-            0.0,
-            exp_table,
-            t_free,
-            length,
-            v_free_map,
-            k_max,
-            v_min,
-            k_hat,
-            u_prime,
-            w_loaded,
-        )
+        fill_route_weights(t, 0.0, eq2, k_hat, u_prime, w_loaded)
     cost = np.full((m, n_slots), np.inf)
     for loaded in range(2):  # one call site: the compiled code holds the scoring once
         if need_loaded if loaded else need_empty:
@@ -248,11 +220,7 @@ def autopilot_in_loop(
                 to_loaded if loaded else to_empty,
                 w_loaded if loaded else w_empty,
                 edge,
-                legal_by_edge,
-                legal_heads,
-                indptr,
-                indices,
-                perm,
+                graph,
                 cost,
             )
     for a in range(m):
@@ -268,54 +236,21 @@ def autopilot_in_loop(
 
 
 @jit
-def decision_costs(
-    cavs,
-    targets,
-    t,
-    dt,
-    beta,
-    exp_table,
-    edge,
-    legal_by_edge,
-    legal_heads,
-    t_free,
-    length,
-    v_free_map,
-    k_max,
-    v_min,
-    k_hat,
-    u_prime,
-    indptr,
-    indices,
-    perm,
-    cost0,
-    costb,
-):
-    """:meth:`Simulator.slot_costs` under β = 0 and β for the CAVs ``cavs`` at a node, into
-    ``cost0`` / ``costb`` (m, S), by :func:`slot_costs_to_targets`. Rows of a CAV without a
-    target (-1) stay as they are (``inf``). False (nothing written) if the weights need
-    Python."""
-    n_edges = len(t_free)
+def decision_costs(cavs, targets, t, plan, twin, edge, cost0, costb):
+    """:meth:`Simulator.slot_costs` under β = 0 and β = ``auto_beta`` for the CAVs ``cavs``
+    at a node, into ``cost0`` / ``costb`` (m, S), by :func:`slot_costs_to_targets`. Rows of a
+    CAV without a target (-1) stay as they are (``inf``). False (nothing written) if the
+    weights need Python."""
+    beta, eq2, graph = plan
+    _, _, _, k_hat, u_prime, _ = twin
+    n_edges = len(k_hat)
     w0 = np.empty(n_edges)
     wb = np.empty(n_edges)
-    if not fill_route_weights(
-        t, dt, beta, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, wb
-    ):
+    if not fill_route_weights(t, beta, eq2, k_hat, u_prime, wb):
         return False
-    fill_route_weights(
-        t, dt, 0.0, exp_table, t_free, length, v_free_map, k_max, v_min, k_hat, u_prime, w0
-    )
+    fill_route_weights(t, 0.0, eq2, k_hat, u_prime, w0)
     for which in range(2):  # one call site: the compiled code holds the scoring once
         slot_costs_to_targets(
-            cavs,
-            targets,
-            wb if which else w0,
-            edge,
-            legal_by_edge,
-            legal_heads,
-            indptr,
-            indices,
-            perm,
-            costb if which else cost0,
+            cavs, targets, wb if which else w0, edge, graph, costb if which else cost0
         )
     return True

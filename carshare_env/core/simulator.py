@@ -111,8 +111,7 @@ class Simulator:
         "router",
         "_phase_starts",
         "_record_buf",
-        "_road",
-        "_loop_params",
+        "_loop_inputs",
     )
 
     def __init__(
@@ -177,14 +176,22 @@ class Simulator:
             patrol=cfg.demand.idle_policy == "aoi_patrol",
             compiled=compiled,
         )
-        self._road = self._road_arrays() if self._meso else None
-        self._loop_params = (  # the compiled loop's config constants (kernels.PARAMS)
-            int(self.n_cavs),
-            float(cfg.traffic.v_min_mps),
-            float(cfg.traffic.max_wait_s),
-            float(cfg.sensing.cav_radius_m),
-            float(cfg.demand.idle_decision_interval_s),
-            float(cfg.fleet.dwell_s),
+        # the compiled loop's static inputs (kernels.INPUTS), built once of its owners' tuples
+        self._loop_inputs = (
+            (
+                self.traffic.tick_inputs,
+                self.twin.sensing_inputs,
+                self.planner.compiled_inputs,
+                (  # kernels.PARAMS
+                    float(cfg.demand.idle_decision_interval_s),
+                    float(cfg.fleet.dwell_s),
+                    self._phase_starts,
+                    self._controlled_phase,
+                    self.controlled_cavs,
+                ),
+            )
+            if self._meso
+            else None
         )
         self.service = Service(self) if cfg.demand.mode == "on_demand" else None
         self._start_nodes = None
@@ -604,25 +611,16 @@ class Simulator:
             and self.twin.compiled
         )
 
-    def _road_arrays(self) -> tuple[np.ndarray, ...]:
-        """The static road arrays of the compiled loop, in the order of :data:`kernels.ROAD`:
-        built once, passed to every :func:`kernels.advance` call as one tuple."""
-        net, r, tr = self.net, self.router, self.traffic
+    def _totals(self) -> tuple:
+        """The per-CAV totals and step accumulators for the compiled code
+        (:data:`kernels.TOTALS`), built per call: a reset or a restore puts new arrays in place
+        of the old."""
         return (
-            net.length_m,
-            net.k_max_vpm,
-            tr.turns.succ,
-            tr.turns.weight,
-            r.legal_by_edge,
-            self.twin.candidate_table,
-            net.node_xy,
-            net.edge_src,
-            net.edge_dst,
-            net.lanes,
-            r.legal_heads_by_edge,
-            net.t_free_s,
-            net.speed_mps,
-            *r.reverse_graph,
+            self.odometer_m,
+            self.empty_m,
+            self.idle_next_decision_s,
+            self.info_gain_acc,
+            self.pickups_acc,
         )
 
     def _advance(self, t0: float, max_after_s: float, stop_at_s: float) -> None:
@@ -636,17 +634,12 @@ class Simulator:
             if self.planner.auto_beta >= 0 and routing_kernels.autopilot_in_loop(
                 rows,
                 self.t,
-                self.dt,
-                self.planner.auto_beta,
-                self.planner.exp_table,
-                f.phase,
-                f.pickup,
-                f.dropoff,
+                self.planner.compiled_inputs,
+                tw.loop_state(),
+                f.loop_state(),
                 tr.veh.edge,
-                f.next_edge,
                 self.idle_next_decision_s,
                 float(self.cfg.demand.idle_decision_interval_s),
-                *self.planner.route_inputs(),
             ):
                 f.pending[rows] = False
             else:
@@ -664,62 +657,16 @@ class Simulator:
         ahead = (until - self.t) / self.dt + 2 if until < math.inf else 1
         if m.n + ahead > len(m.time_s):
             m.reserve(int(min(max(1, ahead), 4096)))
-        veh = tr.veh
-        n_live = tr.n_live  # rows past it are inactive until the next schedule change
-        counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
-        done, why, teleports = kernels.advance(
-            self._ticks,
-            self.dt,
-            t0,
-            max_after_s,
-            stop_at_s,
-            no_start_s,
-            self._road,
-            self._loop_params,
-            veh.edge[:n_live],
-            veh.pos_m[:n_live],
-            veh.wait_s[:n_live],
-            veh.active[:n_live],
-            tr.stalled0,
-            tr.capacity,
-            tr.lanes_eff,
-            tr.vfree_eff,
+        done, why, teleports, tr.counts, tr.speed_mps = kernels.advance(
+            (self._ticks, self.dt, t0, max_after_s, stop_at_s, no_start_s),
+            self._loop_inputs,
             tr.rng,
-            counts,
-            speed,
-            f.next_edge,
-            f.phase,
-            f.pickup,
-            f.dropoff,
-            f.dwell_until_s,
-            self.odometer_m,
-            self.empty_m,
-            self.idle_next_decision_s,
-            self.info_gain_acc,
-            tw.rsu_edges,
-            tw.rsu_covered,
-            tw.u_obs,
-            tw.k_hat,
-            tw.u_prime,
-            self._phase_starts,
-            tw.aoi_edges,
-            len(self.task_log),
-            m.time_s,
-            m.phase,
-            m.mean_aoi_s,
-            m.twin_error,
-            m.tasks_completed,
-            m.n,
-            self.planner.auto_beta,
-            self.planner.exp_table,
-            self._controlled_phase,
-            self.controlled_cavs,
-            f.phase_since_s,
-            f.task_pickup_s,
-            self.pickups_acc,
-            f.pending,
+            tr.loop_state(),
+            f.loop_state(),
+            self._totals(),
+            tw.loop_state(),
+            m.loop_state(len(self.task_log)),
         )
-        tr.counts, tr.speed_mps = counts, speed
         tr.teleports += teleports
         self._ticks += done
         self.t = self._ticks * self.dt
@@ -792,23 +739,14 @@ class Simulator:
         t, m = self.t, self.metrics
         if self._compiled and self._meso:  # the same arithmetic, compiled
             m.reserve(1)
-            tr, tw, net = self.traffic, self.twin, self.net
             record_tick(
                 m.n,
                 float(t),
                 self._phase_starts,
-                tw.u_prime,
-                tw.aoi_edges,
-                tw.k_hat,
-                tr.counts,
-                net.length_m,
-                net.lanes,
-                len(self.task_log),
-                m.time_s,
-                m.phase,
-                m.mean_aoi_s,
-                m.twin_error,
-                m.tasks_completed,
+                self.twin.loop_state(),
+                self.twin.sensing_inputs,
+                self.traffic.counts,
+                m.loop_state(len(self.task_log)),
                 self._record_buf,
             )
             m.n += 1

@@ -340,7 +340,16 @@ class Traffic(BackgroundPopulation):
     )
     part_fields = ("veh",)
     #: built once (``_scratch``: the compiled tick's scratch, written before it is read)
-    static_fields = ("cfg", "net", "n_cavs", "compiled", "schedule", "turns", "_scratch")
+    static_fields = (
+        "cfg",
+        "net",
+        "n_cavs",
+        "compiled",
+        "schedule",
+        "turns",
+        "tick_inputs",
+        "_scratch",
+    )
 
     def __init__(
         self, cfg: TrafficConfig, net: RoadNetwork, n_cavs: int, compiled: bool = jit.AVAILABLE
@@ -350,6 +359,17 @@ class Traffic(BackgroundPopulation):
         self.schedule = Schedule(cfg, net)
         tw = cfg.turn_weights
         self.turns = TurnTable.build(net, tw.straight, tw.left, tw.right)
+        #: the compiled tick's static inputs (:data:`traffic_kernels.TICK_INPUTS`), built once
+        self.tick_inputs = (
+            int(n_cavs),
+            net.length_m,
+            net.k_max_vpm,
+            self.turns.succ,
+            self.turns.weight,
+            float(cfg.v_min_mps),
+            float(cfg.dt_s),
+            float(cfg.max_wait_s),
+        )
         self.reset(np.random.default_rng(0))
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -510,38 +530,36 @@ class Traffic(BackgroundPopulation):
         else:
             super().ticks(n_ticks, cav_next_edge, cav_moving)
 
-    def _tick_compiled(
-        self, cav_next_edge: np.ndarray, cav_moving: np.ndarray, n_ticks: int = 1
-    ) -> np.ndarray:
-        veh, net = self.veh, self.net
-        counts, speed = np.empty(net.num_edges, np.int64), np.empty(net.num_edges)
-        entered = np.zeros(veh.n_cavs, dtype=bool)
-        n = self.n_live
-        self.teleports += traffic_kernels.traffic_tick(
-            n_ticks,
+    def loop_state(self) -> tuple:
+        """The compiled tick's state (:data:`traffic_kernels.STATE`), built per call: a reset,
+        a schedule change or a restore puts new arrays in place of the old."""
+        veh, n = self.veh, self.n_live
+        return (
             veh.edge[:n],
             veh.pos_m[:n],
             veh.wait_s[:n],
             veh.active[:n],
-            veh.n_cavs,
             self.stalled0,
-            cav_next_edge,
-            cav_moving,
             self.capacity,
             self.lanes_eff,
             self.vfree_eff,
-            net.length_m,
-            net.k_max_vpm,
-            self.cfg.v_min_mps,
-            self.cfg.dt_s,
-            self.cfg.max_wait_s,
-            self.turns.succ,
-            self.turns.weight,
+        )
+
+    def _tick_compiled(
+        self, cav_next_edge: np.ndarray, cav_moving: np.ndarray, n_ticks: int = 1
+    ) -> np.ndarray:
+        e = self.net.num_edges
+        counts, speed = np.empty(e, np.int64), np.empty(e)
+        entered = np.zeros(self.n_cavs, dtype=bool)
+        self.teleports += traffic_kernels.traffic_tick(
+            n_ticks,
+            self.tick_inputs,
+            self.loop_state(),
             self.rng,
-            counts,
-            speed,
-            entered,
-            *self._scratch,
+            cav_next_edge,
+            cav_moving,
+            (counts, speed, entered),
+            self._scratch,
         )
         self.counts, self.speed_mps = counts, speed
         return entered

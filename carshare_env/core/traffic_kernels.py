@@ -46,38 +46,27 @@ def _relocate(r, edge, pos, wait, active, capacity, counts, rng):
     return False
 
 
+#: the tick's static inputs, one tuple that :class:`~carshare_env.core.traffic.Traffic` builds
+#: once (``Traffic.tick_inputs``): the CAV count, the map's lengths and jam densities, the turn
+#: table, and the config's ``v_min_mps``, ``dt_s`` and ``max_wait_s``
+TICK_INPUTS = ("n_cavs", "length", "k_max", "succ", "weight", "v_min", "dt", "max_wait")
+#: the traffic state it moves, one tuple built per call (:meth:`Traffic.loop_state`): the live
+#: vehicle rows (edge, position, wait, active), the first stalled row, and the schedule's
+#: capacities, lanes and free speeds per edge
+STATE = ("edge", "pos", "wait", "active", "stalled0", "capacity", "lanes_eff", "vfree_eff")
+
+
 @jit
-def traffic_tick(
-    n_ticks,
-    edge,
-    pos,
-    wait,
-    active,
-    n_cavs,
-    stalled0,
-    cav_next_edge,
-    cav_moving,
-    capacity,
-    lanes_eff,
-    vfree_eff,
-    length,
-    k_max,
-    v_min,
-    dt,
-    max_wait,
-    succ,
-    weight,
-    rng,
-    counts,
-    speed,
-    entered,
-    scratch_i,
-    scratch_e,
-):
+def traffic_tick(n_ticks, tick_inputs, state, rng, cav_next_edge, cav_moving, out, scratch):
     """``n_ticks`` ticks of :meth:`Traffic.tick` with the same CAV inputs (one, but in the
-    warm-up: :meth:`Traffic.ticks`); fills ``counts`` (after the last), ``speed`` (used in
-    the last) and ``entered`` (C,, in the last); returns the number of background
-    teleports."""
+    warm-up: :meth:`Traffic.ticks`), on ``tick_inputs`` (:data:`TICK_INPUTS`) and ``state``
+    (:data:`STATE`); fills ``out = (counts, speed, entered)``: ``counts`` after the last,
+    ``speed`` used in the last, ``entered`` (C,) in the last; ``scratch`` is (V,) int and
+    float space. Returns the number of background teleports."""
+    n_cavs, length, k_max, succ, weight, v_min, dt, max_wait = tick_inputs
+    edge, pos, wait, active, stalled0, capacity, lanes_eff, vfree_eff = state
+    counts, speed, entered = out
+    scratch_i, scratch_e = scratch
     n_veh, n_edges, n_slots = len(edge), len(length), succ.shape[1]
     c = n_cavs
     teleports = 0

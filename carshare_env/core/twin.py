@@ -141,6 +141,7 @@ class DigitalTwin:
         "rsu_table",
         "candidates",
         "candidate_table",
+        "sensing_inputs",
         "compiled",
         "_n_sensors",
     )
@@ -187,6 +188,16 @@ class DigitalTwin:
         # neither misses nor delays (those are numpy only)
         self.compiled = bool(compiled and jit.AVAILABLE and cfg.miss_prob == 0 and cfg.delay_s == 0)
         self._n_sensors = np.zeros(e, np.int64)
+        #: the compiled sensing's static inputs (:data:`twin_kernels.SENSING_INPUTS`)
+        self.sensing_inputs = (
+            self.candidate_table,
+            float(cfg.cav_radius_m),
+            net.node_xy,
+            net.edge_src,
+            net.edge_dst,
+            net.length_m,
+            net.lanes,
+        )
         # mapping detected positions onto edges (used by the micro backend)
         self.match_range_m = (
             4.0 * float(net.lanes.max()) + 2.0
@@ -248,6 +259,18 @@ class DigitalTwin:
         ``full_information``)."""
         return self._rsu_edges
 
+    def loop_state(self) -> tuple:
+        """The twin's state for the compiled code (:data:`twin_kernels.STATE`), built per call:
+        a reset, an outage or a restore puts new arrays in place of the old."""
+        return (
+            self._rsu_edges,
+            self.rsu_covered,
+            self._u_obs,
+            self.k_hat,
+            self.u_prime,
+            self._aoi_edges,
+        )
+
     # ------------------------------------------------------------------ sensing
     def sense(
         self, t: float, counts: np.ndarray, cav_edge: np.ndarray, cav_xy: np.ndarray
@@ -267,18 +290,8 @@ class DigitalTwin:
                 counts,
                 np.asarray(cav_edge, np.int64),
                 np.ascontiguousarray(cav_xy, np.float64),
-                self.candidate_table,
-                self.cfg.cav_radius_m,
-                self._rsu_edges,
-                self.rsu_covered,
-                net.node_xy,
-                net.edge_src,
-                net.edge_dst,
-                net.length_m,
-                net.lanes,
-                self._u_obs,
-                self.k_hat,
-                self.u_prime,
+                self.sensing_inputs,
+                self.loop_state(),
                 gain,
                 self._n_sensors,
             )

@@ -22,29 +22,23 @@ def _segment_distance(x, y, ax, ay, bx, by):
     return np.sqrt(dx * dx + dy * dy)
 
 
+#: the sensing's static inputs, one tuple that the twin builds once
+#: (``DigitalTwin.sensing_inputs``): the candidate edges per CAV edge (a CAV sees its own edge
+#: at radius 0), ``sensing.cav_radius_m``, the map's node positions, edge ends, lengths, lanes
+SENSING_INPUTS = ("candidates", "radius", "node_xy", "edge_src", "edge_dst", "length", "lanes")
+#: the twin's state, one tuple built per call (:meth:`DigitalTwin.loop_state`): the working
+#: RSUs' edges and coverage, the newest observation per edge, ``k_hat``, ``u'``, and the edges
+#: the spatial mean AoI averages over
+STATE = ("rsu_edges", "rsu_covered", "u_obs", "k_hat", "u_prime", "aoi_edges")
+
+
 @jit
-def sense(
-    t,
-    counts,
-    cav_edge,
-    cav_xy,
-    candidates,
-    radius,
-    rsu_edges,
-    rsu_covered,
-    node_xy,
-    edge_src,
-    edge_dst,
-    length,
-    lanes,
-    u_obs,
-    k_hat,
-    u_prime,
-    gain,
-    n_sensors,
-):
-    """:meth:`DigitalTwin.sense` without misses or delay; ``gain`` (C,) is overwritten,
-    ``n_sensors`` (E,) is scratch that must be zero (left zero)."""
+def sense(t, counts, cav_edge, cav_xy, sensing_inputs, state, gain, n_sensors):
+    """:meth:`DigitalTwin.sense` without misses or delay, on ``sensing_inputs``
+    (:data:`SENSING_INPUTS`) and the twin's ``state`` (:data:`STATE`); ``gain`` (C,) is
+    overwritten, ``n_sensors`` (E,) is scratch that must be zero (left zero)."""
+    candidates, radius, node_xy, edge_src, edge_dst, length, lanes = sensing_inputs
+    rsu_edges, _, u_obs, k_hat, u_prime, _ = state
     c = len(cav_edge)
     n_cand = candidates.shape[1]
     pair_cav = np.empty(c * n_cand, np.int64)

@@ -75,6 +75,13 @@ class SlotObservation:
         self.size = self.base_size + (self.route.size if self.route is not None else 0)
         n_phases = len(sim.phase_names)
         self._phase_div = max(1, n_phases - 1)
+        # the compiled build's constants (_fill_obs)
+        self._consts = (
+            float(time_scale_s),
+            float(stale_threshold_s),
+            float(sim.horizon_s),
+            len(SLOT_FEATURES),
+        )
 
     def build(self, deciding: np.ndarray, masks: np.ndarray, exits: np.ndarray) -> np.ndarray:
         """``deciding`` (m,) CAVs at a decision, ``exits`` (m, S) their legal exits (-1 padded)."""
@@ -106,36 +113,23 @@ class SlotObservation:
 
     def _build_compiled(self, deciding: np.ndarray, exits: np.ndarray) -> np.ndarray:
         """:meth:`build` in one compiled call (same values, see ``tests/test_kernels.py``)."""
-        sim, twin, net, f = self.sim, self.sim.twin, self.sim.net, self.sim.fleet
+        sim, twin, f = self.sim, self.sim.twin, self.sim.fleet
         target = f.target()
         cost0, costb = sim.decision_costs(deciding, self.S, target[deciding])
         obs = np.zeros((sim.n_cavs, self.base_size), dtype=np.float32)
         _fill_obs(
             obs,
             sim.t,
-            self.scale,
-            self.stale,
-            f.phase,
-            f.phase_since_s,
-            f.next_edge,
+            self._consts,
+            f.loop_state(),
             target,
             sim.cav_edge,
             deciding,
             exits,
-            cost0,
-            costb,
-            net.t_free_s,
-            net.length_m,
-            net.speed_mps,
-            net.k_max_vpm,
-            sim.twin.v_min_mps,
-            twin.k_hat,
-            twin.u_prime,
-            twin.rsu_covered,
-            twin.aoi_edges,
+            (cost0, costb),
+            sim.planner.compiled_inputs[1],
+            twin.loop_state(),
             sim.traffic.schedule.phase_index(sim.t) / self._phase_div,
-            sim.horizon_s,
-            len(SLOT_FEATURES),
         )
         return obs
 
@@ -171,34 +165,17 @@ def _squash(x, scale):
 
 
 @kernels.jit
-def _fill_obs(
-    obs,
-    t,
-    scale,
-    stale,
-    phase,
-    phase_since,
-    next_edge,
-    target,
-    cav_edge,
-    deciding,
-    exits,
-    cost0,
-    costb,
-    t_free,
-    length,
-    v_free,
-    k_max,
-    v_min,
-    k_hat,
-    u_prime,
-    rsu_covered,
-    aoi_edges,
-    traffic_phase,
-    horizon,
-    n_feat,
-):
-    """:meth:`SlotObservation.build`'s arithmetic, in its order."""
+def _fill_obs(obs, t, consts, fleet, target, cav_edge, deciding, exits, costs, eq2, twin, phase_x):
+    """:meth:`SlotObservation.build`'s arithmetic, in its order: ``consts`` is
+    ``(time_scale_s, stale_threshold_s, horizon_s, slot features)``, ``fleet``
+    :meth:`Fleet.loop_state`, ``costs`` the decision costs under β = 0 and β, ``eq2`` the
+    planner's eq. 2 inputs (``routing_kernels.EQ2``), ``twin`` :meth:`DigitalTwin.loop_state`
+    and ``phase_x`` the traffic phase feature."""
+    scale, stale, horizon, n_feat = consts
+    next_edge, phase, _, _, _, phase_since, _, _ = fleet
+    cost0, costb = costs
+    _, _, t_free, length, v_free, k_max, v_min = eq2
+    _, rsu_covered, _, k_hat, u_prime, aoi_edges = twin
     c, n_slots = len(phase), exits.shape[1]
     mean_aoi = spatial_mean_aoi_scalar(t, u_prime, aoi_edges, np.empty(len(aoi_edges)))
     n_own = NUM_PHASES + 2
@@ -213,7 +190,7 @@ def _fill_obs(
         obs[i, NUM_PHASES] = _squash(t - phase_since[i], scale)
         obs[i, g0] = _squash(mean_aoi, scale)
         obs[i, g0 + 1] = n_stale / n_edges
-        obs[i, g0 + 2] = traffic_phase
+        obs[i, g0 + 2] = phase_x
         obs[i, g0 + 3] = min(1.0, max(0.0, t / horizon))
     if len(deciding) == 0:
         return
