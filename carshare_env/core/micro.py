@@ -134,16 +134,9 @@ class MicroTraffic(BackgroundPopulation):
             return
         self._segment = seg
         net = self.net
-        self.speed_factor, self.capacity_factor = self.schedule.factors(t, net.num_edges)
-        self.lanes_eff = net.lanes * self.capacity_factor
-        self.capacity = np.maximum(
-            1, np.floor(net.k_max_vpm * net.length_m * self.lanes_eff + 1e-9)
-        ).astype(np.int64)
+        self._apply_factors(t)
         self.open_lanes = np.maximum(1, np.round(net.lanes * self.capacity_factor)).astype(np.int64)
-        jammed = np.zeros(net.num_edges, dtype=bool)
-        for edges, _ in self.schedule.jams(t):
-            jammed[edges] = True
-        self.veh.active[self._stalled[~jammed[self.veh.edge[self._stalled]]]] = False
+        self._release_cleared_queues(t)
         self.set_background_volume(self.schedule.volume(t))
         self._place_jams(t)
         # speed limits: free speed x speed_factor, and on an edge with a queue the Greenshields

@@ -29,6 +29,13 @@ class NetworkError(ConfigError):
     """The road graph is malformed (bad length, speed, degree, connectivity, ...)."""
 
 
+def edge_capacity(k_max_vpm: np.ndarray, length_m: np.ndarray, lanes: np.ndarray) -> np.ndarray:
+    """(E,) int64 vehicles an edge holds at jam density, at least one: ``floor(k_max · length ·
+    lanes)``, with ``lanes`` the map's or those an incident leaves open (``1e-9`` absorbs the
+    rounding of an exact product)."""
+    return np.maximum(1, np.floor(k_max_vpm * length_m * lanes + 1e-9)).astype(np.int64)
+
+
 @dataclass(eq=False)
 class RoadNetwork:
     node_ids: list  # (N,) original node labels
@@ -77,9 +84,7 @@ class RoadNetwork:
         pos = np.minimum(pos, e - 1)
         found = key[sorter[pos]] == rkey
         self.reverse_edge = np.where(found, sorter[pos], -1).astype(np.int64)
-        self.capacity = np.maximum(
-            1, np.floor(self.k_max_vpm * self.length_m * self.lanes + 1e-9)
-        ).astype(np.int64)
+        self.capacity = edge_capacity(self.k_max_vpm, self.length_m, self.lanes)
         self.t_free_s = self.length_m / self.speed_mps
         self._node_index = {label: i for i, label in enumerate(self.node_ids)}
         self._edge_index = {int(k): i for i, k in enumerate(key)}

@@ -29,7 +29,7 @@ import numpy as np
 
 from carshare_env.config import TrafficConfig
 from carshare_env.core import jit, traffic_kernels
-from carshare_env.core.network import RoadNetwork
+from carshare_env.core.network import RoadNetwork, edge_capacity
 from carshare_env.core.travel_time import greenshields_speed
 
 STRAIGHT, LEFT, RIGHT, UTURN = 0, 1, 2, 3
@@ -217,6 +217,22 @@ class BackgroundPopulation:
         """Index of the schedule segment applied last (-1 before the first): equal to
         ``searchsorted(schedule.breakpoints, t, "right")``, the next breakpoint's index."""
         return self._segment
+
+    def _apply_factors(self, t: float) -> None:
+        """The schedule's speed and capacity factors at ``t``, the lanes they leave open and
+        the capacity of each edge with those lanes."""
+        net = self.net
+        self.speed_factor, self.capacity_factor = self.schedule.factors(t, net.num_edges)
+        self.lanes_eff = net.lanes * self.capacity_factor
+        self.capacity = edge_capacity(net.k_max_vpm, net.length_m, self.lanes_eff)
+
+    def _release_cleared_queues(self, t: float) -> None:
+        """The stopped queues of incidents that cleared by ``t`` leave (before new background
+        vehicles come)."""
+        jammed = np.zeros(self.net.num_edges, dtype=bool)
+        for edges, _ in self.schedule.jams(t):
+            jammed[edges] = True
+        self.veh.active[self._stalled[~jammed[self.veh.edge[self._stalled]]]] = False
 
     def count(self) -> np.ndarray:
         veh = self.veh
@@ -412,18 +428,9 @@ class Traffic(BackgroundPopulation):
         if seg == self._segment:
             return
         self._segment = seg
-        net = self.net
-        self.speed_factor, self.capacity_factor = self.schedule.factors(t, net.num_edges)
-        self.vfree_eff = net.speed_mps * self.speed_factor
-        self.lanes_eff = net.lanes * self.capacity_factor
-        self.capacity = np.maximum(
-            1, np.floor(net.k_max_vpm * net.length_m * self.lanes_eff + 1e-9)
-        ).astype(np.int64)
-        # the stopped queues of incidents that cleared leave before new background vehicles come
-        jammed = np.zeros(net.num_edges, dtype=bool)
-        for edges, _ in self.schedule.jams(t):
-            jammed[edges] = True
-        self.veh.active[self._stalled[~jammed[self.veh.edge[self._stalled]]]] = False
+        self._apply_factors(t)
+        self.vfree_eff = self.net.speed_mps * self.speed_factor
+        self._release_cleared_queues(t)
         self.set_background_volume(self.schedule.volume(t))
         if self.schedule.drawn is not None and self.schedule.drawn.n_surges:
             self._place_surges(t)
