@@ -129,7 +129,7 @@ class MicroTraffic(BackgroundPopulation):
 
     # ------------------------------------------------------------------ schedule
     def apply_schedule(self, t: float) -> None:
-        seg = self.schedule.segment(t)
+        seg = self.schedule.segment(t, hint=self._segment)
         if seg == self._segment:
             return
         self._segment = seg
