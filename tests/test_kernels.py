@@ -268,7 +268,7 @@ def test_the_loops_static_tuples_stay_the_simulators_own_arrays():
     sim.load_state_dict(snap)
     assert sim._loop_inputs is inputs
     assert sim.traffic.tick_inputs is tick and sim.twin.sensing_inputs is sensing
-    assert sim.planner.compiled_inputs is plan
+    assert sim.planner.compiled_inputs is plan and plan[1] is sim.planner.eq2_inputs
     assert params[2] is sim._phase_starts and params[4] is sim.controlled_cavs
     # the state tuples are built per call, of the arrays the owners hold now
     f = sim.fleet.loop_state()

@@ -64,6 +64,7 @@ class Planner:
         "compiled",
         "auto_beta",
         "exp_table",
+        "eq2_inputs",
         "compiled_inputs",
     )
     cache_fields = ("_cache",)
@@ -95,24 +96,10 @@ class Planner:
         self.exp_table = (
             np.exp(-self.beta * (np.arange(n_tab) * self.dt)) if self.auto_beta >= 0 else np.ones(1)
         )
-        #: the compiled decisions' static inputs (:meth:`_compiled_inputs`)
-        self.compiled_inputs = self._compiled_inputs()
-        # t -> the tick's clock; (t, β) -> (weights, {target: (cost row, nodes exact or None)})
-        self._cache: dict = {}
-
-    def clear(self) -> None:
-        """Empty the route cache (the twin's data changed within a tick, or a new episode)."""
-        self._cache.clear()
-
-    # ------------------------------------------------------------------ compiled inputs
-    def _compiled_inputs(self) -> tuple:
-        """What the compiled route decisions read besides the twin's data, built once:
-        ``(auto_beta, eq2, graph)``, with eq. 2's inputs (``dt``, the exp table, the map's
-        T_free, lengths, free speeds and jam densities, v_min: ``routing_kernels.EQ2``) and
-        the search graph (legal exits and their heads, the reversed graph in CSR form:
-        ``routing_kernels.GRAPH``)."""
         net, r = self.net, self.router
-        eq2 = (
+        #: eq. 2's inputs for the compiled code (``routing_kernels.EQ2``): ``dt``, the exp
+        #: table, the map's T_free, lengths, free speeds and jam densities, v_min
+        self.eq2_inputs = (
             self.dt,
             self.exp_table,
             net.t_free_s,
@@ -121,8 +108,20 @@ class Planner:
             net.k_max_vpm,
             float(self.twin.v_min_mps),
         )
-        graph = (r.legal_by_edge, r.legal_heads_by_edge, *r.reverse_graph)
-        return (float(self.auto_beta), eq2, graph)
+        #: what the compiled route decisions read besides the twin's data, built once:
+        #: ``(auto_beta, eq2_inputs, graph)``, the graph being the legal exits and their heads
+        #: and the reversed graph in CSR form (``routing_kernels.GRAPH``)
+        self.compiled_inputs = (
+            float(self.auto_beta),
+            self.eq2_inputs,
+            (r.legal_by_edge, r.legal_heads_by_edge, *r.reverse_graph),
+        )
+        # t -> the tick's clock; (t, β) -> (weights, {target: (cost row, nodes exact or None)})
+        self._cache: dict = {}
+
+    def clear(self) -> None:
+        """Empty the route cache (the twin's data changed within a tick, or a new episode)."""
+        self._cache.clear()
 
     # ------------------------------------------------------------------ weights and costs
     def route_weights(self, t: float, beta: float) -> np.ndarray:

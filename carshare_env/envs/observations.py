@@ -127,7 +127,7 @@ class SlotObservation:
             deciding,
             exits,
             (cost0, costb),
-            sim.planner.compiled_inputs[1],
+            sim.planner.eq2_inputs,
             twin.loop_state(),
             sim.traffic.schedule.phase_index(sim.t) / self._phase_div,
         )
