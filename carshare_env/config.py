@@ -608,13 +608,17 @@ def _phase_field() -> Any:
 def _start_field() -> Any:
     return Field(
         None,
-        description="[s] [lo, hi] start after the window opens, >= 0 (null: uniform where the whole"
-        " duration fits)",
+        description="[s] [lo, hi] start after the window opens, >= 0 and below the window's length"
+        " (null: uniform where the whole duration fits)",
     )
 
 
 def _duration_field() -> Any:
-    return Field((120.0, 300.0), description="[s] [lo, hi] duration, > 0 (cut at the window's end)")
+    return Field(
+        (120.0, 300.0),
+        description="[s] [lo, hi] duration, > 0; the shortest fits the window (a longer one is cut"
+        " at the window's end)",
+    )
 
 
 def _placement_field() -> Any:
@@ -703,7 +707,7 @@ class DrawnSurges(_DrawnWindow):
         gt=0.0,
         le=1e5,
         description="[s] surge vehicles are trips that start in the area and leave the map after"
-        " this long (then start again)",
+        " this long (then start again), at least traffic.dt_s",
     )
     placement: Literal["demand", "uniform"] = _placement_field()
 
@@ -812,9 +816,20 @@ class CarShareConfig(_Strict):
         self._check_disruptions()
         return self
 
+    def phase_windows(self) -> dict[str | None, tuple[float, float]]:
+        """[start, end) [s] of every named traffic phase, cut at the horizon, and of the whole
+        episode (key None): the windows drawn disruptions lie in."""
+        phases = self.traffic.phases
+        out: dict[str | None, tuple[float, float]] = {None: (0.0, float(self.horizon_s))}
+        for i, p in enumerate(phases):
+            end = phases[i + 1].start_s if i + 1 < len(phases) else self.horizon_s
+            out[p.name] = (float(p.start_s), float(min(end, self.horizon_s)))
+        return out
+
     def _check_disruptions(self) -> None:
         d = self.disruptions
         phases = [p.name for p in self.traffic.phases]
+        windows = self.phase_windows()
         for kind in ("incidents", "surges", "rsu_outages"):
             sub = getattr(d, kind)
             if sub.count[1] > 0 and sub.phase is not None and sub.phase not in phases:
@@ -822,6 +837,8 @@ class CarShareConfig(_Strict):
                     f"disruptions.{kind}.phase '{sub.phase}' is not a traffic phase ({phases});"
                     " name one, or set it to null for the whole episode"
                 )
+            if sub.count[1] > 0:
+                self._check_window_fits(f"disruptions.{kind}", sub, windows[sub.phase])
         n_rsus = len(self.sensing.rsus)
         if d.rsu_outages.count[1] > n_rsus:
             raise ValueError(
@@ -830,6 +847,64 @@ class CarShareConfig(_Strict):
             )
         if d.surges.count[1] > 0 and self.traffic.backend != "meso":
             raise ValueError("disruptions.surges needs traffic.backend 'meso'")
+        if d.surges.count[1] > 0 and d.surges.respawn_s < self.traffic.dt_s:
+            raise ValueError(
+                f"disruptions.surges.respawn_s = {d.surges.respawn_s:g} s is shorter than a tick"
+                f" (traffic.dt_s = {self.traffic.dt_s:g} s): a batch of surge vehicles lives at"
+                " least one tick"
+            )
+
+    def _check_window_fits(self, where: str, sub: Any, window: tuple[float, float]) -> None:
+        """Refuse a drawn kind whose window cannot hold it: a window past the horizon (or
+        shorter than a tick), start offsets (``start_s``) past its end (the draw would squeeze
+        them into its last tick), a shortest duration longer than the window when the start is
+        uniform (every start would be the window's opening), or an earliest start plus shortest
+        duration past the end of a phase that ends before the horizon (every one would be cut
+        there). Running past the horizon is not refused: the episode ends first."""
+        ws, we = window
+        length = we - ws
+        dt = self.traffic.dt_s
+        if sub.phase is None:
+            span = f"the whole episode, [0, {we:g}) s (horizon_s = {self.horizon_s:g})"
+        else:
+            span = (
+                f"the window of phase '{sub.phase}', [{ws:g}, {we:g}) s"
+                f" ({length:g} s long; horizon_s = {self.horizon_s:g})"
+            )
+        if length < dt:
+            why = (
+                f"starts at {ws:g} s, at or after the episode's end (horizon_s ="
+                f" {self.horizon_s:g})"
+                if ws >= self.horizon_s
+                else f"has the window [{ws:g}, {we:g}) s, shorter than a tick (traffic.dt_s ="
+                f" {dt:g})"
+            )
+            raise ValueError(
+                f"{where}.phase '{sub.phase}' {why}: none of {where}.count ="
+                f" [{sub.count[0]}, {sub.count[1]}] can be drawn; lengthen horizon_s, name another"
+                f" phase or set {where}.count to [0, 0]"
+            )
+        lo, hi = sub.duration_s
+        if sub.start_s is None:
+            if lo > length:
+                raise ValueError(
+                    f"{where}.duration_s = [{lo:g}, {hi:g}] s: even the shortest is longer than"
+                    f" {span}, so every one would start at its opening; shorten duration_s, or"
+                    f" give {where}.start_s"
+                )
+            return
+        a, b = sub.start_s
+        if b >= length:
+            raise ValueError(
+                f"{where}.start_s = [{a:g}, {b:g}] s counts from the window's opening, so it must"
+                f" stay below {length:g} s, the length of {span}"
+            )
+        if we < self.horizon_s and a + lo > length:
+            raise ValueError(
+                f"{where}.start_s = [{a:g}, {b:g}] s with duration_s = [{lo:g}, {hi:g}] s: even"
+                f" the earliest start plus the shortest duration ({a + lo:g} s) runs past the end"
+                f" of {span}, where every one would be cut"
+            )
 
 
 # --------------------------------------------------------------------------- loading

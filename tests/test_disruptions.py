@@ -54,6 +54,76 @@ def test_config_rejects_bad_ranges_and_names(over, message):
         load_config("paper_campus", {"disruptions": over})
 
 
+@pytest.mark.parametrize(
+    ("over", "message"),
+    [
+        # the issue's case: every incident squeezed into the window's last tick
+        (
+            {
+                "horizon_s": 900,
+                "disruptions": {"incidents": {"count": [1, 3], "start_s": [1e6, 2e6]}},
+            },
+            r"disruptions.incidents.start_s = \[1e\+06, 2e\+06\] s .* below 600 s, the length of"
+            r" the window of phase 'congestion', \[300, 900\) s \(600 s long; horizon_s = 900\)",
+        ),
+        (
+            {"disruptions": {"surges": {"count": [1, 1], "phase": None, "start_s": [0, 1500]}}},
+            r"disruptions.surges.start_s = \[0, 1500\] s .* below 1500 s, the length of the whole"
+            r" episode",
+        ),
+        (
+            {"disruptions": {"rsu_outages": {"count": [1, 1], "start_s": [500, 550]}}},
+            r"disruptions.rsu_outages.start_s = \[500, 550\] s with duration_s = \[120, 300\] s:"
+            r" .* \(620 s\) runs past the end of the window of phase 'congestion', \[300, 900\)",
+        ),
+        (
+            {"disruptions": {"incidents": {"count": [1, 1], "duration_s": [700, 800]}}},
+            r"disruptions.incidents.duration_s = \[700, 800\] s: even the shortest is longer than"
+            r" the window of phase 'congestion', \[300, 900\) s",
+        ),
+        (
+            {"horizon_s": 240, "disruptions": {"incidents": {"count": [1, 3]}}},
+            r"disruptions.incidents.phase 'congestion' starts at 300 s, at or after the episode's"
+            r" end \(horizon_s = 240\): none of disruptions.incidents.count = \[1, 3\]",
+        ),
+        (
+            {"disruptions": {"surges": {"count": [1, 1], "phase": "rush_hour"}}},
+            "disruptions.surges.phase 'rush_hour' is not a traffic phase",
+        ),
+        (
+            {"disruptions": {"rsu_outages": {"count": [0, 1], "phase": "rush_hour"}}},
+            "disruptions.rsu_outages.phase 'rush_hour' is not a traffic phase",
+        ),
+        (
+            {"disruptions": {"surges": {"count": [1, 1], "respawn_s": 0.5}}},
+            r"disruptions.surges.respawn_s = 0.5 s is shorter than a tick \(traffic.dt_s = 1 s\)",
+        ),
+    ],
+)
+def test_windows_that_cannot_fit_the_horizon_or_phase_are_refused(over, message):
+    with pytest.raises(ConfigError, match=message) as err:
+        load_config("paper_campus", over)
+    assert len(str(err.value).splitlines()) == 2  # the header and one line
+
+
+def test_windows_that_fit_are_accepted():
+    """A start inside the window whose event runs past the horizon is fine (the episode ends
+    first), and so is the longest duration above the window: it is cut at the window's end."""
+    load_config(
+        "paper_campus",
+        {
+            "horizon_s": 60,
+            "disruptions": {"incidents": {"count": [1, 1], "phase": None, "start_s": [20, 20]}},
+        },
+    )
+    load_config(
+        "paper_campus", {"disruptions": {"surges": {"count": [1, 1], "duration_s": [100, 900]}}}
+    )
+    load_config(  # a kind drawing nothing needs no window
+        "paper_campus", {"horizon_s": 240, "disruptions": {"surges": {"start_s": [1e6, 2e6]}}}
+    )
+
+
 def test_surges_need_the_mesoscopic_backend():
     with pytest.raises(ConfigError, match="meso"):
         load_config(
@@ -573,11 +643,15 @@ def test_drawn_incidents_on_the_micro_backend():
     assert len(queued) and np.isin(tr.veh.edge[queued], edges).all()
 
 
-def test_nothing_is_drawn_in_a_phase_past_the_horizon():
-    sim = Simulator(load_config("paper_campus", {"horizon_s": 240, "disruptions": ALL}))
+def test_a_phase_past_the_horizon_is_refused_not_drawn_empty():
+    """A shortened run whose disruptions' phase never comes is refused at load (it used to
+    draw nothing without a word); with the kinds' counts at 0 it runs."""
+    with pytest.raises(ConfigError, match="at or after the episode's end"):
+        load_config("paper_campus", {"horizon_s": 240, "disruptions": ALL})
+    none = {k: {"count": [0, 0]} for k in ALL}
+    sim = Simulator(load_config("paper_campus", {"horizon_s": 240, "disruptions": none}))
     sim.reset(0)
     assert sim.disruptions_table() == []
-    sim.run()
 
 
 @pytest.mark.filterwarnings(
@@ -634,10 +708,15 @@ def test_draws_respect_any_ranges():
                 "placement": placement,
             }
         }
+        ws, we = load_config("paper_campus").phase_windows()[phase]
+        if count[1] > 0 and dur[0] > we - ws:  # no duration fits: refused at load
+            with pytest.raises(ConfigError, match="even the shortest is longer"):
+                campus(**over)
+            return
         sim = campus(**over)
         sim.reset(seed)
-        ws, we = sim.disruptions.windows[phase]
         d = sim.disruptions
+        assert d.windows[phase] == (ws, we)
         assert count[0] <= d.n_incidents <= count[1]
         for start, end, e, sf, _cf, jf in d.incidents():
             assert ws <= start < end <= we and end - start <= max(dur[1], 1.0) + 1.0

@@ -105,16 +105,6 @@ def demand_edge_usage(
     return usage
 
 
-def _windows(cfg: CarShareConfig) -> dict[str | None, tuple[float, float]]:
-    """[start, end) of every named phase, and of the whole episode (None)."""
-    phases = cfg.traffic.phases
-    out: dict[str | None, tuple[float, float]] = {None: (0.0, float(cfg.horizon_s))}
-    for i, p in enumerate(phases):
-        end = phases[i + 1].start_s if i + 1 < len(phases) else cfg.horizon_s
-        out[p.name] = (float(p.start_s), float(min(end, cfg.horizon_s)))
-    return out
-
-
 class Disruptions:
     """The drawn disruptions of the current episode, and the build-time tables they are drawn
     from. The schedule (:class:`~carshare_env.core.traffic.Schedule`) reads the drawn rows;
@@ -185,7 +175,7 @@ class Disruptions:
         self.max_surge_vehicles = int(sur.vehicles[1]) if self.max_surges else 0
         self.max_outages = int(out.count[1])
         self.rsu_names = [r.name for r in cfg.sensing.rsus]
-        self.windows = _windows(cfg)
+        self.windows = cfg.phase_windows()  # [start, end) [s] by phase name
         self.static_points = np.asarray(static_points, dtype=np.float64)
         a, b = net.node_xy[net.edge_src], net.node_xy[net.edge_dst]
         self.edge_mid = 0.5 * (a + b)  # (E, 2) [m]
@@ -285,12 +275,9 @@ class Disruptions:
         return float(start), float(end)
 
     def _count(self, rng: np.random.Generator, sub) -> int:
-        """How many to draw: uniform in ``count``; none when the window lies past the horizon."""
-        n = int(rng.integers(sub.count[0], sub.count[1] + 1))
-        if n == 0:  # an unused kind's default phase need not exist in this scenario
-            return 0
-        ws, we = self.windows[sub.phase]
-        return n if we - ws >= self.cfg.traffic.dt_s else 0
+        """How many to draw: uniform in ``count`` (the config refuses a window past the
+        horizon, so every drawn one fits)."""
+        return int(rng.integers(sub.count[0], sub.count[1] + 1))
 
     def _pick(self, rng: np.random.Generator, weight: np.ndarray | None, n: int) -> int:
         if weight is None or weight.sum() <= 0:
