@@ -874,3 +874,110 @@ def test_an_unused_kind_needs_no_phase_of_its_default_name():
     sim = Simulator(load_config("paper_campus", over))
     sim.reset(3)
     assert len([d for d in sim.disruptions_table() if d["kind"] == "incident"]) == 2
+
+
+# ---------------------------------------------------------------------- draws that cannot happen
+
+
+def _all_but(sim: Simulator, keep: int) -> list:
+    """Every edge of the map but the first ``keep``, as [from, to] node labels."""
+    net = sim.net
+    return [
+        [net.node_ids[net.edge_src[e]], net.node_ids[net.edge_dst[e]]]
+        for e in range(keep, net.num_edges)
+    ]
+
+
+def test_incidents_where_every_edge_is_covered_are_refused_at_build():
+    """One RSU covers the whole map: uncovered_only incidents have nowhere to go (they used to
+    draw 0 without a warning)."""
+    over = {
+        "sensing": {"rsus": [{"name": "everywhere", "node": "W12", "range_m": 1e5}]},
+        "disruptions": {"incidents": {"count": [3, 3], "uncovered_only": True}},
+    }
+    cfg = load_config("paper_campus", over)  # the config alone is fine: the map decides
+    with pytest.raises(
+        ConfigError,
+        match=r"uncovered_only: the RSUs \(everywhere\) cover every"
+        r" edge of the map, so none of disruptions.incidents.count = \[3, 3\]",
+    ):
+        Simulator(cfg)
+
+
+def test_stretches_longer_than_the_uncovered_edges_are_refused_at_build():
+    rsu = {"name": "most", "edges": _all_but(campus(), 2)}
+    over = {
+        "sensing": {"rsus": [rsu]},
+        "disruptions": {"incidents": {"count": [1, 1], "edges": [3, 3], "uncovered_only": True}},
+    }
+    with pytest.raises(
+        ConfigError,
+        match=r"edges = \[3, 3\]: a stretch needs at least 3 edges,"
+        r" but there are only 2 edges outside every RSU's range",
+    ):
+        Simulator(load_config("paper_campus", over))
+
+
+def test_surges_of_more_vehicles_than_the_map_holds_are_refused_at_build():
+    sim = campus()
+    room = int(sim.net.capacity.sum())
+    over = {"surges": {"count": [1, 1], "vehicles": [room + 1, room + 1]}}
+    with pytest.raises(ConfigError, match=f"the whole map holds {room}"):
+        campus(**over)
+
+
+def test_a_stretch_cut_short_warns_once_naming_the_field():
+    """uncovered_only stretches of 3 edges on the campus: some end early where the road leaves
+    the uncovered part. That is said once per simulator, with the asked and drawn lengths."""
+    with pytest.warns(UserWarning) as caught:  # the build resets with seed 0 already
+        sim = campus(incidents={"count": [3, 3], "edges": [3, 3], "uncovered_only": True})
+        for seed in range(15):
+            sim.reset(seed)
+    said = [str(w.message) for w in caught if "disruptions.incidents.edges" in str(w.message)]
+    assert len(said) == 1, said
+    assert "got a shorter stretch than drawn from [3, 3]" in said[0] and " of 3 edges)" in said[0]
+
+
+def test_a_valid_task_draws_without_a_shortfall_warning():
+    import warnings
+
+    sim = Simulator(load_config("campus_incidents"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for seed in range(20):
+            sim.reset(seed)
+
+
+def test_a_surge_bigger_than_its_area_warns_with_the_counts():
+    with pytest.warns(
+        UserWarning,
+        match=r"disruptions.surges.vehicles: surge 0 drew 500 vehicles,"
+        r" but its area .* holds only \d+: at most \d+ are placed",
+    ):
+        campus(surges={"count": [1, 1], "vehicles": [500, 500], "radius_m": [1, 1], "phase": None})
+
+
+def test_a_surge_batch_without_room_warns_with_the_counts():
+    """The whole map is the area and the batch fits it, but background traffic holds part of
+    it: fewer are placed, and the warning says how many."""
+    room = int(campus().net.capacity.sum())
+    over = {
+        "traffic": {"n_vehicles": 300, "volume": []},
+        "disruptions": {
+            "surges": {
+                "count": [1, 1],
+                "vehicles": [room - 100, room - 100],
+                "radius_m": [1e5, 1e5],
+                "phase": None,
+                "start_s": [10, 10],
+            }
+        },
+    }
+    sim = Simulator(load_config("paper_campus", over))
+    sim.reset(0)
+    with pytest.warns(
+        UserWarning,
+        match=rf"surge 0's batch at t = \d+ s placed \d+ of its"
+        rf" {room - 100} vehicles",
+    ):
+        sim.run(30)

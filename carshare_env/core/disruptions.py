@@ -28,11 +28,13 @@ named phase's window (or the whole episode).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from carshare_env.config import CarShareConfig
+from carshare_env.config import CarShareConfig, ConfigError
 from carshare_env.core.network import RoadNetwork
 
 MAX_SOURCES = 64  # free-flow shortest-path trees of the demand usage (more pickups: a fixed sample)
@@ -151,6 +153,7 @@ class Disruptions:
         "max_surge_vehicles",
         "max_outages",
         "n_points",
+        "warned",
     )
 
     def __init__(
@@ -175,6 +178,9 @@ class Disruptions:
         self.max_surge_vehicles = int(sur.vehicles[1]) if self.max_surges else 0
         self.max_outages = int(out.count[1])
         self.rsu_names = [r.name for r in cfg.sensing.rsus]
+        self._check_candidates()
+        # the fields whose shortfall was warned about, once each (None: quiet, while building)
+        self.warned: set[str] | None = None
         self.windows = cfg.phase_windows()  # [start, end) [s] by phase name
         self.static_points = np.asarray(static_points, dtype=np.float64)
         a, b = net.node_xy[net.edge_src], net.node_xy[net.edge_dst]
@@ -203,7 +209,51 @@ class Disruptions:
             + self.max_surges * (respawns + 1)
             + 2 * self.max_outages
         )
-        self.draw(np.random.SeedSequence(0))
+        self.draw(np.random.SeedSequence(0))  # placeholders until the first reset
+        self.warned = set()
+
+    def _check_candidates(self) -> None:
+        """Refuse, at build time, a kind that asks for what this map cannot give: incidents
+        where no edge may hold one (``uncovered_only`` with every edge under an RSU), stretches
+        longer than the edges that may hold them, surges of more vehicles than the map holds."""
+        d, net = self.cfg.disruptions, self.net
+        inc, sur = d.incidents, d.surges
+        if self.max_incidents:
+            allowed = ~self.rsu_covered if inc.uncovered_only else np.ones(net.num_edges, bool)
+            n_allowed = int(allowed.sum())
+            where = (
+                f"edges outside every RSU's range (sensing.rsus: {', '.join(self.rsu_names)})"
+                if inc.uncovered_only
+                else "edges on the map"
+            )
+            if n_allowed == 0:
+                raise ConfigError(
+                    f"disruptions.incidents.uncovered_only: the RSUs ({', '.join(self.rsu_names)})"
+                    f" cover every edge of the map, so none of disruptions.incidents.count ="
+                    f" [{inc.count[0]}, {inc.count[1]}] can be drawn; set uncovered_only: false"
+                    " or shrink the RSUs' range"
+                )
+            if n_allowed < inc.edges[0]:
+                raise ConfigError(
+                    f"disruptions.incidents.edges = [{inc.edges[0]}, {inc.edges[1]}]: a stretch"
+                    f" needs at least {inc.edges[0]} edges, but there are only {n_allowed} {where}"
+                )
+        if self.max_surges:
+            room = int(net.capacity.sum())
+            if room < sur.vehicles[0]:
+                raise ConfigError(
+                    f"disruptions.surges.vehicles = [{sur.vehicles[0]}, {sur.vehicles[1]}]: a"
+                    f" surge needs room for at least {sur.vehicles[0]} vehicles, but the whole map"
+                    f" holds {room}"
+                )
+
+    def warn_short(self, field: str, message: str) -> None:
+        """Warn that ``field`` got fewer than it asked for (``message``), once per field and
+        simulator (not during the build's placeholder draw)."""
+        if self.warned is None or field in self.warned:
+            return
+        self.warned.add(field)
+        warnings.warn(f"{field}: {message} (said once per simulator)", UserWarning, stacklevel=2)
 
     # ------------------------------------------------------------------ drawing
     def draw(self, seed: np.random.SeedSequence) -> None:
@@ -287,17 +337,15 @@ class Disruptions:
     def _draw_incidents(self, rng: np.random.Generator) -> None:
         cfg, net = self.cfg.disruptions.incidents, self.net
         weight = self.edge_weight if cfg.placement == "demand" else None
-        if cfg.uncovered_only:  # only where no RSU sees (none such: nothing is drawn)
+        if cfg.uncovered_only:  # only where no RSU sees (some edge does: _check_candidates)
             allowed = ~self.rsu_covered
-            if not allowed.any():
-                self.n_incidents = 0
-                return
             weight = (
                 allowed.astype(np.float64) if weight is None else np.where(allowed, weight, 0.0)
             )
             if weight.sum() <= 0:  # demand never uses an uncovered edge: uniform among them
                 weight = allowed.astype(np.float64)
         n = self._count(rng, cfg)
+        short = []  # (incident, edges asked for, edges drawn) of stretches the road cut
         for i in range(n):
             start, end = self._interval(rng, cfg)
             stretch = [self._pick(rng, weight, net.num_edges)]
@@ -316,6 +364,8 @@ class Disruptions:
                     break
                 w = None if weight is None else weight[nxt] + 1e-12
                 stretch.append(int(nxt[self._pick(rng, w, len(nxt))]))
+            if len(stretch) < length:
+                short.append((i, length, len(stretch)))
             both = rng.random() < cfg.both_directions
             edges = list(stretch)
             if both:
@@ -330,6 +380,15 @@ class Disruptions:
             self.inc_capacity_factor[i] = rng.uniform(*cfg.capacity_factor)
             self.inc_edges[i, : len(edges)] = edges
         self.n_incidents = n
+        if short:
+            i, asked, got = short[0]
+            road = "uncovered edge" if cfg.uncovered_only else "edge"
+            self.warn_short(
+                "disruptions.incidents.edges",
+                f"{len(short)} of {n} drawn incidents got a shorter stretch than drawn from"
+                f" [{cfg.edges[0]}, {cfg.edges[1]}] (incident {i}: {got} of {asked} edges), where"
+                f" the road gave no new {road}",
+            )
 
     def _draw_surges(self, rng: np.random.Generator) -> None:
         cfg, net = self.cfg.disruptions.surges, self.net
@@ -345,6 +404,14 @@ class Disruptions:
             self.surge_center[j], self.surge_radius_m[j] = center, radius
             self.surge_vehicles[j] = rng.integers(cfg.vehicles[0], cfg.vehicles[1] + 1)
             self.surge_area[j] = area
+            room = int(net.capacity[area].sum())
+            if room < self.surge_vehicles[j]:
+                self.warn_short(
+                    "disruptions.surges.vehicles",
+                    f"surge {j} drew {int(self.surge_vehicles[j])} vehicles, but its area (radius"
+                    f" {radius:g} m around node {net.node_ids[center]}) holds only {room}: at most"
+                    f" {room} are placed",
+                )
         self.n_surges = n
 
     def _draw_outages(self, rng: np.random.Generator) -> None:

@@ -454,6 +454,12 @@ class Traffic(BackgroundPopulation):
             area = np.flatnonzero(drawn.surge_area[j])
             free = np.maximum(0, self.capacity[area] - self.count()[area])
             slots = np.repeat(area, free)
+            if len(slots) < len(rows):
+                drawn.warn_short(
+                    "disruptions.surges.vehicles",
+                    f"surge {j}'s batch at t = {t:g} s placed {len(slots)} of its {len(rows)}"
+                    " vehicles: the rest of its area was full",
+                )
             if not len(slots):
                 continue
             rows = rows[: len(slots)]
