@@ -138,6 +138,51 @@ def test_sizes_over_the_memory_budget_are_refused(override, words):
     assert all(w in str(err.value) for w in words), str(err.value)
 
 
+@pytest.mark.parametrize(
+    "drawn, words",
+    [
+        # the issue's case: 64 surges x 100,000 vehicles reserve 6.4 million vehicle rows
+        (
+            {"surges": {"count": [64, 64], "vehicles": [100_000, 100_000]}},
+            ["disruptions.surges.count x vehicles (64 x 100,000 = 6,400,000 rows)", "vehicle rows"],
+        ),
+        (
+            {"incidents": {"count": [64, 64], "edges": [32, 32], "jam_fraction": [0.99, 0.99]}},
+            ["disruptions.incidents.count x edges x jam_fraction", "vehicle rows"],
+        ),
+        (
+            {"surges": {"count": [64, 64], "duration_s": [1, 100_000], "respawn_s": 1}},
+            ["disruptions.surges.count x duration_s / respawn_s", "schedule breakpoints"],
+        ),
+    ],
+)
+def test_drawn_disruptions_count_in_the_memory_budget(monkeypatch, drawn, words):
+    """What the ranges' maxima can draw is reserved at build, so it counts in the budget (here
+    1 MiB, which the campus alone stays far below)."""
+    monkeypatch.setenv("CARSHARE_ENV_MEMORY_BUDGET_GIB", str(1 / 1024))
+    Simulator(load_config("paper_campus"))
+    with pytest.raises(ConfigError) as err:
+        Simulator(load_config("paper_campus", {"disruptions": {**drawn}}))
+    assert all(w in str(err.value) for w in [*words, "over the memory budget"]), str(err.value)
+
+
+def test_the_budget_counts_the_rows_the_simulator_reserves():
+    from carshare_env.core.limits import episode_sizes
+
+    over = {
+        "disruptions": {
+            "incidents": {"count": [2, 5], "edges": [2, 4]},
+            "surges": {"count": [3, 4], "vehicles": [5, 30]},
+        }
+    }
+    sim = Simulator(load_config("paper_campus", over))
+    sizes = episode_sizes(sim.cfg, sim.net)
+    assert sizes["surge_rows"] == sim.traffic.schedule.max_surge == 4 * 30
+    assert sizes["queue_rows"] >= sim.traffic.schedule.max_stalled
+    assert sizes["vehicles"] >= len(sim.traffic.veh.edge)
+    assert sizes["breakpoints"] >= len(sim.traffic.schedule.breakpoints)
+
+
 def test_the_memory_budget_is_set_by_the_environment(monkeypatch):
     monkeypatch.setenv("CARSHARE_ENV_MEMORY_BUDGET_GIB", "0.00001")
     with pytest.raises(

@@ -2,11 +2,13 @@
 
 Every field has a range (:mod:`carshare_env.config`), but some combinations inside those
 ranges ask for more than a machine holds or than an episode can get through: a tick of
-``1e-6`` s over a 1500 s horizon is 1.5e9 ticks of per-tick records, and ``rate_per_min:
-1e6`` books millions of requests. :func:`check_limits` derives the sizes the simulator
-preallocates (or grows to) from the config and the built network, and refuses a config whose
-sizes exceed :data:`MEMORY_BUDGET_BYTES` with a :class:`ConfigError` naming the fields and the
-computed size. It also refuses more CAVs than the roads at their start nodes can hold.
+``1e-6`` s over a 1500 s horizon is 1.5e9 ticks of per-tick records, ``rate_per_min:
+1e6`` books millions of requests, and 64 drawn surges of 100,000 vehicles reserve 6.4 million
+vehicle rows. :func:`check_limits` derives the sizes the simulator preallocates (or grows to)
+from the config and the built network, the rows that the ``disruptions`` ranges' maxima can
+draw included (:func:`drawn_sizes`), and refuses a config whose sizes exceed the budget
+(:func:`memory_budget_bytes`) with a :class:`ConfigError` naming the fields and the computed
+size. It also refuses more CAVs than the roads at their start nodes can hold.
 
 The budget is 2 GiB by default; ``CARSHARE_ENV_MEMORY_BUDGET_GIB`` in the environment sets
 another (e.g. ``8`` on a big machine).
@@ -59,12 +61,39 @@ def requests_rate_per_s(cfg: CarShareConfig) -> float:
     return base * mult / 60.0
 
 
+def drawn_sizes(cfg: CarShareConfig, net: RoadNetwork) -> dict[str, int]:
+    """What the ranges' maxima of ``disruptions`` can draw, as the simulator reserves it:
+    vehicle rows of surges (``count[1] x vehicles[1]``) and of incident queues (fixed and
+    drawn incidents' stopped vehicles: ``count[1] x 2 edges[1] x ceil(jam_fraction[1] x`` the
+    map's largest edge capacity``)``), and the schedule's breakpoints (every start, end and
+    surge respawn)."""
+    d, t = cfg.disruptions, cfg.traffic
+    inc, sur, out = d.incidents, d.surges, d.rsu_outages
+    cap_max = int(net.capacity.max(initial=1))
+    fixed = sum(len(i.edges) * math.ceil(i.jam_fraction * cap_max) for i in t.incidents)
+    queued = inc.count[1] * 2 * inc.edges[1] * math.ceil(inc.jam_fraction[1] * cap_max)
+    surge = sur.count[1] * sur.vehicles[1]
+    respawns = math.ceil((sur.duration_s[1] + 2 * t.dt_s) / sur.respawn_s) + 1
+    points = (
+        1  # t = 0
+        + 2 * len(t.incidents)
+        + len(t.volume)
+        + 2 * inc.count[1]
+        + sur.count[1] * (respawns + 1)
+        + 2 * out.count[1]
+    )
+    return {"surge_rows": surge, "queue_rows": fixed + queued, "breakpoints": points}
+
+
 def episode_sizes(cfg: CarShareConfig, net: RoadNetwork) -> dict[str, float]:
-    """What one episode of ``cfg`` on ``net`` allocates: ticks, vehicles, requests, and the
-    bytes of each (see the module docstring)."""
+    """What one episode of ``cfg`` on ``net`` allocates: ticks, vehicles (background, CAVs,
+    and the rows reserved for drawn surges and incident queues), requests, schedule
+    breakpoints, and the bytes of each (see the module docstring)."""
     t = cfg.traffic
     ticks = math.ceil((cfg.horizon_s + t.warmup_s) / t.dt_s) + 2
-    vehicles = max([t.n_vehicles] + [v.n_vehicles for v in t.volume]) + cfg.fleet.n_cavs
+    drawn = drawn_sizes(cfg, net)
+    background = max([t.n_vehicles] + [v.n_vehicles for v in t.volume])
+    vehicles = background + cfg.fleet.n_cavs + drawn["surge_rows"] + drawn["queue_rows"]
     rate = requests_rate_per_s(cfg)
     requests = rate * cfg.horizon_s
     waiting = rate * (
@@ -73,8 +102,11 @@ def episode_sizes(cfg: CarShareConfig, net: RoadNetwork) -> dict[str, float]:
     return {
         "ticks": ticks,
         "tick_bytes": ticks * TICK_BYTES,
+        "background": background,
+        **drawn,
         "vehicles": vehicles,
         "vehicle_bytes": vehicles * VEHICLE_BYTES,
+        "breakpoint_bytes": drawn["breakpoints"] * 8,
         "requests": requests,
         "request_bytes": requests * REQUEST_BYTES,
         "waiting": waiting,
@@ -86,7 +118,7 @@ def check_limits(cfg: CarShareConfig, net: RoadNetwork) -> None:
     """Raise :class:`ConfigError` if an episode of ``cfg`` on ``net`` exceeds the memory budget."""
     budget = memory_budget_bytes()
     s = episode_sizes(cfg, net)
-    t, d = cfg.traffic, cfg.demand
+    t, d, dr = cfg.traffic, cfg.demand, cfg.disruptions
     checks = [
         (
             "tick_bytes",
@@ -95,8 +127,18 @@ def check_limits(cfg: CarShareConfig, net: RoadNetwork) -> None:
         ),
         (
             "vehicle_bytes",
-            f"traffic.n_vehicles / traffic.volume and fleet.n_cavs make {s['vehicles']:,.0f}"
-            " vehicles, whose arrays need",
+            f"traffic.n_vehicles / traffic.volume ({s['background']:,}), fleet.n_cavs"
+            f" ({cfg.fleet.n_cavs:,}), disruptions.surges.count x vehicles"
+            f" ({dr.surges.count[1]} x {dr.surges.vehicles[1]:,} = {s['surge_rows']:,} rows)"
+            " and the incident queues (traffic.incidents, disruptions.incidents.count x edges x"
+            f" jam_fraction: {s['queue_rows']:,} rows) make {s['vehicles']:,.0f} vehicle"
+            " rows, whose arrays need",
+        ),
+        (
+            "breakpoint_bytes",
+            f"disruptions.surges.count x duration_s / respawn_s ({dr.surges.count[1]} x"
+            f" {dr.surges.duration_s[1]:g} / {dr.surges.respawn_s:g}) with the other drawn"
+            f" starts and ends make {s['breakpoints']:,} schedule breakpoints, which need",
         ),
         (
             "request_bytes",
