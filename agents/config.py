@@ -313,9 +313,11 @@ def load_train_config(
 
 
 def env_config(cfg: TrainConfig) -> CarShareConfig:
-    """The env config of a training config (``ConfigError`` names ``env_overrides`` fields)."""
+    """The env config of a training config (``ConfigError`` names ``env_overrides`` fields).
+    On a scenario that is a benchmark task, ``env_overrides`` may not drop or change its
+    ``task:`` section (only ``task.tuned_beta``); on another scenario they may add one."""
     try:
-        return load_config(cfg.scenario, cfg.env_overrides or None)
+        env_cfg = load_config(cfg.scenario, cfg.env_overrides or None)
     except ConfigError as exc:
         import re
 
@@ -333,6 +335,18 @@ def env_config(cfg: TrainConfig) -> CarShareConfig:
             f"invalid env config (scenario '{cfg.scenario}' + env_overrides):",
         )
         raise ConfigError(re.sub(r"(unknown key|field) '([^']*)'", named, msg)) from None
+    if "task" in cfg.env_overrides:
+        from carshare_env.benchmark import check_task_overrides
+
+        base = load_config(cfg.scenario).task
+        if base is not None:
+            check_task_overrides(
+                base.id,
+                {"task": cfg.env_overrides["task"]},
+                f"invalid training config (scenario '{cfg.scenario}')",
+                prefix="env_overrides.",
+            )
+    return env_cfg
 
 
 def check_metric(cfg: TrainConfig, env_cfg: CarShareConfig) -> None:

@@ -7,6 +7,10 @@ beta tuned for ``aoi_shortest_path`` on train seeds. A suite is a tuple of such 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from functools import partial
+from typing import Any
+
 from carshare_env.config import CarShareConfig, ConfigError, load_config
 
 # suite name -> task scenario names (each a shipped scenario with a `task:` section)
@@ -55,10 +59,72 @@ def task_scenarios() -> dict[str, str]:
     return out
 
 
+# what a task's `task:` section lets overrides change: the tuned beta alone (null, to try
+# another routing.beta); its id, version, seeds and the rest stay the task's
+TASK_OVERRIDABLE = ("tuned_beta",)
+
+
+def check_task_overrides(
+    task_id: str, overrides: Mapping[str, Any] | None, where: str, prefix: str = ""
+) -> None:
+    """Raise :class:`ConfigError` if config ``overrides`` (``where`` names them, and ``prefix``
+    their keys) would change the ``task:`` section of task ``task_id``: drop it, or set
+    anything but ``task.tuned_beta``."""
+    if not overrides or "task" not in overrides:
+        return
+    task = overrides["task"]
+    fixed = (
+        f"the task section of {task_id} is fixed, except task.tuned_beta (null, to try another"
+        " routing.beta)"
+    )
+    if not isinstance(task, Mapping):
+        raise ConfigError(f"{where}: {prefix}task = {task!r} would drop the task; {fixed}")
+    bad = [k for k in task if k not in TASK_OVERRIDABLE]
+    if bad:
+        raise ConfigError(
+            f"{where}: {prefix}task.{bad[0]} = {task[bad[0]]!r} would change it; {fixed}"
+        )
+
+
+def make_task(kind: str, task_id: str, task_scenario: str, /, **kwargs: Any):
+    """A task id's entry point (as a ``functools.partial``, so specs pickle): builds ``kind``
+    (``parallel``, ``aec`` or ``single``) of the task's scenario ``task_scenario``. It takes
+    env arguments (``render_mode``, ``max_cycles``) and config overrides
+    (``env={"infos": "flat"}``, ``traffic={"n_vehicles": 80}``), but refuses what would replace
+    the task: another ``scenario=``, a whole ``config=``, or a change of its ``task:`` section
+    (:func:`check_task_overrides`)."""
+    given = kwargs.pop("scenario", task_scenario)
+    if given != task_scenario:
+        raise ConfigError(
+            f"{task_id} builds the task's scenario '{task_scenario}'; scenario={given!r} would"
+            f" replace it: make that one with the id carshare_env/CarShare-v1"
+            f" (scenario={given!r}), or pass config overrides to the task id (e.g."
+            " env={'infos': 'flat'})"
+        )
+    if kwargs.get("config") is not None:
+        raise ConfigError(
+            f"{task_id} builds the task's scenario '{task_scenario}'; config= would replace it:"
+            " pass config overrides instead (e.g. env={'infos': 'flat'}), or make the config"
+            " with carshare_env.parallel_env(config=...)"
+        )
+    kwargs.pop("config", None)
+    check_task_overrides(task_id, kwargs, f"make({task_id!r})")
+    import carshare_env
+
+    if kind == "parallel":
+        return carshare_env.parallel_env(task_scenario, **kwargs)
+    if kind == "aec":
+        return carshare_env.env(task_scenario, **kwargs)
+    from carshare_env.envs.single_agent import CarShareSingleAgentEnv
+
+    return CarShareSingleAgentEnv(task_scenario, **kwargs)
+
+
 def register_tasks() -> None:
     """Register every shipped task id (e.g. ``carshare_env/Campus-Incidents-v0``) in Gymnasium's
     registry (the single-agent view) and PettingZoo's (parallel and AEC), idempotently; each id
-    makes its scenario: ``pettingzoo.make("parallel", task_id)`` is ``parallel_env(scenario)``."""
+    makes its scenario through :func:`make_task`: ``pettingzoo.make("parallel", task_id)`` is
+    ``parallel_env(scenario)``, and a ``scenario=`` that is not the task's is refused."""
     import gymnasium
 
     TASKS.update(task_scenarios())
@@ -68,11 +134,10 @@ def register_tasks() -> None:
         pettingzoo = None
     reg = getattr(pettingzoo, "register", None)
     for task_id, name in TASKS.items():
+        spec = {"kwargs": {"scenario": name}}
         if task_id not in gymnasium.registry:
             gymnasium.register(
-                id=task_id,
-                entry_point="carshare_env.envs.single_agent:CarShareSingleAgentEnv",
-                kwargs={"scenario": name},
+                id=task_id, entry_point=partial(make_task, "single", task_id, name), **spec
             )
         if reg is None:  # pettingzoo < 1.27 has no registry
             continue
@@ -80,11 +145,11 @@ def register_tasks() -> None:
             reg(
                 "parallel",
                 task_id,
-                entry_point="carshare_env:parallel_env",
-                kwargs={"scenario": name},
+                entry_point=partial(make_task, "parallel", task_id, name),
+                **spec,
             )
         if task_id not in pettingzoo.aec_registry:
-            reg("aec", task_id, entry_point="carshare_env:env", kwargs={"scenario": name})
+            reg("aec", task_id, entry_point=partial(make_task, "aec", task_id, name), **spec)
 
 
 # ---------------------------------------------------------------------- headroom

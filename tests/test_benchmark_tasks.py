@@ -270,6 +270,59 @@ def test_task_ids_are_registered_and_makeable(task_id, scenario):
     aec.reset(seed=0)
 
 
+CAMPUS_TASK = "carshare_env/Campus-Incidents-v0"
+
+
+def _makers():
+    import gymnasium
+    import pettingzoo
+
+    import carshare_env  # noqa: F401  registers on import
+
+    return {
+        "gymnasium": lambda **kw: gymnasium.make(CAMPUS_TASK, **kw),
+        "parallel": lambda **kw: pettingzoo.make("parallel", CAMPUS_TASK, **kw),
+        "aec": lambda **kw: pettingzoo.make("aec", CAMPUS_TASK, **kw),
+    }
+
+
+@pytest.mark.parametrize("maker", ["gymnasium", "parallel", "aec"])
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        # the case: it built paper_campus, with no task and no disruptions
+        ({"scenario": "paper_campus"}, "scenario='paper_campus' would replace it"),
+        ({"config": {"horizon_s": 60}}, "config= would replace it"),
+        ({"task": None}, "task = None would drop the task"),
+        ({"task": {"id": "mine/Other-v0"}}, "task.id = 'mine/Other-v0' would change it"),
+        ({"task": {"seeds": {"test": {"start": 0, "stop": 5}}}}, "task.seeds = "),
+    ],
+)
+def test_a_task_id_refuses_what_would_replace_its_task(maker, kwargs, words):
+    with pytest.raises(ConfigError) as err:
+        _makers()[maker](**kwargs)
+    msg = str(err.value)
+    assert words in msg and CAMPUS_TASK in msg and len(msg.splitlines()) == 1, msg
+
+
+def test_a_task_id_takes_env_options_and_config_overrides():
+    make = _makers()
+    par = make["parallel"](
+        scenario="campus_incidents",  # its own scenario is no replacement
+        max_cycles=7,
+        env={"infos": "flat", "action_mask": "info"},
+        routing={"beta": 0.05},
+        task={"tuned_beta": None},  # the documented way to try another beta
+    )
+    cfg = par.config
+    assert (cfg.name, cfg.task.id, par.max_cycles) == ("campus_incidents", CAMPUS_TASK, 7)
+    assert (cfg.env.infos, cfg.env.action_mask, cfg.routing.beta) == ("flat", "info", 0.05)
+    assert cfg.disruptions.incidents.count == (8, 12)
+    single = make["gymnasium"](env={"infos": "lean"})
+    assert single.unwrapped.par.config.task.id == CAMPUS_TASK
+    single.close()
+
+
 def test_large_city_candidate_validates():
     from pathlib import Path
 

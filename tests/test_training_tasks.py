@@ -148,6 +148,28 @@ def test_task_evaluation_seeds_outside_validation_are_refused(seeds, named):
         load_train_config({**TINY, "evaluation": {"seeds": seeds}})
 
 
+CAMPUS_TASK_CONFIG = {
+    "scenario": "campus_incidents",  # phases: normal, disrupted (no congestion)
+    "primary_metric": "total_tasks",
+    "n_envs": 1,
+    "hyperparameters": {"n_steps": 16, "batch_size": 16},
+}
+
+
+def test_env_overrides_keep_a_tasks_task_section():
+    with pytest.raises(ConfigError, match=r"env_overrides.task = None would drop the task"):
+        load_train_config({**CAMPUS_TASK_CONFIG, "env_overrides": {"task": None}})
+    with pytest.raises(ConfigError, match=r"env_overrides.task.id = 'x/Y-v0' would change it"):
+        load_train_config({**CAMPUS_TASK_CONFIG, "env_overrides": {"task": {"id": "x/Y-v0"}}})
+    cfg = load_train_config(
+        {
+            **CAMPUS_TASK_CONFIG,
+            "env_overrides": {"task": {"tuned_beta": None}, "routing": {"beta": 0.05}},
+        }
+    )
+    assert cfg.env_overrides["routing"]["beta"] == 0.05
+
+
 def test_primary_metric_sets_metric_and_direction():
     cfg = load_train_config({**TINY, "primary_metric": "normal.peak_mean_aoi_s"})
     assert (cfg.evaluation.metric, cfg.evaluation.mode) == ("normal.peak_mean_aoi_s", "min")
