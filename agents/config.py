@@ -349,25 +349,67 @@ def env_config(cfg: TrainConfig) -> CarShareConfig:
     return env_cfg
 
 
-def check_metric(cfg: TrainConfig, env_cfg: CarShareConfig) -> None:
-    metric = cfg.evaluation.metric
-    phases = [p.name for p in env_cfg.traffic.phases]
+def metric_names(env_cfg: CarShareConfig) -> list[str]:
+    """Every metric a training config may name on ``env_cfg``: the totals, ``PHASE.KEY`` for
+    its phases that start before the horizon, and ``service.KEY`` on demand."""
+    phases = [p.name for p in env_cfg.traffic.phases if p.start_s < env_cfg.horizon_s]
+    names = list(TOP_METRIC_KEYS) + [f"{p}.{k}" for p in phases for k in PHASE_METRIC_KEYS]
+    if env_cfg.demand.mode == "on_demand":
+        from carshare_env.evaluation.runner import SERVICE_KEYS
+
+        names += [f"service.{k}" for k in SERVICE_KEYS]
+    return names
+
+
+def metric_example(env_cfg: CarShareConfig) -> str:
+    """Two metrics of ``env_cfg`` for a message: ``total_tasks`` and the peak AoI of its first
+    phase after ``normal`` (or of its only phase)."""
+    phases = [p.name for p in env_cfg.traffic.phases if p.start_s < env_cfg.horizon_s]
+    return f"total_tasks or {phases[min(1, len(phases) - 1)]}.peak_mean_aoi_s"
+
+
+def check_metric_name(
+    metric: str, env_cfg: CarShareConfig, field: str, default: bool = False
+) -> None:
+    """Raise :class:`ConfigError` unless ``metric`` (the training config's ``field``; ``default``:
+    not written, its default) is a metric of ``env_cfg`` (:func:`metric_names`); the message
+    lists the valid forms and suggests the nearest valid names of this scenario."""
+    import difflib
+
+    from carshare_env.evaluation.runner import SERVICE_KEYS
+
+    names = metric_names(env_cfg)
+    if metric in names:
+        return
+    phases = env_cfg.traffic.phases
     head, _, tail = metric.partition(".")
-    if metric in TOP_METRIC_KEYS or (
-        head == "service" and tail and env_cfg.demand.mode == "on_demand"
-    ):
-        return
-    if head in phases and tail in PHASE_METRIC_KEYS:
-        start = next(p.start_s for p in env_cfg.traffic.phases if p.name == head)
-        if start >= env_cfg.horizon_s:
-            raise ConfigError(
-                f"invalid training config: evaluation.metric '{metric}': phase '{head}' starts at"
-                f" {start:g} s, after the horizon ({env_cfg.horizon_s:g} s)"
-            )
-        return
+    shown = f"'{metric}'" + (" (the default)" if default else "")
+    start = next((p.start_s for p in phases if p.name == head), None)
+    if start is not None and tail in PHASE_METRIC_KEYS:
+        raise ConfigError(
+            f"invalid training config: {field} {shown}: phase '{head}' starts at {start:g} s,"
+            f" after the horizon ({env_cfg.horizon_s:g} s)"
+        )
+    if tail in PHASE_METRIC_KEYS:  # an unknown phase: the same key in this scenario's phases
+        close = [n for n in names if n.endswith(f".{tail}") and not n.startswith("service.")]
+    else:
+        close = difflib.get_close_matches(metric, names, n=1, cutoff=0.6)
+    on_demand = env_cfg.demand.mode == "on_demand"
     raise ConfigError(
-        f"invalid training config: evaluation.metric '{metric}' is not a metric; use PHASE.KEY with"
-        " a phase of"
-        f" {phases} and KEY in {list(PHASE_METRIC_KEYS)}, or one of {list(TOP_METRIC_KEYS)}"
-        + (" or service.KEY" if env_cfg.demand.mode == "on_demand" else "")
+        f"invalid training config: {field} {shown} is not a metric of this scenario; use"
+        f" PHASE.KEY with a phase of {[p.name for p in phases]} and KEY in"
+        f" {list(PHASE_METRIC_KEYS)}, or one of {list(TOP_METRIC_KEYS)}"
+        + (f", or service.KEY with KEY in {list(SERVICE_KEYS)}" if on_demand else "")
+        + (f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else "")
     )
+
+
+def check_metric(cfg: TrainConfig, env_cfg: CarShareConfig) -> None:
+    """The evaluation metric (set by ``primary_metric`` or written, or its default) and the
+    guard metric are metrics of the scenario."""
+    ev = cfg.evaluation
+    check_metric_name(
+        ev.metric, env_cfg, "evaluation.metric", default="metric" not in ev.model_fields_set
+    )
+    if ev.guard_metric is not None:
+        check_metric_name(ev.guard_metric, env_cfg, "evaluation.guard_metric")

@@ -50,9 +50,12 @@ def resolve(cfg, env_cfg: CarShareConfig):
     """The training config with ``primary_metric`` applied and, on a task, the validation seeds
     resolved (``ConfigError`` for a missing primary metric on a task or seeds outside
     validation)."""
+    from carshare_agents.config import check_metric_name, metric_example
+
     ev = cfg.evaluation
     update: dict[str, Any] = {}
     if cfg.primary_metric is not None:
+        check_metric_name(cfg.primary_metric, env_cfg, "primary_metric")
         direction = metric_direction(cfg.primary_metric)
         if direction == "none":
             raise ConfigError(
@@ -73,6 +76,7 @@ def resolve(cfg, env_cfg: CarShareConfig):
             )
         update.update(metric=cfg.primary_metric, mode=mode)
     if ev.guard_metric is not None:
+        check_metric_name(ev.guard_metric, env_cfg, "evaluation.guard_metric")
         if metric_direction(ev.guard_metric) == "none":
             raise ConfigError(
                 f"invalid training config: evaluation.guard_metric '{ev.guard_metric}' has no"
@@ -95,8 +99,7 @@ def resolve(cfg, env_cfg: CarShareConfig):
         if cfg.primary_metric is None:
             raise ConfigError(
                 f"invalid training config: scenario '{cfg.scenario}' is the benchmark task"
-                f" {task.id};"
-                " declare primary_metric (e.g. total_tasks or congestion.peak_mean_aoi_s) before"
+                f" {task.id}; declare primary_metric (e.g. {metric_example(env_cfg)}) before"
                 " training"
             )
         val = task.seeds.validation

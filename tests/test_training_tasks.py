@@ -156,6 +156,47 @@ CAMPUS_TASK_CONFIG = {
 }
 
 
+@pytest.mark.parametrize(
+    "over, expect",
+    [
+        # misspelt: the nearest name of this task
+        (
+            {"primary_metric": "disrupted.peak_mean_aoi"},
+            "did you mean 'disrupted.peak_mean_aoi_s'?",
+        ),
+        ({"primary_metric": "total_task"}, "did you mean 'total_tasks'?"),
+        # a phase this task lacks: the same key in the phases it has
+        (
+            {"primary_metric": "congestion.peak_mean_aoi_s"},
+            "did you mean 'normal.peak_mean_aoi_s' or 'disrupted.peak_mean_aoi_s'?",
+        ),
+        (
+            {"evaluation": {"guard_metric": "congestion.mean_aoi_s"}},
+            "evaluation.guard_metric 'congestion.mean_aoi_s' is not a metric of this scenario",
+        ),
+        # none declared: the example names this task's phase
+        (
+            {"primary_metric": None},
+            "declare primary_metric (e.g. total_tasks or disrupted.peak_mean_aoi_s)",
+        ),
+    ],
+)
+def test_metric_suggestions_name_the_tasks_own_phases(over, expect):
+    with pytest.raises(ConfigError) as err:
+        load_train_config({**CAMPUS_TASK_CONFIG, **over})
+    msg = str(err.value)
+    suggested = msg.partition("did you mean")[2] or msg.partition("e.g.")[2]
+    assert expect in msg and suggested and "congestion" not in suggested, msg
+
+
+def test_a_default_metric_the_scenario_lacks_says_it_is_the_default():
+    with pytest.raises(ConfigError) as err:
+        load_train_config({"scenario": "poc_cooperative", "n_envs": 1})
+    msg = str(err.value)
+    assert "evaluation.metric 'congestion.peak_mean_aoi_s' (the default) is not a metric" in msg
+    assert "did you mean 'normal.peak_mean_aoi_s'?" in msg
+
+
 def test_env_overrides_keep_a_tasks_task_section():
     with pytest.raises(ConfigError, match=r"env_overrides.task = None would drop the task"):
         load_train_config({**CAMPUS_TASK_CONFIG, "env_overrides": {"task": None}})
@@ -294,7 +335,7 @@ def test_a_guarded_run_promotes_only_non_inferior_checkpoints(tmp_path):
     rows = [json.loads(x) for x in (result.run_dir / "evaluations.jsonl").read_text().splitlines()]
     assert rows and all(r["guard"]["metric"] == "total_tasks" for r in rows)
     assert all(r["guard"]["passed"] or not r["improved"] for r in rows)
-    with pytest.raises(ConfigError, match="guard_metric 'seeds' has no direction"):
+    with pytest.raises(ConfigError, match="guard_metric 'seeds' is not a metric of this scenario"):
         load_train_config({**TINY, "evaluation": {"guard_metric": "seeds"}})
     with pytest.raises(ConfigError, match="guard_metric needs evaluation.baseline"):
         load_train_config({**TINY, "evaluation": {"guard_metric": "total_tasks", "baseline": None}})
