@@ -54,6 +54,76 @@ def test_config_rejects_bad_ranges_and_names(over, message):
         load_config("paper_campus", {"disruptions": over})
 
 
+@pytest.mark.parametrize(
+    ("over", "message"),
+    [
+        # the issue's case: every incident squeezed into the window's last tick
+        (
+            {
+                "horizon_s": 900,
+                "disruptions": {"incidents": {"count": [1, 3], "start_s": [1e6, 2e6]}},
+            },
+            r"disruptions.incidents.start_s = \[1e\+06, 2e\+06\] s .* below 600 s, the length of"
+            r" the window of phase 'congestion', \[300, 900\) s \(600 s long; horizon_s = 900\)",
+        ),
+        (
+            {"disruptions": {"surges": {"count": [1, 1], "phase": None, "start_s": [0, 1500]}}},
+            r"disruptions.surges.start_s = \[0, 1500\] s .* below 1500 s, the length of the whole"
+            r" episode",
+        ),
+        (
+            {"disruptions": {"rsu_outages": {"count": [1, 1], "start_s": [500, 550]}}},
+            r"disruptions.rsu_outages.start_s = \[500, 550\] s with duration_s = \[120, 300\] s:"
+            r" .* \(620 s\) runs past the end of the window of phase 'congestion', \[300, 900\)",
+        ),
+        (
+            {"disruptions": {"incidents": {"count": [1, 1], "duration_s": [700, 800]}}},
+            r"disruptions.incidents.duration_s = \[700, 800\] s: even the shortest is longer than"
+            r" the window of phase 'congestion', \[300, 900\) s",
+        ),
+        (
+            {"horizon_s": 240, "disruptions": {"incidents": {"count": [1, 3]}}},
+            r"disruptions.incidents.phase 'congestion' starts at 300 s, at or after the episode's"
+            r" end \(horizon_s = 240\): none of disruptions.incidents.count = \[1, 3\]",
+        ),
+        (
+            {"disruptions": {"surges": {"count": [1, 1], "phase": "rush_hour"}}},
+            "disruptions.surges.phase 'rush_hour' is not a traffic phase",
+        ),
+        (
+            {"disruptions": {"rsu_outages": {"count": [0, 1], "phase": "rush_hour"}}},
+            "disruptions.rsu_outages.phase 'rush_hour' is not a traffic phase",
+        ),
+        (
+            {"disruptions": {"surges": {"count": [1, 1], "respawn_s": 0.5}}},
+            r"disruptions.surges.respawn_s = 0.5 s is shorter than a tick \(traffic.dt_s = 1 s\)",
+        ),
+    ],
+)
+def test_windows_that_cannot_fit_the_horizon_or_phase_are_refused(over, message):
+    with pytest.raises(ConfigError, match=message) as err:
+        load_config("paper_campus", over)
+    assert len(str(err.value).splitlines()) == 2  # the header and one line
+
+
+def test_windows_that_fit_are_accepted():
+    """A start inside the window whose event runs past the horizon is fine (the episode ends
+    first), and so is the longest duration above the window: it is cut at the window's end."""
+    load_config(
+        "paper_campus",
+        {
+            "horizon_s": 60,
+            "disruptions": {"incidents": {"count": [1, 1], "phase": None, "start_s": [20, 20]}},
+        },
+    )
+    load_config(
+        "paper_campus", {"disruptions": {"surges": {"count": [1, 1], "duration_s": [100, 900]}}}
+    )
+    load_config(  # a kind drawing nothing needs no window
+        "paper_campus", {"horizon_s": 240, "disruptions": {"surges": {"start_s": [1e6, 2e6]}}}
+    )
+
+
 def test_surges_need_the_mesoscopic_backend():
     with pytest.raises(ConfigError, match="meso"):
         load_config(
@@ -573,11 +643,15 @@ def test_drawn_incidents_on_the_micro_backend():
     assert len(queued) and np.isin(tr.veh.edge[queued], edges).all()
 
 
-def test_nothing_is_drawn_in_a_phase_past_the_horizon():
-    sim = Simulator(load_config("paper_campus", {"horizon_s": 240, "disruptions": ALL}))
+def test_a_phase_past_the_horizon_is_refused_not_drawn_empty():
+    """A shortened run whose disruptions' phase never comes is refused at load (it used to
+    draw nothing without a word); with the kinds' counts at 0 it runs."""
+    with pytest.raises(ConfigError, match="at or after the episode's end"):
+        load_config("paper_campus", {"horizon_s": 240, "disruptions": ALL})
+    none = {k: {"count": [0, 0]} for k in ALL}
+    sim = Simulator(load_config("paper_campus", {"horizon_s": 240, "disruptions": none}))
     sim.reset(0)
     assert sim.disruptions_table() == []
-    sim.run()
 
 
 @pytest.mark.filterwarnings(
@@ -634,10 +708,15 @@ def test_draws_respect_any_ranges():
                 "placement": placement,
             }
         }
+        ws, we = load_config("paper_campus").phase_windows()[phase]
+        if count[1] > 0 and dur[0] > we - ws:  # no duration fits: refused at load
+            with pytest.raises(ConfigError, match="even the shortest is longer"):
+                campus(**over)
+            return
         sim = campus(**over)
         sim.reset(seed)
-        ws, we = sim.disruptions.windows[phase]
         d = sim.disruptions
+        assert d.windows[phase] == (ws, we)
         assert count[0] <= d.n_incidents <= count[1]
         for start, end, e, sf, _cf, jf in d.incidents():
             assert ws <= start < end <= we and end - start <= max(dur[1], 1.0) + 1.0
@@ -795,3 +874,110 @@ def test_an_unused_kind_needs_no_phase_of_its_default_name():
     sim = Simulator(load_config("paper_campus", over))
     sim.reset(3)
     assert len([d for d in sim.disruptions_table() if d["kind"] == "incident"]) == 2
+
+
+# ---------------------------------------------------------------------- draws that cannot happen
+
+
+def _all_but(sim: Simulator, keep: int) -> list:
+    """Every edge of the map but the first ``keep``, as [from, to] node labels."""
+    net = sim.net
+    return [
+        [net.node_ids[net.edge_src[e]], net.node_ids[net.edge_dst[e]]]
+        for e in range(keep, net.num_edges)
+    ]
+
+
+def test_incidents_where_every_edge_is_covered_are_refused_at_build():
+    """One RSU covers the whole map: uncovered_only incidents have nowhere to go (they used to
+    draw 0 without a warning)."""
+    over = {
+        "sensing": {"rsus": [{"name": "everywhere", "node": "W12", "range_m": 1e5}]},
+        "disruptions": {"incidents": {"count": [3, 3], "uncovered_only": True}},
+    }
+    cfg = load_config("paper_campus", over)  # the config alone is fine: the map decides
+    with pytest.raises(
+        ConfigError,
+        match=r"uncovered_only: the RSUs \(everywhere\) cover every"
+        r" edge of the map, so none of disruptions.incidents.count = \[3, 3\]",
+    ):
+        Simulator(cfg)
+
+
+def test_stretches_longer_than_the_uncovered_edges_are_refused_at_build():
+    rsu = {"name": "most", "edges": _all_but(campus(), 2)}
+    over = {
+        "sensing": {"rsus": [rsu]},
+        "disruptions": {"incidents": {"count": [1, 1], "edges": [3, 3], "uncovered_only": True}},
+    }
+    with pytest.raises(
+        ConfigError,
+        match=r"edges = \[3, 3\]: a stretch needs at least 3 edges,"
+        r" but there are only 2 edges outside every RSU's range",
+    ):
+        Simulator(load_config("paper_campus", over))
+
+
+def test_surges_of_more_vehicles_than_the_map_holds_are_refused_at_build():
+    sim = campus()
+    room = int(sim.net.capacity.sum())
+    over = {"surges": {"count": [1, 1], "vehicles": [room + 1, room + 1]}}
+    with pytest.raises(ConfigError, match=f"the whole map holds {room}"):
+        campus(**over)
+
+
+def test_a_stretch_cut_short_warns_once_naming_the_field():
+    """uncovered_only stretches of 3 edges on the campus: some end early where the road leaves
+    the uncovered part. That is said once per simulator, with the asked and drawn lengths."""
+    with pytest.warns(UserWarning) as caught:  # the build resets with seed 0 already
+        sim = campus(incidents={"count": [3, 3], "edges": [3, 3], "uncovered_only": True})
+        for seed in range(15):
+            sim.reset(seed)
+    said = [str(w.message) for w in caught if "disruptions.incidents.edges" in str(w.message)]
+    assert len(said) == 1, said
+    assert "got a shorter stretch than drawn from [3, 3]" in said[0] and " of 3 edges)" in said[0]
+
+
+def test_a_valid_task_draws_without_a_shortfall_warning():
+    import warnings
+
+    sim = Simulator(load_config("campus_incidents"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for seed in range(20):
+            sim.reset(seed)
+
+
+def test_a_surge_bigger_than_its_area_warns_with_the_counts():
+    with pytest.warns(
+        UserWarning,
+        match=r"disruptions.surges.vehicles: surge 0 drew 500 vehicles,"
+        r" but its area .* holds only \d+: at most \d+ are placed",
+    ):
+        campus(surges={"count": [1, 1], "vehicles": [500, 500], "radius_m": [1, 1], "phase": None})
+
+
+def test_a_surge_batch_without_room_warns_with_the_counts():
+    """The whole map is the area and the batch fits it, but background traffic holds part of
+    it: fewer are placed, and the warning says how many."""
+    room = int(campus().net.capacity.sum())
+    over = {
+        "traffic": {"n_vehicles": 300, "volume": []},
+        "disruptions": {
+            "surges": {
+                "count": [1, 1],
+                "vehicles": [room - 100, room - 100],
+                "radius_m": [1e5, 1e5],
+                "phase": None,
+                "start_s": [10, 10],
+            }
+        },
+    }
+    sim = Simulator(load_config("paper_campus", over))
+    sim.reset(0)
+    with pytest.warns(
+        UserWarning,
+        match=rf"surge 0's batch at t = \d+ s placed \d+ of its"
+        rf" {room - 100} vehicles",
+    ):
+        sim.run(30)
