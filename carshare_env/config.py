@@ -16,6 +16,7 @@ import copy
 import difflib
 import importlib.resources
 import typing
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -858,9 +859,11 @@ class CarShareConfig(_Strict):
         """Refuse a drawn kind whose window cannot hold it: a window past the horizon (or
         shorter than a tick), start offsets (``start_s``) past its end (the draw would squeeze
         them into its last tick), a shortest duration longer than the window when the start is
-        uniform (every start would be the window's opening), or an earliest start plus shortest
-        duration past the end of a phase that ends before the horizon (every one would be cut
-        there). Running past the horizon is not refused: the episode ends first."""
+        uniform (every start would be the window's opening) in a phase that ends before the
+        horizon (where the window ends at the horizon, a shortened run, this warns), or an
+        earliest start plus shortest duration past the end of a phase that ends before the
+        horizon (every one would be cut there). Running past the horizon is not refused: the
+        episode ends first."""
         ws, we = window
         length = we - ws
         dt = self.traffic.dt_s
@@ -887,10 +890,18 @@ class CarShareConfig(_Strict):
         lo, hi = sub.duration_s
         if sub.start_s is None:
             if lo > length:
-                raise ValueError(
+                msg = (
                     f"{where}.duration_s = [{lo:g}, {hi:g}] s: even the shortest is longer than"
-                    f" {span}, so every one would start at its opening; shorten duration_s, or"
-                    f" give {where}.start_s"
+                    f" {span}, so every one would start at its opening"
+                )
+                if we < self.horizon_s:  # a phase that ends before the horizon: refused
+                    raise ValueError(f"{msg}; shorten duration_s, or give {where}.start_s")
+                # the window ends at the horizon: a shortened run of a longer experiment
+                warnings.warn(
+                    f"{msg} and last to the episode's end (a shortened run?); lengthen"
+                    " horizon_s to draw the starts as the full experiment does",
+                    UserWarning,
+                    stacklevel=2,
                 )
             return
         a, b = sub.start_s

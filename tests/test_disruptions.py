@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import warnings
 
 import networkx as nx
 import numpy as np
@@ -709,11 +710,15 @@ def test_draws_respect_any_ranges():
             }
         }
         ws, we = load_config("paper_campus").phase_windows()[phase]
-        if count[1] > 0 and dur[0] > we - ws:  # no duration fits: refused at load
+        squeezed = count[1] > 0 and dur[0] > we - ws  # no duration fits the window
+        horizon = load_config("paper_campus").horizon_s
+        if squeezed and we < horizon:  # a phase that ends before the horizon: refused at load
             with pytest.raises(ConfigError, match="even the shortest is longer"):
                 campus(**over)
             return
-        sim = campus(**over)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore" if squeezed else "error", UserWarning)
+            sim = campus(**over)
         sim.reset(seed)
         d = sim.disruptions
         assert d.windows[phase] == (ws, we)
@@ -939,8 +944,6 @@ def test_a_stretch_cut_short_warns_once_naming_the_field():
 
 
 def test_a_valid_task_draws_without_a_shortfall_warning():
-    import warnings
-
     sim = Simulator(load_config("campus_incidents"))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -981,3 +984,14 @@ def test_a_surge_batch_without_room_warns_with_the_counts():
         rf" {room - 100} vehicles",
     ):
         sim.run(30)
+
+
+def test_a_shortened_run_of_a_task_warns_that_its_starts_are_squeezed():
+    # campus_incidents' disrupted window [120, 150) on a 150 s horizon: every incident starts at
+    # the opening and lasts to the end; the run is allowed (a smoke run), with one warning
+    with pytest.warns(UserWarning, match=r"disruptions.incidents.duration_s .* shortened run"):
+        cfg = load_config("campus_incidents", {"horizon_s": 150})
+    assert cfg.horizon_s == 150
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        load_config("campus_incidents")  # the task itself does not warn
