@@ -18,6 +18,9 @@ from carshare_env.core import snapshot
 from carshare_env.core.simulator import Simulator
 from carshare_env.envs.single_agent import CarShareSingleAgentEnv
 
+# an env snapshot of format 2, pickled by carshare-env at that format
+FORMAT_2 = Path(__file__).parent / "data" / "paper_campus_format2.pkl.gz"
+
 # shrunk horizons; paper_campus and campus_on_demand keep the incident (5-9 min) inside the
 # replayed part, so the snapshot holds a standing queue
 HORIZON = {
@@ -308,11 +311,17 @@ def test_load_rejects_snapshots_that_do_not_fit():
         make("grid_small").load_state_dict(snap)
     with pytest.raises(ValueError, match=r"observation\.mode"):
         make("paper_campus", observation={"mode": "graph"}).load_state_dict(snap)
-    with pytest.raises(ValueError, match="not a carshare-env env snapshot"):
+    with pytest.raises(
+        ValueError,
+        match=r"^not a carshare-env snapshot \(got a dict with format None\); make one with"
+        r" CarShareParallelEnv.state_dict\(\)$",
+    ):
         env.load_state_dict({"foo": 1})
-    with pytest.raises(ValueError, match="Simulator snapshot: use env.sim.load_state_dict"):
+    with pytest.raises(ValueError, match=r"^not a carshare-env snapshot \(got a list\)"):
+        env.load_state_dict([])
+    with pytest.raises(ValueError, match=r"^this is a simulator snapshot"):
         env.load_state_dict(snap["sim"])
-    with pytest.raises(ValueError, match="not a carshare-env simulator snapshot"):
+    with pytest.raises(ValueError, match=r"^this is a parallel env snapshot"):
         env.sim.load_state_dict(snap)
     with pytest.raises(ValueError, match="version"):
         env.sim.load_state_dict({**snap["sim"], "version": 99})
@@ -385,8 +394,7 @@ def test_a_pickle_of_format_2_loads_and_is_refused_by_its_version():
     """A paper_campus env snapshot pickled by carshare-env at format 2 (with that format's
     token classes, which format 3 no longer has) unpickles, and load_state_dict refuses it with
     the one version line, not a pickle error about a missing class."""
-    data = (Path(__file__).parent / "data" / "paper_campus_format2.pkl.gz").read_bytes()
-    old = pickle.loads(gzip.decompress(data))
+    old = pickle.loads(gzip.decompress(FORMAT_2.read_bytes()))
     assert old["version"] == 2
     env = make("paper_campus")
     env.reset(seed=0)
@@ -413,3 +421,55 @@ def test_a_snapshot_keeps_its_episode_length():
         same.step({})
         steps += 1
     assert steps == 2
+
+
+def test_a_snapshot_of_another_kind_names_its_kind():
+    """A snapshot loaded into an env (or simulator) of another kind says what it is and what
+    loads it, instead of that it is not a snapshot."""
+    env = make("grid_small", horizon_s=120)
+    env.reset(seed=0)
+    view = CarShareSingleAgentEnv("grid_small", horizon_s=120)
+    view.reset(seed=0)
+    par, single, sim = env.state_dict(), view.state_dict(), env.sim.state_dict()
+    for load, state, words in (
+        (
+            env.load_state_dict,
+            single,
+            "this is a single-agent view snapshot (CarShareSingleAgentEnv.state_dict()); load it"
+            " with CarShareSingleAgentEnv.load_state_dict()",
+        ),
+        (
+            view.load_state_dict,
+            par,
+            "this is a parallel env snapshot (CarShareParallelEnv.state_dict()); load it with"
+            " CarShareParallelEnv.load_state_dict()",
+        ),
+        (
+            view.load_state_dict,
+            sim,
+            "this is a simulator snapshot (Simulator.state_dict(), or env.sim.state_dict()); load"
+            " it with Simulator.load_state_dict(), or env.sim.load_state_dict()",
+        ),
+        (
+            env.sim.load_state_dict,
+            single,
+            "this is a single-agent view snapshot (CarShareSingleAgentEnv.state_dict()); load it"
+            " with CarShareSingleAgentEnv.load_state_dict()",
+        ),
+        (
+            view.load_state_dict,
+            {"format": "x"},
+            "not a carshare-env snapshot (got a dict with format 'x'); make one with"
+            " CarShareSingleAgentEnv.state_dict()",
+        ),
+        (
+            env.sim.load_state_dict,
+            None,
+            "not a carshare-env snapshot (got a NoneType); make one with Simulator.state_dict(),"
+            " or env.sim.state_dict()",
+        ),
+    ):
+        with pytest.raises(ValueError) as err:
+            load(state)
+        assert str(err.value) == words
+    assert env.load_state_dict(par)[0].keys() == set(env.possible_agents)

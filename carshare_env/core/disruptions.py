@@ -28,6 +28,9 @@ named phase's window (or the whole episode).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
@@ -255,20 +258,30 @@ class Disruptions:
         self._draw_incidents(np.random.default_rng(ss_inc))
         self._draw_surges(np.random.default_rng(ss_sur))
         self._draw_outages(np.random.default_rng(ss_out))
-        points = [
-            self.static_points,
-            self.inc_start_s[: self.n_incidents],
-            self.inc_end_s[: self.n_incidents],
-            self.outage_start_s[: self.n_outages],
-            self.outage_end_s[: self.n_outages],
-        ]
-        respawn = self.cfg.disruptions.surges.respawn_s
-        for j in range(self.n_surges):
-            a, b = self.surge_start_s[j], self.surge_end_s[j]
-            points.append(np.append(a + respawn * np.arange(int(np.ceil((b - a) / respawn))), b))
-        pts = np.unique(np.concatenate(points))
+        pts = self.schedule_points(vars(self))
         self.breakpoints = np.full(self.n_points, np.inf)  # (P,) [s] sorted, inf padded
         self.breakpoints[: len(pts)] = pts
+
+    def schedule_points(self, drawn: Mapping[str, Any]) -> np.ndarray:
+        """The sorted times at which a drawn schedule changes (:attr:`breakpoints` without
+        its padding): the static ones, each incident's and outage's start and end, and each
+        surge's start, respawns and end. ``drawn``: the drawn rows by attribute name (this
+        episode's ``vars(self)``, or a snapshot's, whose breakpoints must be these)."""
+        if not self.enabled:
+            return self.static_points.copy()
+        ni, no = drawn["n_incidents"], drawn["n_outages"]
+        points = [
+            self.static_points,
+            drawn["inc_start_s"][:ni],
+            drawn["inc_end_s"][:ni],
+            drawn["outage_start_s"][:no],
+            drawn["outage_end_s"][:no],
+        ]
+        respawn = self.cfg.disruptions.surges.respawn_s
+        for j in range(drawn["n_surges"]):
+            a, b = drawn["surge_start_s"][j], drawn["surge_end_s"][j]
+            points.append(np.append(a + respawn * np.arange(int(np.ceil((b - a) / respawn))), b))
+        return np.unique(np.concatenate(points))
 
     def _interval(self, rng: np.random.Generator, sub) -> tuple[float, float]:
         """A start and end inside the window of ``sub.phase`` (a duration, then a start)."""

@@ -37,6 +37,10 @@ finiteness), so a failed restore leaves the simulator as it was. It builds no ob
 class that the snapshot names: the subsystems are the target's own, and the only objects made
 are numpy arrays and generators (by the bit generator's name, one of numpy's own).
 
+**Kinds.** Each kind of snapshot (the simulator's, the parallel env's, the single-agent
+view's: :data:`KINDS`) carries its ``format``; one loaded into the wrong kind is named, with
+the call that loads it, and unknown keys are refused.
+
 **Trust.** A *pickled* snapshot runs code while it unpickles, before any of these checks, as
 ``pickle`` itself warns: load pickles only from a source you trust.
 """
@@ -61,10 +65,86 @@ from carshare_env.core.network import RoadNetwork
 from carshare_env.core.snapshot_schema import Simulator
 
 FORMAT = "carshare_env.simulator_snapshot"
+ENV_FORMAT = "carshare_env.env_snapshot"  # CarShareParallelEnv.state_dict()
+SINGLE_FORMAT = "carshare_env.single_agent_snapshot"  # CarShareSingleAgentEnv.state_dict()
 #: the snapshot format version, written into every snapshot (the simulator's, the env's, the
 #: single-agent view's) and required on load: a change to what a snapshot holds bumps it, so
 #: a file saved by another version is refused with one clear line instead of restoring wrong
 VERSION = 3
+
+
+@dataclass(frozen=True)
+class Kind:
+    """A kind of snapshot: what it is called (in full, and in its version message), and the
+    calls that take and load it."""
+
+    name: str
+    short: str
+    taken_by: str
+    loaded_by: str
+
+
+#: every kind of snapshot, by the ``format`` entry it carries
+KINDS = {
+    FORMAT: Kind(
+        "simulator",
+        "simulator",
+        "Simulator.state_dict(), or env.sim.state_dict()",
+        "Simulator.load_state_dict(), or env.sim.load_state_dict()",
+    ),
+    ENV_FORMAT: Kind(
+        "parallel env",
+        "env",
+        "CarShareParallelEnv.state_dict()",
+        "CarShareParallelEnv.load_state_dict()",
+    ),
+    SINGLE_FORMAT: Kind(
+        "single-agent view",
+        "single-agent",
+        "CarShareSingleAgentEnv.state_dict()",
+        "CarShareSingleAgentEnv.load_state_dict()",
+    ),
+}
+
+
+def described(x: Any) -> str:
+    """What ``x`` is, for a message about something that should be a snapshot."""
+    if isinstance(x, dict):
+        return f"a dict with format {snapshot_schema.shown(x.get('format'))}"
+    return f"a {type(x).__module__}.{type(x).__qualname__}".replace("a builtins.", "a ")
+
+
+def check_kind(want: str, state: Any) -> None:
+    """``ValueError`` unless ``state`` is a snapshot of the kind whose format is ``want``: a
+    snapshot of another kind is named, with the call that loads it."""
+    if isinstance(state, dict) and state.get("format") == want:
+        return
+    kind = KINDS[want]
+    fmt = state.get("format") if isinstance(state, dict) else None
+    other = KINDS.get(fmt) if isinstance(fmt, str) else None
+    if other is not None:
+        raise ValueError(
+            f"this is a {other.name} snapshot ({other.taken_by}); load it with {other.loaded_by}"
+        )
+    raise ValueError(
+        f"not a carshare-env snapshot (got {described(state)}); make one with {kind.taken_by}"
+    )
+
+
+def check_keys(kind: str, state: dict, keys: tuple[str, ...]) -> None:
+    """``ValueError`` naming the keys a ``kind`` snapshot (whose keys are ``format``,
+    ``version`` and ``keys``) lacks or has unknown."""
+    missing = [k for k in keys if k not in state]
+    if missing:
+        raise ValueError(
+            f"{kind} snapshot is missing key(s) {missing} (a truncated or edited snapshot?)"
+        )
+    extra = sorted(set(map(str, state)) - {"format", "version", *keys})
+    if extra:
+        raise ValueError(
+            f"{kind} snapshot has unknown key(s) {extra} (an edited snapshot?); its keys are"
+            f" format, version, {', '.join(keys)}"
+        )
 
 
 def check_version(kind: str, got: Any) -> None:
@@ -83,10 +163,8 @@ _IMMUTABLE = (type(None), bool, int, float, complex, str, bytes, np.generic, ran
 BIT_GENERATORS = {
     name: getattr(np.random, name) for name in ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
 }
-# the top-level keys of a simulator snapshot
+# the top-level keys of a simulator snapshot (after its format and version)
 REQUIRED_KEYS = (
-    "format",
-    "version",
     "config_name",
     "config",
     "config_fingerprint",
@@ -350,8 +428,7 @@ class _Importer:
             base = self(v.base, where)
             out = np.ndarray(v.shape, v.dtype, buffer=base, offset=v.offset, strides=v.strides)
         elif isinstance(v, RngState):
-            out = np.random.Generator(bit_generator(v.bit_generator)())
-            out.bit_generator.state = copy.deepcopy(v.state)
+            out = _generator(v.bit_generator, v.state, where)
         elif type(v) in _CONTAINERS:
             out = _map_container(v, lambda x: self(x, where), self.memo)
         else:
@@ -364,6 +441,20 @@ class _Importer:
 
 
 # ---------------------------------------------------------------------- fingerprints
+
+
+@dataclass(frozen=True)
+class _Identity:
+    """What a simulator's snapshots must carry: its config and network fingerprints, its
+    config's dump (engine aside) and its engine sections' fields (dotted)."""
+
+    cfg: Any
+    net: Any
+    config_fingerprint: str
+    network_fingerprint: str
+    results: dict[str, Any]
+    engine: dict[str, Any]
+
 
 _fingerprints: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -391,12 +482,28 @@ def network_fingerprint(net: RoadNetwork) -> str:
     return h.hexdigest()
 
 
-def _identity(sim: Simulator) -> dict[str, Any]:
+def _fingerprints_of(sim: Simulator) -> _Identity:
     got = _fingerprints.get(sim)
-    if got is None or got[0] is not sim.cfg or got[1] is not sim.net:
-        got = (sim.cfg, sim.net, config_fingerprint(sim.cfg), network_fingerprint(sim.net))
+    if got is None or got.cfg is not sim.cfg or got.net is not sim.net:
+        dump = sim.cfg.model_dump(mode="json")
+        got = _Identity(
+            sim.cfg,
+            sim.net,
+            config_fingerprint(sim.cfg),
+            network_fingerprint(sim.net),
+            results_dump(sim.cfg),
+            dotted_items({n: dump[n] for n in ENGINE_SECTIONS if n in dump}),
+        )
         _fingerprints[sim] = got
-    return {"config_fingerprint": got[2], "network_fingerprint": got[3]}
+    return got
+
+
+def _identity(sim: Simulator) -> dict[str, Any]:
+    got = _fingerprints_of(sim)
+    return {
+        "config_fingerprint": got.config_fingerprint,
+        "network_fingerprint": got.network_fingerprint,
+    }
 
 
 # ---------------------------------------------------------------------- API
@@ -410,20 +517,54 @@ def rng_state(gen: np.random.Generator) -> dict[str, Any]:
     }
 
 
-def rng_from_state(state: dict[str, Any]) -> np.random.Generator:
-    """A new ``Generator`` in the state :func:`rng_state` recorded."""
-    if not isinstance(state, dict) or "bit_generator" not in state or "state" not in state:
+def rng_from_state(state: dict[str, Any], where: str = "a generator") -> np.random.Generator:
+    """A new ``Generator`` in the state :func:`rng_state` recorded (``where``: whose, for
+    messages)."""
+    if not isinstance(state, dict) or set(state) != {"bit_generator", "state"}:
         raise ValueError(
             (
-                "snapshot: a generator state must be a dict with 'bit_generator' and 'state',"
-                f" got {state!r}"
+                f"snapshot: {where}'s state must be a dict with the keys 'bit_generator' and"
+                f" 'state', got {state!r}"
             )[:200]
         )
-    gen = np.random.Generator(bit_generator(state["bit_generator"])())
+    return _generator(state["bit_generator"], state["state"], where)
+
+
+def _key_paths(d: dict, prefix: str = "") -> set[str]:
+    """The keys of a nested dict, as dotted paths (a generator state's layout)."""
+    out: set[str] = set()
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        out.add(key)
+        if isinstance(v, dict):
+            out |= _key_paths(v, f"{key}.")
+    return out
+
+
+_STATE_KEYS: dict[str, set[str]] = {}  # each bit generator's state layout, by name
+
+
+def _generator(name: Any, state: Any, where: str) -> np.random.Generator:
+    """A new ``Generator`` of numpy's bit generator ``name`` in ``state``: a state with the
+    keys of that bit generator's own, none unknown (numpy would ignore those) or missing."""
+    gen = np.random.Generator(bit_generator(name)())
+    want = _STATE_KEYS.get(name)
+    if want is None:
+        want = _STATE_KEYS[name] = _key_paths(gen.bit_generator.state)
+    got = _key_paths(state) if isinstance(state, dict) else set()
+    if got != want:
+        extra, missing = sorted(got - want), sorted(want - got)
+        raise ValueError(
+            f"snapshot: {where} holds a malformed {name} state ("
+            + "; ".join(
+                [f"unknown key(s) {extra}"] * bool(extra) + [f"no key(s) {missing}"] * bool(missing)
+            )
+            + ")"
+        )
     try:
-        gen.bit_generator.state = copy.deepcopy(state["state"])
-    except (TypeError, ValueError, KeyError) as exc:
-        raise ValueError(f"snapshot: a malformed {state['bit_generator']} state ({exc})") from None
+        gen.bit_generator.state = copy.deepcopy(state)
+    except (TypeError, ValueError, KeyError, OverflowError) as exc:
+        raise ValueError(f"snapshot: {where} holds a malformed {name} state ({exc})") from None
     return gen
 
 
@@ -454,49 +595,28 @@ def capture(sim: Simulator) -> dict[str, Any]:
 
 def check(sim: Simulator, snap: Any) -> None:
     """Raise ``ValueError`` unless ``snap`` is a snapshot that fits ``sim``."""
-    if not isinstance(snap, dict) or snap.get("format") != FORMAT:
-        got = (
-            type(snap).__name__
-            if not isinstance(snap, dict)
-            else f"a dict with format {snap.get('format')!r}"
-        )
-        raise ValueError(
-            f"not a carshare-env simulator snapshot (got {got}); make one with state_dict()"
-        )
+    check_kind(FORMAT, snap)
     check_version("simulator", snap.get("version"))
-    missing = [k for k in REQUIRED_KEYS if k not in snap]
-    if missing:
-        raise ValueError(
-            f"snapshot is missing key(s) {missing} (a truncated or edited snapshot?); make one with"
-            " state_dict()"
-        )
+    check_keys("simulator", snap, REQUIRED_KEYS)
     if not isinstance(snap["objects"], dict) or "" not in snap["objects"]:
         raise ValueError("snapshot: 'objects' must be a dict holding the simulator ('')")
     ident = _identity(sim)
     if snap["config_fingerprint"] != ident["config_fingerprint"]:
-        mine, theirs = (
-            dotted_items(results_dump(sim.cfg)),
-            dotted_items(
-                {k: v for k, v in snap.get("config", {}).items() if k not in ENGINE_SECTIONS}
-            ),
-        )
-        diff = sorted(
-            k for k in set(mine) | set(theirs) if mine.get(k, "<unset>") != theirs.get(k, "<unset>")
-        )
-        shown = ", ".join(
-            f"{k} ({snapshot_schema.shown(theirs.get(k, '<unset>'))} in the snapshot,"
-            f" {snapshot_schema.shown(mine.get(k, '<unset>'))} here)"
-            for k in diff[:5]
-        )
-        more = f" and {len(diff) - 5} more" if len(diff) > 5 else ""
-        what = (
-            f"differing fields {shown}{more}"
-            if diff
-            else "its config fingerprint differs while no field does (an edited snapshot?)"
-        )
+        what = _config_diff(sim, snap)
         raise ValueError(
             f"snapshot of config '{snap.get('config_name')}' does not fit this simulator's config"
-            f" '{sim.cfg.name}': {what}"
+            f" '{sim.cfg.name}': "
+            + (
+                f"differing fields {what}"
+                if what
+                else "its config fingerprint differs while no field does (an edited snapshot?)"
+            )
+        )
+    what = _config_diff(sim, snap)
+    if what:  # the fingerprint fits, the config beside it does not
+        raise ValueError(
+            f"snapshot of config '{snap.get('config_name')}': its config does not match its config"
+            f" fingerprint (an edited snapshot?): differing fields {what}"
         )
     if snap["network_fingerprint"] != ident["network_fingerprint"]:
         raise ValueError(
@@ -512,6 +632,30 @@ def check(sim: Simulator, snap: Any) -> None:
             f" controls phases {phases}, CAVs {cavs} (restore a parallel-env snapshot into a"
             " parallel env, a single-agent one into a single-agent env)"
         )
+
+
+def _config_diff(sim: Simulator, snap: dict[str, Any]) -> str:
+    """The fields in which the config a snapshot carries differs from ``sim``'s, shown for a
+    message ("" if none). The engine's sections may hold other values (a snapshot moves
+    between engines), but not other fields."""
+    mine, theirs = _fingerprints_of(sim), snap.get("config")
+    if not isinstance(theirs, dict):
+        return f"config ({described(theirs)} in the snapshot)"
+    ours = {k: v for k, v in theirs.items() if k not in ENGINE_SECTIONS}
+    engine = dotted_items({n: theirs[n] for n in ENGINE_SECTIONS if n in theirs})
+    if ours == mine.results and engine.keys() == mine.engine.keys():
+        return ""
+    a, b = dotted_items(ours), dotted_items(mine.results)
+    diff = sorted(k for k in a.keys() | b.keys() if a.get(k, "<unset>") != b.get(k, "<unset>"))
+    diff += sorted(engine.keys() ^ mine.engine.keys())
+    a.update(engine)
+    b.update(mine.engine)
+    shown = ", ".join(
+        f"{k} ({snapshot_schema.shown(a.get(k, '<unset>'))} in the snapshot,"
+        f" {snapshot_schema.shown(b.get(k, '<unset>'))} here)"
+        for k in diff[:5]
+    )
+    return shown + (f" and {len(diff) - 5} more" if len(diff) > 5 else "")
 
 
 def restore(sim: Simulator, snap: dict[str, Any]) -> None:
@@ -541,6 +685,12 @@ def restore(sim: Simulator, snap: dict[str, Any]) -> None:
             or "class" not in rec
         ):
             raise ValueError(f"snapshot: object '{path}' must be a dict with 'class' and 'state'")
+        extra = sorted(set(map(str, rec)) - {"class", "state"})
+        if extra:
+            raise ValueError(
+                f"snapshot: object '{path}' has unknown key(s) {extra} (its keys are 'class' and"
+                " 'state')"
+            )
         cls_name = f"{type(obj).__module__}.{type(obj).__qualname__}"
         if rec["class"] != cls_name:
             raise ValueError(

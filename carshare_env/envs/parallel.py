@@ -23,7 +23,8 @@ from carshare_env.envs.observations import (
 )
 from carshare_env.envs.rewards import COMPONENTS, reward_components
 
-ENV_SNAPSHOT_FORMAT = "carshare_env.env_snapshot"
+ENV_SNAPSHOT_FORMAT = snapshot.ENV_FORMAT
+# the keys of an env snapshot after its format and version
 ENV_SNAPSHOT_KEYS = (
     "sim",
     "agents",
@@ -614,15 +615,7 @@ class CarShareParallelEnv(ParallelEnv):
         Returns the observations and infos of the restored state, as :meth:`reset` does
         (reward components 0). ``ValueError`` if the snapshot is not one, or was taken with
         another config or ``max_cycles``."""
-        if not isinstance(state, dict) or state.get("format") != ENV_SNAPSHOT_FORMAT:
-            hint = (
-                " (a Simulator snapshot: use env.sim.load_state_dict)"
-                if isinstance(state, dict) and state.get("format") == snapshot.FORMAT
-                else ""
-            )
-            raise ValueError(
-                f"not a carshare-env env snapshot{hint}; make one with env.state_dict()"
-            )
+        snapshot.check_kind(ENV_SNAPSHOT_FORMAT, state)
         snapshot.check_version("env", state.get("version"))
         rng, deciding = self._check_env_snapshot(
             state
@@ -647,11 +640,7 @@ class CarShareParallelEnv(ParallelEnv):
     ) -> tuple[np.random.Generator | None, np.ndarray]:
         """``ValueError`` naming the first key or value of an env snapshot that does not fit this
         env; returns its generator of unseeded resets and its deciding CAVs."""
-        missing = [k for k in ENV_SNAPSHOT_KEYS if k not in state]
-        if missing:
-            raise ValueError(
-                f"env snapshot is missing key(s) {missing} (a truncated or edited snapshot?)"
-            )
+        snapshot.check_keys("env", state, ENV_SNAPSHOT_KEYS)
         snapshot.check(self.sim, state["sim"])  # of this config and network, first
         mine = None if self.max_cycles is None else int(self.max_cycles)
         theirs = state["max_cycles"]
@@ -698,7 +687,11 @@ class CarShareParallelEnv(ParallelEnv):
         seed = state["np_random_seed"]
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise ValueError(f"snapshot: env.np_random_seed must be an int or None, got {seed!r}")
-        rng = None if state["np_random"] is None else snapshot.rng_from_state(state["np_random"])
+        rng = (
+            None
+            if state["np_random"] is None
+            else snapshot.rng_from_state(state["np_random"], "env.np_random")
+        )
         return rng, deciding.astype(np.int64)
 
     # ------------------------------------------------------------------ misc API

@@ -11,7 +11,9 @@ from carshare_env.config import CarShareConfig, check_seed
 from carshare_env.core import snapshot
 from carshare_env.envs.parallel import CarShareParallelEnv
 
-SINGLE_SNAPSHOT_FORMAT = "carshare_env.single_agent_snapshot"
+SINGLE_SNAPSHOT_FORMAT = snapshot.SINGLE_FORMAT
+# the keys of a single-agent view snapshot after its format and version
+SINGLE_SNAPSHOT_KEYS = ("par", "np_random", "np_random_seed")
 
 
 class CarShareSingleAgentEnv(gym.Env):
@@ -79,19 +81,18 @@ class CarShareSingleAgentEnv(gym.Env):
     def load_state_dict(self, state: dict[str, Any]):
         """Restore a :meth:`state_dict`; returns ``cav_0``'s observation and info (None, {} after
         the episode's end). ``ValueError`` if the snapshot does not fit."""
-        if not isinstance(state, dict) or state.get("format") != SINGLE_SNAPSHOT_FORMAT:
-            raise ValueError(
-                "not a carshare-env single-agent snapshot; make one with env.state_dict()"
-            )
+        snapshot.check_kind(SINGLE_SNAPSHOT_FORMAT, state)
         snapshot.check_version("single-agent", state.get("version"))
-        missing = [k for k in ("par", "np_random", "np_random_seed") if k not in state]
-        if missing:
+        snapshot.check_keys("single-agent", state, SINGLE_SNAPSHOT_KEYS)
+        seed = state["np_random_seed"]
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise ValueError(
-                f"single-agent snapshot is missing key(s) {missing} (a truncated or edited"
-                " snapshot?)"
+                f"snapshot: single-agent np_random_seed must be an int or None, got {seed!r}"[:200]
             )
         rng = (
-            None if state["np_random"] is None else snapshot.rng_from_state(state["np_random"])
+            None
+            if state["np_random"] is None
+            else snapshot.rng_from_state(state["np_random"], "the single-agent view's np_random")
         )  # before any write
         obs, infos = self.par.load_state_dict(state["par"])
         self._np_random = rng
