@@ -5,6 +5,8 @@ car-sharing.
     env = carshare_env.parallel_env()            # PettingZoo parallel API, one agent per CAV
     aec = carshare_env.env()                     # the AEC view
     single = gymnasium.make("carshare_env/CarShare-v1")   # cav_0 learns, others autopilot
+    carshare_env.save_snapshot(env, "warm.pkl")  # a state snapshot, for another process
+    env.load_state_dict(carshare_env.load_snapshot("warm.pkl"))
 
 Importing the package registers every id of :data:`ENV_IDS` in Gymnasium's registry (the
 single-agent view) and in PettingZoo's (parallel and AEC), idempotently. ``CarShare-v1``
@@ -15,7 +17,9 @@ registry: then only Gymnasium's ids exist, and a warning says so once.
 
 from __future__ import annotations
 
+import os
 from functools import partial
+from pathlib import Path
 from typing import Any
 
 from carshare_env.config import CarShareConfig, ConfigError, load_config
@@ -55,6 +59,55 @@ def env(
     from pettingzoo.utils.conversions import parallel_to_aec
 
     return parallel_to_aec(parallel_env(scenario, config, render_mode, max_cycles, **overrides))
+
+
+def save_snapshot(source: Any, path: str | os.PathLike) -> Path:
+    """Save a state snapshot to the file ``path``, atomically; returns the path.
+
+    ``source`` is an env (:func:`parallel_env`, the single-agent view, or a Gymnasium
+    wrapper around one), a core ``Simulator``, or the dict that their ``state_dict()``
+    returned. The file is a pickle of that dict (``pickle.load`` reads it, as it reads a
+    ``pickle.dump`` of a ``state_dict()``) followed by its SHA-256; it is written into a
+    temporary file beside ``path`` and renamed over it, so ``path`` holds the old file or the
+    whole new one, never a part. A ``ValueError`` in one line if ``source`` is no snapshot or
+    the file cannot be written. Load it with :func:`load_snapshot`."""
+    from carshare_env.core import snapshot
+
+    return snapshot.write_file(source if isinstance(source, dict) else _state_of(source), path)
+
+
+def load_snapshot(path: str | os.PathLike) -> dict[str, Any]:
+    """The snapshot dict in the file ``path`` (from :func:`save_snapshot`, or a ``pickle.dump``
+    of a ``state_dict()``), for the ``load_state_dict()`` of an env built from the same config:
+    ``env.load_state_dict(carshare_env.load_snapshot(path))``.
+
+    A ``ValueError`` in one line for a file that is missing, damaged or truncated (its
+    checksum is checked before anything is unpickled), not a snapshot, or of another format
+    version. Unpickling runs code that the file names: load only files you trust (your own).
+    """
+    from carshare_env.core import snapshot
+
+    return snapshot.read_file(path)
+
+
+def _state_of(source: Any) -> dict[str, Any]:
+    """The ``state_dict()`` of an env, a Gymnasium wrapper around one, or a Simulator."""
+    from carshare_env.core import snapshot
+
+    if hasattr(source, "agent_iter"):  # PettingZoo's AEC API
+        raise snapshot.SnapshotError(
+            "the AEC view (carshare_env.env()) has no snapshot of its own turn state: save the"
+            " parallel env's (carshare_env.parallel_env())"
+        )
+    take = getattr(source, "state_dict", None)
+    if take is None:  # a Gymnasium wrapper forwards no attributes: its unwrapped env has it
+        take = getattr(getattr(source, "unwrapped", None), "state_dict", None)
+    if take is None:
+        raise snapshot.SnapshotError(
+            f"cannot save {snapshot.described(source)} as a snapshot: save an env, a Simulator"
+            " or what their state_dict() returns"
+        )
+    return take()
 
 
 def _make(kind: str, preset: dict[str, Any], *args: Any, **kwargs: Any):
@@ -115,6 +168,8 @@ __all__ = [
     "ENV_IDS",
     "env",
     "load_config",
+    "load_snapshot",
     "parallel_env",
+    "save_snapshot",
     "__version__",
 ]

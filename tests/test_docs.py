@@ -74,9 +74,9 @@ def test_readme_is_a_landing_page():
 def test_readme_snapshot_example_runs(tmp_path, monkeypatch):
     code = _block(README.read_text(), "snapshot").strip()
     assert code.startswith("```python\n") and code.endswith("\n```")
-    monkeypatch.chdir(tmp_path)  # the example writes campus_warm.pkl
+    monkeypatch.chdir(tmp_path)  # the example writes campus_warm.pkl where it runs
     exec(compile(code[len("```python\n") : -len("```")], "README.md snapshot", "exec"), {})
-    assert (tmp_path / "campus_warm.pkl").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["campus_warm.pkl"]  # no temporary file
 
 
 def test_readme_example_runs(capsys):

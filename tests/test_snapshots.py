@@ -473,3 +473,132 @@ def test_a_snapshot_of_another_kind_names_its_kind():
             load(state)
         assert str(err.value) == words
     assert env.load_state_dict(par)[0].keys() == set(env.possible_agents)
+
+
+def _names(folder):
+    return sorted(p.name for p in folder.iterdir())
+
+
+def test_save_and_load_a_snapshot_file(tmp_path):
+    """save_snapshot writes a snapshot of an env, the single-agent view (also behind
+    gymnasium.make's wrappers) or a simulator; load_snapshot reads it back, and the restored
+    env replays. The file is a plain pickle of the dict, and a plain pickle loads too."""
+    import gymnasium
+
+    env = make("grid_small", horizon_s=300)
+    env.reset(seed=4)
+    for _ in range(5):
+        env.step({})
+    path = carshare_env.save_snapshot(env, tmp_path / "warm.pkl")
+    assert path == tmp_path / "warm.pkl" and _names(tmp_path) == ["warm.pkl"]
+    here = [sorted(env.step({})[1].items()) for _ in range(3)]
+    fresh = make("grid_small", horizon_s=300)
+    fresh.load_state_dict(carshare_env.load_snapshot(str(path)))
+    assert [sorted(fresh.step({})[1].items()) for _ in range(3)] == here
+    with open(path, "rb") as f:  # the documented pickle route reads the helper's file
+        assert pickle.load(f)["format"] == "carshare_env.env_snapshot"
+    (tmp_path / "plain.pkl").write_bytes(pickle.dumps(env.state_dict()))
+    assert carshare_env.load_snapshot(tmp_path / "plain.pkl")["steps"] == env._steps
+    carshare_env.save_snapshot(env.state_dict(), path)  # a dict, over the old file
+    assert carshare_env.load_snapshot(path)["steps"] == env._steps
+
+    wrapped = gymnasium.make("carshare_env/CarShare-v1", scenario="grid_small", horizon_s=120)
+    wrapped.reset(seed=0)
+    carshare_env.save_snapshot(wrapped, tmp_path / "single.pkl")
+    state = carshare_env.load_snapshot(tmp_path / "single.pkl")
+    assert state["format"] == "carshare_env.single_agent_snapshot"
+    CarShareSingleAgentEnv("grid_small", horizon_s=120).load_state_dict(state)
+
+    carshare_env.save_snapshot(env.sim, tmp_path / "sim.pkl")
+    env.sim.load_state_dict(carshare_env.load_snapshot(tmp_path / "sim.pkl"))
+    assert _names(tmp_path) == ["plain.pkl", "sim.pkl", "single.pkl", "warm.pkl"]
+
+
+def test_a_snapshot_file_is_replaced_whole_or_not_at_all(tmp_path, monkeypatch):
+    """The file is written into a temporary file and renamed over the old one: a write that
+    fails leaves the old file as it was, and no temporary file behind."""
+    import os
+
+    env = make("grid_small", horizon_s=300)
+    env.reset(seed=0)
+    path = carshare_env.save_snapshot(env, tmp_path / "warm.pkl")
+    before = path.read_bytes()
+    env.step({})
+
+    def full_disk(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full_disk)
+    with pytest.raises(ValueError) as err:
+        carshare_env.save_snapshot(env, path)
+    assert str(err.value) == f"cannot write snapshot file '{path}': No space left on device"
+    assert path.read_bytes() == before and _names(tmp_path) == ["warm.pkl"]
+
+
+def test_saving_what_is_not_a_snapshot_is_one_line(tmp_path):
+    env = make("grid_small", horizon_s=120)
+    env.reset(seed=0)
+    for source, words in (
+        ([], "cannot save a list as a snapshot: save an env, a Simulator or what their"),
+        ({"a": 1}, "cannot save a dict with format None as a snapshot"),
+        (carshare_env.env("grid_small"), "the AEC view (carshare_env.env()) has no snapshot"),
+    ):
+        with pytest.raises(ValueError) as err:
+            carshare_env.save_snapshot(source, tmp_path / "x.pkl")
+        assert str(err.value).startswith(words), str(err.value)
+    with pytest.raises(ValueError, match=r"^cannot write snapshot file '.*': no folder '.*nope'$"):
+        carshare_env.save_snapshot(env, tmp_path / "nope" / "x.pkl")
+    with pytest.raises(ValueError, match=r"^cannot write snapshot file '.*': it is a folder$"):
+        carshare_env.save_snapshot(env, tmp_path)
+    assert _names(tmp_path) == []
+
+
+def test_a_bad_snapshot_file_is_one_line(tmp_path):
+    """A missing, empty, truncated, damaged or foreign file, or a snapshot of another format
+    version, is a ValueError of one line naming the file (the standard library's
+    UnpicklingError or EOFError never reaches the caller)."""
+    env = make("grid_small", horizon_s=120)
+    env.reset(seed=0)
+    state = env.state_dict()
+    good = carshare_env.save_snapshot(state, tmp_path / "good.pkl").read_bytes()
+    plain = pickle.dumps(state)
+    flipped = bytearray(good)
+    flipped[len(good) // 2] ^= 0xFF
+    old = gzip.decompress(
+        (Path(__file__).parent / "data" / "paper_campus_format2.pkl.gz").read_bytes()
+    )
+    version = (
+        "env snapshot format version 2 does not match the version this carshare-env reads"
+        f" ({snapshot.VERSION}): take the snapshot again with this version"
+    )
+    cases = {
+        "empty.pkl": (b"", "is empty"),
+        "text.pkl": (b"routing: {beta: 0.05}\n", "is not a carshare-env snapshot (not a pickle)"),
+        "half.pkl": (good[: len(good) // 2], "does not unpickle ("),
+        "cut.pkl": (plain[:-7], "does not unpickle ("),
+        "flipped.pkl": (
+            bytes(flipped),
+            "is damaged: its contents do not match the checksum it was saved with",
+        ),
+        "list.pkl": (pickle.dumps([1, 2]), "is not a carshare-env snapshot (it holds a list)"),
+        "dict.pkl": (
+            pickle.dumps({"a": 1}),
+            "is not a carshare-env snapshot (it holds a dict with format None)",
+        ),
+        "v2.pkl": (pickle.dumps({**state, "version": 2}), version),
+        "format2.pkl": (old, version),
+    }
+    for name, (data, _) in cases.items():
+        (tmp_path / name).write_bytes(data)
+    for name, (_, words) in {**cases, "missing.pkl": (b"", "does not exist")}.items():
+        with pytest.raises(ValueError) as err:
+            carshare_env.load_snapshot(tmp_path / name)
+        msg = str(err.value)
+        assert msg.startswith(f"snapshot file '{tmp_path / name}'") and words in msg, msg
+        assert "\n" not in msg and err.value.__cause__ is None
+        assert err.value.__suppress_context__ or err.value.__context__ is None
+    assert "truncated or damaged, or not a snapshot" in str(
+        pytest.raises(ValueError, carshare_env.load_snapshot, tmp_path / "cut.pkl").value
+    )
+    with pytest.raises(ValueError, match=r"is a folder, not a file$"):
+        carshare_env.load_snapshot(tmp_path)

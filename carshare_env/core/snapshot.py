@@ -37,9 +37,11 @@ finiteness), so a failed restore leaves the simulator as it was. It builds no ob
 class that the snapshot names: the subsystems are the target's own, and the only objects made
 are numpy arrays and generators (by the bit generator's name, one of numpy's own).
 
-**Kinds.** Each kind of snapshot (the simulator's, the parallel env's, the single-agent
-view's: :data:`KINDS`) carries its ``format``; one loaded into the wrong kind is named, with
-the call that loads it, and unknown keys are refused.
+**Kinds and files.** Each kind of snapshot (the simulator's, the parallel env's, the
+single-agent view's: :data:`KINDS`) carries its ``format``; one loaded into the wrong kind is
+named, with the call that loads it, and unknown keys are refused. :func:`write_file` saves a
+snapshot as a pickle with a checksum, atomically; :func:`read_file` reads it back (or a plain
+pickle of one) with one line for a missing, damaged or foreign file or another version.
 
 **Trust.** A *pickled* snapshot runs code while it unpickles, before any of these checks, as
 ``pickle`` itself warns: load pickles only from a source you trust.
@@ -51,9 +53,13 @@ import copy
 import dataclasses
 import hashlib
 import json
+import os
+import pickle
+import secrets
 import weakref
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -724,3 +730,98 @@ def _check_names(obj: Any, path: str, state: dict[str, Any]) -> None:
         raise ValueError(
             f"snapshot: {where} holds attribute(s) {foreign} that this version does not have"
         )
+
+
+# ---------------------------------------------------------------------- files
+
+
+class SnapshotError(ValueError):
+    """A snapshot file cannot be written or read as one; the message says why, in one line."""
+
+
+#: what :func:`write_file` appends to the pickle: this, the pickle's SHA-256 in hex and a
+#: newline. ``pickle.load`` ignores bytes past the pickle, so the file stays a plain pickle of
+#: the snapshot dict; :func:`read_file` checks the digest before it unpickles anything
+CHECKSUM = b"\n#carshare-env snapshot sha256:"
+_TRAILER = len(CHECKSUM) + 64 + 1
+
+
+def write_file(state: Any, path: str | os.PathLike) -> Path:
+    """Write the snapshot dict ``state`` (of any kind, see :data:`KINDS`) to ``path`` as a
+    pickle with a checksum, atomically: into a temporary file beside it, then renamed over
+    it, so the file is either the old one or the whole new one. Returns the path."""
+    path = Path(path)
+    fmt = state.get("format") if isinstance(state, dict) else None
+    if not isinstance(fmt, str) or fmt not in KINDS:
+        raise SnapshotError(
+            f"cannot save {described(state)} as a snapshot: save an env, a Simulator or what"
+            " their state_dict() returns"
+        )
+    if not path.parent.is_dir():
+        raise SnapshotError(f"cannot write snapshot file '{path}': no folder '{path.parent}'")
+    if path.is_dir():
+        raise SnapshotError(f"cannot write snapshot file '{path}': it is a folder")
+    data = pickle.dumps(state, protocol=pickle.DEFAULT_PROTOCOL)
+    data += CHECKSUM + hashlib.sha256(data).hexdigest().encode() + b"\n"
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise SnapshotError(f"cannot write snapshot file '{path}': {exc.strerror or exc}") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_file(path: str | os.PathLike) -> dict[str, Any]:
+    """The snapshot dict in the file at ``path`` (written by :func:`write_file`, or a plain
+    ``pickle.dump`` of a ``state_dict()``). :class:`SnapshotError`, in one line, for a file
+    that is missing, damaged or truncated, not a snapshot, or of another format version.
+
+    Unpickling runs code that the file names: read only files you trust (your own)."""
+    path = Path(path)
+    if not path.exists():
+        raise SnapshotError(f"snapshot file '{path}' does not exist")
+    if path.is_dir():
+        raise SnapshotError(f"snapshot file '{path}' is a folder, not a file")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise SnapshotError(f"cannot read snapshot file '{path}': {exc.strerror or exc}") from None
+    if not data:
+        raise SnapshotError(f"snapshot file '{path}' is empty")
+    if not data.startswith(b"\x80"):  # every pickle of protocol 2 or later starts so
+        raise SnapshotError(f"snapshot file '{path}' is not a carshare-env snapshot (not a pickle)")
+    tail = data[-_TRAILER:]
+    if len(data) > _TRAILER and tail.startswith(CHECKSUM):
+        data = data[:-_TRAILER]
+        if hashlib.sha256(data).hexdigest().encode() != tail[len(CHECKSUM) : -1]:
+            raise SnapshotError(
+                f"snapshot file '{path}' is damaged: its contents do not match the checksum it"
+                " was saved with"
+            )
+    try:
+        state = pickle.loads(data)
+    except Exception as exc:  # whatever a damaged pickle raises
+        text = f"{type(exc).__name__}: {exc}".splitlines()[0][:120]
+        raise SnapshotError(
+            f"snapshot file '{path}' does not unpickle ({text}): it is truncated or damaged,"
+            " or not a snapshot"
+        ) from None
+    fmt = state.get("format") if isinstance(state, dict) else None
+    if not isinstance(fmt, str) or fmt not in KINDS:
+        raise SnapshotError(
+            f"snapshot file '{path}' is not a carshare-env snapshot (it holds {described(state)})"
+        )
+    try:
+        check_version(KINDS[fmt].short, state.get("version"))
+    except ValueError as exc:
+        raise SnapshotError(f"snapshot file '{path}': {exc}") from None
+    return state
