@@ -3,6 +3,9 @@ the PettingZoo checkers' expected warnings.
 
 The plain helpers are imported by name (``from conftest import CITY_SHRINK, make_env``; pytest
 puts this folder on ``sys.path``); ``quiet_checker_warnings`` is a fixture.
+
+A session that leaves files in the checkout fails (:func:`pytest_sessionfinish`): tests write
+under ``tmp_path`` only.
 """
 
 from __future__ import annotations
@@ -88,3 +91,105 @@ def python_without(packages: Sequence[str], code: str) -> subprocess.CompletedPr
     return subprocess.run(
         [sys.executable, "-c", block + code], cwd=ROOT, capture_output=True, text=True, timeout=60
     )
+
+
+# ---------------------------------------------------------------- the checkout stays clean
+
+#: what a test session may add to the checkout: the caches of Python and of its tools
+SESSION_CACHES = (
+    "__pycache__",
+    ".pytest_cache",
+    ".hypothesis",
+    ".ruff_cache",
+    ".mypy_cache",
+    ".benchmarks",
+)
+_CHECKOUT_BEFORE = pytest.StashKey[frozenset]()
+_CHECKOUT_LEFT = pytest.StashKey[list]()
+
+
+def _is_cache(path: str) -> bool:
+    parts = Path(path).parts
+    return (
+        any(p in SESSION_CACHES or p.endswith(".egg-info") for p in parts)
+        or path.endswith((".pyc", ".pyo"))
+        or Path(path).name.startswith(".coverage")
+    )
+
+
+def checkout_entries(root: Path = ROOT) -> frozenset[str] | None:
+    """``git status --porcelain --untracked-files=all --ignored`` of the checkout at ``root``:
+    one ``"XY path"`` entry per changed, untracked or ignored file (ignored ones too: ``runs/``
+    is ignored), the caches of :data:`SESSION_CACHES` left out. None when ``root`` is not the
+    top of a git checkout (the tests of an installed copy, or no git at all)."""
+    git = ["git", "-C", str(root)]
+    try:
+        top = subprocess.run(
+            [*git, "rev-parse", "--show-toplevel"], capture_output=True, text=True, timeout=60
+        )
+        if top.returncode != 0 or Path(top.stdout.strip()).resolve() != Path(root).resolve():
+            return None
+        status = subprocess.run(
+            [*git, "status", "--porcelain", "-z", "--untracked-files=all", "--ignored"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if status.returncode != 0:
+        return None
+    entries, items = set(), iter(status.stdout.split("\0"))
+    for item in items:
+        if not item:
+            continue
+        if "R" in item[:2] or "C" in item[:2]:  # a rename or copy: next, the path it came from
+            next(items, None)
+        if not _is_cache(item[3:]):
+            entries.add(item)
+    return frozenset(entries)
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Note what the checkout holds before the first test (in the controller, not in a
+    pytest-xdist worker: the controller ends last)."""
+    if hasattr(session.config, "workerinput"):
+        return
+    before = checkout_entries()
+    if before is not None:
+        session.config.stash[_CHECKOUT_BEFORE] = before
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Fail the session when it left files in the checkout that were not there before it
+    (what was there already is left out; caches are allowed); the files are listed in the
+    terminal summary."""
+    before = session.config.stash.get(_CHECKOUT_BEFORE, None)
+    after = checkout_entries() if before is not None else None
+    if after is None:
+        return
+    left = sorted(after - before)
+    if not left:
+        return
+    session.config.stash[_CHECKOUT_LEFT] = left
+    if session.config.pluginmanager.get_plugin("terminalreporter") is None:
+        print(*_left_lines(left), sep="\n", file=sys.stderr)
+    if session.exitstatus in (pytest.ExitCode.OK, pytest.ExitCode.NO_TESTS_COLLECTED):
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+def _left_lines(left: list[str]) -> list[str]:
+    head = (
+        f"tests left {len(left)} file(s) in the checkout {ROOT} (git status; a test writes under"
+        " tmp_path only):"
+    )
+    more = [f"  ... and {len(left) - 20} more"] if len(left) > 20 else []
+    return [head, *(f"  {entry}" for entry in left[:20]), *more]
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
+    left = config.stash.get(_CHECKOUT_LEFT, None)
+    if left:
+        terminalreporter.write_sep("=", "files left in the checkout", red=True)
+        for line in _left_lines(left):
+            terminalreporter.write_line(line)

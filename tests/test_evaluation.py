@@ -97,11 +97,13 @@ def test_mean_ci95_is_a_t_interval():
     assert mean_ci95([float("nan")]) == {"mean": None, "ci95": [None, None]}
 
 
-def test_duplicate_and_unknown_policies_are_rejected(capsys):
-    assert main(["--policies", "random,random", "--seeds", "1", "--no-plots", *TINY]) == 2
+def test_duplicate_and_unknown_policies_are_rejected(tmp_path, capsys):
+    out = ["--out", str(tmp_path / "out"), "--seeds", "1", "--no-plots", *TINY]
+    assert main(["--policies", "random,random", *out]) == 2
     assert "duplicate" in capsys.readouterr().err
-    assert main(["--policies", "no_such_policy", "--seeds", "1", "--no-plots", *TINY]) == 2
+    assert main(["--policies", "no_such_policy", *out]) == 2
     assert "no_such_policy" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()  # refused before the folder is made
 
 
 def test_policy_map_pins_agents():

@@ -253,24 +253,10 @@ def test_video_falls_back_to_gif_without_an_encoder(tmp_path, monkeypatch):
         assert im.size == (960, 720) and im.n_frames >= 2
 
 
-def test_side_by_side_needs_two_policies_and_video(capsys):
-    assert (
-        main(
-            ["--policies", "shortest_path", "--seeds", "1", "--video", "1", "--side-by-side", *TINY]
-        )
-        == 2
-    )
+def test_side_by_side_needs_two_policies_and_video(tmp_path, capsys):
+    out = ["--out", str(tmp_path / "out"), "--seeds", "1", *TINY]
+    assert main(["--policies", "shortest_path", "--video", "1", "--side-by-side", *out]) == 2
     assert "--side-by-side" in capsys.readouterr().err
-    assert (
-        main(
-            [
-                "--policies",
-                "aoi_shortest_path,shortest_path",
-                "--seeds",
-                "1",
-                "--side-by-side",
-                *TINY,
-            ]
-        )
-        == 2
-    )
+    assert main(["--policies", "aoi_shortest_path,shortest_path", "--side-by-side", *out]) == 2
+    assert "--side-by-side" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()  # refused before the folder is made
