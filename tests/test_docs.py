@@ -91,6 +91,39 @@ def _markdown_files() -> list[Path]:
     return [README, *sorted(DOCS.rglob("*.md"))]
 
 
+COMMAND = re.compile(r"(?:python\s+(?:evaluate|train)\.py|carshare-(?:evaluate|train))(?=\s+-)")
+
+
+def _commands(text: str) -> list[str]:
+    """Every evaluator and training command of a Markdown text: in fenced blocks (continued
+    lines joined, comments dropped) and in inline code."""
+    found = []
+    for block in re.findall(r"^```[^\n]*\n(.*?)^```", text, flags=re.M | re.S):
+        for line in re.sub(r"\\\n\s*", " ", block).splitlines():
+            line = re.split(r"\s#", line, maxsplit=1)[0]
+            found += [line[m.start() :].strip() for m in COMMAND.finditer(line)]
+    prose = re.sub(r"^```.*?^```", "", text, flags=re.M | re.S)
+    for span in re.findall(r"`([^`]+)`", prose.replace("\n", " ")):
+        found += [span[m.start() :].strip() for m in COMMAND.finditer(span)]
+    return found
+
+
+def test_documented_commands_name_their_output_folder():
+    """A newcomer's copy of a command writes where the command says, never into the default
+    runs/eval that the next command (or the test suite) then finds full; only --resume RUN
+    (the run folder itself), --list-policies and --help write nothing new."""
+    missing, n = [], 0
+    for path in _markdown_files():
+        for cmd in _commands(path.read_text()):
+            n += 1
+            train = "train" in " ".join(cmd.split()[:2])
+            flags = "out|resume|help" if train else "out|list-policies|help"
+            if not re.search(rf"\s--({flags})\b", cmd):
+                missing.append(f"{path.relative_to(ROOT)}: {cmd}")
+    assert n >= 20, n  # the scan finds the commands
+    assert not missing, "commands without --out:\n" + "\n".join(missing)
+
+
 def _relative_links(text: str) -> list[str]:
     text = re.sub(r"^```.*?^```", "", text, flags=re.M | re.S)  # fenced code
     text = re.sub(r"`[^`\n]*`", "", text)  # inline code
