@@ -25,13 +25,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from carshare_env.config import ConfigError, parse_set
+from carshare_env.evaluation.arguments import CommandParser, one_line, parse_args, training_seed
 from carshare_env.evaluation.policy import PolicyError
 
 ENGINES = ("sb3", "rllib")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = CommandParser(
         prog="carshare-train",
         description="Train routing policies on carshare-env (SB3: shared,"
         " role-conditioned or one per CAV; RLlib PPO on Ray: shared or one per CAV).",
@@ -50,7 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--total-timesteps", type=int, default=None, help="override total_timesteps (SB3 steps)"
     )
-    ap.add_argument("--seed", type=int, default=None, help="override seed (not with --resume)")
+    ap.add_argument(
+        "--seed",
+        default=None,
+        metavar="S",
+        help="override seed: one training seed (not with --resume; one run per seed)",
+    )
     ap.add_argument(
         "--out", default=None, help="new run folder (default: runs/<config name>_seed<S>)"
     )
@@ -122,11 +128,14 @@ def _engine(args) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args, code = parse_args(build_parser(), argv)
+    if args is None:
+        return code
     full_argv = ["carshare-train", *(argv if argv is not None else sys.argv[1:])]
     from carshare_agents.run_loop import TrainingError
 
     try:
+        args.seed = training_seed(args.seed)
         engine = _engine(args)
         if engine == "rllib":
             return _main_rllib(args, full_argv)
@@ -135,7 +144,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "--address and --num-env-runners apply to --engine rllib (this is an SB3 run)"
             )
     except (ConfigError, TrainingError, PolicyError) as exc:
-        print(f"carshare-train: error: {exc}", file=sys.stderr)
+        print(f"carshare-train: error: {one_line(exc)}", file=sys.stderr)
         return 2
     try:
         from carshare_agents.training import load_train_config, resume, train
@@ -165,7 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             cfg = load_train_config(args.config, _fresh_run_overrides(args, overrides))
             result = train(cfg, _run_folder(args, cfg.seed), argv=full_argv)
     except (ConfigError, TrainingError, PolicyError) as exc:
-        print(f"carshare-train: error: {exc}", file=sys.stderr)
+        print(f"carshare-train: error: {one_line(exc)}", file=sys.stderr)
         return 2
     if result.interrupted:
         return 128 + int(result.signum or 2)

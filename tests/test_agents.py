@@ -359,7 +359,9 @@ def test_bad_config_keys_are_named(tmp_path, capsys):
     )
     assert "unknown key 'n_env'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
-    assert train_main(["--config", str(tmp_path / "missing.yaml")]) == 2
+    assert (
+        train_main(["--config", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "m")]) == 2
+    )
     assert "does not exist" in capsys.readouterr().err
 
 

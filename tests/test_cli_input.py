@@ -45,6 +45,142 @@ def test_bad_arguments_are_one_line_and_write_nothing(tmp_path, capsys, args, wo
     assert not results_in(out)
 
 
+@pytest.fixture
+def no_episode(monkeypatch):
+    """Any episode that starts fails the test: a refused command line runs nothing."""
+    from carshare_env.evaluation import runner
+
+    def ran(*args, **kwargs):
+        raise AssertionError("an episode ran before the command line was refused")
+
+    monkeypatch.setattr(runner, "run_episode", ran)
+
+
+REFUSED = [
+    (["--policies", "no_such_policy"], "unknown policy 'no_such_policy'"),
+    (["--policies", "random,random"], "duplicate policy name(s) ['random']"),
+    (["--policy-map", "cav_0=no_such_policy"], "unknown policy 'no_such_policy'"),
+    (["--baseline", "no_such_policy"], "--baseline 'no_such_policy' is not one of"),
+    (["--side-by-side"], "--side-by-side needs --video N"),
+    (["--video", "1", "--side-by-side", "--policies", "random"], "exactly two policies"),
+    (["--video", "-1"], "--video expects a number of seeds >= 0, got -1"),
+    (["--address", "127.0.0.1:6379"], "needs engine 'ray'"),
+    (["--sweep", "routing.beta="], "--sweep expects dotted.key=v1,v2,..."),
+    (["--sweep", "routing.beta=0,abc"], "--sweep routing.beta=abc: invalid carshare-env config"),
+    (["--sweep", "routing.beta=0,0.0"], "--sweep routing.beta: 0 and 0.0 are the same value"),
+    (["--sweep", "routing.bta=0,1"], "did you mean 'routing.beta'?"),
+    (["--tune", "routing.beta=0,abc"], "--tune routing.beta=abc: invalid carshare-env config"),
+    (["--tune", "routing.beta=0", "--tune-seeds", "5"], "--tune-seeds must be at least 20"),
+    (["--tune", "routing.beta=0", "--seeds", "3"], "--seeds does not apply to --tune"),
+    (["--tune", "routing.beta=0", "--resume"], "--resume does not apply to --tune"),
+    (["--tune", "routing.beta=0", "--policies", "no_such_policy"], "unknown policy"),
+    (["--tune", "routing.beta=0", "--sweep", "routing.beta=0"], "exclude each other"),
+    (["--tune-seeds", "30"], "--tune-seeds applies to --tune only"),
+    (["--quick"], "--quick, --policies-file and --references need --suite"),
+    (["--seeds", "0-4"], "--seeds is a number of seeds, got '0-4'"),
+    (["--engine", "spark"], "argument --engine: invalid choice: 'spark'"),
+    (["--workers", "two"], "argument --workers: invalid int value: 'two'"),
+    (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
+    (["--tune-s", "30"], "unrecognized arguments: --tune-s"),  # flags are spelled out
+]
+
+
+@pytest.mark.parametrize("args, words", REFUSED, ids=[" ".join(a) for a, _ in REFUSED])
+def test_a_refused_command_line_is_one_line_and_creates_no_folder(
+    tmp_path, capsys, no_episode, args, words
+):
+    """Every flag, value and policy is checked before --out is created: exit 2, one stderr
+    line, no folder, no episode."""
+    out = tmp_path / "out"
+    rc, err = _run(capsys, "--out", str(out), *args)
+    assert rc == 2
+    assert err.count("\n") == 1 and err.startswith("carshare-evaluate: error: "), err
+    assert words in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--seeds", "0-4"], "--seeds is a number of seeds"),
+        (["--policies", "no_such_policy"], "unknown policy 'no_such_policy'"),
+        (["--sweep", "routing.beta=0,abc"], "--sweep routing.beta=abc"),
+    ],
+)
+def test_a_bad_flag_is_named_before_a_full_out_folder(tmp_path, capsys, no_episode, args, words):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "metrics.json").write_text("{}")  # a folder that holds results
+    rc, err = _run(capsys, "--out", str(out), *args)
+    assert rc == 2 and words in err and "already holds results" not in err
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]
+
+
+@pytest.mark.skipif(
+    __import__("importlib").util.find_spec("ray") is not None, reason="ray is installed here"
+)
+def test_the_ray_engine_without_ray_is_refused_before_the_folder(tmp_path, capsys, no_episode):
+    out = tmp_path / "out"
+    rc, err = _run(capsys, "--out", str(out), "--engine", "ray")
+    assert rc == 2 and "needs ray" in err and err.count("\n") == 1 and not out.exists()
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (
+            ["--seeds", "0-4"],
+            "--seeds is a number of seeds, got '0-4'; for seeds 0-4 use --seeds 5 --seed-offset 0",
+        ),
+        (["--seeds", "3..5"], "for seeds 3..5 use --seeds 3 --seed-offset 3"),
+        (["--seeds", "0,1,2"], "for seeds 0,1,2 use --seeds 3 --seed-offset 0"),
+        (["--seeds", "0,2"], "the evaluator runs consecutive seeds: --seeds N --seed-offset FIRST"),
+        (["--seeds", "2.5"], "--seeds is a number of seeds, got '2.5'; e.g. --seeds 5"),
+        (
+            ["--seed-offset", "10-14"],
+            "--seed-offset is the first seed, got '10-14'; for seeds"
+            " 10-14 use --seeds 5 --seed-offset 10",
+        ),
+        (["--seed-offset", "x"], "--seed-offset is the first seed, got 'x'"),
+    ],
+)
+def test_seeds_is_a_count_and_seed_offset_the_first_seed(tmp_path, capsys, args, words):
+    rc, err = _run(capsys, "--out", str(tmp_path / "o"), *args)
+    assert rc == 2 and words in err and err.count("\n") == 1, err
+    assert "invalid int value" not in err
+
+
+def test_train_seed_is_one_seed(tmp_path, capsys):
+    train_cli = pytest.importorskip("carshare_agents.cli")
+    out = tmp_path / "run"
+    argv = ["--config", str(REPO / "configs" / "train" / "maskable_ppo_paper.yaml")]
+    assert train_cli.main([*argv, "--out", str(out), "--seed", "0-4"]) == 2
+    err = capsys.readouterr().err
+    assert "--seed is one training seed, got '0-4'; train once per seed" in err, err
+    assert err.count("\n") == 1 and "invalid int value" not in err
+    assert train_cli.main([*argv, "--out", str(out), "--seed", "-1"]) == 2
+    assert "--seed must be >= 0" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_help_shows_every_default(capsys):
+    assert main(["--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps the lines
+    for shown in (
+        "(default: runs/eval)",
+        "(default: paper_campus)",
+        "(default: aoi_shortest_path,shortest_path; with --suite: random,shortest_path",
+        "(default: 5; with --suite: each task's test_episodes)",
+        "the first seed (default: 0)",
+        "(default: 20)",
+        "(default: process)",
+        "(default: 0)",
+        "(default: all cores)",
+    ):
+        assert shown in text, shown
+    assert "(default: None)" not in text and "(default: False)" not in text
+
+
 def test_a_missing_checkpoint_is_not_found_not_unknown(tmp_path, capsys):
     rc, err = _run(
         capsys, "--out", str(tmp_path / "o"), "--policies", str(tmp_path / "runs" / "nope.zip")

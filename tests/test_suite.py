@@ -284,3 +284,119 @@ def test_suite_from_the_command_line(tiny_suite, tmp_path, capsys):
     )  # the test range holds 10
     assert "has 10 test seeds" in capsys.readouterr().err
     assert main(["--quick", "--out", str(tmp_path / "z")]) == 2
+
+
+SUITE_REFUSED = [
+    (["--references", "random,random"], "--references names 'random' twice"),
+    (["--references", "random,no_such_policy"], "--references ONE: unknown policy"),
+    (["--references", "no_such_policy,random"], "--references ZERO: unknown policy"),
+    (["--references", "random"], "--references expects ZERO,ONE"),
+    (["--policies", "shortest_path,shortest_path"], "duplicate policy name(s)"),
+    (["--policies", "no_such_policy"], "unknown policy 'no_such_policy'"),
+    (["--policies", ","], "--policies names no policy"),
+    (["--seeds", "0-4"], "--seeds is a number of seeds, got '0-4'; with --suite"),
+    (["--seeds", "11"], "has 10 test seeds"),
+    (["--quick", "--seeds", "2"], "drop --seeds or --quick"),
+    (["--side-by-side"], "--side-by-side does not apply to --suite"),
+    (["--tune-seeds", "30"], "--tune-seeds does not apply to --suite"),
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--policies-file", "no_such_file.yaml"], "cannot read the suite policy file"),
+]
+
+
+@pytest.mark.parametrize("args, words", SUITE_REFUSED, ids=[" ".join(a) for a, _ in SUITE_REFUSED])
+def test_a_refused_suite_is_one_line_and_creates_no_folder(
+    tiny_suite, tmp_path, capsys, monkeypatch, args, words
+):
+    calls = _counting(monkeypatch)
+    out = tmp_path / "suite"
+    argv = ["--suite", tiny_suite, "--out", str(out), "--workers", "1"]
+    if "--references" not in args:
+        argv += ["--references", ",".join(REFS)]
+    assert main([*argv, *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and words in err, err
+    assert not out.exists() and calls == []
+
+
+@pytest.mark.parametrize(
+    "doc, where",
+    [
+        ("policies: {aoi_shortest_path: random}\n", "policies maps 'aoi_shortest_path'"),
+        (
+            "tasks:\n  TinyB-v0: {perfect_info_aoi_shortest_path: shortest_path}\n",
+            "tasks.TinyB-v0 maps 'perfect_info_aoi_shortest_path'",
+        ),
+    ],
+)
+def test_a_policy_file_cannot_replace_a_score_reference(tiny_suite, tmp_path, capsys, doc, where):
+    """The normalised score's references are the task's: a policy file that maps the tuned
+    rule's (or the perfect-information rule's) name to another policy is refused."""
+    pf = tmp_path / "policies.yaml"
+    pf.write_text(doc)
+    out = tmp_path / "suite"
+    assert main(["--suite", tiny_suite, "--policies-file", str(pf), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert where in err and "reference" in err and "always runs as itself" in err, err
+    assert not out.exists()
+    with pytest.raises(ConfigError, match="always runs as itself"):
+        suite.run_suite(tiny_suite, out, policies_file=pf, progress=False)
+    # under a name of its own the same policy is welcome, and a reference may name itself
+    refs = (suite.stats.SCORE_ZERO, suite.stats.SCORE_ONE)
+    named = {"random_too": "random", refs[0]: refs[0]}
+    suite.check_not_a_reference(named, refs, "policies")
+
+
+def test_identical_references_define_no_score(tiny_suite, tmp_path):
+    with pytest.raises(ConfigError, match="names 'random' twice"):
+        suite.run_suite(tiny_suite, tmp_path / "s", references=("random", "random"))
+    assert not (tmp_path / "s").exists()
+
+
+def test_suite_progress_in_a_log_is_one_line_per_episode(tmp_path, capsys, monkeypatch):
+    """stderr that is no terminal (a log file, CI; capsys here) gets the single-run evaluator's
+    counter lines, never a bar redrawn with carriage returns."""
+    one = _task_yaml(tmp_path / "one.yaml", "one", "test/One-v0")
+    monkeypatch.setitem(benchmark.SUITES, "one-v0", (one,))
+    argv = ["--suite", "one-v0", "--seeds", "1", "--policies", "shortest_path", "--workers", "1"]
+    refs = ["--references", ",".join(REFS)]
+    assert main([*argv, *refs, "--out", str(tmp_path / "suite")]) == 0
+    err = capsys.readouterr().err
+    assert "\r" not in err
+    lines = [x for x in err.splitlines() if "episodes done" in x]
+    assert [x.split(" (")[0] for x in lines] == [
+        f"carshare-evaluate: {i}/3 episodes done" for i in (1, 2, 3)
+    ]
+    assert lines[0].endswith("(One-v0: random)")
+
+
+class _Terminal:
+    def __init__(self) -> None:
+        self.text = ""
+
+    def isatty(self) -> bool:
+        return True
+
+    def write(self, s: str) -> None:
+        self.text += s
+
+    def flush(self) -> None:
+        pass
+
+
+def test_progress_on_a_terminal_is_a_bar_and_in_a_log_lines():
+    from io import StringIO
+
+    from carshare_env.evaluation.progress import episode_counter, print_progress
+
+    log = StringIO()
+    step = episode_counter(2, stream=log)
+    step("a")
+    step("b")
+    assert log.getvalue() == (
+        "carshare-evaluate: 1/2 episodes done (a)\ncarshare-evaluate: 2/2 episodes done (b)\n"
+    )
+    tty = _Terminal()
+    print_progress(1, 2, stream=tty)
+    print_progress(2, 2, stream=tty)
+    assert tty.text.count("\r") == 2 and tty.text.endswith("2/2 episodes\x1b[K\n")

@@ -13,6 +13,11 @@ r"""The evaluator's command line (``evaluate.py`` and the ``carshare-evaluate`` 
     python evaluate.py --scenario campus_incidents --tune routing.beta=0,0.01,0.02,0.05,0.1 \
         --out runs/tune
         # aoi_shortest_path on >= 20 TRAIN seeds of the task; most deliveries, ties: lower peak AoI
+
+Every flag, every ``--sweep``/``--tune`` value (applied to the config), every policy (and the
+ones ``--policy-map`` assigns) and the engine are checked before ``--out`` is created or
+touched: a refused command line exits 2 with one line on stderr, runs no episode and leaves
+no folder behind. ``--seeds`` is a number of seeds and ``--seed-offset`` the first one.
 """
 
 from __future__ import annotations
@@ -22,11 +27,13 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
 
 from carshare_env.config import (
+    CarShareConfig,
     ConfigError,
     SeedRange,
     check_seed,
@@ -34,31 +41,38 @@ from carshare_env.config import (
     load_config,
     parse_set,
 )
+from carshare_env.evaluation.arguments import (
+    CommandParser,
+    first_seed,
+    given,
+    one_line,
+    parse_args,
+    seed_count,
+)
 from carshare_env.evaluation.outputs import plot_sweep, side_by_side_stem, video_stem, write_all
 from carshare_env.evaluation.policy import PolicyError, load_plugins, policy_label, policy_names
+from carshare_env.evaluation.progress import print_progress
+from carshare_env.evaluation.ray_engine import RayUnavailableError
 from carshare_env.evaluation.run_folder import EpisodeStore, add_out_arguments, prepare_out_dir
-from carshare_env.evaluation.runner import EpisodeResult, aggregate, run_jobs, run_side_by_side_jobs
-from carshare_env.evaluation.suite import add_suite_arguments, suite_main
+from carshare_env.evaluation.runner import (
+    EpisodeResult,
+    aggregate,
+    check_policies,
+    run_jobs,
+    run_side_by_side_jobs,
+)
+from carshare_env.evaluation.suite import SUITE_DEFAULT_POLICIES, add_suite_arguments, suite_main
 
 DEFAULT_PLUGINS = ("carshare_baselines", "carshare_agents")
+DEFAULT_OUT = "runs/eval"  # --out when none is given
 MIN_TUNE_SEEDS = 20  # the benchmark's rule: beta is tuned on at least this many train seeds
 DEFAULT_TRAIN_START = 1000  # train seeds of a scenario without a task section (TaskSeeds' default)
 
 
 def _progress(done: int, total: int) -> None:
-    """Episodes done, on stderr: a bar redrawn in place on a terminal, one line per episode
-    when stderr is a pipe or a file (so a log shows progress as it happens)."""
-    stream = sys.stderr
-    if getattr(stream, "isatty", lambda: False)():
-        bar = "#" * int(30 * done / total)
-        print(
-            f"\r[{bar:<30}] {done}/{total} episodes",
-            end="\n" if done == total else "",
-            file=stream,
-            flush=True,
-        )
-    else:
-        print(f"carshare-evaluate: {done}/{total} episodes done", file=stream, flush=True)
+    """Episodes done, on stderr (:func:`~carshare_env.evaluation.progress.print_progress`: a bar
+    on a terminal, one line per episode when stderr is a pipe or a file)."""
+    print_progress(done, total)
 
 
 def _first_run_notice() -> None:
@@ -95,18 +109,25 @@ def check_baseline(policies: Sequence[str], baseline: str | None) -> str | None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = CommandParser(
         prog="carshare-evaluate", description="Evaluate routing policies over seeds."
     )
     ap.add_argument("--scenario", default="paper_campus", help="shipped scenario name or YAML path")
     ap.add_argument(
         "--policies",
         default="aoi_shortest_path,shortest_path",
-        help="comma-separated registry names or checkpoint paths",
+        help="comma-separated registry names or checkpoint paths (default: %(default)s; with"
+        " --suite: " + ",".join(SUITE_DEFAULT_POLICIES) + " beside the score's references)",
     )
-    ap.add_argument("--seeds", type=int, default=5, help="number of seeds")
-    ap.add_argument("--seed-offset", type=int, default=0, help="first seed")
-    add_out_arguments(ap, default="runs/eval")
+    ap.add_argument(
+        "--seeds",
+        default=5,
+        metavar="N",
+        help="how many seeds: --seed-offset, --seed-offset + 1, ... (default: %(default)s; with"
+        " --suite: each task's test_episodes)",
+    )
+    ap.add_argument("--seed-offset", default=0, metavar="FIRST", help="the first seed")
+    add_out_arguments(ap, default=DEFAULT_OUT)
     ap.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field"
     )
@@ -134,6 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         type=int,
         default=None,
+        metavar="N",
         help="worker processes, or the CPUs of a local Ray with --engine ray (default: all cores)",
     )
     ap.add_argument(
@@ -176,6 +198,40 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def check_evaluation(
+    cfg: CarShareConfig,
+    policies: Sequence[str],
+    seeds: Sequence[int],
+    video: int = 0,
+    side_by_side: bool = False,
+    engine: str = "process",
+    address: str | None = None,
+    baseline: str | None = None,
+) -> str | None:
+    """Every check :func:`evaluate` makes before it writes anything: policies and seeds given,
+    the baseline among the policies, the video flags, the engine, and every policy resolved
+    (:func:`~carshare_env.evaluation.runner.check_policies`). Returns the baseline's label."""
+    if not policies:
+        raise ConfigError("no policy to evaluate (--policies names none)")
+    if not seeds:
+        raise ConfigError("no seed to evaluate (--seeds must be >= 1)")
+    for s in seeds:
+        try:
+            check_seed(s, "a seed")
+        except ValueError as exc:
+            raise ConfigError(f"{exc} (--seeds / --seed-offset)") from None
+    baseline_label = check_baseline(policies, baseline)
+    if video < 0:
+        raise ConfigError(f"--video expects a number of seeds >= 0, got {video}")
+    if side_by_side and (video <= 0 or len(policies) != 2):
+        raise ConfigError(
+            f"--side-by-side needs --video N (N >= 1) and exactly two policies, got --video {video}"
+            f" and {len(policies)} policies"
+        )
+    check_policies(cfg, policies, engine, address)
+    return baseline_label
+
+
 def evaluate(
     scenario: str,
     policies: Sequence[str],
@@ -204,27 +260,14 @@ def evaluate(
     path, as given) the others are paired with (default: the first).
     ``resume``: episodes already finished in ``<out>/episodes/`` (each is saved there as it
     ends) are read instead of run again; the folder must have been started with the same config.
+    Every argument is checked (:func:`check_evaluation`) before anything is written.
     """
     policies, seeds = list(policies), list(seeds)
-    if not policies:
-        raise ConfigError("no policy to evaluate (--policies names none)")
-    if not seeds:
-        raise ConfigError("no seed to evaluate (--seeds must be >= 1)")
-    for s in seeds:
-        try:
-            check_seed(s, "a seed")
-        except ValueError as exc:
-            raise ConfigError(f"{exc} (--seeds / --seed-offset)") from None
-    baseline_label = check_baseline(policies, baseline)
-    if video < 0:
-        raise ConfigError(f"--video expects a number of seeds >= 0, got {video}")
-    if side_by_side and (video <= 0 or len(policies) != 2):
-        raise ConfigError(
-            f"--side-by-side needs --video N (N >= 1) and exactly two policies, got --video {video}"
-            f" and {len(policies)} policies"
-        )
     cfg = load_config(scenario, overrides)
     plugins = _importable(plugins)
+    baseline_label = check_evaluation(
+        cfg, policies, seeds, video, side_by_side, engine, address, baseline
+    )
     out = Path(out)
     recorded = list(seeds)[:video]
     videos = {(p, s): str(video_stem(out, p, s)) for p in policies for s in recorded}
@@ -267,6 +310,82 @@ def evaluate(
     return metrics
 
 
+def field_override(flag: str, key: str, value: Any) -> dict:
+    """``{"routing": {"beta": value}}`` for ``key = "routing.beta"``: one value of a ``--sweep``
+    or ``--tune`` as a config override (``flag`` names the option in errors)."""
+    parts = [part.strip() for part in key.split(".")]
+    if not all(parts):
+        raise ConfigError(f"{flag} has an empty key part in '{key}'")
+    node: Any = value
+    for part in reversed(parts):
+        node = {part: node}
+    return node
+
+
+def key_values(flag: str, text: str) -> tuple[str, list[Any]]:
+    """``KEY=V1,V2,...`` of ``--sweep`` / ``--tune``: the dotted key and the values, each parsed
+    as a YAML scalar (``0.05``, ``true``); an empty key or value list, a value that is no YAML
+    and a value given twice are errors naming ``flag``."""
+    key, _, raw = text.partition("=")
+    key = key.strip()
+    values = []
+    for item in (v.strip() for v in raw.split(",")):
+        if not item:
+            continue
+        try:
+            values.append(yaml.safe_load(item))
+        except yaml.YAMLError:
+            raise ConfigError(f"{flag} {key}: {item!r} is not a YAML value") from None
+    if not key or not values:
+        raise ConfigError(f"{flag} expects dotted.key=v1,v2,..., got '{text}'")
+    for i, v in enumerate(values):
+        for w in values[:i]:
+            if v == w and isinstance(v, bool) == isinstance(w, bool):
+                same = (
+                    f"the value {v!r} is given twice"
+                    if repr(v) == repr(w)
+                    else (f"{w!r} and {v!r} are the same value")
+                )
+                raise ConfigError(f"{flag} {key}: {same}")
+    return key, values
+
+
+def tune_configs(
+    scenario: str,
+    key: str,
+    values: Sequence,
+    n_seeds: int = MIN_TUNE_SEEDS,
+    overrides: dict | None = None,
+) -> tuple[list[int], list[CarShareConfig]]:
+    """The train seeds of :func:`tune` and one resolved config per value of ``key``: every value
+    is applied to the config (and checked) before any episode runs. A task's pinned
+    ``task.tuned_beta`` is freed while ``routing.beta`` is tuned."""
+    if not values:
+        raise ConfigError(f"--tune {key}: no values")
+    overrides = dict(overrides or {})
+    base = load_config(scenario, overrides)
+    train = (
+        base.task.seeds.train
+        if base.task is not None
+        else SeedRange(start=DEFAULT_TRAIN_START, stop=2**31)
+    )
+    try:
+        seeds = list(train.seeds(n_seeds))
+    except ValueError as exc:
+        raise ConfigError(f"--tune-seeds {n_seeds}: the train range {exc}") from None
+    if base.task is not None and key == "routing.beta":
+        overrides = deep_merge(overrides, {"task": {"tuned_beta": None}})
+    cfgs = []
+    for v in values:
+        try:
+            cfgs.append(
+                load_config(scenario, deep_merge(overrides, field_override("--tune", key, v)))
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"--tune {key}={v}: {exc}") from None
+    return seeds, cfgs
+
+
 def tune(
     scenario: str,
     key: str,
@@ -277,31 +396,28 @@ def tune(
     workers: int | None = None,
     plugins: Sequence[str] = DEFAULT_PLUGINS,
     progress=_progress,
+    engine: str = "process",
+    address: str | None = None,
 ) -> dict:
     """Evaluate ``policy`` once per value of ``key`` on the first ``n_seeds`` train seeds and
     choose the value with the most mean total deliveries; ties (equal means) go to the lower
     mean peak spatial mean AoI (the largest per-phase peak of an episode), then to the earlier
-    value. Only the task's train range is drawn (``task.seeds.train``; 1000+ without a task)."""
-    if not values:
-        raise ConfigError(f"--tune {key}: no values")
-    overrides = dict(overrides or {})
-    base = load_config(scenario, overrides)
-    train = (
-        base.task.seeds.train
-        if base.task is not None
-        else SeedRange(start=DEFAULT_TRAIN_START, stop=2**31)
-    )
-    seeds = list(train.seeds(n_seeds))
-    if (
-        base.task is not None and key == "routing.beta"
-    ):  # the task pins its tuned beta; free it while tuning
-        overrides = deep_merge(overrides, {"task": {"tuned_beta": None}})
+    value. Only the task's train range is drawn (``task.seeds.train``; 1000+ without a task).
+    Every value is applied to the config first (:func:`tune_configs`), so a bad one stops the
+    tune before any episode runs."""
+    seeds, cfgs = tune_configs(scenario, key, values, n_seeds, overrides)
     plugins = _importable(plugins)
     rows = []
-    for v in values:
-        cfg = load_config(scenario, deep_merge(overrides, parse_set([f"{key}={v}"])))
+    for v, cfg in zip(values, cfgs):
         results = run_jobs(
-            cfg, [policy], seeds, workers=workers, plugins=plugins, progress=progress
+            cfg,
+            [policy],
+            seeds,
+            workers=workers,
+            plugins=plugins,
+            progress=progress,
+            engine=engine,
+            address=address,
         )
         totals = [float(r.summary["total_tasks"]) for r in results]
         peaks = [
@@ -343,70 +459,145 @@ def _importable(plugins: Sequence[str]) -> tuple[str, ...]:
     return tuple(ok)
 
 
-def _check_args(args: argparse.Namespace) -> None:
-    """Flag values that argparse's types let through; ConfigError names the flag."""
-    if args.seeds < 1:
-        raise ConfigError(f"--seeds must be >= 1 (the number of seeds), got {args.seeds}")
-    if args.seed_offset < 0:
-        raise ConfigError(
-            f"--seed-offset must be >= 0 (seeds are non-negative), got {args.seed_offset}"
-        )
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
-    if not [p for p in args.policies.split(",") if p.strip()]:
-        raise ConfigError(
-            f"--policies names no policy (got {args.policies!r}); e.g. --policies aoi_shortest_path"
-        )
+# flags of a single run that a --tune does not read, and why
+NOT_FOR_TUNE = {
+    "--seeds": "it runs the first --tune-seeds seeds of the train range",
+    "--seed-offset": "it runs the first --tune-seeds seeds of the train range",
+    "--video": "a tune writes tune.json only",
+    "--side-by-side": "a tune writes tune.json only",
+    "--baseline": "a tune compares the values of one policy",
+    "--resume": "a tune keeps no finished episodes; --overwrite runs it again",
+}
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    full_argv = ["carshare-evaluate", *(argv if argv is not None else sys.argv[1:])]
-    load_plugins()
-    _importable(DEFAULT_PLUGINS)
-    if args.list_policies:
-        print("\n".join(policy_names()))
-        return 0
-    if args.suite:
-        return suite_main(args, full_argv, _importable(DEFAULT_PLUGINS))
-    if args.quick or args.policies_file or args.references:
-        print(
-            "carshare-evaluate: error: --quick, --policies-file and --references need --suite",
-            file=sys.stderr,
-        )
-        return 2
-    try:
-        _check_args(args)
-        overrides = parse_set(args.set)
+class _Command:
+    """A checked command line (nothing written yet): ``run(out)`` runs it into ``out``."""
+
+    def __init__(self, args: argparse.Namespace, argv: Sequence[str]) -> None:
+        self.args, self.argv = args, list(argv)
+        if args.quick or args.policies_file or args.references:
+            raise ConfigError("--quick, --policies-file and --references need --suite")
+        if args.workers is not None and args.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+        self.policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+        if not self.policies:
+            raise ConfigError(
+                f"--policies names no policy (got {args.policies!r}); e.g. --policies"
+                " aoi_shortest_path"
+            )
+        if args.tune and args.sweep:
+            raise ConfigError("--tune and --sweep exclude each other: tune a field, or sweep it")
+        if not args.tune and given(self.argv, "--tune-seeds"):
+            raise ConfigError("--tune-seeds applies to --tune only")
+        self.overrides = parse_set(args.set)
         pmap = _policy_map(args.policy_map)
         if pmap:
-            overrides = deep_merge(overrides, {"evaluation": {"policy_map": pmap}})
-        policies = [p.strip() for p in args.policies.split(",") if p.strip()]
-        seeds = list(range(args.seed_offset, args.seed_offset + args.seeds))
-        load_config(
-            args.scenario, overrides
-        )  # a bad scenario or --set fails before the folder is touched
+            self.overrides = deep_merge(self.overrides, {"evaluation": {"policy_map": pmap}})
+        load_config(args.scenario, self.overrides)  # a bad scenario or --set, named first
         if args.tune:
-            key, _, raw = args.tune.partition("=")
-            values = [yaml.safe_load(v) for v in raw.split(",") if v.strip()]
-            if not key or not values:
-                raise ConfigError(f"--tune expects dotted.key=v1,v2,..., got '{args.tune}'")
-            if args.tune_seeds < MIN_TUNE_SEEDS:
-                raise ConfigError(
-                    f"--tune-seeds must be at least {MIN_TUNE_SEEDS}, got {args.tune_seeds}"
+            self.run = self._check_tune()
+            return
+        first = first_seed(args.seed_offset)
+        self.seeds = list(range(first, first + seed_count(args.seeds)))
+        self.run = self._check_sweep() if args.sweep else self._check_single()
+
+    def _evaluate(self, out: Path, overrides: dict) -> dict:
+        a = self.args
+        return evaluate(
+            a.scenario,
+            self.policies,
+            self.seeds,
+            out,
+            overrides,
+            a.workers,
+            not a.no_plots,
+            self.argv,
+            video=a.video,
+            side_by_side=a.side_by_side,
+            engine=a.engine,
+            address=a.address,
+            baseline=a.baseline,
+            resume=a.resume,
+        )
+
+    def _check(self, overrides: dict) -> None:
+        a = self.args
+        check_evaluation(
+            load_config(a.scenario, overrides),
+            self.policies,
+            self.seeds,
+            a.video,
+            a.side_by_side,
+            a.engine,
+            a.address,
+            a.baseline,
+        )
+
+    def _check_single(self):
+        self._check(self.overrides)
+
+        def run(out: Path) -> None:
+            self._evaluate(out, self.overrides)
+            print((out / "summary.md").read_text())
+            if self.args.video:
+                shown = sorted(
+                    str(p) for p in (out / "videos").glob("*") if p.suffix in (".mp4", ".gif")
                 )
-            given = "--policies" in full_argv or any(a.startswith("--policies=") for a in full_argv)
-            if given and len(policies) != 1:
-                raise ConfigError(f"--tune tunes one policy, got --policies {args.policies}")
-            out = prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume)
+                print("videos:", *shown, sep="\n  ")
+            print(f"outputs in {out}/")
+
+        return run
+
+    def _check_sweep(self):
+        key, values = key_values("--sweep", self.args.sweep)
+        subs = []
+        for v in values:
+            sub = deep_merge(self.overrides, field_override("--sweep", key, v))
+            try:
+                load_config(self.args.scenario, sub)
+            except ConfigError as exc:
+                raise ConfigError(f"--sweep {key}={v}: {exc}") from None
+            self._check(sub)
+            subs.append((v, sub))
+
+        def run(out: Path) -> None:
+            entries = [{"value": v, **self._evaluate(out / f"{key}={v}", sub)} for v, sub in subs]
+            (out / "sweep.json").write_text(
+                json.dumps({"key": key, "values": values, "entries": entries}, indent=2)
+            )
+            if not self.args.no_plots:
+                plot_sweep(out, key, values, entries)
+            print(f"sweep of {key} over {values}: {out / 'sweep.json'}")
+
+        return run
+
+    def _check_tune(self):
+        a = self.args
+        for flag, why in NOT_FOR_TUNE.items():
+            if given(self.argv, flag):
+                raise ConfigError(f"{flag} does not apply to --tune ({why})")
+        key, values = key_values("--tune", a.tune)
+        if a.tune_seeds < MIN_TUNE_SEEDS:
+            raise ConfigError(f"--tune-seeds must be at least {MIN_TUNE_SEEDS}, got {a.tune_seeds}")
+        named = given(self.argv, "--policies")
+        if named and len(self.policies) != 1:
+            raise ConfigError(f"--tune tunes one policy, got --policies {a.policies}")
+        policy = self.policies[0] if named else "aoi_shortest_path"
+        _, cfgs = tune_configs(a.scenario, key, values, a.tune_seeds, self.overrides)
+        for cfg in cfgs:
+            check_policies(cfg, [policy], a.engine, a.address)
+
+        def run(out: Path) -> None:
             doc = tune(
-                args.scenario,
+                a.scenario,
                 key,
                 values,
-                args.tune_seeds,
-                policies[0] if given else "aoi_shortest_path",
-                overrides,
-                args.workers,
+                a.tune_seeds,
+                policy,
+                self.overrides,
+                a.workers,
+                engine=a.engine,
+                address=a.address,
             )
             (out / "tune.json").write_text(json.dumps(doc, indent=2))
             for row in doc["results"]:
@@ -418,76 +609,32 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"chosen on train seeds {doc['seeds'][0]}..{doc['seeds'][-1]}:"
                 f" {key}={doc['chosen']} ({out / 'tune.json'})"
             )
-            return 0
+
+        return run
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The evaluator's command line; returns the exit code (0 done, 2 a refused command line,
+    with one line on stderr). Every flag, value and policy is checked before ``--out`` is
+    created or touched."""
+    args, code = parse_args(build_parser(), argv)
+    if args is None:
+        return code
+    full_argv = ["carshare-evaluate", *(argv if argv is not None else sys.argv[1:])]
+    load_plugins()
+    _importable(DEFAULT_PLUGINS)
+    if args.list_policies:
+        print("\n".join(policy_names()))
+        return 0
+    if args.suite:
+        return suite_main(args, full_argv, _importable(DEFAULT_PLUGINS))
+    try:
+        command = _Command(args, full_argv)
         out = prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume)
         _first_run_notice()
-        if args.sweep:
-            key, _, raw = args.sweep.partition("=")
-            values = [yaml.safe_load(v) for v in raw.split(",") if v.strip()]
-            if not key or not values:
-                raise ConfigError(f"--sweep expects dotted.key=v1,v2,..., got '{args.sweep}'")
-            entries = []
-            for v in values:
-                sub = deep_merge(overrides, parse_set([f"{key}={v}"]))
-                m = evaluate(
-                    args.scenario,
-                    policies,
-                    seeds,
-                    out / f"{key}={v}",
-                    sub,
-                    args.workers,
-                    not args.no_plots,
-                    full_argv,
-                    video=args.video,
-                    side_by_side=args.side_by_side,
-                    engine=args.engine,
-                    address=args.address,
-                    baseline=args.baseline,
-                    resume=args.resume,
-                )
-                entries.append({"value": v, **m})
-            (out / "sweep.json").write_text(
-                json.dumps({"key": key, "values": values, "entries": entries}, indent=2)
-            )
-            if not args.no_plots:
-                plot_sweep(out, key, values, entries)
-            print(f"sweep of {key} over {values}: {out / 'sweep.json'}")
-        else:
-            evaluate(
-                args.scenario,
-                policies,
-                seeds,
-                out,
-                overrides,
-                args.workers,
-                not args.no_plots,
-                full_argv,
-                video=args.video,
-                side_by_side=args.side_by_side,
-                engine=args.engine,
-                address=args.address,
-                baseline=args.baseline,
-                resume=args.resume,
-            )
-            print((out / "summary.md").read_text())
-            if args.video:
-                print(
-                    "videos:",
-                    *sorted(
-                        str(p) for p in (out / "videos").glob("*") if p.suffix in (".mp4", ".gif")
-                    ),
-                    sep="\n  ",
-                )
-            print(f"outputs in {out}/")
-    except (ConfigError, PolicyError) as exc:
-        print(f"carshare-evaluate: error: {exc}", file=sys.stderr)
-        return 2
-    except ImportError as exc:  # --engine ray without ray
-        from carshare_env.evaluation.ray_engine import RayUnavailableError
-
-        if not isinstance(exc, RayUnavailableError):
-            raise
-        print(f"carshare-evaluate: error: {exc}", file=sys.stderr)
+        command.run(out)
+    except (ConfigError, PolicyError, RayUnavailableError) as exc:  # ray: --engine ray without it
+        print(f"carshare-evaluate: error: {one_line(exc)}", file=sys.stderr)
         return 2
     return 0
 

@@ -39,6 +39,7 @@ RESULT_FILES = (
     "config.yaml",
     "command.txt",
     "sweep.json",
+    "tune.json",
 )
 RESULT_GLOBS = ("*.png",)
 RESULT_DIRS = ("videos", "episodes")
@@ -51,7 +52,7 @@ def add_out_arguments(ap: argparse.ArgumentParser, default: str) -> None:
     ap.add_argument(
         "--out",
         default=default,
-        help="output folder (refused if it holds results, unless --overwrite or --resume)",
+        help="output folder; one that holds results is refused, unless --overwrite or --resume",
     )
     ap.add_argument(
         "--overwrite",

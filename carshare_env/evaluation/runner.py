@@ -247,6 +247,34 @@ def _check_engine(engine: str, address: str | None) -> None:
         raise ConfigError(f"unknown engine '{engine}' (one of {', '.join(ENGINES)})")
     if address and engine != "ray":
         raise ConfigError(f"a Ray address ('{address}') needs engine 'ray' (--engine ray)")
+    if engine == "ray":
+        from carshare_env.evaluation.ray_engine import import_ray
+
+        import_ray()  # RayUnavailableError (an ImportError) without the rllib extra
+
+
+def check_policies(
+    cfg: CarShareConfig,
+    policies: Sequence[str],
+    engine: str = "process",
+    address: str | None = None,
+) -> None:
+    """What :func:`run_jobs` checks before any episode runs, in this process: the engine, one
+    entry per policy name, and that every policy, and every one that ``evaluation.policy_map``
+    assigns beside it, resolves (a registry name or a loadable checkpoint) and that the policies
+    of one episode declare the same env overrides. Raises ConfigError / PolicyError."""
+    _check_engine(engine, address)
+    labels = [policy_label(p) for p in policies]
+    dup = sorted({x for x in labels if labels.count(x) > 1})
+    if dup:
+        raise PolicyError(f"duplicate policy name(s) {dup}: each policy may appear once")
+    made: dict[str, Any] = {}
+    for p in policies:
+        specs = set(policy_assignment(cfg, p).values())
+        for spec in [p, *sorted(specs - {p})]:
+            if spec not in made:
+                made[spec] = make_policy(spec)
+        with_policy_overrides(cfg, {spec: made[spec] for spec in specs})
 
 
 def _map(
@@ -317,13 +345,7 @@ def run_jobs(
     ``engine="ray"`` runs every pair as a Ray task instead (a local Ray on ``workers`` CPUs, by
     default all cores, or the cluster at ``address``); the results are the same.
     """
-    _check_engine(engine, address)
-    labels = [policy_label(p) for p in policies]
-    dup = sorted({x for x in labels if labels.count(x) > 1})
-    if dup:
-        raise PolicyError(f"duplicate policy name(s) {dup}: each policy may appear once")
-    for p in policies:  # fail early, in this process, on unknown names
-        make_policy(p)
+    check_policies(cfg, policies, engine, address)  # fail early, in this process
     videos, finished = videos or {}, finished or {}
     pairs = [(p, s) for p in policies for s in seeds]
     jobs = [

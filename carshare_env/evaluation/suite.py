@@ -9,7 +9,11 @@ r"""One command for a benchmark suite: every task on its test seeds, every polic
 Each task (:func:`carshare_env.benchmark.suite_tasks`) runs on the first ``task.test_episodes``
 seeds of its test range. The two references of the normalised score (the tuned rule and the
 perfect-information rule, :data:`~carshare_env.evaluation.stats.SCORE_ZERO` /
-:data:`~carshare_env.evaluation.stats.SCORE_ONE`) run on every task whether listed or not.
+:data:`~carshare_env.evaluation.stats.SCORE_ONE`) run on every task whether listed or not, as
+themselves: a policy file (or ``--policies``) that gives a reference's name to another spec is
+refused (:func:`check_not_a_reference`), and so are references that cannot define a score,
+identical or unresolvable (:func:`check_references`). Everything is checked before ``out`` is
+created or touched.
 
 Output layout (``out``):
 
@@ -47,8 +51,10 @@ import yaml
 from carshare_env.benchmark import suite_tasks
 from carshare_env.config import CarShareConfig, ConfigError, results_dump
 from carshare_env.evaluation import stats
+from carshare_env.evaluation.arguments import given, one_line, seed_count
 from carshare_env.evaluation.outputs import summary_markdown
 from carshare_env.evaluation.policy import PolicyError, make_policy, policy_label
+from carshare_env.evaluation.progress import episode_counter
 from carshare_env.evaluation.run_folder import prepare_out_dir
 from carshare_env.evaluation.runner import EpisodeResult, aggregate, run_jobs
 
@@ -149,6 +155,34 @@ def task_policies(
     return out
 
 
+def check_references(zero: str, one: str) -> None:
+    """The normalised score's two references (score 0 and score 1): two different policies that
+    resolve (a registry name or a loadable checkpoint); identical references define no score."""
+    if zero == one or policy_label(zero) == policy_label(one):
+        raise ConfigError(
+            f"--references names {zero!r} twice: the normalised score needs two different"
+            " policies (score 0, score 1)"
+        )
+    for which, spec in (("ZERO", zero), ("ONE", one)):
+        try:
+            make_policy(spec)
+        except PolicyError as exc:
+            raise PolicyError(f"--references {which}: {exc}") from None
+
+
+def check_not_a_reference(named: Mapping[str, str], references: Sequence[str], where: str) -> None:
+    """A suite policy may not take a reference's name with another spec: the score's columns 0
+    and 1 always run the references themselves (``where`` names the source in the error)."""
+    for name, spec in named.items():
+        if name in references and spec != name:
+            role = "0 (ZERO)" if name == references[0] else "1 (ONE)"
+            raise ConfigError(
+                f"{where} maps {name!r} to {spec!r}, but {name!r} is the normalised score's"
+                f" reference {role} and always runs as itself; give {spec!r} a name of its own"
+                " (or change the references with --references)"
+            )
+
+
 def _run_one(args: tuple) -> tuple[str, str, EpisodeResult]:
     scenario, name, cfg, spec, seed, plugins = args
     (res,) = run_jobs(cfg, [spec], [seed], workers=1, plugins=plugins)
@@ -232,37 +266,6 @@ class _ResultsFile:
         return [_episode_result(name, s, self.doc["episodes"][str(s)]) for s in seeds]
 
 
-def _progress_bar(total: int) -> Callable[[str], None]:
-    """A tqdm bar (the eval extra) or a plain counter on stderr; call it once per finished
-    episode."""
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        tqdm = None
-    if tqdm is not None:
-        bar = tqdm(total=total, unit="episode", file=sys.stderr, dynamic_ncols=True)
-
-        def step(label: str) -> None:
-            bar.set_postfix_str(label, refresh=False)
-            bar.update(1)
-            if bar.n >= total:
-                bar.close()
-
-        return step
-    done = [0]
-
-    def plain(label: str) -> None:
-        done[0] += 1
-        print(
-            f"\r{done[0]}/{total} episodes ({label})",
-            end="\n" if done[0] == total else "",
-            file=sys.stderr,
-            flush=True,
-        )
-
-    return plain
-
-
 def run_suite(
     suite: str,
     out: Path,
@@ -288,19 +291,27 @@ def run_suite(
     the perfect-information rule). Returns the leaderboard document.
     """
     out = Path(out)
-    check_out_folder(out, overwrite, resume)
     zero, one = references if references is not None else (stats.SCORE_ZERO, stats.SCORE_ONE)
+    for module in plugins:
+        __import__(module)
+    check_references(zero, one)
     tasks = suite_tasks(suite)
-    common = {policy_label(p): p for p in policies}
+    labels = [policy_label(p) for p in policies]
+    dup = sorted({x for x in labels if labels.count(x) > 1})
+    if dup:
+        raise PolicyError(f"duplicate policy name(s) {dup}: each policy may appear once")
+    common = dict(zip(labels, policies))
+    check_not_a_reference(common, (zero, one), "--policies")
     per_task: dict[str, dict[str, str]] = {}
     if policies_file is not None:
         file_common, per_task = read_policies_file(policies_file)
+        check_not_a_reference(file_common, (zero, one), f"{policies_file}: policies")
+        for key, named in per_task.items():
+            check_not_a_reference(named, (zero, one), f"{policies_file}: tasks.{key}")
         common = {**common, **file_common}
     plan = task_policies(tasks, common, per_task, (zero, one))
-    for module in plugins:
-        __import__(module)
     for specs in plan.values():  # fail early on unknown names and unloadable checkpoints
-        for spec in set(specs.values()):
+        for spec in sorted(set(specs.values())):
             make_policy(spec)
     seeds_of: dict[str, list[int]] = {}
     for scenario, cfg in tasks:
@@ -315,6 +326,7 @@ def run_suite(
                 f" ({test.start}..{test.stop - 1})"
             )
         seeds_of[scenario] = list(test.seeds(n))
+    check_out_folder(out, overwrite, resume)  # every argument checked: now the folder
     cfg_of = dict(tasks)
     files = {
         (sc, name): _ResultsFile(out, suite, sc, cfg_of[sc], name, spec, resume)
@@ -352,7 +364,7 @@ def run_suite(
         for s in seeds_of[sc]
         if s not in files[(sc, name)].done()
     ]
-    step = _progress_bar(len(jobs)) if progress and jobs else (lambda label: None)
+    step = episode_counter(len(jobs)) if progress and jobs else (lambda label: None)
     _run_all(
         jobs,
         workers,
@@ -422,7 +434,7 @@ def add_suite_arguments(ap: argparse.ArgumentParser) -> None:
         "--references",
         default=None,
         metavar="ZERO,ONE",
-        help="with --suite: the normalised score's references (default"
+        help="with --suite: the normalised score's references, two different policies (default:"
         f" {stats.SCORE_ZERO},{stats.SCORE_ONE})",
     )
     # --resume / --overwrite: the same names and meaning as the evaluator's --out check
@@ -438,34 +450,48 @@ def add_suite_arguments(ap: argparse.ArgumentParser) -> None:
         )
 
 
-def _given(argv: Sequence[str], flag: str) -> bool:
-    return any(a == flag or a.startswith(flag + "=") for a in argv)
+# the evaluator's flags that a suite run does not read (it runs each task as shipped)
+NOT_FOR_SUITE = (
+    "--scenario",
+    "--set",
+    "--policy-map",
+    "--sweep",
+    "--seed-offset",
+    "--video",
+    "--side-by-side",
+    "--engine",
+    "--address",
+    "--baseline",
+    "--tune",
+    "--tune-seeds",
+)
 
 
 def suite_main(args: argparse.Namespace, argv: Sequence[str], plugins: Sequence[str]) -> int:
-    """``evaluate.py --suite NAME ...``: run the suite, print the leaderboard."""
+    """``evaluate.py --suite NAME ...``: run the suite, print the leaderboard. Every flag, policy
+    and reference is checked before ``--out`` is created or touched."""
     try:
-        for flag in (
-            "--scenario",
-            "--set",
-            "--policy-map",
-            "--sweep",
-            "--seed-offset",
-            "--video",
-            "--engine",
-            "--address",
-            "--baseline",
-            "--tune",
-        ):
-            if _given(argv, flag):
+        for flag in NOT_FOR_SUITE:
+            if given(argv, flag):
                 raise ConfigError(
                     f"{flag} does not apply to --suite (the suite runs each task as shipped)"
                 )
-        policies = (
-            [p.strip() for p in args.policies.split(",") if p.strip()]
-            if _given(argv, "--policies")
-            else list(SUITE_DEFAULT_POLICIES)
-        )
+        if args.workers is not None and args.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+        policies = list(SUITE_DEFAULT_POLICIES)
+        if given(argv, "--policies"):
+            policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+            if not policies:
+                raise ConfigError(
+                    f"--policies names no policy (got {args.policies!r}); leave it out for the"
+                    f" default {','.join(SUITE_DEFAULT_POLICIES)}"
+                )
+        n_seeds = seed_count(args.seeds, suite=True) if given(argv, "--seeds") else None
+        if n_seeds is not None and args.quick:
+            raise ConfigError(
+                f"--quick runs the first {QUICK_SEEDS} test seeds of each task; drop --seeds or"
+                " --quick"
+            )
         refs = None
         if args.references:
             refs = tuple(r.strip() for r in args.references.split(","))
@@ -478,7 +504,7 @@ def suite_main(args: argparse.Namespace, argv: Sequence[str], plugins: Sequence[
             policies,
             Path(args.policies_file) if args.policies_file else None,
             quick=args.quick,
-            n_seeds=args.seeds if _given(argv, "--seeds") else None,
+            n_seeds=n_seeds,
             resume=args.resume,
             overwrite=args.overwrite,
             workers=args.workers,
@@ -487,7 +513,7 @@ def suite_main(args: argparse.Namespace, argv: Sequence[str], plugins: Sequence[
             argv=argv,
         )
     except (ConfigError, PolicyError, ValueError) as exc:
-        print(f"carshare-evaluate: error: {exc}", file=sys.stderr)
+        print(f"carshare-evaluate: error: {one_line(exc)}", file=sys.stderr)
         return 2
     print((out / "leaderboard.md").read_text())
     print(
@@ -660,7 +686,9 @@ def leaderboard_markdown(board: Mapping[str, Any]) -> str:
 
 __all__ = [
     "QUICK_SEEDS",
+    "check_not_a_reference",
     "check_out_folder",
+    "check_references",
     "leaderboard",
     "leaderboard_markdown",
     "read_policies_file",
