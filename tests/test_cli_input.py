@@ -60,10 +60,13 @@ REFUSED = [
     (["--policies", "no_such_policy"], "unknown policy 'no_such_policy'"),
     (["--policies", "random,random"], "duplicate policy name(s) ['random']"),
     (["--policy-map", "cav_0=no_such_policy"], "unknown policy 'no_such_policy'"),
+    (["--policy-map", "cav_0="], "--policy-map expects cav_i=NAME[,cav_j=NAME], got 'cav_0='"),
+    (["--policy-map", "cav_0=random,cav_0=shortest_path"], "--policy-map assigns cav_0 twice"),
     (["--baseline", "no_such_policy"], "--baseline 'no_such_policy' is not one of"),
     (["--side-by-side"], "--side-by-side needs --video N"),
     (["--video", "1", "--side-by-side", "--policies", "random"], "exactly two policies"),
     (["--video", "-1"], "--video expects a number of seeds >= 0, got -1"),
+    (["--video", "0-2"], "--video is a number of seeds to record, got '0-2'"),
     (["--address", "127.0.0.1:6379"], "needs engine 'ray'"),
     (["--sweep", "routing.beta="], "--sweep expects dotted.key=v1,v2,..."),
     (["--sweep", "routing.beta=0,abc"], "--sweep routing.beta=abc: invalid carshare-env config"),
@@ -71,6 +74,7 @@ REFUSED = [
     (["--sweep", "routing.bta=0,1"], "did you mean 'routing.beta'?"),
     (["--tune", "routing.beta=0,abc"], "--tune routing.beta=abc: invalid carshare-env config"),
     (["--tune", "routing.beta=0", "--tune-seeds", "5"], "--tune-seeds must be at least 20"),
+    (["--tune", "routing.beta=0", "--tune-seeds", "1000-1019"], "--tune-seeds is a number of"),
     (["--tune", "routing.beta=0", "--seeds", "3"], "--seeds does not apply to --tune"),
     (["--tune", "routing.beta=0", "--resume"], "--resume does not apply to --tune"),
     (["--tune", "routing.beta=0", "--policies", "no_such_policy"], "unknown policy"),
@@ -114,6 +118,13 @@ def test_a_bad_flag_is_named_before_a_full_out_folder(tmp_path, capsys, no_episo
     rc, err = _run(capsys, "--out", str(out), *args)
     assert rc == 2 and words in err and "already holds results" not in err
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]
+
+
+def test_an_out_folder_that_cannot_be_made_is_one_line(tmp_path, capsys, no_episode):
+    (tmp_path / "a_file").write_text("")
+    rc, err = _run(capsys, "--out", str(tmp_path / "a_file" / "out"))
+    assert rc == 2 and err.count("\n") == 1
+    assert "cannot be written" in err and "Traceback" not in err
 
 
 @pytest.mark.skipif(

@@ -127,6 +127,16 @@ def first_seed(text: str) -> int:
     return n
 
 
+def count(text: str, flag: str, what: str, hint: str = "") -> int:
+    """Another count flag (``--tune-seeds``, ``--video``): an int, else a ConfigError saying
+    what ``flag`` counts (``what``), with ``hint``; the flag's own bounds are checked where it
+    is used."""
+    try:
+        return int(text)
+    except ValueError:
+        raise ConfigError(f"{flag} is {what}, got {text!r}{hint}") from None
+
+
 def training_seed(text: str | None) -> int | None:
     """``train.py --seed``: one training seed (>= 0), or None; a ConfigError names the flag."""
     if text is None:
@@ -150,6 +160,7 @@ def training_seed(text: str | None) -> int | None:
 __all__ = [
     "CommandParser",
     "DefaultsHelpFormatter",
+    "count",
     "first_seed",
     "given",
     "one_line",

@@ -43,6 +43,7 @@ from carshare_env.config import (
 )
 from carshare_env.evaluation.arguments import (
     CommandParser,
+    count,
     first_seed,
     given,
     one_line,
@@ -91,8 +92,12 @@ def _policy_map(arg: str | None) -> dict[str, str]:
     for item in arg.split(","):
         if "=" not in item:
             raise ConfigError(f"--policy-map expects cav_i=NAME[,cav_j=NAME], got '{item}'")
-        agent, name = item.split("=", 1)
-        out[agent.strip()] = name.strip()
+        agent, name = (part.strip() for part in item.split("=", 1))
+        if not agent or not name:
+            raise ConfigError(f"--policy-map expects cav_i=NAME[,cav_j=NAME], got '{item}'")
+        if agent in out:
+            raise ConfigError(f"--policy-map assigns {agent} twice ('{arg}')")
+        out[agent] = name
     return out
 
 
@@ -146,8 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--tune-seeds",
-        type=int,
         default=MIN_TUNE_SEEDS,
+        metavar="N",
         help=f"train seeds of --tune (at least {MIN_TUNE_SEEDS}), from the task's train range"
         " (seeds 1000+ for a scenario without a task section)",
     )
@@ -184,7 +189,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--video",
-        type=int,
         default=0,
         metavar="N",
         help="record the first N seeds of each policy to <out>/videos/ (MP4; GIF without ffmpeg)",
@@ -497,6 +501,12 @@ class _Command:
         if args.tune:
             self.run = self._check_tune()
             return
+        args.video = count(
+            args.video,
+            "--video",
+            "a number of seeds to record",
+            "; --video N records the first N seeds of each policy",
+        )
         first = first_seed(args.seed_offset)
         self.seeds = list(range(first, first + seed_count(args.seeds)))
         self.run = self._check_sweep() if args.sweep else self._check_single()
@@ -577,6 +587,12 @@ class _Command:
             if given(self.argv, flag):
                 raise ConfigError(f"{flag} does not apply to --tune ({why})")
         key, values = key_values("--tune", a.tune)
+        a.tune_seeds = count(
+            a.tune_seeds,
+            "--tune-seeds",
+            "a number of train seeds",
+            "; --tune runs the first N seeds of the train range",
+        )
         if a.tune_seeds < MIN_TUNE_SEEDS:
             raise ConfigError(f"--tune-seeds must be at least {MIN_TUNE_SEEDS}, got {a.tune_seeds}")
         named = given(self.argv, "--policies")

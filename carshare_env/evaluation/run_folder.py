@@ -118,10 +118,13 @@ def prepare_out_dir(
             " (removes them), --resume to keep the finished episodes and run the rest, or choose"
             " another folder"
         )
-    if overwrite:
-        for p in found:
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        if overwrite:
+            for p in found:
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file on the path, no permission, a read-only disk
+        raise ConfigError(f"--out '{out}' cannot be written: {exc.strerror or exc}") from None
     return out
 
 
