@@ -39,6 +39,7 @@ RESULT_FILES = (
     "config.yaml",
     "command.txt",
     "sweep.json",
+    "tune.json",
 )
 RESULT_GLOBS = ("*.png",)
 RESULT_DIRS = ("videos", "episodes")
@@ -51,7 +52,7 @@ def add_out_arguments(ap: argparse.ArgumentParser, default: str) -> None:
     ap.add_argument(
         "--out",
         default=default,
-        help="output folder (refused if it holds results, unless --overwrite or --resume)",
+        help="output folder; one that holds results is refused, unless --overwrite or --resume",
     )
     ap.add_argument(
         "--overwrite",
@@ -117,10 +118,13 @@ def prepare_out_dir(
             " (removes them), --resume to keep the finished episodes and run the rest, or choose"
             " another folder"
         )
-    if overwrite:
-        for p in found:
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        if overwrite:
+            for p in found:
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file on the path, no permission, a read-only disk
+        raise ConfigError(f"--out '{out}' cannot be written: {exc.strerror or exc}") from None
     return out
 
 
