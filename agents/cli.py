@@ -146,11 +146,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    from carshare_env.core import kernels
-
-    notice = kernels.compile_notice()  # a first run compiles the simulator's loops: say so once
-    if notice:
-        print(notice, file=sys.stderr, flush=True)
     try:
         overrides = parse_set(args.set)
         if args.resume:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from carshare_env.core import kernels
+from carshare_env.core import kernels, numba_cache, travel_time
 from carshare_env.evaluation.cli import main
 from carshare_env.evaluation.run_folder import prepare_out_dir, results_in
 
@@ -138,23 +139,102 @@ def test_progress_is_one_line_per_episode_when_piped(tmp_path, capsys):
     assert "\r" not in err
 
 
-def test_compile_notice_only_while_the_cache_is_cold(tmp_path, monkeypatch):
-    if not kernels.AVAILABLE:
-        pytest.skip("numba is not installed: nothing compiles")
-    monkeypatch.setattr(kernels, "CACHE_DIR", str(tmp_path))
-    assert not kernels.cache_is_warm()
-    assert (
-        f"compiling the simulator's loops (numba) once, about {kernels.COMPILE_S} s"
-        in kernels.compile_notice()
-    )
-    from numba.core.caching import _CacheLocator
+NOTICE = "carshare-env: compiling the simulator's loops (numba)"
+needs_numba = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
 
-    for name in kernels.COMPILED_MODULES:
-        origin = __import__("importlib").util.find_spec(name).origin
-        folder = tmp_path / _CacheLocator.get_suitable_cache_subpath(origin)
-        folder.mkdir(parents=True, exist_ok=True)  # modules of one folder share it
-        (folder / f"{Path(origin).stem}.advance-1.py311.nbi").write_bytes(b"")
-    assert kernels.cache_is_warm() and kernels.compile_notice() is None
+
+def _python(code: str, cache: Path, path: Path | None = None) -> subprocess.CompletedProcess:
+    """``code`` in a fresh interpreter with NUMBA_CACHE_DIR=cache, in a folder outside the
+    checkout (the package imported from the folder ``path``, when given); fails the test if it
+    fails."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    env.pop("NUMBA_DEBUG_CACHE", None)
+    if path is not None:
+        env["PYTHONPATH"] = str(path)
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=next(p for p in cache.parents if p.is_dir()),  # not the checkout: it would import it
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+# one small compiled function (and the one it calls), in two signatures; prints its cache hits
+PAIRWISE = """
+import numpy as np
+from carshare_env.core import jit
+assert jit.pairwise_sum(np.ones(300), 0, 300) == 300.0
+if {both}:
+    assert jit.pairwise_sum(np.ones(300, np.float32), 0, 300) == 300.0
+print(jit.__file__, sum(jit.pairwise_sum.stats.cache_hits.values()))
+"""
+
+
+@needs_numba
+def test_a_compile_says_so_once_and_a_load_from_the_cache_says_nothing(tmp_path):
+    cold = _python(PAIRWISE.format(both=True), tmp_path / "cache")
+    assert cold.stderr.count(NOTICE) == 1, cold.stderr  # two signatures compiled, one notice
+    assert f"about {numba_cache.COMPILE_CPU_S} s of CPU" in cold.stderr
+    assert str(tmp_path / "cache") in cold.stderr  # where later runs load them from
+    warm = _python(PAIRWISE.format(both=False), tmp_path / "cache")
+    assert NOTICE not in warm.stderr and warm.stdout.split()[1] == "1"  # loaded, silently
+
+
+@needs_numba
+def test_one_cache_serves_the_package_at_any_path(tmp_path):
+    """``python evaluate.py`` in a checkout imports its carshare_env/, any other folder the
+    installed copy: the same sources at another path load the same cache entries (numba's own
+    locator files them under the folder's path, so they compiled again, silently)."""
+    ignore = shutil.ignore_patterns("__pycache__", "*.nb[ic]")
+    for name in ("a", "b"):
+        shutil.copytree(REPO / "carshare_env", tmp_path / name / "carshare_env", ignore=ignore)
+    cache = tmp_path / "cache"
+    first = _python(PAIRWISE.format(both=False), cache, tmp_path / "a")
+    assert first.stdout.startswith(str(tmp_path / "a")) and NOTICE in first.stderr
+    files = sorted(cache.rglob("*"))
+    second = _python(PAIRWISE.format(both=False), cache, tmp_path / "b")
+    assert second.stdout.startswith(str(tmp_path / "b"))
+    assert second.stdout.split()[1] == "1" and NOTICE not in second.stderr
+    assert sorted(cache.rglob("*")) == files  # nothing compiled, nothing written
+
+
+@needs_numba
+def test_cache_is_warm_counts_each_function_and_only_an_index_numba_loads(tmp_path):
+    cache = tmp_path / "cache"
+    check = """
+import sys
+from carshare_env.core import jit, numba_cache, travel_time
+f, g = jit.pairwise_sum, travel_time.greenshields_speed_scalar
+print(numba_cache.cache_is_warm([f]), numba_cache.cache_is_warm([g]), numba_cache.cache_is_warm())
+"""
+    assert _python(check, cache).stdout.split() == ["False", "False", "False"]
+    _python(PAIRWISE.format(both=False), cache)
+    assert _python(check, cache).stdout.split() == ["True", "False", "False"]
+    # an index file where greenshields' would be, that numba cannot load, does not count
+    (index,) = cache.rglob("jit.pairwise_sum-*.nbi")
+    line = travel_time.greenshields_speed_scalar.py_func.__code__.co_firstlineno
+    tail = index.name.split(".py", 1)[1]  # the Python version and ABI flags: "311.nbi"
+    (index.parent / f"travel_time.greenshields_speed_scalar-{line}.py{tail}").write_bytes(b"")
+    assert _python(check, cache).stdout.split() == ["True", "False", "False"]
+
+
+@needs_numba
+def test_an_unusable_cache_folder_warns_once_naming_it(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    bad = blocker / "cache"  # under a regular file: cannot be created
+    proc = _python(
+        "import carshare_env.core.kernels, carshare_env.core.jit as j; print(j.CACHE_DIR)", bad
+    )
+    assert proc.stdout.split() == ["None"]
+    warned = [x for x in proc.stderr.splitlines() if "RuntimeWarning" in x]
+    assert len(warned) == 1, proc.stderr
+    assert str(bad) in warned[0] and "every process compiles them again" in warned[0]
+    assert "NUMBA_CACHE_DIR" in warned[0]
 
 
 def test_user_cache_dir_defaults_per_user_and_numba_cache_dir_wins(monkeypatch, tmp_path):
@@ -197,7 +277,8 @@ def test_the_cache_folder_is_named_by_every_compiled_source(tmp_path):
 
 def test_a_first_run_says_it_compiles_and_writes_no_cache_into_the_package(tmp_path):
     """A cold cache (NUMBA_CACHE_DIR: an empty folder): the notice and line-by-line progress
-    appear on a piped stderr, and the compiled files land in that folder, none beside the code."""
+    appear on a piped stderr, and the compiled files land in that folder, none beside the code;
+    the env then runs from a copy of the package at another path without compiling again."""
     if not kernels.AVAILABLE:
         pytest.skip("numba is not installed: nothing compiles")
     cache = tmp_path / "numba_cache"
@@ -228,6 +309,23 @@ def test_a_first_run_says_it_compiles_and_writes_no_cache_into_the_package(tmp_p
     assert list(cache.rglob("kernels.*.nbi"))
     package = Path(kernels.__file__).resolve().parents[1]
     assert not [p for p in package.rglob("*.nb[ic]") if p.stat().st_mtime >= cache.stat().st_mtime]
+    # then plain env use (the README's first example), from a copy of the package elsewhere (as
+    # after pip install .): everything loads from that cache, nothing compiles or is written
+    ignore = shutil.ignore_patterns("__pycache__", "*.nb[ic]")
+    shutil.copytree(REPO / "carshare_env", tmp_path / "site" / "carshare_env", ignore=ignore)
+    files = sorted(cache.rglob("*"))
+    env_use = """
+import carshare_env
+from carshare_env.core import numba_cache
+env = carshare_env.parallel_env("grid_small", horizon_s=120)
+obs, infos = env.reset(seed=0)
+while env.agents:
+    obs, *_ = env.step({a: 0 for a in env.agents})
+print(carshare_env.__file__, numba_cache.cache_is_warm())
+"""
+    proc = _python(env_use, cache, tmp_path / "site")
+    assert proc.stdout.startswith(str(tmp_path / "site")) and proc.stdout.split()[1] == "True"
+    assert NOTICE not in proc.stderr and sorted(cache.rglob("*")) == files
 
 
 def test_a_sweep_folder_is_refused_and_resumed_like_one_run(tmp_path, capsys):

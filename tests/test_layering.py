@@ -22,7 +22,7 @@ ALLOWED: dict[str, set[str]] = {
     "disruptions": {"config", "core.network"},
     "fleet": set(),
     "graphml": {"core.network"},
-    "jit": set(),
+    "jit": {"core.numba_cache"},
     "kernels": {
         "core.fleet",
         "core.jit",
@@ -37,6 +37,7 @@ ALLOWED: dict[str, set[str]] = {
     "micro": {"config", "core.network", "core.traffic", "core.travel_time"},
     "micro_road": {"core.network"},
     "network": {"config"},
+    "numba_cache": set(),
     "planner": {"core.fleet", "core.network", "core.routing", "core.routing_kernels", "core.twin"},
     "requests": {"config", "core.demand", "core.network"},
     "routing": {"core.jit", "core.network", "core.routing_kernels", "core.traffic"},

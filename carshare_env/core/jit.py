@@ -15,88 +15,19 @@ resolves to ``numpy`` and ``numba`` is a config error.
 
 from __future__ import annotations
 
-import hashlib
 import os
-import sys
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
-
-def user_cache_dir() -> str:
-    """The folder under which numba caches the compiled loops (in one subfolder per version of
-    their sources, :func:`cache_dir`): ``NUMBA_CACHE_DIR`` if set, else a per-user folder
-    (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux, ``~/Library/Caches`` on macOS,
-    ``%LOCALAPPDATA%`` on Windows, then ``carshare-env/numba``). Never the installed package:
-    files written there outlive ``pip uninstall`` and can shadow a later editable install."""
-    given = os.environ.get("NUMBA_CACHE_DIR", "").strip()
-    if given:
-        return given
-    if sys.platform == "win32":
-        base = os.environ.get("LOCALAPPDATA") or os.path.join(
-            os.path.expanduser("~"), "AppData", "Local"
-        )
-    elif sys.platform == "darwin":
-        base = os.path.join(os.path.expanduser("~"), "Library", "Caches")
-    else:
-        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "carshare-env", "numba")
-
-
-#: the package's root folder (``carshare_env/``)
-PACKAGE_ROOT = Path(__file__).resolve().parents[1]
-#: the modules whose functions are compiled (and cached)
-COMPILED_MODULES = (
-    "carshare_env.core.jit",
-    "carshare_env.core.travel_time",
-    "carshare_env.core.metrics",
-    "carshare_env.core.traffic_kernels",
-    "carshare_env.core.twin_kernels",
-    "carshare_env.core.routing_kernels",
-    "carshare_env.core.kernels",
-    "carshare_env.envs.observations",
+from carshare_env.core import numba_cache
+from carshare_env.core.numba_cache import (  # noqa: F401 - the cache's names, read as jit.<name>
+    COMPILED_MODULES,
+    COMPILED_SOURCES,
+    PACKAGE_ROOT,
+    cache_dir,
+    sources_hash,
+    user_cache_dir,
 )
-#: the source files the compiled code is built from, relative to :data:`PACKAGE_ROOT`: the
-#: compiled modules and the module whose constants they read (numba freezes globals)
-COMPILED_SOURCES = (
-    *(name.removeprefix("carshare_env.").replace(".", "/") + ".py" for name in COMPILED_MODULES),
-    "core/fleet.py",
-)
-
-
-def sources_hash(root: Path = PACKAGE_ROOT, files: tuple[str, ...] = COMPILED_SOURCES) -> str:
-    """16 hex digits of SHA-256 over the compiled code's source files (names and bytes).
-
-    numba's ``cache=True`` checks a cached function against its own file only, so a compiled
-    function of kernels.py that calls a scalar twin of travel_time.py would load stale
-    machine code after an edit of travel_time.py alone; the cache folder is named by this
-    hash instead, so any change to any of these files compiles afresh."""
-    h = hashlib.sha256()
-    for name in files:
-        h.update(name.encode() + b"\0")
-        try:
-            h.update((root / name).read_bytes())
-        except OSError:  # pragma: no cover - an installed package always has its sources
-            h.update(b"<missing>")
-        h.update(b"\0")
-    return h.hexdigest()[:16]
-
-
-def cache_dir(base: str, digest: str) -> str:
-    """The cache folder of the compiled code whose sources hash to ``digest``: one folder per
-    version of the sources under ``base`` (:func:`user_cache_dir`); old ones may be deleted."""
-    return os.path.join(base, f"src-{digest}")
-
-
-def _writable(folder: str) -> bool:
-    try:
-        os.makedirs(folder, exist_ok=True)
-        tempfile.TemporaryFile(dir=folder).close()
-        return True
-    except OSError:
-        return False
-
 
 #: why numba is off in this process (None: it is importable and enabled)
 UNAVAILABLE_REASON: str | None = None
@@ -111,22 +42,14 @@ try:  # pragma: no cover - exercised by the import itself
         UNAVAILABLE_REASON = "numba not installed"
         raise
 
-    CACHE_DIR: str | None = cache_dir(user_cache_dir(), sources_hash())
-    if not _writable(CACHE_DIR):
-        CACHE_DIR = None  # no cache at all rather than one inside the package
+    # warns once when the folder cannot be used (then nothing is cached)
+    CACHE_DIR: str | None = numba_cache.start(numba, cache_dir(user_cache_dir(), sources_hash()))
 
     def jit(f):
         """``numba.njit`` (nogil), cached in :data:`CACHE_DIR` (a folder per version of the
-        compiled sources, :func:`sources_hash`): numba's cache locator reads
-        ``numba.config.CACHE_DIR`` when a function is decorated, so it is set for just that."""
-        if CACHE_DIR is None:
-            return numba.njit(nogil=True)(f)
-        before = numba.config.CACHE_DIR
-        numba.config.CACHE_DIR = CACHE_DIR
-        try:
-            return numba.njit(cache=True, nogil=True)(f)
-        finally:
-            numba.config.CACHE_DIR = before
+        compiled sources, :func:`sources_hash`) under a key that does not depend on where the
+        package is installed (:mod:`~carshare_env.core.numba_cache`)."""
+        return numba_cache.compiled(numba, f)
 
     AVAILABLE = True
 except ImportError:  # numba missing (or disabled): the numpy reference code runs

@@ -29,8 +29,6 @@ match to the last bit.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
 from carshare_env.core.fleet import DWELL, IDLE, TO_DROPOFF, TO_PICKUP
@@ -216,45 +214,3 @@ def advance(clock, inputs, rng, traffic, fleet, totals, twin, metrics):
         record_tick(m_n + k - 1, t, phase_starts, twin, sensing_inputs, counts, metrics, buf)
         if n_pending > 0 or t - t0 + dt > max_after_s or t >= stop_at_s:
             return k, BUDGET, teleports, counts, speed
-
-
-# ---------------------------------------------------------------------- first run
-
-#: [s] about how long compiling takes on one core, once per install (measured, see the README)
-COMPILE_S = 30
-
-
-def cache_is_warm() -> bool:
-    """Whether numba's cache holds the compiled loops of every module (a cold cache means the
-    first episode compiles them first). Unknown (False) when numba's cache layout cannot be read."""
-    if not AVAILABLE or CACHE_DIR is None:
-        return not AVAILABLE
-    import importlib.util
-
-    try:
-        from numba.core.caching import _CacheLocator
-    except ImportError:  # pragma: no cover - another numba layout
-        return False
-    for name in COMPILED_MODULES:
-        spec = importlib.util.find_spec(name)
-        if spec is None or not spec.origin:
-            return False
-        folder = os.path.join(CACHE_DIR, _CacheLocator.get_suitable_cache_subpath(spec.origin))
-        stem = os.path.splitext(os.path.basename(spec.origin))[0]
-        try:
-            if not any(f.startswith(stem + ".") and f.endswith(".nbi") for f in os.listdir(folder)):
-                return False
-        except OSError:
-            return False
-    return True
-
-
-def compile_notice() -> str | None:
-    """One line for a first run whose loops still compile (None when the cache is warm)."""
-    if cache_is_warm():
-        return None
-    where = CACHE_DIR or "nowhere (no writable cache folder: every run compiles)"
-    return (
-        f"carshare-env: compiling the simulator's loops (numba) once, about {COMPILE_S} s (longer"
-        f" on a busy machine); later runs load them from the cache in {where}"
-    )

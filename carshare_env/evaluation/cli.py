@@ -61,15 +61,6 @@ def _progress(done: int, total: int) -> None:
         print(f"carshare-evaluate: {done}/{total} episodes done", file=stream, flush=True)
 
 
-def _first_run_notice() -> None:
-    """Say once, before the first episode, that the loops compile and about how long it takes."""
-    from carshare_env.core import kernels
-
-    notice = kernels.compile_notice()
-    if notice:
-        print(notice, file=sys.stderr, flush=True)
-
-
 def _policy_map(arg: str | None) -> dict[str, str]:
     if not arg:
         return {}
@@ -420,7 +411,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             return 0
         out = prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume)
-        _first_run_notice()
         if args.sweep:
             key, _, raw = args.sweep.partition("=")
             values = [yaml.safe_load(v) for v in raw.split(",") if v.strip()]
