@@ -1,5 +1,7 @@
-# The documentation site: pip install -e ".[docs]", then `mkdocs serve` (or, as CI does,
-# `mkdocs build --strict`: every warning, a broken link or anchor included, is an error).
+# The documentation site: pip install -e ".[docs]", then `NO_MKDOCS_2_WARNING=1 mkdocs serve`
+# (or, as CI does, `NO_MKDOCS_2_WARNING=1 mkdocs build --strict`: every warning, a broken link
+# or anchor included, is an error). The variable silences the Material theme's end-of-life
+# banner, which it prints on import, before this file is read: no setting here can.
 site_name: carshare-env
 site_description: >-
   A PettingZoo learning environment for digital-twin-empowered cooperative autonomous

@@ -50,6 +50,26 @@ run_suite() {
   return "$rc"
 }
 
+# record NAME RC: the suite NAME ran and exited RC (for the closing line)
+results=()
+record() {
+  results+=("$1 suite exit $2")
+  [ "$2" -eq 0 ] || any_failed=1
+}
+
+# summary: the closing line, naming each suite that ran and its exit code ("tests passed: ..."
+# on stdout, or "tests failed: ..." on stderr and returns 1)
+summary() {
+  local line
+  printf -v line '%s, ' "${results[@]}"
+  line=${line%, }
+  if [ "${any_failed:-0}" -ne 0 ]; then
+    echo "tests failed: $line" >&2
+    return 1
+  fi
+  echo "tests passed: $line"
+}
+
 # venv_with DIR PIP_ARGS...: creates the venv DIR if missing, installs torch==2.13.0, then PIP_ARGS
 venv_with() {
   local dir=$1
@@ -60,18 +80,13 @@ venv_with() {
     && "$dir/bin/python" -m pip install --quiet "$@"
 }
 
-main_rc=0
-rllib_rc=0
-install_rc=0
-int_rc=0
-docs_rc=0
 if [ "$WHICH" = all ] || [ "$WHICH" = main ]; then
   set -e
   "$PYTHON" -m pip install --quiet torch==2.13.0
   "$PYTHON" -m pip install --quiet -e ".[dev,train,eval,render,micro]"
   set +e
   run_suite main "$PYTHON" -q
-  main_rc=$?
+  record main $?
 fi
 if [ "$WHICH" = all ] || [ "$WHICH" = docs ]; then
   echo "== docs suite: mkdocs build --strict"
@@ -79,6 +94,7 @@ if [ "$WHICH" = all ] || [ "$WHICH" = docs ]; then
     && NO_MKDOCS_2_WARNING=1 "$PYTHON" -m mkdocs build --strict --site-dir site
   docs_rc=$?
   echo "== docs suite: exit $docs_rc"
+  record docs "$docs_rc"
 fi
 if [ "$WHICH" = all ] || [ "$WHICH" = rllib ]; then
   set -e
@@ -91,13 +107,14 @@ if [ "$WHICH" = all ] || [ "$WHICH" = rllib ]; then
   set +e
   # the RLlib tests, and the env's API tests again on RLlib's gymnasium
   run_suite rllib "$RLLIB_VENV/bin/python" -q tests/rllib tests/test_env_api.py
-  rllib_rc=$?
+  record rllib $?
 fi
 if [ "$WHICH" = all ] || [ "$WHICH" = install ]; then
   echo "== install suite: bash scripts/test_install.sh"
   PYTHON="$PYTHON" bash scripts/test_install.sh
   install_rc=$?
   echo "== install suite: exit $install_rc"
+  record install "$install_rc"
 fi
 if [ "$WHICH" = all ] || [ "$WHICH" = integrations ]; then
   t0=$SECONDS
@@ -108,15 +125,14 @@ if [ "$WHICH" = all ] || [ "$WHICH" = integrations ]; then
     IFS=: read -r suffix extras libs <<<"$suite"
     files=()
     for lib in $libs; do files+=("tests/integrations/test_$lib.py"); done
-    venv_with "$INT_VENV-$suffix" -e ".[$extras]" || exit 1
-    CARSHARE_REQUIRE_INTEGRATIONS=1 run_suite "integrations ($libs)" "$INT_VENV-$suffix/bin/python" -q -p no:cacheprovider "${files[@]}" \
-      || int_rc=1
+    if ! venv_with "$INT_VENV-$suffix" -e ".[$extras]"; then
+      record "integrations ($libs) install" 1
+      summary
+      exit 1
+    fi
+    CARSHARE_REQUIRE_INTEGRATIONS=1 run_suite "integrations ($libs)" "$INT_VENV-$suffix/bin/python" -q -p no:cacheprovider "${files[@]}"
+    record "integrations ($libs)" $?
   done
   echo "== integration suites: $((SECONDS - t0)) s including installs"
 fi
-if [ "$main_rc" -ne 0 ] || [ "$rllib_rc" -ne 0 ] || [ "$install_rc" -ne 0 ] || [ "$int_rc" -ne 0 ] \
-  || [ "$docs_rc" -ne 0 ]; then
-  echo "tests failed: main suite exit $main_rc, rllib suite exit $rllib_rc," \
-    "install suite exit $install_rc, integration suites $int_rc, docs suite exit $docs_rc" >&2
-  exit 1
-fi
+summary || exit 1

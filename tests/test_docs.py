@@ -4,8 +4,10 @@ landing page; the reference material lives in docs/ (built by mkdocs.yml)."""
 
 import importlib.util
 import json
+import os
 import re
 import shutil
+import subprocess
 from pathlib import Path
 
 import networkx as nx
@@ -60,6 +62,62 @@ def test_readme_gives_the_test_command_ci_runs():
     assert '-e ".[docs]"' in script and "mkdocs build --strict" in script
     assert "--quiet --site-dir" not in script  # mkdocs --quiet hides warnings from --strict
     assert re.search(r"^strict: true$", (ROOT / "mkdocs.yml").read_text(), re.M)
+
+
+STUB_PYTHON = """#!/bin/sh
+# a stand-in for python in scripts/test.sh: pytest exits $STUB_PYTEST_RC, anything else 0
+if [ "$1" = "-m" ] && [ "$2" = "pytest" ]; then exit "${STUB_PYTEST_RC:-0}"; fi
+exit 0
+"""
+
+
+@pytest.mark.parametrize(
+    "which, pytest_rc, rc, line",
+    [
+        ("main", 0, 0, "tests passed: main suite exit 0"),
+        ("main", 1, 1, "tests failed: main suite exit 1"),
+        ("main", 5, 1, "tests failed: main suite exit 1"),  # no test collected
+        ("docs", 0, 0, "tests passed: docs suite exit 0"),
+    ],
+)
+def test_the_test_command_names_the_suites_it_ran(tmp_path, which, pytest_rc, rc, line):
+    """``bash scripts/test.sh SUITE`` closes with one line naming the suites that ran (here with
+    a stand-in python that installs and tests nothing), on success too."""
+    stub = tmp_path / "python"
+    stub.write_text(STUB_PYTHON)
+    stub.chmod(0o755)
+    env = {**os.environ, "PYTHON": str(stub), "STUB_PYTEST_RC": str(pytest_rc)}
+    proc = subprocess.run(
+        ["bash", str(ROOT / "scripts" / "test.sh"), which],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == rc, proc.stdout + proc.stderr
+    last = (proc.stdout if rc == 0 else proc.stderr).strip().splitlines()[-1]
+    assert last == line
+
+
+def test_the_documented_docs_build_is_quiet():
+    """The Material theme prints an end-of-life banner on every ``mkdocs`` run unless
+    NO_MKDOCS_2_WARNING is set (it has no mkdocs.yml setting): every documented ``mkdocs serve``
+    / ``mkdocs build`` command sets it, as scripts/test.sh does."""
+    texts = {p.name: p.read_text() for p in (README, ROOT / "mkdocs.yml", *DOCS.glob("*.md"))}
+    commands = [
+        (name, m.group(0))
+        for name, text in texts.items()
+        for m in re.finditer(r"`[^`\n]*mkdocs (?:serve|build)[^`\n]*`", text)
+    ]
+    assert {name for name, _ in commands} >= {"README.md", "index.md", "mkdocs.yml"}
+    loud = [(name, c) for name, c in commands if not c.startswith("`NO_MKDOCS_2_WARNING=1 ")]
+    assert not loud, f"documented mkdocs commands that print the theme's banner: {loud}"
+    assert "NO_MKDOCS_2_WARNING=1" in (ROOT / "scripts" / "test.sh").read_text()
+    spec = importlib.util.find_spec("material")
+    if spec is not None and spec.origin:  # the theme reads that variable
+        banner = Path(spec.origin).parent / "templates" / "__init__.py"
+        if banner.is_file():
+            assert "NO_MKDOCS_2_WARNING" in banner.read_text()
 
 
 def test_readme_gives_the_main_command():
