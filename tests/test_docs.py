@@ -137,12 +137,16 @@ def test_readme_snapshot_example_runs(tmp_path, monkeypatch):
     assert (tmp_path / "campus_warm.pkl").exists()
 
 
-def test_readme_example_runs(capsys):
+def test_readme_example_runs_and_prints_the_same_numbers_every_run(capsys):
     code = _block(README.read_text(), "example").strip()
     assert code.startswith("```python\n") and code.endswith("\n```")
-    exec(compile(code[len("```python\n") : -len("```")], "README.md example", "exec"), {})
-    tasks, mean_aoi = capsys.readouterr().out.split()
+    printed = []
+    for _ in range(2):
+        exec(compile(code[len("```python\n") : -len("```")], "README.md example", "exec"), {})
+        printed.append(capsys.readouterr().out)
+    tasks, mean_aoi = printed[0].split()
     assert int(tasks) >= 0 and float(mean_aoi) >= 0
+    assert printed[1] == printed[0]  # its random actions are seeded
 
 
 def _markdown_files() -> list[Path]:
