@@ -83,6 +83,27 @@ def test_decision_costs_are_the_slot_costs_under_both_betas(compiled):
         assert np.isinf(got[4]).all() and np.isinf(got[:, want.shape[1] :]).all()
 
 
+@pytest.mark.parametrize("compiled", ENGINES)
+def test_cost_rows_are_read_only_for_one_target_or_many(compiled):
+    """One array type whatever the number of targets: the compiled slot costs (numba types a
+    read-only array apart from a writable one) then have one signature on every path, so a
+    warm cache never compiles a second one for a path that happens to decide for one CAV."""
+    from carshare_env.core import routing_kernels
+
+    p = planner(compiled)
+    rng = np.random.default_rng(2)
+    for m in (1, 3):
+        edges = rng.integers(0, p.net.num_edges, m)
+        targets = rng.integers(0, p.net.num_nodes, m)
+        assert not p.cost_rows(T, BETA, targets).flags.writeable
+        cost, _ = p.slot_costs(T, edges, targets, BETA)
+        assert cost.shape == (m, p.router.legal_by_edge.shape[1])
+    if compiled:
+        assert {sig[3].mutable for sig in routing_kernels.slot_costs_from_dist.signatures} == {
+            False
+        }
+
+
 def test_the_exp_table_is_numpys_and_off_when_it_cannot_be_read():
     p = planner()
     n = np.arange(len(p.exp_table))

@@ -178,6 +178,9 @@ class Planner:
         out = np.empty((len(targets), self.net.num_nodes))
         for j, g in enumerate(targets):
             out[j] = rows[g][0]
+        # read-only like the one-row view above: the compiled slot costs then see one array type
+        # (numba types a read-only array apart), so no path compiles a second signature
+        out.flags.writeable = False
         return out
 
     def slot_costs(
