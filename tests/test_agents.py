@@ -1,6 +1,7 @@
 """Trained agents: the SB3 VecEnv adapter, masks, training CLI, checkpoints, resume, loader."""
 
 import json
+import shlex
 import signal
 import subprocess
 import sys
@@ -226,6 +227,25 @@ def test_train_py_end_to_end_writes_the_run_folder(tiny_run):
         assert key in header, key
     model, meta = load_model(tiny_run / "final_model.zip")
     assert meta["algorithm"] == "maskable_ppo" and model.num_timesteps >= 300
+
+
+def test_the_documented_short_run_runs_as_written(tmp_path):
+    """docs/training.md's short run, exactly as written (its own folder swapped for one under
+    tmp_path): a run folder with one PPO update (3,072 steps), a checkpoint and the best model."""
+    text = (ROOT / "docs" / "training.md").read_text()
+    block = text.split("<!-- short-run:start -->", 1)[1].split("<!-- short-run:end -->", 1)[0]
+    (command,) = [x for x in block.strip().splitlines() if not x.startswith("```")]
+    args = shlex.split(command)
+    assert args[:2] == ["python", "train.py"] and args.count("--out") == 1
+    out = tmp_path / "short"
+    args[args.index("--out") + 1] = str(out)
+    proc = subprocess.run(
+        [sys.executable, *args[1:]], cwd=ROOT, capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["num_timesteps"] == 3072
+    assert (out / "best_model.zip").is_file() and (out / "final_model.zip").is_file()
 
 
 def test_kill_mid_run_then_resume(tmp_path):
