@@ -23,7 +23,9 @@
 # Venvs are kept between runs and pip uses its cache, so a second run installs little.
 # Every environment installs torch==2.13.0 first (a CPU build works; any torch >= 2.1, CPU or
 # CUDA, runs the project): without a pin, pip may pick a multi-GB CUDA build.
-# pytest's exit code 5 (no test collected) counts as a failure for either suite.
+# pytest's exit code 5 (no test collected) counts as a failure for either suite. The last line
+# names each suite that ran with its exit code: "tests passed: ..." (exit 0), or "tests
+# failed: ..." on stderr (exit 1).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python}
