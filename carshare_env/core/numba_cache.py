@@ -9,7 +9,7 @@ so editing it never invalidates the cache.
 :func:`start` warns once, naming the folder.
 
 **What keys an entry.** numba's own cache locators file a function under a hash of its source
-file's *folder path* (and, before numba 0.64, check the file's mtime), so the same code at two
+file's *folder path* (older numba also checks the file's mtime), so the same code at two
 paths compiles twice: the checkout's ``carshare_env/``, which ``python evaluate.py`` imports
 from the repo root (the script's folder comes first on ``sys.path``), and the installed copy in
 ``site-packages``, which every other folder imports after ``pip install .``. Here an entry is
@@ -33,9 +33,9 @@ import tempfile
 import warnings
 from pathlib import Path
 
-#: [s] CPU time of a first run's compile, one process, 2026-12-23 on this project's 2-core
-#: machine: the README's first example on a cold cache took 39 s of CPU (37.2 user, 1.8 system;
-#: 47 s wall with the other core busy); about 2.5 s once the cache is warm
+#: [s] CPU time of a first run's compile, one process (2026-12-23, this project's 2-core
+#: machine, /usr/bin/time): the README's first example on a cold cache took 34-39 s of CPU in
+#: three runs (47-92 s wall, the other core busy), 2.5-3.1 s with the cache warm
 COMPILE_CPU_S = 40
 
 #: the package's root folder (``carshare_env/``)
@@ -207,7 +207,10 @@ def cache_is_warm(functions=None) -> bool:
 def _say_compiling() -> None:
     if not _state["noticed"]:
         _state["noticed"] = True
-        print(compile_notice(), file=sys.stderr, flush=True)
+        try:
+            print(compile_notice(), file=sys.stderr, flush=True)
+        except (OSError, ValueError):  # no usable stderr: the compile goes on regardless
+            pass
 
 
 def _listen(numba) -> None:
