@@ -76,15 +76,6 @@ def _progress(done: int, total: int) -> None:
     print_progress(done, total)
 
 
-def _first_run_notice() -> None:
-    """Say once, before the first episode, that the loops compile and about how long it takes."""
-    from carshare_env.core import kernels
-
-    notice = kernels.compile_notice()
-    if notice:
-        print(notice, file=sys.stderr, flush=True)
-
-
 def _policy_map(arg: str | None) -> dict[str, str]:
     if not arg:
         return {}
@@ -647,7 +638,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         command = _Command(args, full_argv)
         out = prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume)
-        _first_run_notice()
         command.run(out)
     except (ConfigError, PolicyError, RayUnavailableError) as exc:  # ray: --engine ray without it
         print(f"carshare-evaluate: error: {one_line(exc)}", file=sys.stderr)
