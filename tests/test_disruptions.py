@@ -716,9 +716,11 @@ def test_draws_respect_any_ranges():
             with pytest.raises(ConfigError, match="even the shortest is longer"):
                 campus(**over)
             return
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore" if squeezed else "error", UserWarning)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             sim = campus(**over)
+        said = [str(w.message) for w in caught if "shortened run" in str(w.message)]
+        assert bool(said) == squeezed, said  # warned only for a squeezed window at the horizon
         sim.reset(seed)
         d = sim.disruptions
         assert d.windows[phase] == (ws, we)
