@@ -107,22 +107,31 @@ def full_table(rows: list[dict]) -> str:
     return "\n".join([*lines, "", CAPTION])
 
 
+def suite_of(scenario: str) -> str:
+    """The suite that runs a task's scenario, or how the task runs when no suite does."""
+    names = [f"`{name}`" for name, members in SUITES.items() if scenario in members]
+    return ", ".join(names) or "none: run by path"
+
+
 def summary_table(rows: list[dict]) -> str:
-    """One compact row per task (README.md): the tuned rule, the ceiling and their gap."""
+    """One compact row per task (README.md): its suite, the tuned rule, the ceiling and their
+    gap."""
     lines = [
-        f"| task | test seeds | {SHORT[TUNED_RULE]} | {SHORT[CEILING]} |"
+        f"| task | suite | test seeds | {SHORT[TUNED_RULE]} | {SHORT[CEILING]} |"
         f" {SHORT[CEILING]} − {SHORT[TUNED_RULE]} [%] | ≥ {HEADROOM_MIN:.0%}, CI > 0 |",
-        "|---" * 6 + "|",
+        "|---" * 7 + "|",
     ]
     for r in rows:
         t = r["total_tasks"]
         lines.append(
-            f"| `{r['task']}` | {r['seeds'][0]}–{r['seeds'][-1]} | {t[TUNED_RULE]:.2f} |"
-            f" {t[CEILING]:.2f} | {_pct(r, CEILING)} | {_verdict(r)} |"
+            f"| `{r['task']}` | {suite_of(r['scenario'])} | {r['seeds'][0]}–{r['seeds'][-1]} |"
+            f" {t[TUNED_RULE]:.2f} | {t[CEILING]:.2f} | {_pct(r, CEILING)} | {_verdict(r)} |"
         )
     caption = (
         "Mean total deliveries per episode; the gap is paired by seed (95 % percentile"
-        " bootstrap CI). Every reference: [the full table](docs/benchmark.md)."
+        " bootstrap CI). `evaluate.py --suite carshare-v0` runs the rows of that suite; a task"
+        " of no suite is not registered and runs by its config's path. Every reference:"
+        " [the full table](docs/benchmark.md)."
     )
     return "\n".join([*lines, "", caption])
 

@@ -294,3 +294,20 @@ def test_campus_alternative_is_1_3_to_1_5_times_longer():
         for d in CAMPUS_DROPOFF_NODES
     ]
     assert 1.3 <= np.mean(ratios) <= 1.5
+
+
+def test_readme_benchmark_rows_say_which_suite_runs_them():
+    # the README's table lists the large city too, which no suite runs and no registry holds
+    import gymnasium
+
+    import carshare_env  # noqa: F401 - registers the task ids
+
+    text = README.read_text()
+    block = text[text.index("<!-- headroom:start -->") : text.index("<!-- headroom:end -->")]
+    rows = [line.split(" | ") for line in block.splitlines() if line.startswith("| `carshare")]
+    assert len(rows) >= 6
+    for cells in rows:
+        task, suite = cells[0].strip("| `"), cells[1]
+        registered = task in gymnasium.registry
+        assert (suite == "`carshare-v0`") == registered, (task, suite)
+        assert registered or suite == "none: run by path", (task, suite)
