@@ -5,7 +5,9 @@ Importing this package registers them in ``carshare_env``'s policy registry:
 ``free_flow_shortest_path`` (PoC 2's ego decision), ``oracle_shortest_path`` (true travel
 times; an upper bound), ``random``, and the benchmark's references
 ``perfect_info_aoi_shortest_path`` (the rule on a twin that sees every edge every tick) and
-``aoi_patrol`` (AoI-greedy exploration in slack and idle time).
+``aoi_patrol`` (AoI-greedy exploration in slack and idle time), and the partial-information
+reference ``informed_aoi_shortest_path`` (the rule on expected travel times from the twin and
+the task's published incident config).
 """
 
 from carshare_env.evaluation.policy import register_policy
@@ -13,6 +15,7 @@ from carshare_env.evaluation.policy import register_policy
 from .aoi_patrol import AoIPatrol
 from .aoi_shortest_path import AoIShortestPath
 from .free_flow_shortest_path import FreeFlowShortestPath
+from .informed_aoi_shortest_path import InformedAoIShortestPath
 from .oracle_shortest_path import OracleShortestPath
 from .perfect_info_aoi_shortest_path import PerfectInfoAoIShortestPath
 from .random_policy import RandomPolicy
@@ -26,6 +29,7 @@ BASELINES = {
     "random": RandomPolicy,
     "perfect_info_aoi_shortest_path": PerfectInfoAoIShortestPath,
     "aoi_patrol": AoIPatrol,
+    "informed_aoi_shortest_path": InformedAoIShortestPath,
 }
 
 
@@ -41,6 +45,7 @@ __all__ = [
     "AoIShortestPath",
     "BASELINES",
     "FreeFlowShortestPath",
+    "InformedAoIShortestPath",
     "OracleShortestPath",
     "PerfectInfoAoIShortestPath",
     "RandomPolicy",

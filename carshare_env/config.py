@@ -375,12 +375,61 @@ class DemandConfig(_Strict):
         return self
 
 
+class InformedRoutingConfig(_Strict):
+    """Parameters of the partial-information reference ``informed_aoi_shortest_path``
+    (``baselines/informed_aoi_shortest_path.py``): how much it trusts the generator's public
+    config (``disruptions.incidents``) when it weighs what the twin has not seen."""
+
+    prior_scale: Float = Field(
+        1.0,
+        ge=0.0,
+        le=100.0,
+        description="[-] multiplies the prior hazard of an unseen incident on a stale edge (0: no"
+        " prior)",
+    )
+    memory_scale: Float = Field(
+        1.0,
+        gt=0.0,
+        le=100.0,
+        description="[-] multiplies the config's duration range in a seen jam's survival",
+    )
+    structure_scale: Float = Field(
+        1.0,
+        ge=0.0,
+        le=100.0,
+        description="[-] multiplies the probability that a seen jam's reverse and adjacent"
+        " stretch edges are jammed too (0: no structure)",
+    )
+    delay_scale: Float = Field(
+        1.0,
+        ge=0.0,
+        le=100.0,
+        description="[-] multiplies the expected delay of a jam the twin has not seen (risk"
+        " aversion)",
+    )
+    jam_threshold: Float = Field(
+        0.5,
+        gt=0.0,
+        lt=1.0,
+        description="[-] k_hat / k_max at or above which an estimate counts as a seen jam",
+    )
+    loaded: Literal["informed", "rule"] = Field(
+        "informed",
+        description="loaded CAVs: on the informed weights, or on the twin's latest data (beta ="
+        " 0, the rule's loaded phase)",
+    )
+
+
 class RoutingConfig(_Strict):
     beta: Float = Field(
         0.02,
         ge=0.0,
         le=10.0,
         description="[1/s] AoI decay of eq. 2 for empty CAVs (0 = ignore AoI)",
+    )
+    informed: InformedRoutingConfig = Field(
+        InformedRoutingConfig(),
+        description="the partial-information reference informed_aoi_shortest_path",
     )
 
 

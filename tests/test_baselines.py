@@ -29,6 +29,7 @@ BASELINE_NAMES = (
     "random",
     "perfect_info_aoi_shortest_path",
     "aoi_patrol",
+    "informed_aoi_shortest_path",
 )
 ANALYTIC = ("aoi_shortest_path", "shortest_path", "free_flow_shortest_path", "oracle_shortest_path")
 BETA = 0.02

@@ -22,6 +22,7 @@ from carshare_env.envs.observations import (
     SlotObservation,
 )
 from carshare_env.envs.rewards import COMPONENTS, reward_components
+from carshare_env.envs.twin_view import MapView, TwinView
 
 ENV_SNAPSHOT_FORMAT = "carshare_env.env_snapshot"
 ENV_SNAPSHOT_KEYS = (
@@ -313,6 +314,8 @@ class CarShareParallelEnv(ParallelEnv):
         self._masks = np.zeros((n, 1 + self.max_slots), np.int8)
         self._exits = np.full((n, self.max_slots), -1, np.int64)
         self._deciding = np.zeros(0, np.int64)
+        self._cav_edge = np.zeros(n, np.int64)  # the CAVs' edges at the last observation
+        self._map_view: MapView | None = None  # twin_view()'s static part, built on first use
         self._invalid = np.zeros(n, np.int64)
         self._steps = 0
         # rendering (built on the first render() call): a title for frames, and the β [1/s] of
@@ -448,6 +451,7 @@ class CarShareParallelEnv(ParallelEnv):
 
     def _observe(self) -> None:
         sim = self.sim
+        self._cav_edge = sim.cav_edge.copy()
         deciding = sim.pending_decisions()
         self._deciding = deciding
         self._masks.fill(0)
@@ -575,6 +579,18 @@ class CarShareParallelEnv(ParallelEnv):
             raise ValueError("requests_table() needs demand.mode: on_demand")
         return self.sim.service.table()
 
+    # ------------------------------------------------------------------ twin view
+    def twin_view(self) -> TwinView:
+        """What a partial-information policy may read now (:mod:`carshare_env.envs.twin_view`):
+        the twin's estimates, their times and AoI, RSU coverage, the map, the fleet's own
+        edges, phases and targets, the clock and the config; read-only arrays, no handle to the
+        true traffic or the disruptions."""
+        sim = self.sim
+        if self._map_view is None:
+            v_min = self.config.traffic.v_min_mps
+            self._map_view = MapView(self.config, sim.net, sim.router, v_min)
+        return TwinView(self._map_view, sim.twin, sim.fleet, sim.t, self._cav_edge)
+
     # ------------------------------------------------------------------ disruptions
     def disruptions(self) -> list[dict]:
         """The disruptions drawn for this episode (config ``disruptions``), one record each:
@@ -636,6 +652,7 @@ class CarShareParallelEnv(ParallelEnv):
         self._deciding = deciding
         self._masks[:] = state["masks"]
         self._exits[:] = state["exits"]
+        self._cav_edge = self.sim.cav_edge.copy()
         if self.observation_mode == "graph":
             self._graph = self.obs_builder.build(self._deciding)
         else:
