@@ -6,9 +6,10 @@
         --out docs/results/benchmark/reference_tuning/campus_incidents.csv
 
 One field at a time, in the order given (coordinate descent): each ``--tune`` runs the
-evaluator's :func:`~carshare_env.evaluation.cli.tune` (the first ``--seeds`` seeds of the
-task's **train** range, most mean total deliveries wins, ties to the lower peak AoI) with the
-values chosen so far fixed, and keeps its choice. Each value is also paired by seed against
+evaluator's :func:`~carshare_env.evaluation.cli.tune` per value (the first ``--seeds`` seeds
+of the task's **train** range; a config already run for an earlier field is not run again)
+with the values chosen so far fixed, and keeps the choice ``tune`` makes (most mean total
+deliveries, ties to the lower peak AoI). Each value is also paired by seed against
 the tuned rule (``aoi_shortest_path``, run once on the same seeds): the mean difference of
 total deliveries with its 95 % percentile bootstrap CI (:func:`carshare_env.benchmark.paired_gap`).
 Writes one CSV row per value (``chosen`` marks the kept one) and prints the fields to store
@@ -26,6 +27,7 @@ from carshare_env.benchmark import TUNED_RULE, paired_gap
 from carshare_env.config import deep_merge, load_config
 from carshare_env.evaluation.cli import DEFAULT_PLUGINS, _importable, parse_set, tune
 from carshare_env.evaluation.runner import run_jobs
+from carshare_env.evaluation.suite import config_sha256
 
 POLICY = "informed_aoi_shortest_path"
 COLUMNS = (
@@ -77,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     new = not out.is_file()
     fixed: dict[str, str] = {}
+    cache: dict[str, dict] = {}
     with out.open("a", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=COLUMNS)
         if new:
@@ -84,16 +87,34 @@ def main(argv: list[str] | None = None) -> int:
         for spec in args.tune:
             key, _, values = spec.partition("=")
             vals = [v for v in values.split(",") if v]
-            res = tune(
-                args.scenario,
-                key,
-                vals,
-                n_seeds=args.seeds,
-                policy=POLICY,
-                overrides=deep_merge(overrides, parse_set([f"{k}={v}" for k, v in fixed.items()])),
-                workers=args.workers,
-                progress=None,
+            here = deep_merge(overrides, parse_set([f"{k}={v}" for k, v in fixed.items()]))
+            rows = []
+            for v in vals:  # a config already run (an earlier key's choice) is not run again
+                cfg = load_config(args.scenario, deep_merge(here, parse_set([f"{key}={v}"])))
+                done = cache.get(config_sha256(cfg))
+                if done is None:
+                    (done,) = tune(
+                        args.scenario,
+                        key,
+                        [v],
+                        n_seeds=args.seeds,
+                        policy=POLICY,
+                        overrides=here,
+                        workers=args.workers,
+                        progress=None,
+                    )["results"]
+                    cache[config_sha256(cfg)] = done
+                rows.append({**done, "value": v})
+            # the evaluator's choice (cli.tune): most deliveries, then the lower peak AoI
+            best = min(
+                range(len(rows)),
+                key=lambda i: (
+                    -round(rows[i]["total_tasks"], 9),
+                    round(rows[i]["peak_mean_aoi_s"], 9),
+                    i,
+                ),
             )
+            res = {"results": rows, "chosen": rows[best]["value"]}
             for row in res["results"]:
                 g = paired_gap(rule_tasks, row["per_seed_total_tasks"])
                 rec = {
