@@ -46,6 +46,11 @@ disruptions:
   rsu_outages: {phase: null}  # none drawn (count 0)
 routing:
   beta: 0.05               # [1/s] tuned: evaluate.py --tune (train seeds), see task.tuned_beta
+  informed:                # informed_aoi_shortest_path: tuned on train seeds 1000-1199
+    prior_scale: 0.5       # (scripts/tune_reference.py; docs/results/benchmark/reference_tuning)
+    structure_scale: 1.0
+    memory_scale: 1.0
+    delay_scale: 1.0
 task:
   id: carshare_env/Campus-OnDemand-Incidents-v0
   version: 0

@@ -39,6 +39,11 @@ disruptions:
   rsu_outages: {phase: null}  # none drawn (count 0)
 routing:
   beta: 0.05               # [1/s] tuned: evaluate.py --tune (train seeds), see task.tuned_beta
+  informed:                # informed_aoi_shortest_path: City-Incidents' values, not tuned on
+    prior_scale: 1.0       # this held-out map (docs/results/benchmark/reference_tuning)
+    structure_scale: 1.0
+    memory_scale: 1.0
+    delay_scale: 1.0
 task:
   id: carshare_env/City-Incidents-HeldOut-v0
   version: 0
