@@ -97,7 +97,9 @@ REFERENCES = (
     "perfect_info_aoi_shortest_path",
     "oracle_shortest_path",
     "aoi_patrol",
+    "informed_aoi_shortest_path",
 )
+PARTIAL_INFO = "informed_aoi_shortest_path"  # the partial-information reference (twin + config)
 TUNED_RULE = "aoi_shortest_path"  # normalised score 0
 CEILING = "perfect_info_aoi_shortest_path"  # normalised score 1
 HEADROOM_MIN = (
@@ -135,9 +137,13 @@ def paired_gap(base, other) -> dict:
 
 def headroom_row(metrics: dict, references=REFERENCES) -> dict:
     """One task's headroom from its evaluator ``metrics.json``: each reference's mean total
-    deliveries, the paired gaps against the tuned rule, and whether the task passes the
-    criterion (ceiling >= ``HEADROOM_MIN`` above the tuned rule, CI of the difference
-    excluding 0)."""
+    deliveries, the paired gaps against the tuned rule, each other reference's share of the
+    perfect-information gap (``share_of_gap``: the normalised score
+    ``(mean - rule) / (perfect - rule)`` with its joint-resample CI), and whether the task
+    passes the criterion (ceiling >= ``HEADROOM_MIN`` above the tuned rule, CI of the
+    difference excluding 0). References missing from ``metrics`` are left out."""
+    from carshare_env.evaluation import stats
+
     pol = metrics["policies"]
     per_seed = {
         name: {r["seed"]: r["total_tasks"] for r in pol[name]["per_seed"]}
@@ -153,4 +159,12 @@ def headroom_row(metrics: dict, references=REFERENCES) -> dict:
             row["vs_tuned_rule"][name] = paired_gap(base, [vals[s] for s in seeds])
     gap = row["vs_tuned_rule"][CEILING]
     row["passes"] = bool(gap["rel"] >= HEADROOM_MIN and gap["diff_ci95"][0] > 0)
+    row["share_of_gap"] = {}
+    for name in per_seed:
+        if name not in (TUNED_RULE, CEILING):
+            row["share_of_gap"][name] = stats.normalised_score(
+                [per_seed[name][s] for s in seeds],
+                base,
+                [per_seed[CEILING][s] for s in seeds],
+            )
     return row

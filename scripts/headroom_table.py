@@ -9,11 +9,15 @@ Writes, from the same rows:
   (``docs/results/benchmark/``);
 - the full table (every reference's mean total deliveries, the paired difference of each
   against the tuned rule (``aoi_shortest_path``) in % with its 95 % percentile bootstrap CI,
-  the evaluator's statistics, and pass/fail of the criterion) into ``docs/benchmark.md``;
+  the evaluator's statistics, the partial-information reference's share of the
+  perfect-information gap, and pass/fail of the criterion) into ``docs/benchmark.md``;
 - a compact summary row per task into ``README.md``;
 
 each time between the ``<!-- headroom:start -->`` / ``<!-- headroom:end -->`` markers.
 Tasks come in the suite's order, then the others by id, whatever the order of the inputs.
+A task folder may hold a ``reference/metrics.json`` beside its ``metrics.json``: a later run of
+more references on the same seeds (``informed_aoi_shortest_path``), merged in; a policy in
+both files must have the same per-seed results (the runs are deterministic), else it stops.
 ``--check`` writes nothing and exits 1 if a file's table is not the one the inputs give.
 """
 
@@ -26,6 +30,7 @@ from pathlib import Path
 from carshare_env.benchmark import (
     CEILING,
     HEADROOM_MIN,
+    PARTIAL_INFO,
     REFERENCES,
     SUITES,
     TUNED_RULE,
@@ -45,7 +50,13 @@ SHORT = {
     "perfect_info_aoi_shortest_path": "perfect info",
     "oracle_shortest_path": "oracle",
     "aoi_patrol": "aoi_patrol",
+    "informed_aoi_shortest_path": "informed",
 }
+SHARE = (
+    f" `{PARTIAL_INFO}` (informed, tuned on train seeds): its share of the gap is"
+    " (informed − tuned rule) / (perfect info − tuned rule), the normalised score, with its CI"
+    " from joint resamples of the seeds; n/a where it was not run."
+)
 CAPTION = (
     "Mean total deliveries per episode on the test seeds; the gaps are paired by seed against"
     f" `{TUNED_RULE}` (relative change of the means, 95 % percentile bootstrap CI over seeds,"
@@ -53,11 +64,33 @@ CAPTION = (
 )
 
 
+def merged_metrics(path: Path) -> dict:
+    """A task's ``metrics.json`` with the policies of ``reference/metrics.json`` beside it."""
+    metrics = json.loads(path.read_text())
+    extra = path.parent / "reference" / "metrics.json"
+    if not extra.is_file():
+        return metrics
+    more = json.loads(extra.read_text())
+    if more["seeds"] != metrics["seeds"] or more["scenario"] != metrics["scenario"]:
+        raise SystemExit(f"{extra}: another scenario or other seeds than {path}")
+
+    def totals(entry: dict) -> list:
+        return [(r["seed"], r["total_tasks"]) for r in entry["per_seed"]]
+
+    for name, entry in more["policies"].items():
+        if name in metrics["policies"]:
+            if totals(entry) != totals(metrics["policies"][name]):
+                raise SystemExit(f"{extra}: {name} differs from {path} on the same seeds")
+        else:
+            metrics["policies"][name] = entry
+    return metrics
+
+
 def task_rows(paths: list[str]) -> list[dict]:
     """One headroom row per task folder's ``metrics.json`` (with its ``config.yaml``)."""
     rows = []
     for p in paths:
-        metrics = json.loads(Path(p).read_text())
+        metrics = merged_metrics(Path(p))
         row = headroom_row(metrics)
         cfg = load_config(str(Path(p).parent / "config.yaml"))
         row["task"] = cfg.task.id if cfg.task else metrics["scenario"]
@@ -80,6 +113,23 @@ def _pct(row: dict, name: str) -> str:
     return f"{100 * g['rel']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
 
 
+def _diff(row: dict, name: str) -> str:
+    g = row["vs_tuned_rule"].get(name)
+    if g is None:
+        return "n/a"
+    return f"{g['diff']:+.2f} [{g['diff_ci95'][0]:+.2f}, {g['diff_ci95'][1]:+.2f}]"
+
+
+def _share(row: dict, name: str) -> str:
+    s = row.get("share_of_gap", {}).get(name)
+    if s is None or s["score"] is None:
+        return "n/a"
+    if s["ci95"] is None:
+        return f"{100 * s['score']:.0f} %"
+    lo, hi = s["ci95"]
+    return f"{100 * s['score']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
 def _verdict(row: dict) -> str:
     return "pass" if row["passes"] else "**fail**"
 
@@ -87,42 +137,48 @@ def _verdict(row: dict) -> str:
 def full_table(rows: list[dict]) -> str:
     """Every reference of every task, and the caption (docs/benchmark.md, headroom.md)."""
     head = " | ".join(SHORT[r] for r in REFERENCES)
+    P = SHORT[PARTIAL_INFO]  # noqa: N806 - the column label
     lines = [
         f"| task | β [1/s] | test seeds | {head} | perfect info − tuned rule [deliveries] |"
         f" perfect info − tuned rule [%] | aoi_patrol − tuned rule [%] |"
+        f" {P} − tuned rule [deliveries] | {P} − tuned rule [%] | {P}: share of the gap |"
         f" ≥ {HEADROOM_MIN:.0%}, CI > 0 |",
-        "|---" * (7 + len(REFERENCES)) + "|",
+        "|---" * (10 + len(REFERENCES)) + "|",
     ]
     for r in rows:
         vals = " | ".join(
             f"{r['total_tasks'][n]:.2f}" if n in r["total_tasks"] else "n/a" for n in REFERENCES
         )
         seeds = f"{r['seeds'][0]}–{r['seeds'][-1]}"
-        g = r["vs_tuned_rule"][CEILING]
-        diff = f"{g['diff']:+.2f} [{g['diff_ci95'][0]:+.2f}, {g['diff_ci95'][1]:+.2f}]"
         lines.append(
-            f"| `{r['task']}` | {r['beta']:g} | {seeds} | {vals} | {diff} | {_pct(r, CEILING)} |"
-            f" {_pct(r, 'aoi_patrol')} | {_verdict(r)} |"
+            f"| `{r['task']}` | {r['beta']:g} | {seeds} | {vals} | {_diff(r, CEILING)} |"
+            f" {_pct(r, CEILING)} | {_pct(r, 'aoi_patrol')} | {_diff(r, PARTIAL_INFO)} |"
+            f" {_pct(r, PARTIAL_INFO)} | {_share(r, PARTIAL_INFO)} | {_verdict(r)} |"
         )
-    return "\n".join([*lines, "", CAPTION])
+    return "\n".join([*lines, "", CAPTION + SHARE])
 
 
 def summary_table(rows: list[dict]) -> str:
     """One compact row per task (README.md): the tuned rule, the ceiling and their gap."""
+    P = SHORT[PARTIAL_INFO]  # noqa: N806 - the column label
     lines = [
         f"| task | test seeds | {SHORT[TUNED_RULE]} | {SHORT[CEILING]} |"
-        f" {SHORT[CEILING]} − {SHORT[TUNED_RULE]} [%] | ≥ {HEADROOM_MIN:.0%}, CI > 0 |",
-        "|---" * 6 + "|",
+        f" {SHORT[CEILING]} − {SHORT[TUNED_RULE]} [%] | {P} − {SHORT[TUNED_RULE]} [%] |"
+        f" {P}: share of the gap | ≥ {HEADROOM_MIN:.0%}, CI > 0 |",
+        "|---" * 8 + "|",
     ]
     for r in rows:
         t = r["total_tasks"]
         lines.append(
             f"| `{r['task']}` | {r['seeds'][0]}–{r['seeds'][-1]} | {t[TUNED_RULE]:.2f} |"
-            f" {t[CEILING]:.2f} | {_pct(r, CEILING)} | {_verdict(r)} |"
+            f" {t[CEILING]:.2f} | {_pct(r, CEILING)} | {_pct(r, PARTIAL_INFO)} |"
+            f" {_share(r, PARTIAL_INFO)} | {_verdict(r)} |"
         )
     caption = (
-        "Mean total deliveries per episode; the gap is paired by seed (95 % percentile"
-        " bootstrap CI). Every reference: [the full table](docs/benchmark.md)."
+        "Mean total deliveries per episode; the gaps are paired by seed (95 % percentile"
+        f" bootstrap CI); informed: the partial-information reference `{PARTIAL_INFO}`, its"
+        " share of the perfect-information gap. Every reference: [the full"
+        " table](docs/benchmark.md)."
     )
     return "\n".join([*lines, "", caption])
 

@@ -164,6 +164,10 @@ def test_headroom_tables_are_current_in_both_places(tmp_path):
         task.mkdir(parents=True)
         for name in ("metrics.json", "config.yaml"):
             shutil.copy(metrics.parent / name, task / name)
+        extra = metrics.parent / "reference" / "metrics.json"  # more references, merged in
+        if extra.is_file():
+            (task / "reference").mkdir()
+            shutil.copy(extra, task / "reference" / "metrics.json")
         paths.append(str(task / "metrics.json"))
     empty = "<!-- headroom:start -->\n<!-- headroom:end -->"
     readme, page = tmp_path / "README.md", tmp_path / "benchmark.md"

@@ -257,3 +257,41 @@ def test_the_prior_weights_demand_edges_and_grows_with_aoi():
     pol.reset(1000)
     w = pol.weights(view)
     assert (w >= np.asarray(view.t_free_s) - 1e-9).all()
+
+
+def test_the_headroom_table_merges_a_reference_run_only_if_the_rule_reproduces(tmp_path):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "headroom_table.py"
+    spec = importlib.util.spec_from_file_location("headroom_table", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+
+    def doc(**totals):
+        return {
+            "scenario": "campus_incidents",
+            "seeds": [0, 1],
+            "policies": {
+                name: {"per_seed": [{"seed": s, "total_tasks": v} for s, v in enumerate(vals)]}
+                for name, vals in totals.items()
+            },
+        }
+
+    (tmp_path / "reference").mkdir()
+    main = tmp_path / "metrics.json"
+    main.write_text(
+        json.dumps(doc(aoi_shortest_path=[3, 4], perfect_info_aoi_shortest_path=[5, 6]))
+    )
+    extra = tmp_path / "reference" / "metrics.json"
+    extra.write_text(json.dumps(doc(aoi_shortest_path=[3, 4], informed_aoi_shortest_path=[4, 4])))
+    merged = script.merged_metrics(main)
+    assert set(merged["policies"]) == {
+        "aoi_shortest_path",
+        "perfect_info_aoi_shortest_path",
+        "informed_aoi_shortest_path",
+    }
+    extra.write_text(json.dumps(doc(aoi_shortest_path=[3, 5], informed_aoi_shortest_path=[4, 4])))
+    with pytest.raises(SystemExit, match="differs"):
+        script.merged_metrics(main)
