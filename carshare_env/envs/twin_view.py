@@ -115,7 +115,7 @@ class TwinView:
         self.t = float(t)
         self.k_hat = read_only(twin.k_hat)
         self.last_seen_s = read_only(twin.u_prime)
-        self.aoi_s = read_only(np.maximum(0.0, self.t - twin.u_prime))
+        self.aoi_s = read_only(twin.aoi(self.t))
         self.rsu_covered = read_only(twin.rsu_covered)
         self.cav_edge = read_only(cav_edge)
         self.phase = read_only(fleet.phase)
