@@ -20,6 +20,16 @@ SUITES: dict[str, tuple[str, ...]] = {
         "campus_on_demand_incidents",
         "city_incidents_heldout",
     ),
+    # the same five tasks where the policy routes every CAV, empty or loaded
+    # (env.transport_control: policy), and the vector observation carries each exit route's
+    # prior risk, AoI, density and jam age (observation.features: route_risk); docs/benchmark.md
+    "carshare-v1": (
+        "campus_incidents_v1",
+        "grid_incidents_v1",
+        "city_incidents_v1",
+        "campus_on_demand_incidents_v1",
+        "city_incidents_heldout_v1",
+    ),
 }
 
 # task id -> scenario name, of every shipped task (registered on import; see register_tasks)

@@ -509,11 +509,14 @@ class ObservationConfig(_Strict):
         description="per-CAV observation: the flat slot vector, or the whole road graph (node and"
         " edge features, edge_index)",
     )
-    features: Literal["base", "route_aoi"] = Field(
+    features: Literal["base", "route_aoi", "route_risk"] = Field(
         "base",
         description="vector features: base (58 for 6 slots), or route_aoi: + per slot the AoI and"
         " the twin's jams along its fastest route to the target, + the shares of jammed and"
-        " stale-jammed edges (78 for 6 slots)",
+        " stale-jammed edges (78 for 6 slots), or route_risk (the v1 tasks): + per slot, along"
+        " its route and on the route's reverse and adjacent edges, the incident generator's"
+        " prior risk, AoI, last-seen density and time since a seen jam was first seen, + the"
+        " shares of open jams and the mean prior risk (108 for 6 slots)",
     )
 
     @model_validator(mode="after")
@@ -1013,7 +1016,42 @@ def read_scenario(scenario: str | Path) -> dict[str, Any]:
                 " (or give a path to a YAML file)"
             )
         text = resource.read_text()
-    return parse_yaml_mapping(text, f"scenario '{scenario}'")
+    data = parse_yaml_mapping(text, f"scenario '{scenario}'")
+    return _resolve_extends(data, scenario)
+
+
+#: longest chain of ``extends:`` (a scenario deriving from one that derives from ...)
+MAX_EXTENDS = 4
+
+
+def _resolve_extends(data: dict[str, Any], scenario: str | Path, depth: int = 0) -> dict[str, Any]:
+    """A scenario with ``extends: <shipped scenario name>`` is that scenario with this file's
+    keys deep-merged over it (mappings merge, everything else replaces); its ``name`` is its
+    own (the file's stem unless it sets one), never the parent's."""
+    if "extends" not in data:
+        return data
+    parent = data.pop("extends")
+    if not isinstance(parent, str) or not parent or parent.endswith((".yaml", ".yml")):
+        raise ConfigError(
+            f"scenario '{scenario}': field 'extends' must name a shipped scenario, got {parent!r}"[
+                :200
+            ]
+        )
+    if depth >= MAX_EXTENDS:
+        raise ConfigError(
+            f"scenario '{scenario}': 'extends' chains more than {MAX_EXTENDS} scenarios (a cycle?)"
+        )
+    resource = importlib.resources.files("carshare_env") / "scenarios" / f"{parent}.yaml"
+    if not resource.is_file():
+        raise ConfigError(
+            f"scenario '{scenario}': field 'extends' names unknown scenario '{parent}'; shipped"
+            f" scenarios: {', '.join(scenario_names())}"
+        )
+    base = _resolve_extends(
+        parse_yaml_mapping(resource.read_text(), f"scenario '{parent}'"), parent, depth + 1
+    )
+    data.setdefault("name", Path(str(scenario)).stem)
+    return deep_merge(base, data)
 
 
 def parse_yaml_mapping(text: str, what: str) -> dict[str, Any]:

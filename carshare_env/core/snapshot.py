@@ -64,7 +64,7 @@ FORMAT = "carshare_env.simulator_snapshot"
 #: the snapshot format version, written into every snapshot (the simulator's, the env's, the
 #: single-agent view's) and required on load: a change to what a snapshot holds bumps it, so
 #: a file saved by another version is refused with one clear line instead of restoring wrong
-VERSION = 3
+VERSION = 4
 
 
 def check_version(kind: str, got: Any) -> None:

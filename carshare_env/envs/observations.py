@@ -5,7 +5,8 @@ maps ``[0, ∞]`` onto ``[0, 1]`` (``inf`` → 1), so no feature depends on the 
 
 - :class:`SlotObservation` (``observation.mode: vector``, the default): one vector per CAV
   whose shape does not depend on the map; ``observation.features: route_aoi`` appends the
-  columns of :mod:`carshare_env.envs.route_features` after the base ones.
+  columns of :mod:`carshare_env.envs.route_features` after the base ones, ``route_risk`` (the
+  v1 tasks) those of :mod:`carshare_env.envs.route_risk`.
 - :class:`GraphObservation` (``observation.mode: graph``): node and edge features of the
   whole road network, its fixed ``edge_index``, the CAV's exit slots and its context (own
   and global features of the vector mode); shapes follow the map (N nodes, E edges).
@@ -22,6 +23,7 @@ from carshare_env.core.metrics import spatial_mean_aoi_scalar
 from carshare_env.core.simulator import Simulator
 from carshare_env.core.travel_time import t_dynamic_scalar
 from carshare_env.envs.route_features import RouteFeatures
+from carshare_env.envs.route_risk import RouteRisk
 
 OWN_FEATURES = (
     "phase_idle",
@@ -67,11 +69,12 @@ class SlotObservation:
     ) -> None:
         self.sim, self.S, self.scale, self.stale = sim, max_slots, time_scale_s, stale_threshold_s
         self.base_size = obs_size(max_slots)
-        self.route = (
-            RouteFeatures(sim, max_slots, time_scale_s, stale_threshold_s)
-            if sim.cfg.observation.features == "route_aoi"
-            else None
-        )
+        features = sim.cfg.observation.features
+        self.route: RouteFeatures | RouteRisk | None = None
+        if features == "route_aoi":
+            self.route = RouteFeatures(sim, max_slots, time_scale_s, stale_threshold_s)
+        elif features == "route_risk":
+            self.route = RouteRisk(sim, max_slots, time_scale_s)
         self.size = self.base_size + (self.route.size if self.route is not None else 0)
         n_phases = len(sim.phase_names)
         self._phase_div = max(1, n_phases - 1)
@@ -82,6 +85,17 @@ class SlotObservation:
             float(sim.horizon_s),
             len(SLOT_FEATURES),
         )
+
+    @property
+    def memory(self) -> RouteRisk | None:
+        """The part of the observation that remembers across steps (route_risk's jam memory),
+        or None: what env snapshots carry beside the simulator."""
+        return self.route if isinstance(self.route, RouteRisk) else None
+
+    def reset(self) -> None:
+        """At every episode start, before the first :meth:`build`."""
+        if self.memory is not None:
+            self.memory.reset()
 
     def build(self, deciding: np.ndarray, masks: np.ndarray, exits: np.ndarray) -> np.ndarray:
         """``deciding`` (m,) CAVs at a decision, ``exits`` (m, S) their legal exits (-1 padded)."""

@@ -22,6 +22,7 @@ from carshare_env.envs.observations import (
     SlotObservation,
 )
 from carshare_env.envs.rewards import COMPONENTS, reward_components
+from carshare_env.envs.route_risk import check_memory_state
 from carshare_env.envs.twin_view import MapView, TwinView
 
 ENV_SNAPSHOT_FORMAT = "carshare_env.env_snapshot"
@@ -36,6 +37,7 @@ ENV_SNAPSHOT_KEYS = (
     "masks",
     "exits",
     "obs_matrix",
+    "observation_memory",
     "max_cycles",
 )
 # the info keys of each env.infos mode (action_mask only where env.action_mask puts it in infos)
@@ -368,6 +370,8 @@ class CarShareParallelEnv(ParallelEnv):
         else:
             episode_seed = int(self.np_random.integers(0, 2**63 - 1))
         self.sim.reset(episode_seed)
+        if self.observation_mode == "vector":
+            self.obs_builder.reset()
         self.agents = list(self.possible_agents)
         self._invalid[:] = 0
         self._steps = 0
@@ -605,6 +609,7 @@ class CarShareParallelEnv(ParallelEnv):
         the on-demand request book, every RNG state, clock, metrics) and the env's own (live
         agents, step counter, invalid-action counts, the generator of unseeded resets). A plain
         dict of copies that pickles; the env runs on unchanged. See :meth:`load_state_dict`."""
+        memory = self._observation_memory()
         return {
             "format": ENV_SNAPSHOT_FORMAT,
             "version": snapshot.VERSION,
@@ -620,6 +625,8 @@ class CarShareParallelEnv(ParallelEnv):
             "masks": self._masks.copy(),
             "exits": self._exits.copy(),
             "obs_matrix": self._obs_matrix.copy(),
+            # what the observation remembers across steps (route_risk's jam memory), or None
+            "observation_memory": None if memory is None else memory.state_dict(),
             # the episode's length in steps: part of the experiment, not of the config
             "max_cycles": None if self.max_cycles is None else int(self.max_cycles),
         }
@@ -657,7 +664,15 @@ class CarShareParallelEnv(ParallelEnv):
             self._graph = self.obs_builder.build(self._deciding)
         else:
             self._obs_matrix = np.array(state["obs_matrix"], np.float32)
+        memory = self._observation_memory()
+        if memory is not None:
+            memory.load_state_dict(state["observation_memory"])  # checked before the sim's
         return self._obs_dict(), self._infos(None, 0.0)
+
+    def _observation_memory(self):
+        """The observation's memory across steps (``observation.features: route_risk``'s jam
+        memory, :mod:`carshare_env.envs.route_risk`), or None."""
+        return self.obs_builder.memory if self.observation_mode == "vector" else None
 
     def _check_env_snapshot(
         self, state: dict[str, Any]
@@ -712,6 +727,17 @@ class CarShareParallelEnv(ParallelEnv):
             ArraySpec(0, "C"),
             sizes,
         )
+        memory, saved = self._observation_memory(), state["observation_memory"]
+        if (memory is None) != (saved is None):
+            raise ValueError(
+                "env snapshot: observation_memory is "
+                + ("absent" if saved is None else "present")
+                + f" but this env's observation (observation.features:"
+                f" {self.config.observation.features}) "
+                + ("keeps one" if memory is not None else "keeps none")
+            )
+        if memory is not None:
+            check_memory_state(saved, self.sim.net.num_edges)
         seed = state["np_random_seed"]
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise ValueError(f"snapshot: env.np_random_seed must be an int or None, got {seed!r}")

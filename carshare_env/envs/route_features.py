@@ -56,51 +56,74 @@ class RouteFeatures:
         out[:, g0] = float((jam > JAM_FRACTION).mean())
         out[:, g0 + 1] = float(stale_jam.mean())
         targets = sim.fleet.target()[deciding] if len(deciding) else np.zeros(0, np.int64)
-        rows = np.flatnonzero(targets >= 0)
-        if len(rows) == 0:
+        pair_row, pair_slot, route = follow_routes(sim, targets, exits, self.S)
+        if len(pair_row) == 0:
             return out
-        exits = np.asarray(exits)[rows][:, : self.S]
-        pair_cav, pair_slot = np.nonzero(exits >= 0)  # one route per legal (CAV, slot)
-        if len(pair_cav) == 0:
-            return out
-        edge = exits[pair_cav, pair_slot]  # (k,) the current edge of each route
-        goal = targets[rows][pair_cav]
-        uniq, row_of = np.unique(goal, return_inverse=True)
-        dist = sim.cost_rows(
-            0.0, uniq
-        )  # (len(uniq), N) [s] cost to each target under the latest data
-        weights = sim.route_weights(0.0)
-        legal, heads = sim.router.legal_by_edge, sim.router.legal_heads_by_edge
-        aoi_sum = np.zeros(len(edge))
-        jam_max = np.zeros(len(edge))
-        stale_n = np.zeros(len(edge))
-        hops = np.zeros(len(edge))
-        live = np.ones(len(edge), bool)
-        for _ in range(MAX_HOPS):
-            e = edge[live]
-            aoi_sum[live] += aoi[e]
-            jam_max[live] = np.maximum(jam_max[live], jam[e])
-            stale_n[live] += stale_jam[e]
-            hops[live] += 1
-            idx = np.flatnonzero(live)
-            arrived = net.edge_dst[e] == goal[idx]
-            ex, hd = legal[e], heads[e]  # (k, S) next exits after this edge
-            cost = np.where(
-                ex >= 0,
-                weights[np.maximum(ex, 0)] + dist[row_of[idx][:, None], np.maximum(hd, 0)],
-                np.inf,
-            )
-            best = np.argmin(cost, axis=1)
-            stuck = ~np.isfinite(cost[np.arange(len(idx)), best])
-            live[idx[arrived | stuck]] = False
-            go = ~(arrived | stuck)
-            edge[idx[go]] = ex[go, best[go]]
-            if not live.any():
-                break
-        cav = deciding[rows][pair_cav]
+        k = len(pair_row)
+        aoi_sum = np.zeros(k)
+        jam_max = np.zeros(k)
+        stale_n = np.zeros(k)
+        hops = np.zeros(k)
+        for h in range(route.shape[1]):  # hop by hop, in the route's order
+            on = route[:, h] >= 0
+            e = route[on, h]
+            aoi_sum[on] += aoi[e]
+            jam_max[on] = np.maximum(jam_max[on], jam[e])
+            stale_n[on] += stale_jam[e]
+            hops[on] += 1
+        cav = deciding[pair_row]
         col = pair_slot * n_slot
         mean_aoi = aoi_sum / np.maximum(hops, 1)
         out[cav, col] = mean_aoi / (mean_aoi + self.scale)
         out[cav, col + 1] = jam_max
         out[cav, col + 2] = stale_n / np.maximum(hops, 1)
         return out
+
+
+def follow_routes(
+    sim: Simulator, targets: np.ndarray, exits: np.ndarray, max_slots: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The route of every legal (CAV, slot) pair of a decision: it leaves by the slot's exit
+    and then follows the twin's fastest path (β = 0, the latest data) to the CAV's target,
+    exit edge included, at most :data:`MAX_HOPS` edges.
+
+    ``targets`` (m,) the deciding CAVs' targets (-1: none, no route), ``exits`` (m, S) their
+    legal exits (-1 padded). Returns ``pair_row`` (k,) the row of ``targets`` of each route,
+    ``pair_slot`` (k,) its slot and ``route`` (k, H) its edges in order (-1 after its end)."""
+    none = np.zeros(0, np.int64)
+    rows = np.flatnonzero(targets >= 0)
+    if len(rows) == 0:
+        return none, none, np.zeros((0, 0), np.int64)
+    exits = np.asarray(exits)[rows][:, :max_slots]
+    pair_cav, pair_slot = np.nonzero(exits >= 0)  # one route per legal (CAV, slot)
+    if len(pair_cav) == 0:
+        return none, none, np.zeros((0, 0), np.int64)
+    net = sim.net
+    edge = exits[pair_cav, pair_slot]  # (k,) the current edge of each route
+    goal = targets[rows][pair_cav]
+    uniq, row_of = np.unique(goal, return_inverse=True)
+    dist = sim.cost_rows(0.0, uniq)  # (len(uniq), N) [s] cost to each target, latest data
+    weights = sim.route_weights(0.0)
+    legal, heads = sim.router.legal_by_edge, sim.router.legal_heads_by_edge
+    route = np.full((len(edge), MAX_HOPS), -1, np.int64)
+    live = np.ones(len(edge), bool)
+    for h in range(MAX_HOPS):
+        e = edge[live]
+        route[live, h] = e
+        idx = np.flatnonzero(live)
+        arrived = net.edge_dst[e] == goal[idx]
+        ex, hd = legal[e], heads[e]  # (k, S) next exits after this edge
+        cost = np.where(
+            ex >= 0,
+            weights[np.maximum(ex, 0)] + dist[row_of[idx][:, None], np.maximum(hd, 0)],
+            np.inf,
+        )
+        best = np.argmin(cost, axis=1)
+        stuck = ~np.isfinite(cost[np.arange(len(idx)), best])
+        live[idx[arrived | stuck]] = False
+        go = ~(arrived | stuck)
+        edge[idx[go]] = ex[go, best[go]]
+        if not live.any():
+            route = route[:, : h + 1]
+            break
+    return rows[pair_cav], pair_slot, route
