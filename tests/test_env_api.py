@@ -216,12 +216,14 @@ def test_space_shapes_do_not_depend_on_the_map(name):
     env = make_par(name)
     n = len(env.possible_agents)
     assert env.possible_agents == [f"cav_{i}" for i in range(env.config.fleet.n_cavs)]
+    # 58 base features; the v1 tasks (observation.features: route_risk) add 8 per slot + 2
+    d = {"base": 58, "route_risk": 58 + 6 * 8 + 2}[env.config.observation.features]
     for a in env.possible_agents:
         space = env.observation_space(a)
-        assert space["observation"].shape == (58,) and space["observation"].dtype == np.float32
+        assert space["observation"].shape == (d,) and space["observation"].dtype == np.float32
         assert space["action_mask"].shape == (7,) and space["action_mask"].dtype == np.int8
         assert env.action_space(a) == gymnasium.spaces.Discrete(7)
-    assert env.state_space.shape == (n * 58,)
+    assert env.state_space.shape == (n * d,)
 
 
 def test_single_agent_steps_until_cav0_decides():

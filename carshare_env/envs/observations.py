@@ -87,15 +87,15 @@ class SlotObservation:
         )
 
     @property
-    def memory(self) -> RouteRisk | None:
+    def route_risk(self) -> RouteRisk | None:
         """The part of the observation that remembers across steps (route_risk's jam memory),
         or None: what env snapshots carry beside the simulator."""
         return self.route if isinstance(self.route, RouteRisk) else None
 
     def reset(self) -> None:
         """At every episode start, before the first :meth:`build`."""
-        if self.memory is not None:
-            self.memory.reset()
+        if self.route_risk is not None:
+            self.route_risk.reset()
 
     def build(self, deciding: np.ndarray, masks: np.ndarray, exits: np.ndarray) -> np.ndarray:
         """``deciding`` (m,) CAVs at a decision, ``exits`` (m, S) their legal exits (-1 padded)."""

@@ -129,6 +129,31 @@ class CarShareParallelEnv(ParallelEnv):
 
     Slot features are filled only for CAVs at a decision (zeros otherwise).
 
+    **Route risk** (``observation.features: route_risk``, the ``carshare-v1`` tasks): 8 more
+    features per slot and 2 global after these (``D = 58 + 8·max_slots + 2``, 108 for 6
+    slots; :mod:`carshare_env.envs.route_risk`), all in [0, 1], from the twin, the map, the
+    fleet's targets, the clock and the config only. A slot's route leaves by its exit and
+    follows the twin's fastest path (β = 0) to the target; its neighbours are the edges
+    leaving each route edge's head and entering its tail (its reverse among them).
+
+    ============================  =======  ==================================================
+    feature                       size     meaning (range, unit)
+    ============================  =======  ==================================================
+    per slot ``j`` (× max_slots)  8        on the route: prior risk ``1 - Π(1 - p[e])`` that
+                                           an unseen queue stands on it (probability; ``p``
+                                           from the incident generator's config given the
+                                           time since ``e`` was last seen, 0 under RSUs);
+                                           mean AoI (squashed s); max ``k_hat / k_max``; time
+                                           since its youngest open jam was first seen
+                                           (squashed s, 1: none); then on the neighbours:
+                                           max ``p``, mean AoI, max density, youngest jam
+    open_jam_fraction             1        share of edges whose newest estimate is a jam
+                                           (``k_hat >= 0.5 k_max``)
+    mean_prior_risk               1        mean ``p`` over the edges
+    ============================  =======  ==================================================
+
+    The jam memory behind the jam ages is in :meth:`state_dict` (``observation_memory``).
+
     **Graph observation** (``observation.mode: graph``). The whole road graph per CAV, as a
     ``Dict`` of ``Box`` es (SB3's ``MultiInputPolicy`` / MaskablePPO and RLlib take it), with
     ``N`` nodes, ``E`` edges and ``S = max_slots``; the shapes follow the map:
@@ -672,7 +697,7 @@ class CarShareParallelEnv(ParallelEnv):
     def _observation_memory(self):
         """The observation's memory across steps (``observation.features: route_risk``'s jam
         memory, :mod:`carshare_env.envs.route_risk`), or None."""
-        return self.obs_builder.memory if self.observation_mode == "vector" else None
+        return self.obs_builder.route_risk if self.observation_mode == "vector" else None
 
     def _check_env_snapshot(
         self, state: dict[str, Any]

@@ -99,8 +99,10 @@ class RouteRisk:
         self.memory.reset(sim.net.num_edges)
         self.nb_src, self.nb_dst = neighbour_pairs(sim.net)
         self.nb_count = np.bincount(self.nb_src, minlength=sim.net.num_edges)
-        self._map = MapView(sim.cfg, sim.net, sim.router, sim.cfg.traffic.v_min_mps)
-        self._model: IncidentModel | None = None  # built on the first observation
+        # the generator's law, from the config and the map (and the RSUs' coverage before any
+        # outage), built once: the same in an env restored from a snapshot
+        static = MapView(sim.cfg, sim.net, sim.router, sim.cfg.traffic.v_min_mps)
+        self.model = IncidentModel(TwinView(static, sim.twin, sim.fleet, 0.0, sim.cav_edge))
 
     def reset(self) -> None:
         """At every episode start: forget the last episode's jams."""
@@ -110,13 +112,10 @@ class RouteRisk:
         """(E,) per edge, now: ``prior_risk`` p, ``aoi_s``, ``density`` and ``jam_age_s`` (inf:
         no open jam), after taking the twin's newest estimates into the jam memory."""
         sim, twin, net = self.sim, self.sim.twin, self.sim.net
-        view = TwinView(self._map, twin, sim.fleet, sim.t, sim.cav_edge)
-        if self._model is None:
-            self._model = IncidentModel(view)
         mem = self.memory
         mem.update(sim.t, twin.k_hat, twin.u_prime, net.k_max_vpm)
-        lo, hi = self._model.dur
-        hazard = self._model.prior_hazard(sim.t, np.asarray(twin.u_prime), lo, hi)
+        lo, hi = self.model.dur
+        hazard = self.model.prior_hazard(sim.t, np.asarray(twin.u_prime), lo, hi)
         prior = np.where(twin.rsu_covered, 0.0, -np.expm1(-hazard))
         return {
             "prior_risk": np.minimum(prior, RISK_CAP),
