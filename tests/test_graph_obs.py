@@ -15,7 +15,8 @@ from carshare_env.config import ConfigError, deep_merge, scenario_names
 from carshare_env.envs.observations import CONTEXT_FEATURES, EDGE_FEATURES, NODE_FEATURES, squash
 from carshare_env.envs.single_agent import CarShareSingleAgentEnv
 
-GRAPH = {"observation": {"mode": "graph"}}
+# graph mode takes the base features (the v1 tasks set observation.features: route_risk)
+GRAPH = {"observation": {"mode": "graph", "features": "base"}}
 
 
 def make(name: str, max_cycles: int | None = None, **extra):

@@ -387,3 +387,15 @@ def _reference_run(scenario, seed, horizon):
 )
 def test_the_reference_acts_as_before_its_model_moved(scenario, seed, horizon, pinned):
     assert _reference_run(scenario, seed, horizon) == pinned
+
+
+def test_the_v1_table_is_current():
+    """scripts/benchmark_v1_table.py, run on the committed runs, writes the committed table."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "benchmark_v1_table.py"
+    spec = importlib.util.spec_from_file_location("benchmark_v1_table", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--check"]) == 0, "rerun scripts/benchmark_v1_table.py"
