@@ -399,3 +399,16 @@ def test_the_v1_table_is_current():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     assert mod.main(["--check"]) == 0, "rerun scripts/benchmark_v1_table.py"
+
+
+@pytest.mark.parametrize("policy", ["aoi_shortest_path", "perfect_info_aoi_shortest_path"])
+def test_the_headroom_references_deliver_the_same_on_v0_and_v1(policy):
+    """On v1 the loaded CAVs decide, and the rule's answer is the autopilot's next hop: the two
+    references of the headroom play the v0 episode."""
+    from carshare_env.evaluation.runner import run_episode
+
+    short = {"horizon_s": 700}
+    v0 = run_episode(load_config("campus_incidents", short), policy, 7)
+    v1 = run_episode(load_config("campus_incidents_v1", short), policy, 7)
+    assert v1.summary["total_tasks"] == v0.summary["total_tasks"] > 0
+    assert v1.summary == v0.summary
