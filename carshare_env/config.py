@@ -518,6 +518,13 @@ class ObservationConfig(_Strict):
         " prior risk, AoI, last-seen density and time since a seen jam was first seen, + the"
         " shares of open jams and the mean prior risk (108 for 6 slots)",
     )
+    diagnostic_truth: bool = Field(
+        False,
+        description="DIAGNOSTIC ONLY, never for a shipped policy or a benchmark task: + per slot"
+        " the TRUE max density / k_max along the slot's route, from the simulator's true traffic"
+        " (carshare_env/envs/diagnostic_truth.py; the privileged check of docs/learned.md);"
+        " needs observation.mode: vector",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> ObservationConfig:
@@ -525,6 +532,11 @@ class ObservationConfig(_Strict):
             raise ValueError(
                 f"observation.features: {self.features} extends the vector observation;"
                 " observation.mode: graph takes features: base"
+            )
+        if self.diagnostic_truth and self.mode != "vector":
+            raise ValueError(
+                "observation.diagnostic_truth: true extends the vector observation;"
+                " observation.mode: graph takes diagnostic_truth: false"
             )
         return self
 

@@ -16,6 +16,7 @@ from carshare_env.core import snapshot
 from carshare_env.core.fleet import IDLE, PHASE_NAMES, TO_DROPOFF, TO_PICKUP
 from carshare_env.core.simulator import Simulator
 from carshare_env.core.snapshot_schema import ArraySpec, check_value
+from carshare_env.envs.diagnostic_truth import DiagnosticTruth, WithDiagnosticTruth
 from carshare_env.envs.masks import MASK_KEY, without_mask
 from carshare_env.envs.observations import (
     GraphObservation,
@@ -306,6 +307,10 @@ class CarShareParallelEnv(ParallelEnv):
             self.obs_builder = SlotObservation(
                 self.sim, self.max_slots, cfg.env.time_scale_s, cfg.env.stale_threshold_s
             )
+            if cfg.observation.diagnostic_truth:  # DIAGNOSTIC ONLY: the true traffic
+                self.obs_builder = WithDiagnosticTruth(
+                    self.obs_builder, DiagnosticTruth(self.sim, self.max_slots)
+                )
             obs_space = spaces.Dict(
                 {
                     "observation": spaces.Box(0.0, 1.0, (self.obs_builder.size,), np.float32),
