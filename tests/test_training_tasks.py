@@ -181,6 +181,23 @@ def test_task_training_configs_load_with_validation_seeds_and_a_primary_metric(t
     assert len(cfg.evaluation.seeds) == cfg.evaluation.validation_seeds
 
 
+@pytest.mark.parametrize("name", ["campus_incidents_v1", "campus_incidents_v1_diagnostic_truth"])
+def test_v1_training_configs_load_on_the_v1_task_with_a_delivery_reward(name):
+    from pathlib import Path
+
+    from carshare_agents.config import env_config
+
+    path = Path(__file__).resolve().parent.parent / "configs" / "train" / f"{name}.yaml"
+    cfg = load_train_config(path)
+    env = env_config(cfg)
+    assert cfg.scenario == "campus_incidents_v1" and env.task.id.endswith("Campus-Incidents-v1")
+    assert cfg.primary_metric == "total_tasks" and env.env.rewards.info_gain == 0.0
+    assert {range_of(env, s) for s in cfg.evaluation.seeds} == {"validation"}
+    assert env.env.transport_control == "policy" and env.observation.features == "route_risk"
+    # the privileged check only by its own, explicitly named config
+    assert env.observation.diagnostic_truth is name.endswith("_diagnostic_truth")
+
+
 def test_train_resolves_a_config_built_in_code(tmp_path):
     from carshare_agents.training import TrainConfig
 
