@@ -103,3 +103,18 @@ def test_refused_on_the_graph_observation():
     with pytest.raises(ConfigError, match="diagnostic_truth"):
         graph = {"mode": "graph", "diagnostic_truth": True}
         load_config("campus_incidents", {"observation": graph})
+
+
+def test_a_policy_trained_with_the_truth_is_refused_by_the_benchmark_suite(monkeypatch, tmp_path):
+    from carshare_env.evaluation import suite
+
+    class Privileged:
+        env_overrides = {"observation": {"diagnostic_truth": True}}
+
+    real = suite.make_policy
+    monkeypatch.setattr(
+        suite, "make_policy", lambda spec: Privileged() if spec == "privileged" else real(spec)
+    )
+    with pytest.raises(ConfigError, match="diagnostic_truth"):
+        suite.run_suite("carshare-v1", tmp_path / "out", policies=["privileged"], quick=True)
+    suite.refuse_diagnostic("aoi_shortest_path", real("aoi_shortest_path"))  # others pass

@@ -263,6 +263,17 @@ def _progress_bar(total: int) -> Callable[[str], None]:
     return plain
 
 
+def refuse_diagnostic(spec: str, policy: object) -> None:
+    """``ConfigError`` for a policy trained with ``observation.diagnostic_truth`` (the true
+    traffic, a diagnostic of the learner, never a benchmark entry)."""
+    overrides = getattr(policy, "env_overrides", None) or {}
+    if (overrides.get("observation") or {}).get("diagnostic_truth"):
+        raise ConfigError(
+            f"policy {spec}: trained with observation.diagnostic_truth: true (the true traffic,"
+            " diagnostic only): not a benchmark entry"
+        )
+
+
 def run_suite(
     suite: str,
     out: Path,
@@ -301,7 +312,7 @@ def run_suite(
         __import__(module)
     for specs in plan.values():  # fail early on unknown names and unloadable checkpoints
         for spec in set(specs.values()):
-            make_policy(spec)
+            refuse_diagnostic(spec, make_policy(spec))
     seeds_of: dict[str, list[int]] = {}
     for scenario, cfg in tasks:
         if quick:
