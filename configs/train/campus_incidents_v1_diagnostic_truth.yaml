@@ -10,8 +10,9 @@
 # Training draws episode seeds only from the task's train range (1000+); evaluations use the first
 # evaluation.validation_seeds seeds of its validation range (500-599), paired against
 # aoi_shortest_path (the tuned rule) on the same v1 task; best_model by deliveries.
-# Budget: <= 8 min per run on 2 cores shared with other jobs (see docs/learned.md,
-# "carshare-v1: first rungs (Campus)" for the measured agent-steps/s and load).
+# Budget: sized for <= 8 min from a 9,216-step run (~450 agent-steps/s, load 4.4); two runs at once
+# with other jobs (load 4.5-7) took 10.4 min (plain) and 20.7 min (diagnostic_truth, beside
+# evaluations): docs/learned.md, "carshare-v1: first rungs (Campus)".
 scenario: campus_incidents_v1
 env_overrides:
   env: {rewards: {info_gain: 0.0}}   # default 0.0005 [1/s of AoI reset]: deliveries, pickups, time only
