@@ -18,6 +18,7 @@ import time
 from skrl.envs.wrappers.torch import wrap_env
 from skrl.memories.torch import RandomMemory
 from skrl.models.torch import CategoricalMixin, DeterministicMixin, Model
+from skrl.multi_agents.torch.base import ExperimentCfg
 from skrl.multi_agents.torch.mappo import MAPPO, MAPPO_CFG
 from skrl.trainers.torch import SequentialTrainer
 from skrl.utils import set_seed
@@ -66,9 +67,11 @@ def train(
     scenario: str = "paper_campus",
     seed: int = 0,
     rollouts: int = 128,
+    out: str = "runs/skrl_mappo",
     **overrides,
 ) -> dict:
-    """MAPPO for ``steps`` env steps; returns agent-steps/s and the env's invalid actions."""
+    """MAPPO for ``steps`` env steps, skrl's checkpoints and TensorBoard files under ``out``;
+    returns agent-steps/s and the env's invalid actions."""
     set_seed(seed)
     raw = carshare_env.parallel_env(scenario, **overrides)
     env = wrap_env(raw, wrapper="pettingzoo")
@@ -89,6 +92,7 @@ def train(
         learning_epochs=4,
         mini_batches=2,
         learning_rate=3e-4,
+        experiment=ExperimentCfg(directory=out),  # skrl's default is ./runs of the cwd
         **{f: per_agent for f in DICT_FIELDS},
     )
     agent = MAPPO(
@@ -130,6 +134,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=3000, help="env steps to train for")
     p.add_argument("--scenario", default="paper_campus")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/skrl_mappo", help="skrl's checkpoints and logs")
     print(train(**vars(p.parse_args())))
 
 
