@@ -359,7 +359,10 @@ def test_a_snapshot_with_a_bad_or_missing_memory_is_refused_before_anything_is_w
 def _reference_run(scenario, seed, horizon):
     """Total deliveries and a hash of every action of ``informed_aoi_shortest_path``."""
     pol = make_policy("informed_aoi_shortest_path")
-    cfg = with_policy_overrides(load_config(scenario, {"horizon_s": horizon}), {"p": pol})
+    # the pins were measured with the config's default prior_scale (1), before the task files
+    # took the value tuned on train seeds (0.5); the other parameters are the defaults
+    over = {"horizon_s": horizon, "routing": {"informed": {"prior_scale": 1.0}}}
+    cfg = with_policy_overrides(load_config(scenario, over), {"p": pol})
     env = CarShareParallelEnv(config=cfg)
     obs, infos = env.reset(seed=seed)
     pol.reset(seed)
