@@ -12,6 +12,20 @@ from carshare_env.envs.masks import action_mask
 from carshare_env.evaluation.policy import PolicyError
 
 
+def next_hops(actions: np.ndarray, masks: np.ndarray, phase: np.ndarray, slot_costs) -> None:
+    """Write into ``actions`` (m,) the next hop of each row at a decision (a legal exit besides
+    the no-op) whose CAV drives to a target (``phase``, (m,): to the pickup or the drop-off):
+    1 + its cheapest legal exit slot under ``slot_costs(rows, phase)``, which returns the
+    (len(rows), S) costs-to-target of those rows' slots. Other rows keep their action."""
+    rows = np.flatnonzero(masks[:, 1:].any(1) & ((phase == TO_PICKUP) | (phase == TO_DROPOFF)))
+    for ph in (TO_PICKUP, TO_DROPOFF):
+        sel = rows[phase[rows] == ph]
+        if len(sel):
+            cost = slot_costs(sel, ph)
+            cost = np.where(masks[sel, 1 : 1 + cost.shape[1]] == 1, cost, np.inf)
+            actions[sel] = 1 + np.argmin(cost, axis=1)
+
+
 class RoutingPolicy(ABC):
     """At a decision, take the legal exit slot minimising ``w[e] + cost(head(e) → target)``.
 
@@ -40,14 +54,11 @@ class RoutingPolicy(ABC):
             )
         sim = env.sim
         cavs = np.array([env.possible_agents.index(a) for a in agents], dtype=np.int64)
-        phase = sim.fleet.phase[cavs]
-        rows = np.flatnonzero(masks[:, 1:].any(1) & ((phase == TO_PICKUP) | (phase == TO_DROPOFF)))
-        for ph in (TO_PICKUP, TO_DROPOFF):
-            sel = rows[phase[rows] == ph]
-            if len(sel):
-                cost = self.slot_costs(sim, cavs[sel], ph)
-                cost = np.where(masks[sel, 1 : 1 + cost.shape[1]] == 1, cost, np.inf)
-                actions[sel] = 1 + np.argmin(cost, axis=1)
+
+        def slot_costs(sel, ph):
+            return self.slot_costs(sim, cavs[sel], ph)
+
+        next_hops(actions, masks, sim.fleet.phase[cavs], slot_costs)
         return actions, state
 
     @abstractmethod

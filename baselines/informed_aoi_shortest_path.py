@@ -47,12 +47,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from carshare_env.core.fleet import TO_DROPOFF, TO_PICKUP
+from carshare_env.core.fleet import TO_DROPOFF
 from carshare_env.envs.incident_model import IncidentModel
 from carshare_env.envs.jam_memory import JamMemory, jam_survival
 from carshare_env.envs.masks import action_mask
 from carshare_env.envs.twin_view import TwinView
 from carshare_env.evaluation.policy import PolicyError
+
+from ._routing import next_hops
 
 
 class InformedAoIShortestPath:
@@ -143,15 +145,11 @@ class InformedAoIShortestPath:
         view = env.twin_view()
         w = self.weights(view)  # every call: the memory takes in each look
         cavs = np.array([env.possible_agents.index(a) for a in agents], dtype=np.int64)
-        phase = np.asarray(view.phase)[cavs]
-        rows = np.flatnonzero(masks[:, 1:].any(1) & ((phase == TO_PICKUP) | (phase == TO_DROPOFF)))
         rule_loaded = view.config.routing.informed.loaded == "rule"
-        for ph in (TO_PICKUP, TO_DROPOFF):
-            sel = rows[phase[rows] == ph]
-            if not len(sel):
-                continue
+
+        def slot_costs(sel, ph):
             weights = view.t_dynamic() if (ph == TO_DROPOFF and rule_loaded) else w
-            cost = view.slot_costs(cavs[sel], weights)
-            cost = np.where(masks[sel, 1 : 1 + cost.shape[1]] == 1, cost, np.inf)
-            actions[sel] = 1 + np.argmin(cost, axis=1)
+            return view.slot_costs(cavs[sel], weights)
+
+        next_hops(actions, masks, np.asarray(view.phase)[cavs], slot_costs)
         return actions, state
