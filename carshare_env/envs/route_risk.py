@@ -47,7 +47,7 @@ from carshare_env.core.simulator import Simulator
 from carshare_env.envs.incident_model import IncidentModel
 from carshare_env.envs.jam_memory import FIELDS as MEMORY_FIELDS
 from carshare_env.envs.jam_memory import JamMemory
-from carshare_env.envs.route_features import follow_routes
+from carshare_env.envs.route_features import JAM_FRACTION, follow_routes
 from carshare_env.envs.twin_view import MapView, TwinView
 
 RISK_SLOT_FEATURES = (
@@ -61,7 +61,6 @@ RISK_SLOT_FEATURES = (
     "near_jam_age",
 )
 RISK_GLOBAL_FEATURES = ("open_jam_fraction", "mean_prior_risk")
-JAM_FRACTION = 0.5  # k_hat / k_max at or above which an estimate counts as a jam
 RISK_CAP = 1.0 - 1e-12  # a prior risk below 1, so that log(1 - p) stays finite
 
 
