@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import shutil
@@ -128,9 +129,7 @@ def test_an_out_folder_that_cannot_be_made_is_one_line(tmp_path, capsys, no_epis
     assert "cannot be written" in err and "Traceback" not in err
 
 
-@pytest.mark.skipif(
-    __import__("importlib").util.find_spec("ray") is not None, reason="ray is installed here"
-)
+@pytest.mark.skipif(importlib.util.find_spec("ray") is not None, reason="ray is installed here")
 def test_the_ray_engine_without_ray_is_refused_before_the_folder(tmp_path, capsys, no_episode):
     out = tmp_path / "out"
     rc, err = _run(capsys, "--out", str(out), "--engine", "ray")
